@@ -1,0 +1,65 @@
+"""`perception`: the one command-line entry point.
+
+Each feature module in perception_nodes.commands registers its subcommands into
+the shared groups (synth, train, eval, bench, run, weights, launch), so the CLI
+stays one tree while features live in their own modules. Heavy imports (torch,
+rclpy) happen inside the handlers, so `perception --help` is instant.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Sequence
+
+GROUPS = {
+    "synth": "synthetic driving world: export datasets, contact sheets",
+    "train": "train a network on the synthetic world (and real crops)",
+    "eval": "evaluate with the paper's metrics (prints a table; --json FILE)",
+    "bench": "measure speed (prints a table; --json FILE)",
+    "weights": "inspect and check checkpoints against our networks",
+}
+COMMAND_MODULES = (
+    "perception_nodes.commands.launch",
+    "perception_nodes.commands.synth",
+    "perception_nodes.commands.depth_lane",
+    "perception_nodes.commands.detection",
+    "perception_nodes.commands.fusion",
+    "perception_nodes.commands.graph",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="perception", description="roadsense perception stack")
+    top = parser.add_subparsers(dest="command", metavar="COMMAND")
+    top.required = True
+    groups: dict[str, argparse._SubParsersAction] = {"": top}
+    for name, help_text in GROUPS.items():
+        group_parser = top.add_parser(name, help=help_text, description=help_text)
+        sub = group_parser.add_subparsers(dest=f"{name}_command", metavar="SUBCOMMAND")
+        sub.required = True
+        groups[name] = sub
+    for module_name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as error:
+            if error.name == module_name:  # feature not present in this checkout
+                continue
+            raise
+        module.register(groups)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except (FileNotFoundError, ValueError) as error:
+        print(f"perception: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

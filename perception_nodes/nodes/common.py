@@ -1,0 +1,159 @@
+"""What every roadsense node shares: parameters from config/ YAML, QoS, safe callbacks, main().
+
+Parameter defaults live in config/<node>.yaml (a plain ROS params file); the code
+declares each parameter's description and range. A params file given with
+--ros-args --params-file overrides the defaults as usual.
+"""
+from __future__ import annotations
+
+import functools
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import yaml
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from perception_nodes.paths import config_dir
+
+# Perception inputs: a slow node skips frames instead of building a queue.
+LATEST_ONLY = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+# Results: small queue so a consumer that is briefly busy still gets every frame's result.
+RESULTS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+
+
+@dataclass(frozen=True)
+class Param:
+    """Declaration of one parameter; its default comes from config/<node>.yaml."""
+
+    name: str
+    description: str
+    min: float | None = None
+    max: float | None = None
+    read_only: bool = False
+
+
+def load_defaults(node_name: str, config_file: Path | None = None) -> dict[str, Any]:
+    path = config_file or config_dir() / f"{node_name}.yaml"
+    if not path.exists():
+        raise FileNotFoundError(f"parameter defaults file {path} is missing")
+    data = yaml.safe_load(path.read_text()) or {}
+    try:
+        return dict(data[node_name]["ros__parameters"])
+    except (KeyError, TypeError):
+        raise ValueError(f"{path}: expected '{node_name}: ros__parameters: {{...}}'") from None
+
+
+def declare_parameters(node: Node, config_name: str, params: Sequence[Param]) -> dict[str, Any]:
+    """Declare params with descriptions / ranges, defaults from config; return their values."""
+    defaults = load_defaults(config_name)
+    values: dict[str, Any] = {}
+    for param in params:
+        if param.name not in defaults:
+            raise ValueError(f"config/{config_name}.yaml has no default for parameter '{param.name}'")
+        default = defaults[param.name]
+        descriptor = ParameterDescriptor(description=param.description, read_only=param.read_only)
+        if param.min is not None and isinstance(default, (int, float)) and not isinstance(default, bool):
+            if isinstance(default, int):
+                descriptor.integer_range = [IntegerRange(
+                    from_value=int(param.min), to_value=int(param.max), step=0)]
+            else:
+                descriptor.floating_point_range = [FloatingPointRange(
+                    from_value=float(param.min), to_value=float(param.max), step=0.0)]
+        value = node.declare_parameter(param.name, default, descriptor).value
+        if param.min is not None and isinstance(value, (int, float)) and not isinstance(value, bool):
+            if not param.min <= value <= param.max:
+                raise ValueError(f"parameter '{param.name}' = {value} is outside [{param.min}, {param.max}]")
+        values[param.name] = value
+    return values
+
+
+def stamp_to_ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int):
+    from builtin_interfaces.msg import Time
+
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def latency_ms(node: Node, stamp) -> float:
+    """Milliseconds from a source stamp to now on the node's clock."""
+    return (node.get_clock().now().nanoseconds - stamp_to_ns(stamp)) / 1e6
+
+
+def guarded(topic: str) -> Callable:
+    """Wrap a subscription callback: a bad message is logged with its topic and dropped; the node lives on."""
+
+    def decorate(callback: Callable) -> Callable:
+        @functools.wraps(callback)
+        def wrapper(self: Node, msg: Any) -> None:
+            try:
+                callback(self, msg)
+            except Exception as error:  # a bad message must never kill the node
+                count = getattr(self, "_bad_messages", 0) + 1
+                self._bad_messages = count
+                self.get_logger().error(
+                    f"dropped message on {topic} ({type(error).__name__}: {error}); "
+                    f"{count} bad message(s) so far")
+
+        return wrapper
+
+    return decorate
+
+
+class Stopwatch:
+    """Wall-clock milliseconds of a block: `with Stopwatch() as sw: ...; sw.ms`."""
+
+    def __enter__(self) -> "Stopwatch":
+        self._start = time.perf_counter()
+        self.ms = 0.0
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.ms = (time.perf_counter() - self._start) * 1e3
+
+
+def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+    """Standard main(): init, build the node, spin until Ctrl-C / SIGTERM, shut down cleanly.
+
+    A node that cannot start (missing file, bad parameter) logs why and exits 1.
+    """
+    rclpy.init(args=list(sys.argv if args is None else args))
+    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    node = None
+    code = 0
+    try:
+        node = node_factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as error:
+        name = node.get_name() if node is not None else getattr(node_factory, "__name__", "node")
+        print(f"[{name}] fatal: {type(error).__name__}: {error}", file=sys.stderr, flush=True)
+        code = 1
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

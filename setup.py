@@ -1,0 +1,40 @@
+"""ament_python package of roadsense: builds with colcon, or with pip into a venv (setup.sh)."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "perception_nodes"
+NODES = [
+    "camera_node",
+    "sgdepth_node",
+    "lane_node",
+    "detection_node",
+    "distance_node",
+    "gui_node",
+    "bag_player",
+    "recorder",
+]
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*"]),
+    package_data={PACKAGE: ["weights/*.pt", "weights/*.md", "weights/*.json", "hud/assets/*"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/config/graphs", glob("config/graphs/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="roadsense maintainers",
+    maintainer_email="maintainers@roadsense.dev",
+    description="Camera-only driver-assistance perception as a ROS 2 node graph",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [f"perception = {PACKAGE}.cli:main"]
+        + [f"{name} = {PACKAGE}.nodes.{name}:main" for name in NODES],
+    },
+)
