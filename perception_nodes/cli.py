@@ -23,7 +23,9 @@ COMMAND_MODULES = (
     "perception_nodes.commands.launch",
     "perception_nodes.commands.synth",
     "perception_nodes.commands.depth_lane",
+    "perception_nodes.commands.lanes",
     "perception_nodes.commands.detection",
+    "perception_nodes.commands.lights",
     "perception_nodes.commands.fusion",
     "perception_nodes.commands.graph",
 )
