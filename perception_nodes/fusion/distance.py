@@ -1,0 +1,209 @@
+"""The paper's hierarchical distance of an object from a dense depth map, and a median baseline.
+
+Each step is its own function so it can be tested on hand-made arrays:
+
+  crop_depth(box scaled to the depth resolution) -> [mask_by_classes] -> invalid_to_nan
+  -> min_pool (3x3, NaN-aware, borders padded with NaN) -> gaussian_inliers (mean +- 2 sigma)
+  -> grouped_average_pool (kernels 2, 3, 5; flattened and concatenated) -> NaN removal -> mean
+
+Why these steps: the min-pool pulls each pixel towards the nearest surface (a vehicle's rear face is in
+front of the background seen through and around it); the inlier test drops what is left of the
+background and of holes; pooling at several scales weights large coherent regions over single pixels.
+Every function returns NaN (never raises) when nothing valid is left, so callers see "invalid".
+"""
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from perception_nodes.classes import VEHICLE_TRAIN_IDS
+
+Box = tuple[float, float, float, float]  # x_min, y_min, x_max, y_max in source-image pixels
+
+
+@dataclass(frozen=True)
+class DistanceConfig:
+    """Parameters of the hierarchical method (defaults: the paper's; mask off as in the original code)."""
+
+    use_mask: bool = False
+    mask_classes: tuple[int, ...] = VEHICLE_TRAIN_IDS
+    min_pool_size: int = 3
+    inlier_sigmas: float = 2.0
+    pool_kernels: tuple[int, ...] = (2, 3, 5)
+    min_valid_pixels: int = 1  # fewer valid depth pixels in the box -> invalid
+
+
+def scale_box(box: Box, image_size: tuple[int, int], depth_shape: tuple[int, int]) -> tuple[int, int, int, int] | None:
+    """Box in image pixels -> integer slice bounds (x0, y0, x1, y1) in a depth map of depth_shape (h, w).
+
+    Bounds are widened outwards (floor / ceil) so a thin box keeps at least one depth pixel, then
+    clipped to the map. None when the box is empty or lies outside the image.
+    """
+    image_w, image_h = image_size
+    depth_h, depth_w = depth_shape
+    x_min, y_min, x_max, y_max = (float(v) for v in box)
+    if not all(math.isfinite(v) for v in (x_min, y_min, x_max, y_max)):
+        return None
+    if x_max <= x_min or y_max <= y_min or image_w <= 0 or image_h <= 0:
+        return None
+    sx, sy = depth_w / image_w, depth_h / image_h
+    x0 = max(0, int(math.floor(x_min * sx)))
+    y0 = max(0, int(math.floor(y_min * sy)))
+    x1 = min(depth_w, int(math.ceil(x_max * sx)))
+    y1 = min(depth_h, int(math.ceil(y_max * sy)))
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return x0, y0, x1, y1
+
+
+def crop_depth(depth: np.ndarray, bounds: tuple[int, int, int, int] | None) -> np.ndarray:
+    """float32 copy of depth[y0:y1, x0:x1]; an empty (0, 0) array when bounds is None."""
+    if bounds is None:
+        return np.empty((0, 0), np.float32)
+    x0, y0, x1, y1 = bounds
+    return np.array(depth[y0:y1, x0:x1], dtype=np.float32, copy=True)
+
+
+def mask_by_classes(crop: np.ndarray, class_crop: np.ndarray, classes: Iterable[int]) -> np.ndarray:
+    """NaN wherever the segmentation class is not one of `classes` (e.g. the vehicle train ids)."""
+    if crop.shape != class_crop.shape:
+        raise ValueError(f"depth crop {crop.shape} and class crop {class_crop.shape} differ in shape")
+    keep = np.isin(class_crop, np.asarray(tuple(classes)))
+    return np.where(keep, crop, np.nan).astype(np.float32)
+
+
+def invalid_to_nan(crop: np.ndarray) -> np.ndarray:
+    """Zeros (the original's "no depth") -> NaN; also negatives and inf (sky in true depth maps)."""
+    out = np.asarray(crop, dtype=np.float32).copy()
+    out[~np.isfinite(out) | (out <= 0)] = np.nan
+    return out
+
+
+def min_pool(crop: np.ndarray, size: int = 3) -> np.ndarray:
+    """NaN-aware size x size minimum filter, stride 1, same shape.
+
+    Borders are padded with NaN, so a border pixel takes the minimum of its in-image neighbours only;
+    a window with no valid pixel gives NaN.
+    """
+    if crop.size == 0 or size <= 1:
+        return np.asarray(crop, np.float32).copy()
+    pad = size // 2
+    padded = np.pad(crop.astype(np.float32), ((pad, size - 1 - pad), (pad, size - 1 - pad)),
+                    constant_values=np.nan)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, (size, size))
+    # fmin-reduce ignores NaN unless the whole window is NaN
+    return np.fmin.reduce(windows.reshape(*crop.shape, size * size), axis=-1)
+
+
+def gaussian_inliers(values: np.ndarray, sigmas: float = 2.0) -> np.ndarray:
+    """Keep values within mean +- sigmas * std of the valid values; others (and NaN) become NaN."""
+    out = np.asarray(values, np.float32).copy()
+    valid = np.isfinite(out)
+    if not valid.any():
+        return out
+    mean = float(out[valid].mean())
+    std = float(out[valid].std())
+    out[~valid | (np.abs(out - mean) > sigmas * std)] = np.nan
+    return out
+
+
+def average_pool(crop: np.ndarray, kernel: int) -> np.ndarray:
+    """NaN-aware average pooling, kernel x kernel, stride kernel (non-overlapping groups).
+
+    Partial groups at the right / bottom edges are kept (ceil mode), so a crop smaller than the kernel
+    still gives one value. A group without a valid pixel gives NaN.
+    """
+    if crop.size == 0:
+        return np.empty((0, 0), np.float32)
+    h, w = crop.shape
+    out_h, out_w = -(-h // kernel), -(-w // kernel)
+    padded = np.full((out_h * kernel, out_w * kernel), np.nan, np.float32)
+    padded[:h, :w] = crop
+    groups = padded.reshape(out_h, kernel, out_w, kernel).transpose(0, 2, 1, 3).reshape(out_h, out_w, -1)
+    valid = np.isfinite(groups)
+    counts = valid.sum(axis=-1)
+    sums = np.where(valid, groups, 0.0).sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan).astype(np.float32)
+
+
+def grouped_average_pool(crop: np.ndarray, kernels: Sequence[int] = (2, 3, 5)) -> np.ndarray:
+    """Average-pool with each kernel, flatten each result and concatenate them into one vector."""
+    parts = [average_pool(crop, k).ravel() for k in kernels]
+    return np.concatenate(parts) if parts else np.empty(0, np.float32)
+
+
+def nan_free_mean(values: np.ndarray) -> float:
+    """Mean of the finite values; NaN when there are none."""
+    finite = values[np.isfinite(values)]
+    return float(finite.mean()) if finite.size else float("nan")
+
+
+@dataclass
+class BoxDepth:
+    """The depth pixels of one box, after crop, optional mask and invalid -> NaN."""
+
+    crop: np.ndarray
+    valid_pixels: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.valid_pixels = int(np.isfinite(self.crop).sum())
+
+
+def box_depth(depth: np.ndarray, box: Box, image_size: tuple[int, int],
+              class_ids: np.ndarray | None = None, config: DistanceConfig = DistanceConfig()) -> BoxDepth:
+    """Steps 1-3: crop by the box scaled to the depth resolution, mask (if on), invalid -> NaN."""
+    bounds = scale_box(box, image_size, depth.shape[:2])
+    crop = crop_depth(depth, bounds)
+    if config.use_mask and class_ids is not None and crop.size:
+        if class_ids.shape[:2] != depth.shape[:2]:
+            raise ValueError(f"class ids {class_ids.shape} and depth {depth.shape} differ in size")
+        x0, y0, x1, y1 = bounds
+        crop = mask_by_classes(crop, class_ids[y0:y1, x0:x1], config.mask_classes)
+    return BoxDepth(invalid_to_nan(crop))
+
+
+def hierarchical_from_crop(crop: np.ndarray, config: DistanceConfig = DistanceConfig()) -> float:
+    """Steps 4-8 on a cleaned crop: min-pool, inliers, grouped pooling, NaN removal, global mean."""
+    if crop.size == 0 or int(np.isfinite(crop).sum()) < max(1, config.min_valid_pixels):
+        return float("nan")
+    pooled = min_pool(crop, config.min_pool_size)
+    inliers = gaussian_inliers(pooled, config.inlier_sigmas)
+    return nan_free_mean(grouped_average_pool(inliers, config.pool_kernels))
+
+
+def hierarchical_distance(depth: np.ndarray, box: Box, image_size: tuple[int, int],
+                          class_ids: np.ndarray | None = None,
+                          config: DistanceConfig = DistanceConfig()) -> float:
+    """Distance [m] to the object in `box` (source-image px of an image of image_size = (w, h)).
+
+    NaN when the box is empty / outside or holds fewer than config.min_valid_pixels valid depths.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return hierarchical_from_crop(box_depth(depth, box, image_size, class_ids, config).crop, config)
+
+
+def median_distance(depth: np.ndarray, box: Box, image_size: tuple[int, int],
+                    class_ids: np.ndarray | None = None,
+                    config: DistanceConfig = DistanceConfig()) -> float:
+    """Baseline: median of the valid depths in the box (same crop / mask / invalid handling)."""
+    crop = box_depth(depth, box, image_size, class_ids, config).crop
+    finite = crop[np.isfinite(crop)]
+    if finite.size < max(1, config.min_valid_pixels):
+        return float("nan")
+    return float(np.median(finite))
+
+
+METHODS = {"hierarchical": hierarchical_distance, "median": median_distance}
+
+
+def relative_accuracy(true_m: float, pred_m: float) -> float:
+    """The paper's RA = 1 - |d_true - d_pred| / d_true; NaN prediction counts as RA 0 (a miss)."""
+    if not math.isfinite(pred_m):
+        return 0.0
+    return 1.0 - abs(true_m - pred_m) / true_m

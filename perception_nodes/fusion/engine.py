@@ -1,0 +1,71 @@
+"""One frame of fusion: distances for the measured categories, tracks, TTC, ego lane and the scene.
+
+This is everything the distance node does between converting messages, so the node stays thin and
+the whole chain can be tested (and evaluated) without ROS.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from perception_nodes.classes import CATEGORY_PEDESTRIAN, CATEGORY_VEHICLE, PERSON
+from perception_nodes.fusion.distance import METHODS, DistanceConfig
+from perception_nodes.fusion.scene import FusedObject, LaneInfo, SceneConfig, SceneSummary, summarise
+from perception_nodes.fusion.tracking import Tracker, TrackerConfig
+
+# ObjectDistance.DISTANCE_*
+DISTANCE_VALID, DISTANCE_NO_DEPTH, DISTANCE_NO_PIXELS, DISTANCE_NOT_MEASURED = 0, 1, 2, 3
+RIDER = 12
+PEDESTRIAN_TRAIN_IDS = (PERSON, RIDER)
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    distance: DistanceConfig = DistanceConfig()
+    tracker: TrackerConfig = TrackerConfig()
+    scene: SceneConfig = SceneConfig()
+    method: str = "hierarchical"                       # or "median" (the baseline)
+    measured_categories: tuple[int, ...] = (CATEGORY_VEHICLE, CATEGORY_PEDESTRIAN)
+
+
+class FusionEngine:
+    """Stateful (the tracker) fusion of a stream of frames."""
+
+    def __init__(self, config: FusionConfig = FusionConfig()) -> None:
+        if config.method not in METHODS:
+            raise ValueError(f"unknown distance method '{config.method}' (known: {', '.join(METHODS)})")
+        self.config = config
+        self.tracker = Tracker(config.tracker)
+        self._measure = METHODS[config.method]
+        # pedestrians are masked by person / rider, vehicles by the configured classes
+        self._pedestrian_config = dataclasses.replace(config.distance, mask_classes=PEDESTRIAN_TRAIN_IDS)
+
+    def measure(self, obj: FusedObject, depth: np.ndarray | None, class_ids: np.ndarray | None,
+                image_size: tuple[int, int]) -> None:
+        """Fill distance_m / distance_status of one object."""
+        if obj.category not in self.config.measured_categories:
+            obj.distance_m, obj.distance_status = float("nan"), DISTANCE_NOT_MEASURED
+            return
+        if depth is None:
+            obj.distance_m, obj.distance_status = float("nan"), DISTANCE_NO_DEPTH
+            return
+        cfg = self._pedestrian_config if obj.category == CATEGORY_PEDESTRIAN else self.config.distance
+        obj.distance_m = self._measure(depth, obj.box, image_size, class_ids, cfg)
+        obj.distance_status = DISTANCE_VALID if math.isfinite(obj.distance_m) else DISTANCE_NO_PIXELS
+
+    def process(self, t: float, objects: Sequence[FusedObject], image_size: tuple[int, int],
+                depth: np.ndarray | None, class_ids: np.ndarray | None = None,
+                lanes: LaneInfo | None = None, missing: Sequence[str] = ()) -> SceneSummary:
+        """Fill distances, tracks and in_ego_lane of `objects` (time t [s]) and return the scene."""
+        for obj in objects:
+            self.measure(obj, depth, class_ids, image_size)
+        tracks = self.tracker.update(t, [o.box for o in objects], [o.category for o in objects],
+                                     [o.distance_m for o in objects])
+        for obj, track in zip(objects, tracks):
+            obj.track_id, obj.smoothed_distance_m = track.track_id, track.smoothed_distance_m
+            obj.range_rate_mps, obj.ttc_s = track.range_rate_mps, track.ttc_s
+        return summarise(objects, lanes, image_size, missing, self.config.scene)

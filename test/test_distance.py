@@ -1,0 +1,181 @@
+"""Every step of the hierarchical distance on hand-made arrays, then the whole function."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from perception_nodes.classes import CAR, ROAD, SKY, TRUCK
+from perception_nodes.fusion.distance import (
+    DistanceConfig, average_pool, box_depth, crop_depth, gaussian_inliers, grouped_average_pool,
+    hierarchical_distance, hierarchical_from_crop, invalid_to_nan, mask_by_classes, median_distance,
+    min_pool, nan_free_mean, scale_box)
+
+NAN = np.nan
+
+
+def test_scale_box_maps_image_pixels_to_depth_pixels() -> None:
+    # 1280x720 image, 320x180 depth: factor 1/4; floor / ceil widen to whole depth pixels
+    assert scale_box((400, 200, 801, 403), (1280, 720), (180, 320)) == (100, 50, 201, 101)
+
+
+def test_scale_box_keeps_a_thin_box_and_clips() -> None:
+    assert scale_box((10.2, 10.2, 10.4, 10.4), (100, 100), (10, 10)) == (1, 1, 2, 2)
+    assert scale_box((-50, -5, 2000, 30), (100, 100), (10, 10)) == (0, 0, 10, 3)
+
+
+@pytest.mark.parametrize("box", [(5, 5, 5, 9), (5, 9, 8, 2), (200, 200, 300, 300), (NAN, 0, 1, 1)])
+def test_scale_box_rejects_empty_outside_and_nan_boxes(box) -> None:
+    assert scale_box(box, (100, 100), (10, 10)) is None
+    assert crop_depth(np.ones((10, 10)), None).shape == (0, 0)
+
+
+def test_invalid_to_nan_replaces_zero_negative_and_inf_only() -> None:
+    out = invalid_to_nan(np.array([[0.0, 2.0], [-1.0, np.inf]], np.float32))
+    assert np.isnan(out[0, 0]) and out[0, 1] == 2.0 and np.isnan(out[1]).all()
+
+
+def test_mask_by_classes_keeps_only_vehicle_pixels() -> None:
+    crop = np.array([[1.0, 2.0], [3.0, 4.0]], np.float32)
+    classes = np.array([[CAR, ROAD], [TRUCK, SKY]], np.uint8)
+    out = mask_by_classes(crop, classes, (CAR, TRUCK))
+    np.testing.assert_array_equal(np.isnan(out), [[False, True], [False, True]])
+    with pytest.raises(ValueError):
+        mask_by_classes(crop, classes[:1], (CAR,))
+
+
+def test_min_pool_takes_the_3x3_minimum_ignoring_nan() -> None:
+    a = np.array([[5, 6, 7, 8],
+                  [4, NAN, 9, 9],
+                  [9, 9, 9, 2]], np.float32)
+    out = min_pool(a, 3)
+    assert out.shape == a.shape
+    # interior pixel (1, 1): its NaN is ignored, minimum of its neighbours is 4
+    assert out[1, 1] == 4
+    # border pixels see only their in-image neighbours (NaN padding, not zero padding)
+    assert out[0, 0] == 4 and out[0, 3] == 7 and out[2, 3] == 2 and out[2, 0] == 4
+
+
+def test_min_pool_of_all_nan_windows_stays_nan() -> None:
+    a = np.full((4, 4), NAN, np.float32)
+    a[0, 0] = 3.0
+    out = min_pool(a, 3)
+    assert out[0, 0] == 3 and out[1, 1] == 3
+    assert np.isnan(out[2:, :]).all() and np.isnan(out[:, 2:]).all()
+
+
+def test_min_pool_on_a_single_pixel_and_empty_crop() -> None:
+    assert min_pool(np.array([[7.0]], np.float32)).tolist() == [[7.0]]
+    assert min_pool(np.empty((0, 0), np.float32)).shape == (0, 0)
+
+
+def test_gaussian_inliers_drop_outliers_beyond_two_sigma() -> None:
+    values = np.array([10.0] * 20 + [10.5] * 20 + [60.0, NAN], np.float32)
+    out = gaussian_inliers(values, 2.0)
+    assert np.isnan(out[40]) and np.isnan(out[41])
+    assert np.isfinite(out[:40]).all()
+
+
+def test_gaussian_inliers_keep_constant_values_and_all_nan() -> None:
+    np.testing.assert_array_equal(gaussian_inliers(np.full(5, 3.0, np.float32)), np.full(5, 3.0))
+    assert np.isnan(gaussian_inliers(np.full(3, NAN, np.float32))).all()
+
+
+def test_average_pool_sizes_and_partial_groups() -> None:
+    a = np.arange(35, dtype=np.float32).reshape(5, 7)
+    assert average_pool(a, 2).shape == (3, 4)
+    assert average_pool(a, 3).shape == (2, 3)
+    assert average_pool(a, 5).shape == (1, 2)
+    # bottom-right partial group of the 2x2 pooling holds only the last pixel
+    assert average_pool(a, 2)[2, 3] == 34
+    assert average_pool(a, 2)[0, 0] == pytest.approx((0 + 1 + 7 + 8) / 4)
+
+
+def test_average_pool_ignores_nan_and_keeps_empty_groups_nan() -> None:
+    a = np.array([[1, NAN, NAN, NAN], [3, NAN, NAN, NAN]], np.float32)
+    out = average_pool(a, 2)
+    assert out[0, 0] == 2 and np.isnan(out[0, 1])
+
+
+def test_grouped_average_pool_concatenates_all_kernels() -> None:
+    a = np.ones((10, 12), np.float32)
+    out = grouped_average_pool(a, (2, 3, 5))
+    assert out.shape == (5 * 6 + 4 * 4 + 2 * 3,)
+    assert out.shape == (52,)
+    assert grouped_average_pool(a, (2,)).shape == (30,)
+
+
+def test_nan_free_mean() -> None:
+    assert nan_free_mean(np.array([1.0, NAN, 3.0])) == 2.0
+    assert math.isnan(nan_free_mean(np.array([NAN, NAN])))
+    assert math.isnan(nan_free_mean(np.empty(0)))
+
+
+def _scene_patch() -> tuple[np.ndarray, np.ndarray]:
+    """A 100x100 depth map: background at 40 m, a car face at 10 m in rows/cols 30..70, some holes."""
+    depth = np.full((100, 100), 40.0, np.float32)
+    classes = np.full((100, 100), ROAD, np.uint8)
+    depth[30:70, 30:70] = 10.0
+    classes[30:70, 30:70] = CAR
+    depth[40, 40:45] = 0.0            # holes in the depth (zeros)
+    depth[50, 50] = 2.0               # a single noisy near pixel: min-pool spreads it, inliers drop it
+    return depth, classes
+
+
+def test_full_function_on_a_known_patch() -> None:
+    depth, classes = _scene_patch()
+    box = (30, 30, 70, 70)
+    assert hierarchical_distance(depth, box, (100, 100)) == pytest.approx(10.0, abs=1e-4)
+    assert median_distance(depth, box, (100, 100)) == pytest.approx(10.0)
+
+
+def test_box_with_background_is_pulled_to_the_near_face() -> None:
+    depth, classes = _scene_patch()
+    box = (25, 25, 75, 75)  # 5 px of 40 m background on each side
+    unmasked = hierarchical_distance(depth, box, (100, 100))
+    masked = hierarchical_distance(depth, box, (100, 100), classes, DistanceConfig(use_mask=True))
+    assert masked == pytest.approx(10.0, abs=1e-4)
+    # unmasked, the 36 % background survives the 2-sigma test (two modes); the min-pool still pulls
+    # the result below the plain mean of the box
+    plain_mean = float(np.nanmean(invalid_to_nan(depth[25:75, 25:75])))
+    assert 10.0 < unmasked < plain_mean - 1.0
+
+
+def test_full_function_scales_the_box_to_a_smaller_depth_map() -> None:
+    depth, _ = _scene_patch()
+    # the same scene as seen by a 400x400 camera: boxes are 4x larger than depth pixels
+    assert hierarchical_distance(depth, (120, 120, 280, 280), (400, 400)) == pytest.approx(10.0, abs=1e-4)
+
+
+def test_empty_and_all_nan_boxes_are_invalid() -> None:
+    depth, classes = _scene_patch()
+    assert math.isnan(hierarchical_distance(depth, (50, 50, 50, 60), (100, 100)))
+    assert math.isnan(hierarchical_distance(depth, (150, 150, 160, 160), (100, 100)))
+    holes = np.zeros((100, 100), np.float32)
+    assert math.isnan(hierarchical_distance(holes, (10, 10, 40, 40), (100, 100)))
+    assert math.isnan(median_distance(holes, (10, 10, 40, 40), (100, 100)))
+    # the mask removes every pixel of a box on the road only
+    road_box = (0, 80, 20, 100)
+    assert math.isnan(hierarchical_distance(depth, road_box, (100, 100), classes, DistanceConfig(use_mask=True)))
+    assert math.isnan(hierarchical_from_crop(np.empty((0, 0), np.float32)))
+
+
+def test_min_valid_pixels_makes_sparse_boxes_invalid() -> None:
+    depth = np.zeros((20, 20), np.float32)
+    depth[5, 5] = 8.0
+    assert hierarchical_distance(depth, (0, 0, 10, 10), (20, 20)) == pytest.approx(8.0)
+    assert math.isnan(hierarchical_distance(depth, (0, 0, 10, 10), (20, 20),
+                                            config=DistanceConfig(min_valid_pixels=2)))
+
+
+def test_box_depth_rejects_mismatched_class_map() -> None:
+    depth, classes = _scene_patch()
+    with pytest.raises(ValueError):
+        box_depth(depth, (0, 0, 10, 10), (100, 100), classes[:50], DistanceConfig(use_mask=True))
+
+
+def test_mask_off_ignores_the_class_map() -> None:
+    depth, classes = _scene_patch()
+    box = (0, 80, 20, 100)
+    assert hierarchical_distance(depth, box, (100, 100), classes) == pytest.approx(40.0)
