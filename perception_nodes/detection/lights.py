@@ -1,0 +1,159 @@
+"""Traffic-light colour: a RegNetY-200MF classifier on each light crop, and temporal hysteresis.
+
+Pure numpy / torch (no rclpy). The detector gives light boxes; `TrafficLightClassifier.classify`
+returns one classes.LIGHT_* state (red 1, yellow 2, green 3, off 4) and a confidence per box;
+`LightStateHysteresis` keeps the reported state of each light steady across frames.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Hashable, Sequence
+
+import cv2
+import numpy as np
+import torch
+
+from perception_nodes import classes
+from perception_nodes.models.regnety import IMAGENET_MEAN, IMAGENET_STD, RegNetY, extract_state_dict, load_strict
+from perception_nodes.paths import WEIGHTS_DIR
+
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "regnety_lights.pt"
+INPUT_HW = (56, 28)  # a vertical light: twice as tall as wide
+STATES = np.array(classes.CLASSIFIER_LIGHT_STATES, dtype=np.int64)  # classifier index -> LIGHT_*
+
+
+def resize_crop(crop_bgr: np.ndarray, size_hw: tuple[int, int] = INPUT_HW) -> np.ndarray:
+    """Resize a BGR crop to size_hw: area averaging when shrinking (no aliasing), bilinear otherwise."""
+    h, w = size_hw
+    shrink = crop_bgr.shape[0] > h or crop_bgr.shape[1] > w
+    return cv2.resize(crop_bgr, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
+def crops_to_tensor(crops_bgr: np.ndarray) -> torch.Tensor:
+    """N x H x W x 3 uint8 BGR crops -> N x 3 x H x W float RGB, /255, ImageNet-normalised."""
+    rgb = torch.from_numpy(np.ascontiguousarray(crops_bgr[..., ::-1])).permute(0, 3, 1, 2).float() / 255.0
+    mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+    return (rgb - mean) / std
+
+
+def crop_box(image_bgr: np.ndarray, box_xyxy: Sequence[float], pad: float) -> np.ndarray | None:
+    """The box grown by `pad` x its size on each side, clipped to the image; None if empty."""
+    x0, y0, x1, y1 = (float(v) for v in box_xyxy)
+    if not np.isfinite([x0, y0, x1, y1]).all():
+        return None
+    pw, ph = pad * (x1 - x0), pad * (y1 - y0)
+    height, width = image_bgr.shape[:2]
+    xa, ya = max(int(np.floor(x0 - pw)), 0), max(int(np.floor(y0 - ph)), 0)
+    xb, yb = min(int(np.ceil(x1 + pw)), width), min(int(np.ceil(y1 + ph)), height)
+    if xb - xa < 1 or yb - ya < 1:
+        return None
+    return image_bgr[ya:yb, xa:xb]
+
+
+def load_classifier(weights_path: str | Path | None = None, device: str = "cpu") -> RegNetY:
+    """RegNetY with 4 outputs, strictly loaded from a plain state-dict (fp16 or fp32), in eval mode."""
+    path = Path(weights_path) if weights_path is not None else DEFAULT_WEIGHTS
+    if not path.is_file():
+        raise FileNotFoundError(f"traffic-light weights not found: {path}")
+    model = RegNetY(num_classes=len(STATES))
+    load_strict(model, extract_state_dict(torch.load(path, map_location="cpu", weights_only=True)))
+    return model.to(device).eval()
+
+
+class TrafficLightClassifier:
+    """Colour of each traffic-light box: red / yellow / green / off (classes.LIGHT_*)."""
+
+    def __init__(self, weights_path: str | Path | None = None, device: str = "cpu",
+                 pad: float = 0.08) -> None:
+        self.device = torch.device(device)
+        self.model = load_classifier(weights_path, device)
+        self.pad = pad
+
+    def classify(self, image_bgr: np.ndarray, boxes_xyxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(states int64 [N] as LIGHT_*, confidences float32 [N]) for N boxes (x0, y0, x1, y1) px.
+
+        A box that is empty after clipping gets LIGHT_UNKNOWN with confidence 0.
+        """
+        if image_bgr.ndim != 3 or image_bgr.shape[2] != 3 or image_bgr.dtype != np.uint8:
+            raise ValueError(f"expected an HxWx3 uint8 BGR image, got {image_bgr.shape} {image_bgr.dtype}")
+        boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
+        states = np.full(len(boxes), classes.LIGHT_UNKNOWN, dtype=np.int64)
+        confidences = np.zeros(len(boxes), dtype=np.float32)
+        crops, kept = [], []
+        for i, box in enumerate(boxes):
+            crop = crop_box(image_bgr, box, self.pad)
+            if crop is not None:
+                crops.append(resize_crop(crop))
+                kept.append(i)
+        if crops:
+            probs = self.probabilities(np.stack(crops))
+            states[kept] = STATES[probs.argmax(1)]
+            confidences[kept] = probs.max(1)
+        return states, confidences
+
+    @torch.inference_mode()
+    def probabilities(self, crops_bgr: np.ndarray) -> np.ndarray:
+        """Softmax over the 4 classifier outputs for N x 56 x 28 x 3 BGR crops (order STATES)."""
+        logits = self.model(crops_to_tensor(crops_bgr).to(self.device))
+        return logits.float().softmax(1).cpu().numpy()
+
+
+class LightStateHysteresis:
+    """Temporal hysteresis of the reported state of each light.
+
+    Each light is identified by a key: a track id the caller gives, or `box_keys(boxes)`
+    (the box centre quantised to a grid cell). Per key, the reported state changes only after
+    a different state has been observed on `frames` consecutive updates; a single flicker (one
+    misclassified frame) therefore never reaches the output. A key seen for the first time
+    reports LIGHT_UNKNOWN until its first state has won `frames` frames (frames=1 disables the
+    hysteresis). A key not seen for more than `max_missed` updates is forgotten.
+    """
+
+    def __init__(self, frames: int = 3, max_missed: int = 10) -> None:
+        if frames < 1:
+            raise ValueError(f"frames must be >= 1, got {frames}")
+        self.frames = frames
+        self.max_missed = max_missed
+        # key -> [reported, candidate, candidate_count, last_frame_seen]
+        self._tracks: dict[Hashable, list[int]] = {}
+        self._frame = 0
+
+    @staticmethod
+    def box_keys(boxes_xyxy: np.ndarray, cell: float = 32.0) -> list[tuple[int, int]]:
+        """Keys from box centres quantised to `cell` px (a still camera / slow ego motion)."""
+        boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
+        centres = (boxes[:, :2] + boxes[:, 2:]) / 2.0
+        return [(int(x // cell), int(y // cell)) for x, y in centres]
+
+    def update(self, keys: Sequence[Hashable], states: Sequence[int]) -> np.ndarray:
+        """Feed this frame's observed states; returns the reported state per key (int64)."""
+        if len(keys) != len(states):
+            raise ValueError(f"{len(keys)} keys but {len(states)} states")
+        self._frame += 1
+        reported = np.array([self._observe(k, int(s)) for k, s in zip(keys, states)], dtype=np.int64)
+        self._forget_stale()
+        return reported
+
+    def reset(self) -> None:
+        self._tracks.clear()
+        self._frame = 0
+
+    def _observe(self, key: Hashable, state: int) -> int:
+        track = self._tracks.setdefault(key, [classes.LIGHT_UNKNOWN, state, 0, self._frame])
+        if track[3] < self._frame - 1 - self.max_missed:  # gap too long: a new light
+            track[:] = [classes.LIGHT_UNKNOWN, state, 0, self._frame]
+        track[3] = self._frame
+        if state == track[0]:
+            track[1], track[2] = state, 0  # the reported state holds; any challenger loses its streak
+            return track[0]
+        track[2] = track[2] + 1 if state == track[1] else 1
+        track[1] = state
+        if track[2] >= self.frames:
+            track[0], track[2] = state, 0
+        return track[0]
+
+    def _forget_stale(self) -> None:
+        stale = [k for k, t in self._tracks.items() if t[3] < self._frame - self.max_missed]
+        for key in stale:
+            del self._tracks[key]

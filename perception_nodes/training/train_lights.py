@@ -1,0 +1,382 @@
+"""Train the traffic-light colour classifier (RegNetY-200MF, 56x28 input) on real + synthetic crops.
+
+Data:
+- real: ../shared/realdata/traffic_light_crops_train.npz (`images_bgr` N x 32 x 32 x 3 uint8 BGR,
+  `labels` strings "red" / "yellow" / "green" / "off"). A fixed stratified split (`split_indices`,
+  seed 0, 20 % of each class) is held out for validation and never trained on.
+- synthetic: crops rendered here (`render_light_crop`): housing, three lamps, one lit (none when
+  off), day / dusk / night lighting with glow, blur and noise.
+Each batch is half real (class-balanced sampling) and half synthetic. Augmentation: scale /
+shift / aspect jitter, left-right flips, resolution loss, brightness / contrast / saturation /
+gamma jitter that keeps the hue (so a red stays red), blur and noise.
+
+Seeded, resumable (runs/lights/last.pt holds model, optimiser, step and RNG states) and
+time-boxed (--max-minutes); run it again with the same arguments to continue.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from perception_nodes import classes
+from perception_nodes.detection.lights import INPUT_HW, crops_to_tensor, resize_crop
+from perception_nodes.models.regnety import RegNetY
+from perception_nodes.paths import REPO_DIR, WEIGHTS_DIR, shared_dir
+
+NUM_CLASSES = len(classes.CLASSIFIER_LIGHT_STATES)
+CLASS_NAMES = tuple(classes.LIGHT_NAMES[s] for s in classes.CLASSIFIER_LIGHT_STATES)  # red yellow green off
+SPLIT_SEED = 0
+VAL_FRACTION = 0.2
+SYNTH_TEST_SEED = 2_000_000  # the synthetic test range (docs/SYNTH_API.md)
+
+
+def default_real_npz() -> Path:
+    return shared_dir() / "realdata" / "traffic_light_crops_train.npz"
+
+
+# ----------------------------------------------------------------------------------- real data
+def labels_to_indices(labels: np.ndarray) -> np.ndarray:
+    """Classifier indices (order CLASSIFIER_LIGHT_STATES) from label names or LIGHT_* integers."""
+    labels = np.asarray(labels)
+    if labels.dtype.kind in "US":
+        lookup = {name: i for i, name in enumerate(CLASS_NAMES)}
+        unknown = sorted(set(labels.tolist()) - set(lookup))
+        if unknown:
+            raise ValueError(f"unknown light labels {unknown}; expected {CLASS_NAMES}")
+        return np.array([lookup[str(v)] for v in labels], dtype=np.int64)
+    lookup = {state: i for i, state in enumerate(classes.CLASSIFIER_LIGHT_STATES)}
+    if not set(labels.tolist()) <= set(lookup):
+        raise ValueError(f"integer labels must be LIGHT_* values {sorted(lookup)}")
+    return np.array([lookup[int(v)] for v in labels], dtype=np.int64)
+
+
+def load_crops(npz_path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(images N x H x W x 3 uint8 BGR, classifier indices N) from a file in the real-crops format."""
+    with np.load(npz_path, allow_pickle=False) as data:
+        if "images_bgr" not in data or "labels" not in data:
+            raise ValueError(f"{npz_path}: needs arrays 'images_bgr' and 'labels', has {data.files}")
+        images, labels = data["images_bgr"], data["labels"]
+    if images.ndim != 4 or images.shape[3] != 3 or images.dtype != np.uint8 or len(images) != len(labels):
+        raise ValueError(f"{npz_path}: images_bgr must be N x H x W x 3 uint8 with one label each")
+    return images, labels_to_indices(labels)
+
+
+def split_indices(targets: np.ndarray, val_fraction: float = VAL_FRACTION,
+                  seed: int = SPLIT_SEED) -> tuple[np.ndarray, np.ndarray]:
+    """Stratified split: per class (in index order) a seeded permutation; the first
+    round(val_fraction * n) go to validation. Returns sorted (train, val) indices."""
+    rng = np.random.default_rng(seed)
+    train, val = [], []
+    for cls in range(NUM_CLASSES):
+        members = rng.permutation(np.flatnonzero(targets == cls))
+        n_val = int(round(val_fraction * len(members)))
+        val.append(members[:n_val])
+        train.append(members[n_val:])
+    return np.sort(np.concatenate(train)), np.sort(np.concatenate(val))
+
+
+# ------------------------------------------------------------------------------ synthetic crops
+# Lit lamp colours, RGB ranges (low, high) per channel.
+LIT_RGB = {
+    0: ((230, 0, 0), (255, 90, 60)),        # red
+    1: ((235, 150, 0), (255, 215, 60)),     # yellow / amber
+    2: ((0, 200, 90), (110, 255, 210)),     # green (real ones are often blue-green)
+}
+
+
+def _background(rng: np.random.Generator, h: int, w: int, night: bool) -> np.ndarray:
+    top = rng.uniform(0, 60, 3) if night else rng.uniform(40, 230, 3)
+    bottom = np.clip(top + rng.uniform(-50, 50, 3), 0, 255)
+    ramp = np.linspace(0.0, 1.0, h)[:, None, None]
+    image = (1 - ramp) * top + ramp * bottom + rng.normal(0, rng.uniform(1, 12), (h, w, 3))
+    return np.broadcast_to(image, (h, w, 3)).astype(np.float32)
+
+
+def _lamp_colour(rng: np.random.Generator, cls: int) -> np.ndarray:
+    low, high = LIT_RGB[cls]
+    return rng.uniform(low, high)[::-1].astype(np.float32)  # RGB range -> BGR colour
+
+
+def render_light_crop(rng: np.random.Generator, cls: int, size_hw: tuple[int, int] = (64, 32)
+                      ) -> np.ndarray:
+    """One synthetic vertical traffic-light crop of class `cls` (index into CLASS_NAMES), BGR uint8."""
+    h, w = size_hw
+    night = rng.random() < 0.35
+    image = _background(rng, h, w, night)
+    mx, my = rng.uniform(0.0, 0.18) * w, rng.uniform(0.0, 0.12) * h
+    x0, x1, y0, y1 = int(mx), int(round(w - mx * rng.uniform(0.6, 1.4))), int(my), int(round(h - my))
+    housing = rng.uniform(5, 60, 3) if rng.random() < 0.9 else np.array([30, 140, 170]) * rng.uniform(0.3, 0.8)
+    cv2.rectangle(image, (x0, y0), (x1 - 1, y1 - 1), housing.tolist(), -1)
+    lit = np.zeros((h, w, 3), np.float32)
+    radius = max(2, int(round(min(x1 - x0, (y1 - y0) / 3) * rng.uniform(0.3, 0.48))))
+    cx = (x0 + x1) // 2
+    for lamp in range(3):  # top red, middle yellow, bottom green
+        cy = int(y0 + (y1 - y0) * (lamp + 0.5) / 3)
+        if lamp == cls:
+            colour = _lamp_colour(rng, cls) * rng.uniform(0.7, 1.0)
+            cv2.circle(lit, (cx, cy), radius, colour.tolist(), -1, cv2.LINE_AA)
+            if rng.random() < 0.5:  # over-exposed core, as cameras often see it
+                cv2.circle(lit, (cx, cy), max(1, radius // 2), (245, 245, 245), -1, cv2.LINE_AA)
+        else:
+            dim = _lamp_colour(rng, lamp) * rng.uniform(0.05, 0.25) + rng.uniform(10, 40)
+            cv2.circle(image, (cx, cy), radius, dim.tolist(), -1, cv2.LINE_AA)
+    if cls < 3:  # glow: a blurred copy of the lit lamp, stronger at night
+        glow = cv2.GaussianBlur(lit, (0, 0), radius * rng.uniform(0.6, 1.6))
+        mask = lit.max(axis=2, keepdims=True) > 0
+        image = np.where(mask, lit, image) + glow * rng.uniform(0.8, 2.0 if night else 1.0)
+    image = cv2.GaussianBlur(image, (0, 0), rng.uniform(0.4, 2.2))  # real crops are soft
+    image += rng.normal(0, rng.uniform(0, 8), image.shape)
+    return np.clip(image, 0, 255).astype(np.uint8)
+
+
+def synthetic_set(n_per_class: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A fixed set of synthetic crops (resized to the classifier input) and their indices."""
+    rng = np.random.default_rng(seed)
+    targets = np.repeat(np.arange(NUM_CLASSES), n_per_class)
+    images = np.stack([resize_crop(render_light_crop(rng, int(c))) for c in targets])
+    return images, targets
+
+
+# ------------------------------------------------------------------------------- augmentation
+def augment(image_bgr: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A random, hue-preserving view of a crop at the classifier's input size (uint8 BGR)."""
+    out_h, out_w = INPUT_HW
+    h, w = image_bgr.shape[:2]
+    # Scale / aspect / shift jitter in one affine warp from the source crop to 56x28.
+    sx, sy = out_w / w * rng.uniform(0.85, 1.15), out_h / h * rng.uniform(0.85, 1.15)
+    tx = out_w / 2 - sx * w / 2 + rng.uniform(-0.08, 0.08) * out_w
+    ty = out_h / 2 - sy * h / 2 + rng.uniform(-0.08, 0.08) * out_h
+    matrix = np.array([[sx, 0, tx], [0, sy, ty]], np.float32)
+    image = cv2.warpAffine(image_bgr, matrix, (out_w, out_h), flags=cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REFLECT)
+    if rng.random() < 0.5:
+        image = image[:, ::-1]
+    if rng.random() < 0.3:  # a distant light: lose resolution, then back up
+        small_h = int(rng.integers(10, out_h))
+        small = cv2.resize(image, (max(4, small_h // 2), small_h), interpolation=cv2.INTER_AREA)
+        image = cv2.resize(small, (out_w, out_h), interpolation=cv2.INTER_LINEAR)
+    return _colour_jitter(np.ascontiguousarray(image), rng)
+
+
+def _colour_jitter(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Brightness, contrast, saturation and gamma: they scale / blend intensities, never rotate hue."""
+    x = image.astype(np.float32) / 255.0
+    x = x * rng.uniform(0.6, 1.4)
+    x = (x - x.mean()) * rng.uniform(0.7, 1.3) + x.mean()
+    grey = x.mean(axis=2, keepdims=True)
+    x = grey + (x - grey) * rng.uniform(0.7, 1.3)
+    x = np.clip(x, 0, 1) ** rng.uniform(0.75, 1.33)
+    if rng.random() < 0.2:
+        x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.0))
+    x = x + rng.normal(0, rng.uniform(0, 0.03), x.shape)
+    return (np.clip(x, 0, 1) * 255).astype(np.uint8)
+
+
+# --------------------------------------------------------------------------------- evaluation
+@torch.inference_mode()
+def predict(model: torch.nn.Module, images_bgr: np.ndarray, batch: int = 256) -> np.ndarray:
+    """Softmax probabilities for crops of any size (each resized to the classifier input)."""
+    model.eval()
+    resized = np.stack([resize_crop(im) for im in images_bgr])
+    device = next(model.parameters()).device
+    dtype = next(model.parameters()).dtype
+    out = [model(crops_to_tensor(resized[i:i + batch]).to(device, dtype)).float().softmax(1).cpu()
+           for i in range(0, len(resized), batch)]
+    return torch.cat(out).numpy()
+
+
+def confusion_matrix(targets: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+    """4 x 4 counts, rows = true class, columns = predicted (order CLASS_NAMES)."""
+    matrix = np.zeros((NUM_CLASSES, NUM_CLASSES), dtype=np.int64)
+    np.add.at(matrix, (targets, predicted), 1)
+    return matrix
+
+
+def accuracy(targets: np.ndarray, predicted: np.ndarray) -> float:
+    return float((targets == predicted).mean()) if len(targets) else float("nan")
+
+
+# ----------------------------------------------------------------------------------- training
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    parser = parser or argparse.ArgumentParser(prog="perception train lights", description=__doc__,
+                                               formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--npz", type=Path, default=None, help="real crops (default: the shared file)")
+    parser.add_argument("--out", type=Path, default=REPO_DIR / "runs" / "lights", help="run directory")
+    parser.add_argument("--steps", type=int, default=2500, help="optimiser steps (cosine schedule)")
+    parser.add_argument("--batch", type=int, default=64, help="crops per step (half real, half synthetic)")
+    parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--weight-decay", type=float, default=0.05)
+    parser.add_argument("--synth-fraction", type=float, default=0.5, help="share of synthetic crops per batch")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--max-minutes", type=float, default=15.0, help="stop (resumable) after this long")
+    parser.add_argument("--eval-every", type=int, default=250)
+    parser.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint in --out")
+    parser.add_argument("--export", type=Path, default=None,
+                        help=f"when finished, write the fp16 state-dict here (e.g. {WEIGHTS_DIR / 'regnety_lights.pt'})")
+    return parser
+
+
+class Trainer:
+    """State of one run: model, optimiser, step, RNGs; saves and restores all of it."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        torch.manual_seed(args.seed)
+        self.model = RegNetY(num_classes=NUM_CLASSES)
+        self.optimiser = torch.optim.AdamW(self.model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+        self.step = 0
+        self.rng = np.random.default_rng(args.seed)
+        self.history: list[dict] = []
+        self.train_seconds = 0.0
+        self.last_loss = float("nan")
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.args.out / "last.pt"
+
+    def save(self) -> None:
+        self.args.out.mkdir(parents=True, exist_ok=True)
+        state = {"model": self.model.state_dict(), "optimiser": self.optimiser.state_dict(),
+                 "step": self.step, "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                 "history": self.history, "train_seconds": self.train_seconds}
+        tmp = self.checkpoint_path.with_suffix(".tmp")
+        torch.save(state, tmp)
+        tmp.replace(self.checkpoint_path)  # atomic: a kill mid-save never corrupts the checkpoint
+
+    def load(self) -> None:
+        state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=False)
+        self.model.load_state_dict(state["model"])
+        self.optimiser.load_state_dict(state["optimiser"])
+        self.step, self.history = state["step"], state["history"]
+        self.train_seconds = state["train_seconds"]
+        self.rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+
+    def learning_rate(self) -> float:
+        warmup = 100
+        if self.step < warmup:
+            return self.args.lr * (self.step + 1) / warmup
+        progress = (self.step - warmup) / max(1, self.args.steps - warmup)
+        return self.args.lr * 0.5 * (1 + np.cos(np.pi * min(progress, 1.0)))
+
+
+def class_balanced_weights(targets: np.ndarray) -> np.ndarray:
+    """Sampling probabilities giving every class the same share (yellow / off are rare)."""
+    counts = np.bincount(targets, minlength=NUM_CLASSES).astype(np.float64)
+    weights = 1.0 / counts[targets]
+    return weights / weights.sum()
+
+
+def make_batch(trainer: Trainer, images: np.ndarray, targets: np.ndarray, probs: np.ndarray
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+    rng, args = trainer.rng, trainer.args
+    n_synth = int(round(args.batch * args.synth_fraction))
+    picks = rng.choice(len(images), size=args.batch - n_synth, p=probs)
+    crops = [augment(images[i], rng) for i in picks]
+    labels = list(targets[picks])
+    for _ in range(n_synth):
+        cls = int(rng.integers(NUM_CLASSES))
+        crops.append(augment(render_light_crop(rng, cls), rng))
+        labels.append(cls)
+    return crops_to_tensor(np.stack(crops)), torch.tensor(labels, dtype=torch.long)
+
+
+def evaluate_sets(model: torch.nn.Module, sets: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict:
+    figures = {}
+    for name, (images, targets) in sets.items():
+        predicted = predict(model, images).argmax(1)
+        figures[name] = {"accuracy": accuracy(targets, predicted),
+                         "confusion": confusion_matrix(targets, predicted).tolist(), "n": int(len(targets))}
+    return figures
+
+
+def export_fp16(model: RegNetY, path: Path, sets: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict:
+    """Write the fp16 state-dict; returns fp32 and fp16 figures so the cost of fp16 is visible."""
+    fp32 = evaluate_sets(model, sets)
+    state = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(state, path)
+    reloaded = RegNetY(num_classes=NUM_CLASSES)
+    reloaded.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
+    return {"fp32": fp32, "fp16": evaluate_sets(reloaded, sets), "path": str(path)}
+
+
+def train(args: argparse.Namespace) -> dict:
+    torch.set_num_threads(args.threads)
+    images, targets = load_crops(args.npz or default_real_npz())
+    train_idx, val_idx = split_indices(targets)
+    sets = {"real_val": (images[val_idx], targets[val_idx]),
+            "synth_test": synthetic_set(100, SYNTH_TEST_SEED)}
+    trainer = Trainer(args)
+    if trainer.checkpoint_path.exists() and not args.fresh:
+        trainer.load()
+        print(f"resumed from {trainer.checkpoint_path} at step {trainer.step}", flush=True)
+    probs = class_balanced_weights(targets[train_idx])
+    start, last_save = time.monotonic(), time.monotonic()
+    while trainer.step < args.steps and time.monotonic() - start < args.max_minutes * 60:
+        t0 = time.monotonic()
+        run_step(trainer, *make_batch(trainer, images[train_idx], targets[train_idx], probs))
+        trainer.train_seconds += time.monotonic() - t0
+        if trainer.step % args.eval_every == 0 or trainer.step == args.steps:
+            log_eval(trainer, sets)
+        if time.monotonic() - last_save > 60:
+            trainer.save()
+            last_save = time.monotonic()
+    trainer.save()
+    summary = {"step": trainer.step, "steps": args.steps, "finished": trainer.step >= args.steps,
+               "train_minutes": trainer.train_seconds / 60, "seed": args.seed,
+               "n_train_real": int(len(train_idx)), "n_val_real": int(len(val_idx)),
+               "history": trainer.history}
+    if summary["finished"] and args.export is not None:
+        summary["export"] = export_fp16(trainer.model, args.export, sets)
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def run_step(trainer: Trainer, x: torch.Tensor, y: torch.Tensor) -> float:
+    trainer.model.train()
+    for group in trainer.optimiser.param_groups:
+        group["lr"] = trainer.learning_rate()
+    loss = F.cross_entropy(trainer.model(x), y, label_smoothing=0.05)
+    trainer.optimiser.zero_grad(set_to_none=True)
+    loss.backward()
+    trainer.optimiser.step()
+    trainer.step += 1
+    trainer.last_loss = loss.item()
+    return trainer.last_loss
+
+
+def log_eval(trainer: Trainer, sets: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    figures = evaluate_sets(trainer.model, sets)
+    trainer.history.append({"step": trainer.step, "loss": trainer.last_loss,
+                            **{k: v["accuracy"] for k, v in figures.items()}})
+    print(f"step {trainer.step}/{trainer.args.steps} loss {trainer.last_loss:.4f} "
+          f"real_val {figures['real_val']['accuracy']:.4f} synth_test {figures['synth_test']['accuracy']:.4f} "
+          f"({trainer.train_seconds / 60:.1f} min)", flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    summary = train(args)
+    state = "finished" if summary["finished"] else "stopped (time box); run again to resume"
+    print(f"{state} at step {summary['step']} after {summary['train_minutes']:.1f} min of training", flush=True)
+    if "export" in summary:
+        for precision in ("fp32", "fp16"):
+            figs = summary["export"][precision]
+            print(f"{precision}: real_val {figs['real_val']['accuracy']:.4f} "
+                  f"synth_test {figs['synth_test']['accuracy']:.4f}", flush=True)
+        print(f"wrote {summary['export']['path']}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
