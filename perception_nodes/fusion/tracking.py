@@ -21,10 +21,11 @@ class TrackerConfig:
     iou_threshold: float = 0.3        # minimum IoU to continue a track
     centre_threshold: float = 0.5     # else: max centre distance / mean box diagonal
     max_age_s: float = 1.0            # a track unseen for longer is dropped
-    alpha: float = 0.5                # alpha-beta filter gains (distance, rate)
-    beta: float = 0.1
+    alpha: float = 0.35               # alpha-beta filter gains (distance, rate): near critical damping
+    beta: float = 0.07
     min_closing_mps: float = 0.3      # slower closing counts as "not closing" (TTC = +inf)
     max_coast_s: float = 0.5          # report a predicted distance this long after the last measurement
+    min_rate_updates: int = 3         # the rate (and TTC) is reported after this many measurements
 
 
 @dataclass
@@ -40,19 +41,16 @@ class DistanceFilter:
         if not math.isfinite(z):
             return
         if self.updates == 0:
-            self.distance, self.last_t, self.updates = z, t, 1
+            # the rate starts at 0, not at a two-frame difference: that one is pure noise at 10 Hz
+            self.distance, self.rate, self.last_t, self.updates = z, 0.0, t, 1
             return
         dt = t - self.last_t
         if dt <= 0:  # duplicate or out-of-order stamp: no information about the rate
             return
-        if self.updates == 1:  # second measurement: initialise the rate by difference
-            self.rate = (z - self.distance) / dt
-            self.distance = z
-        else:
-            predicted = self.distance + self.rate * dt
-            residual = z - predicted
-            self.distance = predicted + alpha * residual
-            self.rate = self.rate + beta * residual / dt
+        predicted = self.distance + self.rate * dt
+        residual = z - predicted
+        self.distance = predicted + alpha * residual
+        self.rate = self.rate + beta * residual / dt
         self.last_t = t
         self.updates += 1
 
@@ -60,8 +58,7 @@ class DistanceFilter:
         """Distance at time t; NaN without a measurement within max_coast_s."""
         if self.updates == 0 or not t - self.last_t <= max_coast_s:
             return float("nan")
-        rate = self.rate if math.isfinite(self.rate) else 0.0
-        return self.distance + rate * max(0.0, t - self.last_t)
+        return self.distance + self.rate * max(0.0, t - self.last_t)
 
 
 @dataclass
@@ -173,6 +170,7 @@ class Tracker:
 
     def _output(self, track: Track, t: float) -> TrackOutput:
         smoothed = track.filter.predict(t, self.config.max_coast_s)
-        rate = track.filter.rate if math.isfinite(smoothed) else float("nan")
+        known = math.isfinite(smoothed) and track.filter.updates >= self.config.min_rate_updates
+        rate = track.filter.rate if known else float("nan")
         return TrackOutput(track.track_id, smoothed, rate,
                            time_to_collision(smoothed, rate, self.config.min_closing_mps))
