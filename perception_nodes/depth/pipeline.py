@@ -1,0 +1,119 @@
+"""One camera frame -> metric depth, class ids, road / sidewalk polygons (the sgdepth_node's core).
+
+Outputs are at the network's width and the source's aspect ratio (e.g. 320x180 for a 1280x720
+camera with a 320x192 network), so a consumer maps them to source pixels with one uniform factor.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from perception_nodes.depth.preprocess import DEFAULT_INPUT_SIZE, check_input_size, resize_bgr, to_tensor
+from perception_nodes.depth.scale import GroundPlaneScaler, Intrinsics, disp_to_depth
+from perception_nodes.depth.segpost import SegPostConfig, SegPostResult, postprocess_segmentation
+from perception_nodes.models.sgdepth import SGDepth, load_sgdepth
+from perception_nodes.paths import WEIGHTS_DIR
+
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "sgdepth_synth.pt"
+# DepthSegmentation.SCALE_* values
+SCALE_RELATIVE, SCALE_FIXED_FACTOR, SCALE_GROUND_PLANE = 0, 1, 2
+SCALE_METHODS = {"relative": SCALE_RELATIVE, "fixed": SCALE_FIXED_FACTOR, "ground_plane": SCALE_GROUND_PLANE}
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    input_size: tuple[int, int] = DEFAULT_INPUT_SIZE
+    scale_method: str = "ground_plane"
+    fixed_factor: float = 0.0          # 0: the factor calibrated with the weights (1 if none)
+    camera_height_m: float = 1.5
+    fx: float = 0.0                    # source pixels; 0 = derive from hfov_deg
+    fy: float = 0.0
+    cx: float = 0.0
+    cy: float = 0.0
+    hfov_deg: float = 65.0
+
+
+@dataclass
+class DepthSegOutput:
+    depth: np.ndarray                  # HxW float32 metres
+    class_ids: np.ndarray              # HxW uint8 train ids (network argmax)
+    rel_depth: np.ndarray              # HxW float32 before the metric factor
+    scale_method: int
+    scale_factor: float
+    seg: SegPostResult
+    processing_ms: float
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+def output_size(input_size: tuple[int, int], source_size: tuple[int, int]) -> tuple[int, int]:
+    """(width, height): the network's width, the source's aspect ratio."""
+    width = input_size[0]
+    return width, max(1, int(round(width * source_size[1] / source_size[0])))
+
+
+class DepthSegPipeline:
+    """Pre-processing + SGDepth + post-processing; numpy in, numpy out; no ROS."""
+
+    def __init__(self, model: SGDepth, cfg: PipelineConfig = PipelineConfig(), calibrated_factor: float = 1.0,
+                 seg_cfg: SegPostConfig = SegPostConfig()) -> None:
+        if cfg.scale_method not in SCALE_METHODS:
+            raise ValueError(f"scale method '{cfg.scale_method}' is not one of {', '.join(SCALE_METHODS)}")
+        self.model = model.eval()
+        self.cfg = cfg
+        self.input_size = check_input_size(cfg.input_size)
+        self.fixed_factor = cfg.fixed_factor or calibrated_factor
+        self.scaler = GroundPlaneScaler(cfg.camera_height_m, fallback=self.fixed_factor)
+        self.seg_cfg = seg_cfg
+
+    @classmethod
+    def from_weights(cls, path: str | Path = DEFAULT_WEIGHTS, cfg: PipelineConfig = PipelineConfig()) -> "DepthSegPipeline":
+        model, _ = load_sgdepth(path)
+        meta = torch.load(path, map_location="cpu", weights_only=True).get("meta", {})
+        return cls(model, cfg, calibrated_factor=float(meta.get("fixed_scale_factor", 1.0) or 1.0))
+
+    def intrinsics(self, source_size: tuple[int, int]) -> Intrinsics:
+        c = self.cfg
+        return Intrinsics.from_params(source_size[0], source_size[1], c.fx, c.fy, c.cx, c.cy, c.hfov_deg)
+
+    @torch.inference_mode()
+    def infer(self, bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Frame -> (sigmoid disparity, class ids) at the network's input size."""
+        out = self.model(to_tensor(resize_bgr(bgr, self.input_size)))
+        disp = out["disp_0"][0, 0].numpy()
+        class_ids = out["segmentation_logits_0"][0].argmax(0).numpy().astype(np.uint8)
+        return disp, class_ids
+
+    def __call__(self, bgr: np.ndarray) -> DepthSegOutput:
+        start = time.perf_counter()
+        source_size = (bgr.shape[1], bgr.shape[0])
+        disp, ids = self.infer(bgr)
+        t_net = time.perf_counter()
+        size = output_size(self.input_size, source_size)
+        # resize in disparity space (smooth), nearest for labels
+        scaled_disp, _ = disp_to_depth(cv2.resize(disp, size, interpolation=cv2.INTER_LINEAR))
+        rel_depth = (1.0 / scaled_disp).astype(np.float32)
+        class_ids = cv2.resize(ids, size, interpolation=cv2.INTER_NEAREST)
+        seg = postprocess_segmentation(class_ids, source_size, self.seg_cfg)
+        method, factor = self._scale(rel_depth, seg.road_mask, source_size, size)
+        depth = (rel_depth * factor).astype(np.float32)
+        end = time.perf_counter()
+        return DepthSegOutput(depth, class_ids, rel_depth, method, factor, seg, (end - start) * 1e3,
+                              {"network_ms": (t_net - start) * 1e3, "post_ms": (end - t_net) * 1e3})
+
+    def _scale(self, rel_depth: np.ndarray, road: np.ndarray, source_size: tuple[int, int],
+               size: tuple[int, int]) -> tuple[int, float]:
+        method = self.cfg.scale_method
+        if method == "relative":
+            return SCALE_RELATIVE, 1.0
+        if method == "fixed":
+            return SCALE_FIXED_FACTOR, self.fixed_factor
+        k = self.intrinsics(source_size).scaled(*size)
+        factor, fitted = self.scaler.factor(rel_depth, road, k)
+        return (SCALE_GROUND_PLANE, factor) if fitted else (SCALE_FIXED_FACTOR, self.fixed_factor)
+
+

@@ -1,0 +1,267 @@
+"""Train SGDepth on the synthetic world: supervised depth + segmentation, CPU-sized, seeded, resumable.
+
+Departure from the original (self-supervised on video, with a supervised Cityscapes seg head):
+here depth is supervised directly with the renderer's metric z-depth (log-L1 on all four disparity
+scales, upsampled to full resolution as monodepth2 does) and segmentation with cross-entropy on the
+renderer's train ids. Optionally (--photometric-weight > 0) the original's self-supervised loss is
+added on Drive frame triplets: a pose network, view synthesis, min over sources of
+0.85 SSIM + 0.15 L1, auto-masking, and edge-aware smoothness.
+
+Frames are rendered on the fly at the training resolution into a disk-backed cache that grows a few
+frames per step (so training starts at once and later epochs reuse frames); the cache, the model,
+the optimiser and the RNG states are checkpointed every --checkpoint-minutes, and a rerun with the
+same --out resumes. The run stops at --steps or --max-minutes, whichever first.
+
+    python -m perception_nodes.training.train_sgdepth --out runs/sgdepth --max-minutes 60
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from perception_nodes.classes import SIDEWALK, UNLABELLED
+from perception_nodes.depth.preprocess import IMAGENET_MEAN, IMAGENET_STD, check_input_size
+from perception_nodes.depth.scale import MAX_DEPTH, MIN_DEPTH, disp_to_depth
+from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig, save_checkpoint
+
+TRAIN_SEED_BASE = 0          # synth SPLITS["train"] starts here
+VAL_SEED_BASE = 1_000_000    # synth SPLITS["val"]
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(p)
+    return p.parse_args(argv)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="runs/sgdepth", help="run folder: checkpoint, frame cache, log")
+    p.add_argument("--width", type=int, default=32, help="encoder base width (64 = published)")
+    p.add_argument("--input-size", default="320x192", help="WxH of the network input (multiples of 32)")
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--steps", type=int, default=3000, help="planned steps (the LR schedule spans them)")
+    p.add_argument("--max-minutes", type=float, default=60.0)
+    p.add_argument("--checkpoint-minutes", type=float, default=3.0)
+    p.add_argument("--cache-frames", type=int, default=1500, help="distinct training frames (rendered once)")
+    p.add_argument("--render-per-step", type=int, default=2, help="new frames rendered each step until the cache is full")
+    p.add_argument("--seed", type=int, default=0, help="seeds the model init, sampling and the train-scene offset")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--seg-weight", type=float, default=1.0)
+    p.add_argument("--photometric-weight", type=float, default=0.0,
+                   help="> 0 adds the original's self-supervised loss on Drive triplets")
+    p.add_argument("--val-frames", type=int, default=12)
+    p.add_argument("--export", default="", help="write the bundled fp16 weights here when the run ends")
+
+
+# ---------------------------------------------------------------- data
+
+class FrameCache:
+    """Disk-backed arrays of rendered frames (image BGR uint8, depth fp16 with inf sky, ids uint8)."""
+
+    def __init__(self, folder: Path, capacity: int, size: tuple[int, int], seed_base: int) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        w, h = size
+        self.capacity, self.size, self.seed_base = capacity, size, seed_base
+        self.meta_path = folder / "cache.json"
+        meta = json.loads(self.meta_path.read_text()) if self.meta_path.exists() else {}
+        fresh = meta.get("key") != [capacity, w, h, seed_base]
+        mode = "w+" if fresh else "r+"
+        self.images = np.lib.format.open_memmap(folder / "images.npy", mode, np.uint8, (capacity, h, w, 3))
+        self.depth = np.lib.format.open_memmap(folder / "depth.npy", mode, np.float16, (capacity, h, w))
+        self.ids = np.lib.format.open_memmap(folder / "ids.npy", mode, np.uint8, (capacity, h, w))
+        self.filled = 0 if fresh else int(meta.get("filled", 0))
+        self._camera = None
+
+    def camera(self):
+        if self._camera is None:
+            from perception_nodes.synth import CameraModel
+            self._camera = CameraModel().scaled(*self.size)
+        return self._camera
+
+    def render_more(self, count: int) -> None:
+        from perception_nodes.synth import render_scene
+        for _ in range(min(count, self.capacity - self.filled)):
+            frame = render_scene(self.seed_base + self.filled, camera=self.camera())
+            self.images[self.filled] = frame.image
+            self.depth[self.filled] = np.minimum(frame.depth, 60000.0).astype(np.float16)
+            self.ids[self.filled] = frame.class_ids
+            self.filled += 1
+
+    def save(self) -> None:
+        for array in (self.images, self.depth, self.ids):
+            array.flush()
+        w, h = self.size
+        self.meta_path.write_text(json.dumps({"key": [self.capacity, w, h, self.seed_base], "filled": self.filled}))
+
+
+def to_batch(images: np.ndarray, depth: np.ndarray, ids: np.ndarray,
+             rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Augment (h-flip, brightness / contrast) and convert: (N,3,H,W) input, (N,H,W) depth, (N,H,W) ids."""
+    images, depth, ids = images.astype(np.float32) / 255.0, depth.copy(), ids.copy()
+    flip = rng.random(len(images)) < 0.5  # a mirrored road scene is still a valid scene
+    images[flip] = images[flip][:, :, ::-1]
+    depth[flip] = depth[flip][:, :, ::-1]
+    ids[flip] = ids[flip][:, :, ::-1]
+    gain = rng.uniform(0.75, 1.25, (len(images), 1, 1, 1)).astype(np.float32)
+    bias = rng.uniform(-0.08, 0.08, (len(images), 1, 1, 1)).astype(np.float32)
+    images = np.clip(images * gain + bias, 0.0, 1.0)[..., ::-1]  # BGR -> RGB
+    x = (images - IMAGENET_MEAN) / IMAGENET_STD
+    return (torch.from_numpy(np.ascontiguousarray(x.transpose(0, 3, 1, 2))),
+            torch.from_numpy(depth.astype(np.float32)), torch.from_numpy(ids.astype(np.int64)))
+
+
+# ---------------------------------------------------------------- losses
+
+def depth_loss(outputs: dict[str, torch.Tensor], gt: torch.Tensor) -> torch.Tensor:
+    """Mean over scales of log-L1 to the metric depth; sky (inf) is pulled to max depth."""
+    target = gt.clamp(MIN_DEPTH, MAX_DEPTH)
+    log_target = target.log()
+    total = 0.0
+    for r in range(4):
+        disp = F.interpolate(outputs[f"disp_{r}"], size=gt.shape[-2:], mode="bilinear", align_corners=False)
+        _, pred = disp_to_depth(disp[:, 0])
+        total = total + (pred.log() - log_target).abs().mean()
+    return total / 4
+
+
+def seg_loss(outputs: dict[str, torch.Tensor], ids: torch.Tensor) -> torch.Tensor:
+    return F.cross_entropy(outputs["segmentation_logits_0"], ids, ignore_index=UNLABELLED)
+
+
+# ---------------------------------------------------------------- validation
+
+@torch.inference_mode()
+def quick_val(model: SGDepth, frames: list, size: tuple[int, int]) -> dict[str, float]:
+    """AbsRel (metric, no scaling) and sidewalk IoU on a few validation frames at training size."""
+    from perception_nodes.depth.preprocess import to_tensor
+    model.eval()
+    absrel, inter, union = [], 0, 0
+    for frame in frames:
+        out = model(to_tensor(frame.image))
+        _, pred = disp_to_depth(out["disp_0"][0, 0].numpy())
+        valid = np.isfinite(frame.depth) & (frame.depth > 1e-3) & (frame.depth < 80)
+        absrel.append(float(np.mean(np.abs(pred[valid] - frame.depth[valid]) / frame.depth[valid])))
+        ids = out["segmentation_logits_0"][0].argmax(0).numpy()
+        inter += int(((ids == SIDEWALK) & (frame.class_ids == SIDEWALK)).sum())
+        union += int(((ids == SIDEWALK) | (frame.class_ids == SIDEWALK)).sum())
+    model.train()
+    return {"absrel": float(np.mean(absrel)), "sidewalk_iou": inter / max(union, 1)}
+
+
+# ---------------------------------------------------------------- loop
+
+def lr_at(step: int, steps: int, base: float, warmup: int = 100) -> float:
+    """Linear warm-up then cosine to 5 % of base over the planned steps."""
+    if step < warmup:
+        return base * (step + 1) / warmup
+    t = min(1.0, (step - warmup) / max(1, steps - warmup))
+    return base * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def save_state(path: Path, model: SGDepth, opt: torch.optim.Optimizer, step: int, elapsed: float,
+               rng: np.random.Generator, args: argparse.Namespace, history: list) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save({"model": model.state_dict(), "config": model.config.to_dict(), "opt": opt.state_dict(),
+                "step": step, "elapsed_s": elapsed, "rng": rng.bit_generator.state,
+                "torch_rng": torch.get_rng_state(), "args": vars(args), "history": history}, tmp)
+    tmp.replace(path)  # atomic: a kill mid-write never leaves a broken checkpoint
+
+
+def train(args: argparse.Namespace) -> int:
+    torch.set_num_threads(args.threads)
+    size = check_input_size(tuple(int(v) for v in args.input_size.lower().split("x")))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(args.seed)
+    cfg = SGDepthConfig.slim(args.width)
+    if args.photometric_weight > 0:
+        cfg = SGDepthConfig(cfg.base_width, cfg.decoder_channels, with_pose=True)
+    model = SGDepth(cfg).train()
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
+    rng = np.random.default_rng(args.seed)
+    step, elapsed, history = 0, 0.0, []
+    ckpt_path = out / "last.pt"
+    if ckpt_path.exists():
+        state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["opt"])
+        step, elapsed, history = state["step"], state["elapsed_s"], state.get("history", [])
+        rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        log(out, f"resumed at step {step} ({elapsed / 60:.1f} min done)")
+    cache = FrameCache(out / "cache", args.cache_frames, size, TRAIN_SEED_BASE + args.seed * 100_000)
+    from perception_nodes.synth import CameraModel, render_scene
+    val_cam = CameraModel().scaled(*size)
+    val_frames = [render_scene(VAL_SEED_BASE + i, camera=val_cam) for i in range(args.val_frames)]
+    photometric = None
+    if args.photometric_weight > 0:
+        from perception_nodes.training.photometric import PhotometricLoss
+        photometric = PhotometricLoss(size, seed=args.seed)
+    n_params = sum(p.numel() for p in model.parameters())
+    log(out, f"SGDepth width {args.width} ({n_params / 1e6:.2f} M params), input {size[0]}x{size[1]}, "
+             f"batch {args.batch}, steps {args.steps}, max {args.max_minutes} min, threads {args.threads}")
+    start = time.monotonic() - elapsed
+    last_ckpt = time.monotonic()
+    cache.render_more(max(args.batch - cache.filled, 0))
+    while step < args.steps and (time.monotonic() - start) < args.max_minutes * 60:
+        cache.render_more(args.render_per_step)
+        idx = np.sort(rng.choice(cache.filled, size=args.batch, replace=cache.filled < args.batch))
+        x, gt, ids = to_batch(cache.images[idx], cache.depth[idx].astype(np.float32), cache.ids[idx], rng)
+        for group in opt.param_groups:
+            group["lr"] = lr_at(step, args.steps, args.lr)
+        outputs = model(x)
+        l_depth, l_seg = depth_loss(outputs, gt), seg_loss(outputs, ids)
+        loss = l_depth + args.seg_weight * l_seg
+        if photometric is not None:
+            loss = loss + args.photometric_weight * photometric(model, rng)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+        opt.step()
+        step += 1
+        if step % 25 == 0:
+            now = time.monotonic() - start
+            log(out, f"step {step} depth {l_depth.item():.4f} seg {l_seg.item():.4f} lr {lr_at(step, args.steps, args.lr):.2e} "
+                     f"cache {cache.filled} {now / step:.2f} s/step {now / 60:.1f} min")
+        if time.monotonic() - last_ckpt > args.checkpoint_minutes * 60:
+            history.append({"step": step, **quick_val(model, val_frames, size)})
+            log(out, f"val {history[-1]}")
+            cache.save()
+            save_state(ckpt_path, model, opt, step, time.monotonic() - start, rng, args, history)
+            last_ckpt = time.monotonic()
+    elapsed = time.monotonic() - start
+    history.append({"step": step, **quick_val(model, val_frames, size)})
+    cache.save()
+    save_state(ckpt_path, model, opt, step, elapsed, rng, args, history)
+    log(out, f"stopped at step {step} after {elapsed / 60:.1f} min; val {history[-1]}")
+    if args.export:
+        meta = {"steps": step, "minutes": round(elapsed / 60, 1), "seed": args.seed, "input_size": list(size),
+                "train_frames": cache.filled, "command": " ".join(sys.argv)}
+        save_checkpoint(model.eval(), args.export, half=True, meta=meta)
+        log(out, f"exported {args.export}")
+    return 0
+
+
+def log(out: Path, line: str) -> None:
+    stamped = f"{time.strftime('%H:%M:%S')} {line}"
+    print(stamped, flush=True)
+    with open(out / "train.log", "a") as handle:
+        handle.write(stamped + "\n")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return train(parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

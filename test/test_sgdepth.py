@@ -1,0 +1,222 @@
+"""SGDepth: strict loading of the published layout, forward shapes, depth / scale / seg post-processing."""
+from __future__ import annotations
+
+import json
+import logging
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from perception_nodes.classes import ROAD, SIDEWALK, SKY
+from perception_nodes.depth.preprocess import IMAGENET_MEAN, IMAGENET_STD, preprocess
+from perception_nodes.depth.scale import (GroundPlaneScaler, Intrinsics, depth_to_disp, disp_to_depth,
+                                          fit_plane_height)
+from perception_nodes.depth.segpost import postprocess_segmentation
+from perception_nodes.models.sgdepth import (CheckpointMismatchError, SGDepth, SGDepthConfig, load_sgdepth,
+                                             load_state_dict_strict, save_checkpoint)
+from perception_nodes.paths import shared_dir
+
+torch.set_num_threads(1)
+MANIFEST = shared_dir() / "compat" / "sgdepth_state_dict_manifest.json"
+
+
+@pytest.fixture(scope="module")
+def manifest() -> dict:
+    if not MANIFEST.exists():
+        pytest.skip(f"{MANIFEST} is absent (../shared not checked out beside the repo)")
+    return json.loads(MANIFEST.read_text())
+
+
+def state_dict_from_manifest(manifest: dict) -> dict[str, torch.Tensor]:
+    """A published-layout model.pth in memory: exactly the manifest's keys, shapes and dtypes, random values."""
+    gen = torch.Generator().manual_seed(0)
+    out = {}
+    for key, shape, dtype in manifest["entries"]:
+        if dtype == "int64":
+            out[key] = torch.tensor(7, dtype=torch.int64).reshape(shape)
+        else:
+            out[key] = torch.randn(shape, generator=gen) * 0.05
+            if key.endswith("running_var"):
+                out[key] = out[key].abs() + 0.5
+    return out
+
+
+@pytest.fixture(scope="module")
+def published(manifest: dict) -> dict[str, torch.Tensor]:
+    return state_dict_from_manifest(manifest)
+
+
+def test_manifest_layout_loads_strictly_and_pose_is_skipped_with_one_line(published, manifest, caplog):
+    assert len(published) == manifest["num_entries"] == 296
+    model = SGDepth()
+    with caplog.at_level(logging.INFO, logger="perception_nodes.models.sgdepth"):
+        report = load_state_dict_strict(model, published, source="model.pth")
+    pose = [k for k in published if k.startswith("pose.")]
+    assert len(pose) == 128 and sorted(report.skipped) == sorted(pose)
+    assert report.loaded == 296 - 128 and report.ok
+    assert len([r for r in caplog.records if "pose" in r.getMessage()]) == 1
+    loaded = model.state_dict()
+    key = "seg.multires.convs.0.weight"
+    assert torch.equal(loaded[key], published[key])
+    assert torch.equal(loaded["common.encoder.encoder.layer4.1.bn2.running_var"],
+                       published["common.encoder.encoder.layer4.1.bn2.running_var"])
+
+
+def test_inference_keys_of_manifest_are_exactly_ours(manifest):
+    ours = SGDepth().state_dict()
+    roles = manifest["keys_by_role"]
+    expected = set(roles["inference"]) | set(roles["lowres_disp_only"])
+    assert set(ours) == expected
+    shapes = {k: s for k, s, _ in manifest["entries"]}
+    assert all(list(v.shape) == shapes[k] for k, v in ours.items())
+
+
+def test_with_pose_model_has_the_full_published_layout_in_order(manifest):
+    keys = list(SGDepth(SGDepthConfig(with_pose=True)).state_dict())
+    assert keys == [k for k, _, _ in manifest["entries"]]
+
+
+def test_missing_key_is_reported_in_plain_words(published):
+    broken = dict(published)
+    del broken["depth.decoder.blocks.step_4.conv.bias"]
+    with pytest.raises(CheckpointMismatchError, match=r"1 key\(s\) missing from the checkpoint: "
+                                                       r"depth\.decoder\.blocks\.step_4\.conv\.bias"):
+        load_state_dict_strict(SGDepth(), broken, source="model.pth")
+
+
+def test_misshaped_and_unexpected_keys_are_reported(published):
+    broken = dict(published)
+    broken["seg.multires.convs.0.weight"] = torch.zeros(19, 16, 3, 3)
+    broken["depth.extra.weight"] = torch.zeros(1)
+    with pytest.raises(CheckpointMismatchError) as info:
+        load_state_dict_strict(SGDepth(), broken, source="model.pth")
+    text = str(info.value)
+    assert "wrong shape for seg.multires.convs.0.weight: checkpoint has [19, 16, 3, 3], network needs [20, 16, 3, 3]" in text
+    assert "in the checkpoint but not in the network: depth.extra.weight" in text
+    assert text.startswith("model.pth does not fit")
+
+
+def test_published_file_loads_from_disk_and_slim_file_is_refused_by_published_net(published, tmp_path):
+    path = tmp_path / "model.pth"
+    torch.save(published, path)
+    model, report = load_sgdepth(path)
+    assert report.ok and model.config.base_width == 64
+    slim = tmp_path / "slim.pt"
+    save_checkpoint(SGDepth(SGDepthConfig.slim(16)), slim)
+    model16, _ = load_sgdepth(slim)  # our format carries its own widths
+    assert model16.config.base_width == 16
+    with pytest.raises(CheckpointMismatchError, match="wrong shape"):
+        load_sgdepth(slim, SGDepthConfig())
+    with pytest.raises(FileNotFoundError, match="nothere.pt"):
+        load_sgdepth(tmp_path / "nothere.pt")
+
+
+def test_forward_shapes_and_ranges():
+    model = SGDepth(SGDepthConfig.slim(16)).eval()
+    with torch.no_grad():
+        out = model(torch.randn(2, 3, 64, 96))
+    assert out["disp_0"].shape == (2, 1, 64, 96)
+    assert out["disp_1"].shape == (2, 1, 32, 48)
+    assert out["disp_2"].shape == (2, 1, 16, 24)
+    assert out["disp_3"].shape == (2, 1, 8, 12)
+    assert out["segmentation_logits_0"].shape == (2, 20, 64, 96)
+    assert all(float(out[f"disp_{r}"].min()) > 0 and float(out[f"disp_{r}"].max()) < 1 for r in range(4))
+
+
+def test_fp16_checkpoint_round_trip_gives_nearly_the_same_outputs(tmp_path):
+    torch.manual_seed(0)
+    model = SGDepth(SGDepthConfig.slim(16)).eval()
+    save_checkpoint(model, tmp_path / "w.pt", half=True)
+    again, _ = load_sgdepth(tmp_path / "w.pt")
+    x = torch.randn(1, 3, 64, 64)
+    with torch.no_grad():
+        a, b = model(x)["disp_0"], again(x)["disp_0"]
+    assert torch.allclose(a, b, atol=2e-3)
+
+
+def test_preprocess_is_rgb_imagenet_normalised():
+    bgr = np.zeros((720, 1280, 3), np.uint8)
+    bgr[..., 2] = 255  # pure red in BGR
+    x = preprocess(bgr, (320, 192))
+    assert x.shape == (1, 3, 192, 320)
+    expect = (np.array([1.0, 0.0, 0.0]) - IMAGENET_MEAN) / IMAGENET_STD
+    assert np.allclose(x[0, :, 100, 100].numpy(), expect, atol=1e-5)
+    with pytest.raises(ValueError, match="multiples of 32"):
+        preprocess(bgr, (320, 180))
+    with pytest.raises(ValueError, match="too small"):
+        preprocess(np.zeros((1, 1, 3), np.uint8))
+
+
+def test_disp_to_depth_as_the_original():
+    scaled, depth = disp_to_depth(np.array([0.0, 1.0, 0.5]))
+    assert np.allclose(scaled[:2], [0.01, 10.0]) and np.allclose(depth[:2], [100.0, 0.1])
+    assert np.isclose(depth[2], 1.0 / (0.01 + 0.5 * 9.99))
+    d = np.array([0.5, 3.0, 42.0])
+    assert np.allclose(disp_to_depth(depth_to_disp(d))[1], d)
+
+
+def flat_road_depth(k: Intrinsics, height_m: float, pitch_deg: float) -> np.ndarray:
+    """True z-depth of a flat ground plane seen by a camera pitched down; inf above the horizon."""
+    v, u = np.mgrid[0:k.height, 0:k.width].astype(np.float64)
+    rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], axis=-1)
+    p = np.radians(pitch_deg)
+    up = np.array([0.0, -np.cos(p), -np.sin(p)])  # world up in a camera pitched down by p
+    denom = rays @ -up
+    with np.errstate(divide="ignore"):
+        depth = np.where(denom > 1e-6, height_m / denom, np.inf)
+    return depth.astype(np.float32)
+
+
+def test_intrinsics_from_hfov_and_scaling():
+    k = Intrinsics.from_params(1280, 720)
+    assert np.isclose(k.fx, 640 / np.tan(np.radians(32.5))) and k.fy == k.fx and (k.cx, k.cy) == (640, 360)
+    s = k.scaled(320, 180)
+    assert np.isclose(s.fx, k.fx / 4) and np.isclose(s.cx, 159.625)
+    assert Intrinsics.from_params(1280, 720, fx=1000.0).fy == 1000.0
+
+
+@pytest.mark.parametrize("pitch", [0.0, 3.0])
+def test_ground_plane_recovers_the_metric_scale(pitch):
+    k = Intrinsics.from_params(1280, 720, fx=1000.0).scaled(320, 180)
+    depth = flat_road_depth(k, 1.5, pitch)
+    road = np.isfinite(depth) & (depth < 60)
+    road[:, :40] = False  # the road is not the whole ground
+    rng = np.random.default_rng(0)
+    relative = depth / 7.3 * rng.normal(1.0, 0.02, depth.shape)  # right up to a factor, 2 % noise
+    factor, fitted = GroundPlaneScaler(1.5, fallback=7.0).factor(relative.astype(np.float32), road, k)
+    assert fitted and abs(factor - 7.3) / 7.3 < 0.03
+
+
+def test_ground_plane_falls_back_without_road():
+    k = Intrinsics.from_params(320, 180)
+    factor, fitted = GroundPlaneScaler(1.5, fallback=2.0).factor(np.ones((180, 320), np.float32),
+                                                                np.zeros((180, 320), bool), k)
+    assert (factor, fitted) == (2.0, False)
+    assert fit_plane_height(np.zeros((5, 3))) is None
+
+
+def test_seg_postprocessing_on_hand_made_masks():
+    ids = np.full((90, 160), SKY, np.uint8)
+    ids[50:, :] = ROAD
+    ids[60:, 0:30] = SIDEWALK            # big sidewalk with a hole (a pole)
+    ids[70:74, 10:13] = 5
+    ids[60:, 140:160] = SIDEWALK         # second, smaller sidewalk
+    ids[20:22, 80:82] = SIDEWALK         # speck: dropped as too small
+    ids[30:32, 100:103] = ROAD           # road speck: removed from the clean road
+    res = postprocess_segmentation(ids, (1280, 720))
+    assert len(res.sidewalk_polygons) == 2
+    areas = [cv2.contourArea(p.astype(np.float32)) for p in res.sidewalk_polygons]
+    assert areas[0] > areas[1]  # largest first
+    assert res.sidewalk_mask[72, 11]  # the hole is closed
+    assert not res.sidewalk_mask[21, 81]
+    xs, ys = res.sidewalk_polygons[0][:, 0], res.sidewalk_polygons[0][:, 1]
+    assert xs.min() < 5 and 225 < xs.max() < 240 and 475 < ys.min() < 485 and ys.max() > 710  # source px
+    assert not res.road_mask[31, 101] and res.road_mask[55, 80]
+    assert res.road_polygon.shape[1] == 2 and res.road_polygon[:, 1].min() > 395
+
+
+def test_seg_postprocessing_without_road_or_sidewalk():
+    res = postprocess_segmentation(np.full((40, 60), SKY, np.uint8), (640, 480))
+    assert res.road_polygon.shape == (0, 2) and res.sidewalk_polygons == [] and not res.road_mask.any()
