@@ -287,7 +287,7 @@ def infer_config(state: Mapping[str, torch.Tensor]) -> dict:
 def build_from_checkpoint(path: str, n_blocks: int | None = None) -> tuple[PINet, dict]:
     """Build a PINet matching the checkpoint (optionally cut to n_blocks), load strictly, eval mode."""
     state, config = read_checkpoint(path)
-    config = {**infer_config(state), **{k: v for k, v in config.items() if k in ("n_blocks", "width")}}
+    config = {**config, **infer_config(state)}  # the keys and shapes are authoritative
     if n_blocks is not None:
         if n_blocks > config["n_blocks"]:
             raise ValueError(f"{path} has {config['n_blocks']} hourglass block(s); cannot run {n_blocks}")

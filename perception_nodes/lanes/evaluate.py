@@ -1,0 +1,93 @@
+"""Lane IoU on the synthetic world (the paper's lane metric).
+
+    evaluate_lanes(seed: int, frames: int, weights: str | None = None, *, segmenter=None,
+                   roi: str = "gt", n_blocks: int | None = None, threads: int = 1,
+                   width: int = 1280, height: int = 720, progress: bool = False) -> dict
+    -> {"lane_iou": mean IoU, "lane_share_iou_gt_0_5": share of frames with IoU > 0.5,
+        "lane_frames": n, "lane_unmarked_frames": n unmarked, "lane_seed": seed, "lane_ms_mean": ...}
+
+Scenes are render_scene(seed + i) for i < frames, at width x height (default the 1280x720 camera).
+Per frame: predicted lane area = region between the detected ego-lane lines inside the ROI
+(ego.EgoLane.mask); ground truth = the filled SynthFrame.ego_lane_polygon. IoU of the two masks.
+Convention (documented, paper-compatible): a frame where BOTH the prediction and the ground
+truth have no lane area (unmarked road, or no ego lane) has IoU 1 (correct); exactly one empty
+gives IoU 0.
+
+ROI source: `segmenter(bgr) -> class-id map` when given (e.g. SGDepth's segmentation); else
+roi="gt" uses the frame's true class ids (road id 0), roi="static" the fallback trapezoid.
+weights None -> the bundled perception_nodes/weights/pinet_synth.pt.
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import cv2
+import numpy as np
+import torch
+
+from perception_nodes.paths import WEIGHTS_DIR
+
+BUNDLED_WEIGHTS = WEIGHTS_DIR / "pinet_synth.pt"
+
+
+def mask_iou(pred: np.ndarray | None, truth: np.ndarray | None) -> float:
+    """IoU of two binary masks; both empty (or None) -> 1.0, exactly one empty -> 0.0."""
+    p = pred is not None and bool(np.any(pred))
+    t = truth is not None and bool(np.any(truth))
+    if not p and not t:
+        return 1.0
+    if not p or not t:
+        return 0.0
+    a, b = pred.astype(bool), truth.astype(bool)
+    return float(np.logical_and(a, b).sum() / np.logical_or(a, b).sum())
+
+
+def polygon_mask(polygon: np.ndarray, width: int, height: int) -> np.ndarray | None:
+    """Filled polygon (M,2) px -> HxW uint8 mask; None for an empty / degenerate polygon."""
+    poly = np.asarray(polygon, dtype=np.float64).reshape(-1, 2)
+    if len(poly) < 3:
+        return None
+    mask = np.zeros((height, width), np.uint8)
+    cv2.fillPoly(mask, [np.round(poly).astype(np.int32)], 1)
+    return mask if mask.any() else None
+
+
+def evaluate_lanes(seed: int, frames: int, weights: str | None = None, *,
+                   segmenter: Callable[[np.ndarray], np.ndarray] | None = None, roi: str = "gt",
+                   n_blocks: int | None = None, threads: int = 1, width: int = 1280, height: int = 720,
+                   progress: bool = False) -> dict:
+    """Mean lane IoU, share of frames with IoU > 0.5 and the frame count over render_scene(seed .. seed+frames-1)."""
+    from perception_nodes.lanes.pipeline import LaneDetector
+    from perception_nodes.synth import CameraModel, render_scene
+
+    if roi not in ("gt", "static"):
+        raise ValueError(f"roi must be 'gt' or 'static', got '{roi}'")
+    torch.set_num_threads(threads)
+    detector = LaneDetector.from_weights(str(weights or BUNDLED_WEIGHTS), n_blocks)
+    camera = CameraModel().scaled(width, height)
+    ious, ms, unmarked = [], [], 0
+    for i in range(frames):
+        frame = render_scene(seed + i, camera=camera)
+        if segmenter is not None:
+            class_ids = segmenter(frame.image)
+        else:
+            class_ids = frame.class_ids if roi == "gt" else None
+        result = detector.detect(frame.image, class_ids)
+        truth = polygon_mask(frame.ego_lane_polygon, width, height)
+        ious.append(mask_iou(result.ego.mask, truth))
+        ms.append(result.timings_ms["total_ms"])
+        unmarked += bool(frame.meta.get("unmarked", False))
+        if progress and (i + 1) % 20 == 0:
+            print(f"  {i + 1}/{frames} frames, mean IoU so far {np.mean(ious):.3f}", flush=True)
+    arr = np.asarray(ious) if ious else np.zeros(0)
+    return {
+        "lane_iou": float(arr.mean()) if len(arr) else float("nan"),
+        "lane_share_iou_gt_0_5": float((arr > 0.5).mean()) if len(arr) else float("nan"),
+        "lane_frames": int(len(arr)),
+        "lane_unmarked_frames": int(unmarked),
+        "lane_seed": int(seed),
+        "lane_roi": "segmenter" if segmenter is not None else roi,
+        "lane_ms_mean": float(np.mean(ms)) if ms else float("nan"),
+        "lane_ious": [float(v) for v in arr],
+    }

@@ -1,0 +1,116 @@
+"""Lane detection of one frame: pre-processing, PINet, post-processing, ROI, ego lane (no rclpy).
+
+    detector = LaneDetector.from_weights(path)        # eval mode, strict load
+    result = detector.detect(bgr, class_ids=None)      # class_ids: road mask source, None -> static ROI
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import torch
+
+from perception_nodes.lanes.ego import EgoLane, ego_lane
+from perception_nodes.lanes.postprocess import (MIN_POINTS, THRESHOLD_INSTANCE, THRESHOLD_POINT, RawLane,
+                                                fit_polyline, postprocess)
+from perception_nodes.lanes.roi import Roi, road_roi, static_trapezoid
+from perception_nodes.models.pinet import INPUT_HW, PINet, build_from_checkpoint
+
+
+@dataclass
+class LaneConfig:
+    threshold_point: float = THRESHOLD_POINT
+    threshold_instance: float = THRESHOLD_INSTANCE
+    min_points: int = MIN_POINTS
+    polyline_step_px: float = 10.0
+    polyline_degree: int = 2
+    roi_dilate_px: int = 15
+    roi_erode_px: int = 5
+    static_roi: tuple[float, float, float, float, float] = (0.55, 0.40, 0.60, 0.0, 1.0)  # top_y, tl, tr, bl, br
+
+
+@dataclass
+class Line:
+    points: np.ndarray      # smooth polyline (M,2) px, bottom-up, clipped to the ROI
+    confidence: float       # mean raw key-point confidence
+    position: int = 0
+
+
+@dataclass
+class LaneResult:
+    lines: list[Line]
+    roi: Roi
+    ego: EgoLane
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+def preprocess(bgr: np.ndarray, input_hw: tuple[int, int]) -> torch.Tensor:
+    """HxWx3 uint8 BGR -> 1x3xhxw float BGR / 255 (cv2 bilinear resize, no normalisation: as the original)."""
+    if bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
+        raise ValueError(f"expected an HxWx3 uint8 BGR image, got shape {bgr.shape} dtype {bgr.dtype}")
+    if min(bgr.shape[:2]) < 8:
+        raise ValueError(f"image of {bgr.shape[1]}x{bgr.shape[0]} is too small for lane detection")
+    resized = cv2.resize(bgr, (input_hw[1], input_hw[0]), interpolation=cv2.INTER_LINEAR)
+    return torch.from_numpy(np.ascontiguousarray(resized.transpose(2, 0, 1))).float().div_(255.0)[None]
+
+
+def make_roi(class_ids: np.ndarray | None, image_size: tuple[int, int], cfg: LaneConfig) -> Roi:
+    """Dynamic ROI from the class-id map when there is one with road in it, else the static trapezoid."""
+    roi = None
+    if class_ids is not None:
+        roi = road_roi(class_ids, image_size, cfg.roi_dilate_px, cfg.roi_erode_px)
+    return roi if roi is not None else static_trapezoid(*image_size, *cfg.static_roi)
+
+
+def lanes_from_outputs(confidence: np.ndarray, offset: np.ndarray, instance: np.ndarray,
+                       roi: Roi, cfg: LaneConfig) -> tuple[list[Line], EgoLane]:
+    """Raw last-block outputs of one image -> ROI-clipped smooth lines with positions, and the ego lane."""
+    height, width = roi.mask.shape
+    raw: list[RawLane] = postprocess(confidence, offset, instance, (width, height), cfg.threshold_point,
+                                     cfg.threshold_instance, cfg.min_points)
+    lines: list[Line] = []
+    for lane in raw:
+        inside = roi.contains(lane.points)
+        if inside.sum() < 2:
+            continue
+        smooth = fit_polyline(lane.points[inside], height, cfg.polyline_step_px, cfg.polyline_degree)
+        lines.append(Line(smooth, float(lane.confidence[inside].mean())))
+    ego = ego_lane([line.points for line in lines], roi)
+    for line, position in zip(lines, ego.positions):
+        line.position = position
+        line.points = line.points[roi.contains(line.points)]
+    return [line for line in lines if len(line.points) >= 2], ego
+
+
+class LaneDetector:
+    """PINet + post-processing for full frames; one instance per node / eval."""
+
+    def __init__(self, model: PINet, input_hw: tuple[int, int], cfg: LaneConfig | None = None) -> None:
+        self.model = model.eval()
+        self.input_hw = input_hw
+        self.cfg = cfg or LaneConfig()
+
+    @classmethod
+    def from_weights(cls, path: str, n_blocks: int | None = None, cfg: LaneConfig | None = None) -> "LaneDetector":
+        model, config = build_from_checkpoint(path, n_blocks)
+        return cls(model, tuple(config.get("input_hw", INPUT_HW)), cfg)
+
+    @torch.inference_mode()
+    def infer(self, tensor: torch.Tensor) -> list[torch.Tensor]:
+        results, _ = self.model(tensor)
+        return results[-1]
+
+    def detect(self, bgr: np.ndarray, class_ids: np.ndarray | None = None) -> LaneResult:
+        t0 = time.perf_counter()
+        tensor = preprocess(bgr, self.input_hw)
+        t1 = time.perf_counter()
+        confidence, offset, instance = (t[0].float().numpy() for t in self.infer(tensor))
+        t2 = time.perf_counter()
+        roi = make_roi(class_ids, (bgr.shape[1], bgr.shape[0]), self.cfg)
+        lines, ego = lanes_from_outputs(confidence, offset, instance, roi, self.cfg)
+        t3 = time.perf_counter()
+        timings = {"pre_ms": (t1 - t0) * 1e3, "model_ms": (t2 - t1) * 1e3, "post_ms": (t3 - t2) * 1e3}
+        timings["total_ms"] = sum(timings.values())
+        return LaneResult(lines, roi, ego, timings)

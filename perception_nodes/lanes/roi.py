@@ -1,0 +1,79 @@
+"""Region of interest for lanes: dynamic from the road mask of the same frame, or a static trapezoid.
+
+Dynamic (as the paper): road mask (Cityscapes train id 0) -> external contours (small blobs
+dropped) -> one convex hull over them -> filled -> dilated then eroded (a larger dilation
+than erosion leaves a margin, so lines painted on the road edge are kept). Lane points
+outside the ROI are dropped.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from perception_nodes.classes import ROAD
+
+
+@dataclass
+class Roi:
+    """mask HxW uint8 (0/1) at image size, polygon (M,2) float32 px, dynamic: built from a road mask."""
+
+    mask: np.ndarray
+    polygon: np.ndarray
+    dynamic: bool
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """Boolean per point (N,2 x,y px): inside the ROI mask (points off the image are outside)."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        h, w = self.mask.shape
+        xi, yi = np.floor(pts[:, 0]).astype(np.int64), np.floor(pts[:, 1]).astype(np.int64)
+        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+        inside = np.zeros(len(pts), dtype=bool)
+        inside[ok] = self.mask[yi[ok], xi[ok]] > 0
+        return inside
+
+
+def static_trapezoid(width: int, height: int, top_y: float = 0.55, top_left: float = 0.40,
+                     top_right: float = 0.60, bottom_left: float = 0.0, bottom_right: float = 1.0) -> Roi:
+    """Fallback ROI: trapezoid from the image bottom to top_y (fractions of the image size)."""
+    poly = np.array([[bottom_left * (width - 1), height - 1], [top_left * (width - 1), top_y * (height - 1)],
+                     [top_right * (width - 1), top_y * (height - 1)], [bottom_right * (width - 1), height - 1]],
+                    dtype=np.float32)
+    mask = np.zeros((height, width), np.uint8)
+    cv2.fillConvexPoly(mask, np.round(poly).astype(np.int32), 1)
+    return Roi(mask, poly, dynamic=False)
+
+
+def road_roi(class_ids: np.ndarray, image_size: tuple[int, int], dilate_px: int = 15, erode_px: int = 5,
+             min_area_frac: float = 0.002, road_id: int = ROAD) -> Roi | None:
+    """ROI from a Cityscapes train-id map (any size; scaled to image_size = (W, H)). None when no road."""
+    width, height = image_size
+    road = (np.asarray(class_ids) == road_id).astype(np.uint8)
+    if road.shape != (height, width):
+        road = cv2.resize(road, (width, height), interpolation=cv2.INTER_NEAREST)
+    contours, _ = cv2.findContours(road, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    min_area = min_area_frac * width * height
+    big = [c for c in contours if cv2.contourArea(c) >= min_area]
+    if not big:
+        return None
+    hull = cv2.convexHull(np.concatenate(big))
+    mask = np.zeros((height, width), np.uint8)
+    cv2.fillConvexPoly(mask, hull, 1)
+    if dilate_px > 0:
+        mask = cv2.dilate(mask, _disk(dilate_px))
+    if erode_px > 0:
+        mask = cv2.erode(mask, _disk(erode_px))
+    outline, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    polygon = cv2.convexHull(max(outline, key=cv2.contourArea)).reshape(-1, 2).astype(np.float32)
+    return Roi(mask, polygon, dynamic=True)
+
+
+def clip_lane(points: np.ndarray, roi: Roi) -> np.ndarray:
+    """Keep the points of one lane that lie inside the ROI (order kept)."""
+    pts = np.asarray(points).reshape(-1, 2)
+    return pts[roi.contains(pts)]
+
+
+def _disk(radius: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
