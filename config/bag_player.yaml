@@ -1,0 +1,16 @@
+bag_player:
+  ros__parameters:
+    bag: ""                        # rosbag2 directory (or .mcap / .db3 file); required
+    topic: ""                      # image topic in the bag; "" = the bag's only Image / CompressedImage topic
+    output_topic: /camera/image_raw
+    rate: 1.0                      # 1 = recorded rate, 2 = twice as fast, 0 = no pacing
+    wait_for: [""]                 # lockstep: topics that must answer each frame's stamp before the next ("" = none)
+    wait_timeout_s: 10.0           # longest lockstep wait per frame
+    restamp: false                 # false: keep the recorded header stamps; true: stamp with the current time
+    loop: false
+    start_offset_s: 0.0            # skip this much of the bag's start
+    publish_clock: false           # publish rosgraph_msgs/Clock on /clock (the sent frame's stamp) for use_sim_time
+    min_subscribers: 0             # wait until the output topic has this many subscribers before the first frame
+    startup_timeout_s: 30.0        # longest wait for subscribers / wait_for publishers before starting anyway
+    done_topic: /bag_player/done   # std_msgs/Empty (transient local) once the bag has played
+    exit_when_done: true           # exit with code 0 after the last frame (ignored when looping)

@@ -1,0 +1,250 @@
+"""bag_player: replays the image topic of a rosbag2 bag (sqlite3 / mcap) onto /camera/image_raw.
+
+Publishes sensor_msgs/Image bgr8 (CompressedImage is decoded; rgb8 / mono8 converted), keeping
+the recorded header stamps unless `restamp`. Pacing: `rate` x the recorded rate (0 = unpaced).
+Lockstep ("as fast as the slowest consumer"): with `wait_for` topics, after each frame the
+player waits until every one of them has published a message carrying that frame's stamp (or
+`wait_timeout_s`), so a latest-only consumer is idle when the next frame arrives: no frame is
+dropped. When the bag has played (and not `loop`), it publishes std_msgs/Empty on `done_topic`
+(transient local), logs "done: ..." and, with `exit_when_done`, exits with code 0. A bag that
+cannot be played (missing, truncated, no image topic) exits with code 1 and a message naming it.
+"""
+from __future__ import annotations
+
+import struct
+import sys
+import threading
+import time
+from typing import Any
+
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image
+from std_msgs.msg import Empty, Header
+
+from perception_nodes.bag import BagError, BagMessage, BagReader, ros_class
+from perception_nodes.core.image_codec import (ImageFormatError, compressed_to_bgr, image_to_bgr,
+                                               numpy_to_image)
+from perception_nodes.nodes.common import Param, declare_parameters, ns_to_stamp, run_node, stamp_to_ns
+
+PARAMS = [
+    Param("bag", "rosbag2 bag directory (or a .mcap / .db3 file) to play", read_only=True),
+    Param("topic", "image topic in the bag; empty: the bag's only Image / CompressedImage topic"),
+    Param("output_topic", "topic the frames are published on (sensor_msgs/Image bgr8)"),
+    Param("rate", "playback speed: 1 recorded rate, 2 twice as fast, 0 no pacing", 0.0, 1000.0),
+    Param("wait_for", "lockstep: topics that must publish each frame's stamp before the next frame; '' = none"),
+    Param("wait_timeout_s", "longest lockstep wait per frame [s]", 0.0, 3600.0),
+    Param("restamp", "stamp frames with the current time instead of keeping the recorded stamps"),
+    Param("loop", "play the bag again and again"),
+    Param("start_offset_s", "skip this many seconds from the start of the bag", 0.0, 1e7),
+    Param("publish_clock", "publish rosgraph_msgs/Clock on /clock (each frame's stamp) for use_sim_time"),
+    Param("min_subscribers", "wait for this many subscribers on the output topic before starting", 0, 100),
+    Param("startup_timeout_s", "longest wait for subscribers / wait_for publishers before starting [s]",
+          0.0, 3600.0),
+    Param("done_topic", "std_msgs/Empty published (transient local) once the bag has played"),
+    Param("exit_when_done", "exit with code 0 after the last frame (ignored when looping)"),
+]
+OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STAMPS_KEPT = 256  # per wait_for topic; a consumer answers recent frames only
+
+
+def stamp_ns_from_cdr(raw: bytes) -> int:
+    """Header stamp of a CDR message whose first field is std_msgs/Header (all perception_msgs are)."""
+    little_endian = raw[1] == 1  # encapsulation id 0x0001 = CDR little endian
+    sec, nanosec = struct.unpack("<iI" if little_endian else ">iI", raw[4:12])
+    return sec * 1_000_000_000 + nanosec
+
+
+class StampBoard:
+    """Which stamps each wait_for topic has answered; the player waits on it."""
+
+    def __init__(self, topics: list[str]) -> None:
+        self.topics = topics
+        self._seen: dict[str, list[int]] = {t: [] for t in topics}
+        self._cond = threading.Condition()
+
+    def add(self, topic: str, stamp_ns: int) -> None:
+        with self._cond:
+            seen = self._seen[topic]
+            seen.append(stamp_ns)
+            del seen[:-STAMPS_KEPT]
+            self._cond.notify_all()
+
+    def forget(self, stamp_ns: int) -> None:
+        """Before re-sending a stamp (loop without restamp), drop old answers to it."""
+        with self._cond:
+            for seen in self._seen.values():
+                while stamp_ns in seen:
+                    seen.remove(stamp_ns)
+
+    def wait(self, stamp_ns: int, timeout_s: float, stop: threading.Event) -> list[str]:
+        """Wait until every topic answered stamp_ns; return the topics that did not in time."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                missing = [t for t in self.topics if stamp_ns not in self._seen[t]]
+                left = deadline - time.monotonic()
+                if not missing or left <= 0 or stop.is_set():
+                    return missing
+                self._cond.wait(min(left, 0.1))
+
+
+class BagPlayer(Node):
+    def __init__(self) -> None:
+        super().__init__("bag_player")
+        self.p = declare_parameters(self, "bag_player", PARAMS)
+        if not self.p["bag"]:
+            raise BagError("parameter 'bag' is empty: give the bag to play (-p bag:=PATH)")
+        self.bag = BagReader(self.p["bag"]).open()
+        self.topic = self.bag.image_topic(self.p["topic"])
+        self.start_ns = self.bag.start_ns + int(self.p["start_offset_s"] * 1e9)
+        if self.p["start_offset_s"] > 0 and self.start_ns >= self.bag.start_ns + self.bag.duration_ns:
+            raise BagError(f"bag {self.bag.path}: start_offset_s {self.p['start_offset_s']} is past its end "
+                           f"({self.bag.duration_ns / 1e9:.1f} s)")
+        self.wait_topics = [t for t in self.p["wait_for"] if t]
+        self.board = StampBoard(self.wait_topics)
+        self._wait_subs: dict[str, Any] = {}
+        self.publisher = self.create_publisher(Image, self.p["output_topic"], OUTPUT_QOS)
+        self.clock_pub = self.create_publisher(Clock, "/clock", 10) if self.p["publish_clock"] else None
+        self.done_pub = self.create_publisher(Empty, self.p["done_topic"], LATCHED)
+        self.sent = self.skipped = self.timeouts = 0
+        self.failed = False
+        self._stop = threading.Event()
+        self.create_timer(0.2, self._subscribe_wait_topics)
+        self.get_logger().info(
+            f"playing {self.topic.name} ({self.topic.msgtype}, {self.topic.count} msgs) of {self.bag.path} "
+            f"[{self.bag.storage}] -> {self.p['output_topic']}; rate {self.p['rate']}"
+            + (f", lockstep on {', '.join(self.wait_topics)}" if self.wait_topics else ""))
+        self._thread = threading.Thread(target=self._run, name="bag_player", daemon=True)
+        self._thread.start()
+
+    # -- lockstep: answers from the consumers ----------------------------------------------
+    def _subscribe_wait_topics(self) -> None:
+        missing = [t for t in self.wait_topics if t not in self._wait_subs]
+        if not missing:
+            return
+        types = dict(self.get_topic_names_and_types())
+        for topic in missing:
+            if topic in types:  # type is discovered from the graph; we only read the header stamp
+                self._wait_subs[topic] = self.create_subscription(
+                    ros_class(types[topic][0]), topic, lambda raw, t=topic: self._on_answer(t, raw),
+                    OUTPUT_QOS, raw=True)
+
+    def _on_answer(self, topic: str, raw: bytes) -> None:
+        try:
+            self.board.add(topic, stamp_ns_from_cdr(raw))
+        except (struct.error, IndexError):
+            self.get_logger().warning(f"{topic}: message too short to carry a header stamp")
+
+    def _wait_until_ready(self) -> None:
+        deadline = time.monotonic() + self.p["startup_timeout_s"]
+        while not self._stop.is_set() and time.monotonic() < deadline:
+            subs_ok = self.publisher.get_subscription_count() >= self.p["min_subscribers"]
+            waits_ok = all(t in self._wait_subs and self.count_publishers(t) > 0 for t in self.wait_topics)
+            if subs_ok and waits_ok:
+                if self.wait_topics or self.p["min_subscribers"]:
+                    # the publisher sees a reader before that reader has matched us; volatile
+                    # samples sent in between are lost, so give discovery a moment
+                    self._stop.wait(0.5)
+                return
+            time.sleep(0.05)
+        self.get_logger().warning("startup: not every subscriber / wait_for publisher is there; starting anyway")
+
+    # -- playback ----------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            self._wait_until_ready()
+            started = time.monotonic()
+            while not self._stop.is_set():
+                self._play_once()
+                if not self.p["loop"]:
+                    break
+            if not self._stop.is_set():
+                self._finish(time.monotonic() - started)
+        except BagError as error:
+            self.failed = True
+            self.get_logger().error(str(error))
+            rclpy.try_shutdown()
+
+    def _play_once(self) -> None:
+        first_bag_ns = first_wall = None
+        for message in self.bag.messages([self.topic.name], start_ns=self.start_ns):
+            if self._stop.is_set():
+                return
+            if first_bag_ns is None:
+                first_bag_ns, first_wall = message.timestamp_ns, time.monotonic()
+            self._pace(message.timestamp_ns - first_bag_ns, first_wall)
+            self._send(message)
+
+    def _pace(self, bag_offset_ns: int, first_wall: float) -> None:
+        if self.p["rate"] > 0:
+            delay = first_wall + bag_offset_ns / 1e9 / self.p["rate"] - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+
+    def _send(self, message: BagMessage) -> None:
+        try:
+            image = self._to_image(message)
+        except (ImageFormatError, ValueError) as error:
+            self.skipped += 1
+            self.get_logger().warning(f"skipped an unreadable frame at {message.timestamp_ns} ns: {error}")
+            return
+        stamp_ns = stamp_to_ns(image.header.stamp)
+        self.board.forget(stamp_ns)
+        if self.clock_pub is not None:
+            self.clock_pub.publish(Clock(clock=image.header.stamp))
+        self.publisher.publish(image)
+        self.sent += 1
+        if self.wait_topics:
+            missing = self.board.wait(stamp_ns, self.p["wait_timeout_s"], self._stop)
+            if missing and not self._stop.is_set():
+                self.timeouts += 1
+                self.get_logger().warning(f"frame {stamp_ns}: no answer from {', '.join(missing)} "
+                                          f"within {self.p['wait_timeout_s']} s")
+
+    def _to_image(self, message: BagMessage) -> Image:
+        obj = self.bag.deserialize(message)
+        bgr = compressed_to_bgr(obj) if message.msgtype.endswith("CompressedImage") else image_to_bgr(obj)
+        stamp_ns = stamp_to_ns(obj.header.stamp)
+        if self.p["restamp"]:
+            stamp_ns = self.get_clock().now().nanoseconds
+        elif stamp_ns == 0:  # unstamped recordings: the receive time is the best source time there is
+            stamp_ns = message.timestamp_ns
+        header = Header(stamp=ns_to_stamp(stamp_ns), frame_id=obj.header.frame_id or "camera")
+        return numpy_to_image(bgr, "bgr8", header=header)
+
+    def _finish(self, elapsed_s: float) -> None:
+        self.done_pub.publish(Empty())
+        fps = self.sent / elapsed_s if elapsed_s > 0 else 0.0
+        self.get_logger().info(
+            f"done: {self.sent} frames sent from {self.bag.path} in {elapsed_s:.1f} s ({fps:.1f} FPS); "
+            f"{self.skipped} unreadable skipped; {self.timeouts} lockstep timeouts")
+        if self.p["exit_when_done"]:
+            self._stop.wait(0.5)  # let the done message and the last frame reach late readers
+            rclpy.try_shutdown()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+        self.bag.close()
+
+
+def main(args: list[str] | None = None) -> int:
+    nodes: list[BagPlayer] = []
+
+    def bag_player() -> BagPlayer:  # run_node names a node that failed to start by its factory
+        nodes.append(BagPlayer())
+        return nodes[0]
+
+    code = run_node(bag_player, args)
+    return code or (1 if nodes and nodes[0].failed else 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
