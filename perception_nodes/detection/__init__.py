@@ -1,0 +1,1 @@
+"""Object / sign detection: letterbox, decoding, NMS, checkpoint converter, pipeline (no rclpy)."""

@@ -1,0 +1,238 @@
+"""The detection module's core: weights loading, one YOLOv5 detector, and the full pipeline.
+
+Pipeline = one "all" model or two models ("objects" + "signs", as the paper), each with its
+own thresholds, then the traffic-light colour classifier on the light boxes. No rclpy.
+"""
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from perception_nodes import classes
+from perception_nodes.detection.converter import convert_official, is_official_checkpoint
+from perception_nodes.detection.letterbox import boxes_to_original, letterbox, to_tensor
+from perception_nodes.detection.nms import non_max_suppression
+from perception_nodes.models.yolov5 import SIZES, YOLOv5
+
+BUNDLE_FORMAT = "roadsense-yolov5"
+DEPTH_BY_BOTTLENECKS = {1: 0.33, 2: 0.67, 3: 1.0}  # model.2 has round(3 * gd) bottlenecks
+
+
+class WeightsError(ValueError):
+    """Weights that are missing or do not fit the network; the message names the file."""
+
+
+@dataclass
+class Detections:
+    """Detections of one image, in original-image pixels."""
+
+    boxes: np.ndarray                     # (n, 4) float32 xyxy
+    scores: np.ndarray                    # (n,) float32
+    labels: list[str]                     # detector class names
+    class_ids: np.ndarray                 # (n,) int64 index into the producing model's class list
+    light_states: np.ndarray = field(default=None)       # (n,) int64 LIGHT_*
+    light_confidences: np.ndarray = field(default=None)  # (n,) float32
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.scores)
+        if self.light_states is None:
+            self.light_states = np.full(n, classes.LIGHT_UNKNOWN, dtype=np.int64)
+        if self.light_confidences is None:
+            self.light_confidences = np.zeros(n, dtype=np.float32)
+
+    def __len__(self) -> int:
+        return len(self.scores)
+
+    @property
+    def categories(self) -> np.ndarray:
+        return np.array([classes.category_of_class(n) for n in self.labels], dtype=np.int64)
+
+    @property
+    def sign_types(self) -> np.ndarray:
+        return np.array([classes.sign_type_of_class(n) for n in self.labels], dtype=np.int64)
+
+    @staticmethod
+    def concat(parts: Sequence["Detections"]) -> "Detections":
+        if not parts:
+            return empty_detections()
+        return Detections(np.concatenate([p.boxes for p in parts]).reshape(-1, 4),
+                          np.concatenate([p.scores for p in parts]),
+                          [n for p in parts for n in p.labels],
+                          np.concatenate([p.class_ids for p in parts]))
+
+
+def empty_detections() -> Detections:
+    return Detections(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), [], np.zeros(0, np.int64))
+
+
+def _infer_architecture(sd: dict[str, torch.Tensor]) -> tuple[int, float, float]:
+    """(nc, depth_multiple, width_multiple) from an official-layout state dict's shapes."""
+    try:
+        head = sd["model.24.m.0.weight"].shape[0]
+        width = sd["model.0.conv.weight"].shape[0] / 64
+    except KeyError as error:
+        raise WeightsError(f"not a YOLOv5 state dict: key {error} is missing") from None
+    n_bottlenecks = len({k.split(".")[3] for k in sd if k.startswith("model.2.m.")})
+    return head // 3 - 5, DEPTH_BY_BOTTLENECKS.get(n_bottlenecks, 0.33), width
+
+
+def _size_of(depth: float, width: float) -> str:
+    for name, (gd, gw) in SIZES.items():
+        if abs(gd - depth) < 1e-6 and abs(gw - width) < 1e-6:
+            return name
+    return "custom"
+
+
+def read_weights(path: str | Path) -> dict[str, Any]:
+    """Any supported YOLOv5 file -> {'state_dict', 'nc', 'names', 'depth', 'width', 'meta'}.
+
+    Accepts our bundle (dict with format roadsense-yolov5), a plain state dict, or an official
+    ultralytics .pt (through the restricted converter; nothing in it is executed).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"YOLOv5 weights file not found: {path}")
+    meta: dict[str, Any] = {}
+    if is_official_checkpoint(path):
+        converted = convert_official(path)
+        sd, names = converted["state_dict"], converted["names"]
+        meta = {"source": "official yolov5 checkpoint", "class_name": converted["class_name"]}
+    else:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+        if isinstance(obj, dict) and obj.get("format") == BUNDLE_FORMAT:
+            sd, names = obj["state_dict"], obj.get("names")
+            meta = {k: v for k, v in obj.items() if k != "state_dict"}
+        elif isinstance(obj, dict) and all(isinstance(v, torch.Tensor) for v in obj.values()):
+            sd, names = obj, None
+        else:
+            raise WeightsError(f"{path}: not a YOLOv5 state dict, bundle or official checkpoint")
+    sd = OrderedDict((k, v.float() if v.is_floating_point() else v) for k, v in sd.items())
+    nc, depth, width = _infer_architecture(sd)
+    if names is not None and len(names) != nc:
+        raise WeightsError(f"{path}: {len(names)} class names but the head has {nc} classes")
+    return {"state_dict": sd, "nc": nc, "names": list(names) if names else None,
+            "depth": meta.get("depth_multiple", depth), "width": meta.get("width_multiple", width),
+            "meta": meta}
+
+
+def strict_load_report(model: torch.nn.Module, sd: dict[str, torch.Tensor]) -> list[str]:
+    """Plain-words problems of loading sd into model strictly (empty list = it fits exactly)."""
+    own = model.state_dict()
+    problems = [f"missing from the checkpoint: {k} {tuple(v.shape)}" for k, v in own.items() if k not in sd]
+    problems += [f"unexpected in the checkpoint: {k} {tuple(v.shape)}" for k, v in sd.items() if k not in own]
+    problems += [f"wrong shape: {k} is {tuple(sd[k].shape)} in the checkpoint, the network has "
+                 f"{tuple(v.shape)}" for k, v in own.items() if k in sd and sd[k].shape != v.shape]
+    return problems
+
+
+def load_yolov5(path: str | Path, expected_names: Sequence[str] | None = None) -> tuple[YOLOv5, dict]:
+    """Strictly loaded YOLOv5 in eval mode + its info; WeightsError naming the file on mismatch."""
+    info = read_weights(path)
+    model = YOLOv5(nc=info["nc"], depth_multiple=info["depth"], width_multiple=info["width"])
+    problems = strict_load_report(model, info["state_dict"])
+    if problems:
+        raise WeightsError(f"{path} does not fit YOLOv5 ({len(problems)} problem(s)): " + "; ".join(problems[:5]))
+    model.load_state_dict(info["state_dict"], strict=True)
+    names = info["names"] or [str(i) for i in range(info["nc"])]
+    if expected_names is not None and list(expected_names) != list(names):
+        raise WeightsError(f"{path} has classes {names}, expected {list(expected_names)}")
+    info["names"] = names
+    return model.eval(), info
+
+
+class YoloDetector:
+    """One YOLOv5 model: letterbox -> network -> NMS -> original-image boxes."""
+
+    def __init__(self, model: YOLOv5, names: Sequence[str], input_hw: tuple[int, int] = (384, 640),
+                 conf: float | Sequence[float] = 0.25, iou: float = 0.45, max_det: int = 300,
+                 auto: bool = True) -> None:
+        if len(names) != model.nc:
+            raise ValueError(f"{len(names)} class names for a {model.nc}-class model")
+        self.model, self.names = model.eval(), list(names)
+        self.input_hw, self.iou, self.max_det, self.auto = tuple(input_hw), iou, max_det, auto
+        self.conf = torch.as_tensor(conf, dtype=torch.float32).expand(model.nc).clone()
+
+    def preprocess(self, image_bgr: np.ndarray):
+        padded, info = letterbox(image_bgr, self.input_hw, auto=self.auto)
+        return to_tensor(padded), info
+
+    @torch.inference_mode()
+    def raw(self, tensor: torch.Tensor) -> torch.Tensor:
+        return self.model(tensor)[0]
+
+    def __call__(self, image_bgr: np.ndarray) -> Detections:
+        t0 = time.perf_counter()
+        tensor, info = self.preprocess(image_bgr)
+        t1 = time.perf_counter()
+        pred = self.raw(tensor)
+        t2 = time.perf_counter()
+        det = non_max_suppression(pred, self.conf, self.iou, self.max_det)[0]
+        boxes = boxes_to_original(det[:, :4], info)
+        ids = det[:, 5].long().numpy()
+        out = Detections(boxes.numpy().astype(np.float32), det[:, 4].numpy().astype(np.float32),
+                         [self.names[i] for i in ids], ids.astype(np.int64))
+        t3 = time.perf_counter()
+        out.timings_ms = {"pre": (t1 - t0) * 1e3, "net": (t2 - t1) * 1e3, "post": (t3 - t2) * 1e3}
+        return out
+
+
+@dataclass
+class ModelSpec:
+    """One detector of the pipeline: its weights, expected class set and thresholds."""
+
+    weights: str | Path
+    class_set: str = "all"              # key of classes.CLASS_SETS
+    conf: float = 0.25
+    iou: float = 0.45
+    sign_conf: float | None = None      # in an "all" model: a separate threshold for sign classes
+
+
+def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 300,
+                   auto: bool = True) -> YoloDetector:
+    if spec.class_set not in classes.CLASS_SETS:
+        raise ValueError(f"unknown class set '{spec.class_set}' (known: {', '.join(classes.CLASS_SETS)})")
+    names = classes.CLASS_SETS[spec.class_set]
+    model, info = load_yolov5(spec.weights, expected_names=names)
+    conf = [spec.sign_conf if (spec.sign_conf is not None and n in classes.SIGN_CLASSES) else spec.conf
+            for n in names]
+    return YoloDetector(model, names, input_hw, conf, spec.iou, max_det, auto)
+
+
+class DetectionPipeline:
+    """All detectors on one image, then the light classifier on traffic-light boxes."""
+
+    def __init__(self, detectors: Sequence[YoloDetector], light_classifier: Any = None) -> None:
+        self.detectors = list(detectors)
+        self.light_classifier = light_classifier
+
+    def __call__(self, image_bgr: np.ndarray) -> Detections:
+        parts = [d(image_bgr) for d in self.detectors]
+        out = Detections.concat(parts)
+        timings = {k: sum(p.timings_ms.get(k, 0.0) for p in parts) for k in ("pre", "net", "post")}
+        t0 = time.perf_counter()
+        is_light = np.array([n == "traffic_light" for n in out.labels], dtype=bool)
+        if self.light_classifier is not None and is_light.any():
+            states, conf = self.light_classifier.classify(image_bgr, out.boxes[is_light])
+            out.light_states[is_light] = states
+            out.light_confidences[is_light] = conf
+        timings["lights"] = (time.perf_counter() - t0) * 1e3
+        out.timings_ms = timings
+        return out
+
+
+def save_bundle(path: str | Path, model: YOLOv5, names: Sequence[str], class_set: str,
+                input_hw: tuple[int, int], extra: dict[str, Any] | None = None) -> None:
+    """Our weights file: fp16 state dict + what the network needs to be rebuilt (weights_only-safe)."""
+    sd = OrderedDict((k, v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items())
+    bundle = {"format": BUNDLE_FORMAT, "state_dict": sd, "names": list(names), "class_set": class_set,
+              "depth_multiple": model.depth_multiple, "width_multiple": model.width_multiple,
+              "input_hw": list(input_hw)}
+    bundle.update(extra or {})
+    torch.save(bundle, path)

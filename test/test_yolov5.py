@@ -1,0 +1,335 @@
+"""YOLOv5 port: official key layout, decoding, letterbox maths, NMS, checkpoint converter, export."""
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import sys
+import types
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from perception_nodes.detection import converter
+from perception_nodes.detection.decode import box_iou, decode_level, xywh_to_xyxy
+from perception_nodes.detection.detector import (
+    ModelSpec, WeightsError, YoloDetector, build_detector, load_yolov5, save_bundle, strict_load_report)
+from perception_nodes.detection.letterbox import boxes_to_input, boxes_to_original, letterbox, letterbox_shape
+from perception_nodes.detection.nms import CLASS_OFFSET, nms, non_max_suppression
+from perception_nodes.models import yolov5 as Y
+from perception_nodes.paths import shared_dir
+
+torch.set_num_threads(1)
+COMPAT = shared_dir() / "compat"
+
+
+def _manifest(size: str) -> dict:
+    path = COMPAT / f"yolov5{size}_state_dict_manifest.json"
+    if not path.exists():
+        pytest.skip(f"{path} is absent (../shared/compat not available)")
+    return json.loads(path.read_text())
+
+
+# ------------------------------------------------------------------ architecture / keys
+@pytest.mark.parametrize("size", ["n", "s"])
+def test_official_key_layout_loads_strictly(size: str) -> None:
+    manifest = _manifest(size)
+    model = Y.YOLOv5(nc=80, size=size)
+    sd = model.state_dict()
+    assert [k for k in sd] == [e[0] for e in manifest["entries"]]
+    assert all(list(sd[k].shape) == shape for k, shape, _ in manifest["entries"])
+    assert sum(p.numel() for p in model.parameters()) == manifest["num_parameters"]
+    # a state dict built only from the manifest (zeros of the listed shapes) loads strictly
+    dtypes = {"float32": torch.float32, "int64": torch.int64}
+    fake = {k: torch.zeros(shape, dtype=dtypes[dt]) for k, shape, dt in manifest["entries"]}
+    assert strict_load_report(model, fake) == []
+    model.load_state_dict(fake, strict=True)
+
+
+def test_anchor_buffer_is_in_grid_units() -> None:
+    det = Y.YOLOv5(nc=3).detect
+    assert torch.allclose(det.anchors[0, 0], torch.tensor([10 / 8, 13 / 8]))
+    assert torch.allclose(det.anchors[2, 2], torch.tensor([373 / 32, 326 / 32]))
+
+
+def test_eval_output_shape_and_row_order() -> None:
+    model = Y.YOLOv5(nc=5, size="n").eval()
+    with torch.no_grad():
+        pred, raw = model(torch.rand(1, 3, 128, 192))
+    assert pred.shape == (1, 3 * (16 * 24 + 8 * 12 + 4 * 6), 10)
+    # the first rows are P3 anchor 0, row 0, columns 0.. : centres near (4 + 8 * col, 4)
+    ref = decode_level(raw[0], model.detect.anchors[0] * 8, 8.0)
+    assert torch.allclose(pred[:, : ref.shape[1]], ref, atol=1e-5)
+
+
+def test_strict_report_names_problems() -> None:
+    model = Y.YOLOv5(nc=3)
+    sd = model.state_dict()
+    sd.pop("model.0.conv.weight")
+    sd["extra.weight"] = torch.zeros(1)
+    sd["model.24.m.0.weight"] = torch.zeros(1, 2, 3, 4)
+    problems = strict_load_report(model, sd)
+    assert any("missing" in p and "model.0.conv.weight" in p for p in problems)
+    assert any("unexpected" in p and "extra.weight" in p for p in problems)
+    assert any("wrong shape" in p and "model.24.m.0.weight" in p for p in problems)
+
+
+# ------------------------------------------------------------------ decoding
+def test_decode_hand_made_tensor() -> None:
+    raw = torch.zeros(1, 1, 2, 3, 7)  # na=1, ny=2, nx=3, 2 classes; sigmoid(0) = 0.5
+    raw[0, 0, 1, 2, :4] = torch.tensor([10.0, -10.0, 0.0, 10.0])  # sigmoid ~1, ~0, 0.5, ~1
+    raw[0, 0, 1, 2, 4:] = torch.tensor([0.0, 10.0, -10.0])
+    out = decode_level(raw, torch.tensor([[20.0, 30.0]]), stride=16.0)
+    assert out.shape == (1, 6, 7)
+    row = out[0, 1 * 3 + 2]  # (row 1, col 2)
+    # xy = (2s - 0.5 + grid) * stride: x = (2 - 0.5 + 2) * 16 = 56, y = (0 - 0.5 + 1) * 16 = 8
+    assert row[0].item() == pytest.approx(56.0, abs=5e-3)
+    assert row[1].item() == pytest.approx(8.0, abs=5e-3)
+    # wh = (2s)^2 * anchor: w = 1 * 20, h = 4 * 30
+    assert row[2].item() == pytest.approx(20.0, abs=1e-3)
+    assert row[3].item() == pytest.approx(120.0, abs=2e-2)
+    assert row[4].item() == pytest.approx(0.5)
+    assert row[5].item() == pytest.approx(1.0, abs=1e-4) and row[6].item() == pytest.approx(0.0, abs=1e-4)
+    centre = out[0, 0]  # row 0, col 0, all logits 0: x = y = 0.5 * 16, w, h = anchor
+    assert centre[:4].tolist() == pytest.approx([8.0, 8.0, 20.0, 30.0])
+
+
+def test_xywh_to_xyxy() -> None:
+    assert xywh_to_xyxy(torch.tensor([[10.0, 20.0, 4.0, 6.0]])).tolist() == [[8.0, 17.0, 12.0, 23.0]]
+
+
+# ------------------------------------------------------------------ letterbox
+def test_letterbox_auto_pads_to_stride_multiple() -> None:
+    image = np.zeros((720, 1280, 3), np.uint8)
+    out, info = letterbox(image, (640, 640), auto=True)
+    assert out.shape == (384, 640, 3)  # 1280x720 -> 640x360, padded 12 + 12 to 384
+    assert info.gain == 0.5 and info.pad_x == 0 and info.pad_y == 12
+    assert (out[:12] == 114).all() and (out[-12:] == 114).all() and (out[12:-12] == 0).all()
+    fixed, finfo = letterbox(image, (640, 640), auto=False)
+    assert fixed.shape == (640, 640, 3) and finfo.pad_y == 140
+
+
+def test_letterbox_odd_padding_goes_bottom_right() -> None:
+    gain, (w, h), dw, dh = letterbox_shape((100, 203), (256, 448), auto=False)
+    assert (w, h) == (448, int(round(100 * gain)))
+    out, info = letterbox(np.zeros((100, 203, 3), np.uint8), (256, 448), auto=False)
+    top = int(round(dh - 0.1))
+    assert out.shape == (256, 448, 3)
+    assert (out[:top] == 114).all() and (out[top:top + h] == 0).all() and (out[top + h:] == 114).all()
+
+
+def test_boxes_round_trip_original_input() -> None:
+    _, info = letterbox(np.zeros((720, 1280, 3), np.uint8), (256, 448), auto=False)
+    boxes = np.array([[100.0, 200.0, 300.0, 500.0], [0.0, 0.0, 1280.0, 720.0]], np.float32)
+    back = boxes_to_original(torch.from_numpy(boxes_to_input(boxes, info)), info).numpy()
+    assert np.allclose(back, boxes, atol=1e-3)
+    clipped = boxes_to_original(torch.tensor([[-50.0, -50.0, 5000.0, 5000.0]]), info)
+    assert clipped.tolist() == [[0.0, 0.0, 1280.0, 720.0]]
+
+
+# ------------------------------------------------------------------ NMS
+def _brute_nms(boxes: np.ndarray, scores: np.ndarray, thr: float) -> list[int]:
+    order = sorted(range(len(scores)), key=lambda i: -scores[i])
+    keep: list[int] = []
+    for i in order:
+        ok = True
+        for k in keep:
+            xa, ya = max(boxes[i, 0], boxes[k, 0]), max(boxes[i, 1], boxes[k, 1])
+            xb, yb = min(boxes[i, 2], boxes[k, 2]), min(boxes[i, 3], boxes[k, 3])
+            inter = max(0.0, xb - xa) * max(0.0, yb - ya)
+            area = lambda b: (b[2] - b[0]) * (b[3] - b[1])  # noqa: E731
+            if inter / (area(boxes[i]) + area(boxes[k]) - inter) > thr:
+                ok = False
+                break
+        if ok:
+            keep.append(i)
+    return keep
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_nms_matches_brute_force(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(0, 200, (300, 2))
+    wh = rng.uniform(5, 80, (300, 2))
+    boxes = np.concatenate((xy, xy + wh), 1).astype(np.float32)
+    scores = rng.permutation(300).astype(np.float32) / 300  # distinct scores: a unique answer
+    for thr in (0.3, 0.5, 0.7):
+        got = nms(torch.from_numpy(boxes), torch.from_numpy(scores), thr).tolist()
+        assert got == _brute_nms(boxes.astype(np.float64), scores, thr)
+
+
+def test_class_aware_nms_and_max_det() -> None:
+    # two identical boxes of different classes both survive; same class: only the best one
+    pred = torch.zeros(1, 4, 5 + 2)
+    pred[0, :, :4] = torch.tensor([50.0, 50.0, 20.0, 20.0])
+    pred[0, :, 4] = 1.0
+    pred[0, 0, 5:] = torch.tensor([0.9, 0.0])
+    pred[0, 1, 5:] = torch.tensor([0.8, 0.0])
+    pred[0, 2, 5:] = torch.tensor([0.0, 0.7])
+    pred[0, 3, 5:] = torch.tensor([0.1, 0.0])  # below conf
+    det = non_max_suppression(pred, conf_thres=0.25, iou_thres=0.45)[0]
+    assert det[:, 4].tolist() == pytest.approx([0.9, 0.7])
+    assert det[:, 5].tolist() == [0.0, 1.0]
+    assert det[0, :4].tolist() == [40.0, 40.0, 60.0, 60.0]
+    assert len(non_max_suppression(pred, 0.25, 0.45, max_det=1)[0]) == 1
+    assert len(non_max_suppression(pred, 0.25, 0.45, agnostic=True)[0]) == 1
+    per_class = non_max_suppression(pred, conf_thres=torch.tensor([0.95, 0.5]), iou_thres=0.45)[0]
+    assert per_class[:, 5].tolist() == [1.0]
+    assert CLASS_OFFSET == 7680.0
+
+
+def test_score_is_obj_times_cls() -> None:
+    pred = torch.tensor([[[10.0, 10.0, 4.0, 4.0, 0.5, 0.6]]])
+    assert non_max_suppression(pred, 0.25)[0][0, 4].item() == pytest.approx(0.3)
+    assert len(non_max_suppression(pred, 0.35)[0]) == 0
+
+
+def test_box_iou() -> None:
+    a = torch.tensor([[0.0, 0.0, 10.0, 10.0]])
+    b = torch.tensor([[5.0, 0.0, 15.0, 10.0], [20.0, 20.0, 30.0, 30.0]])
+    assert box_iou(a, b)[0].tolist() == pytest.approx([50 / 150, 0.0])
+
+
+# ------------------------------------------------------------------ converter
+OFFICIAL = {"models.common": ("Conv", "C3", "Bottleneck", "SPPF", "Concat"),
+            "models.yolo": ("Detect", "DetectionModel")}
+
+
+def _save_official_like(path: Path, nc: int = 80) -> dict:
+    """torch.save a checkpoint laid out like a stripped yolov5 release, with classes under models.*.
+
+    The stand-in modules exist in sys.modules only while saving, as on a machine with yolov5.
+    """
+    fakes = {name: types.ModuleType(name) for name in ("models", "models.common", "models.yolo")}
+    base = {"DetectionModel": Y.YOLOv5}
+    for mod, names in OFFICIAL.items():
+        for name in names:
+            setattr(fakes[mod], name, type(name, (base.get(name) or getattr(Y, name),), {"__module__": mod}))
+    model = Y.YOLOv5(nc=nc, size="n")
+    reference = {k: v.clone() for k, v in model.state_dict().items()}
+    for m in model.modules():
+        cls_name = "DetectionModel" if isinstance(m, Y.YOLOv5) else type(m).__name__
+        for mod, names in OFFICIAL.items():
+            if cls_name in names:
+                m.__class__ = getattr(fakes[mod], cls_name)
+    model.names = {i: f"class{i}" for i in range(nc)}
+    model.nc = nc
+    saved = dict(sys.modules)
+    try:
+        sys.modules.update(fakes)
+        torch.save({"epoch": -1, "best_fitness": None, "model": model.half(), "ema": None,
+                    "updates": None, "optimizer": None, "opt": {"imgsz": 640}, "git": {}, "date": "x"}, path)
+    finally:
+        for name in fakes:
+            sys.modules.pop(name, None)
+            if name in saved:
+                sys.modules[name] = saved[name]
+    return reference
+
+
+def test_converter_reads_official_layout(tmp_path: Path) -> None:
+    path = tmp_path / "yolov5n_like.pt"
+    reference = _save_official_like(path, nc=80)
+    assert "models.yolo" not in sys.modules
+    with zipfile.ZipFile(path) as z:  # really pickles the yolov5 class paths
+        assert b"models.yolo" in z.read([n for n in z.namelist() if n.endswith("data.pkl")][0])
+    out = converter.convert_official(path)
+    assert out["class_name"] == "models.yolo.DetectionModel" and out["nc"] == 80
+    assert list(out["state_dict"]) == list(reference)
+    for k, v in reference.items():
+        got = out["state_dict"][k]
+        assert got.dtype == (torch.float32 if v.is_floating_point() else v.dtype)
+        assert torch.equal(got, v.half().float() if v.is_floating_point() else v), k
+    model, info = load_yolov5(path)  # the detector path: strict load through the converter
+    assert info["nc"] == 80 and info["names"][3] == "class3"
+    assert "models.yolo" not in sys.modules and "models" not in sys.modules
+
+
+class _Evil:
+    def __init__(self, call, arg: str) -> None:
+        self.call, self.arg = call, arg
+
+    def __reduce__(self):
+        return self.call, (self.arg,)
+
+
+@pytest.mark.parametrize("kind", ["os.system", "builtins.eval"])
+def test_converter_refuses_code_execution(tmp_path: Path, kind: str) -> None:
+    marker = tmp_path / "pwned"
+    if kind == "os.system":
+        payload = _Evil(os.system, f"touch {marker}")
+    else:
+        payload = _Evil(eval, f"open({str(marker)!r}, 'w').write('x')")
+    path = tmp_path / "evil.pt"
+    torch.save({"model": payload, "epoch": -1}, path)
+    with pytest.raises(converter.UnsafeCheckpointError) as error:
+        converter.convert_official(path)
+    expected = "builtins.eval" if kind == "builtins.eval" else ".system"  # os.system pickles as posix.system
+    assert expected in str(error.value)
+    assert "refused" in str(error.value)
+    assert not marker.exists()
+
+
+def test_converter_rejects_non_model(tmp_path: Path) -> None:
+    path = tmp_path / "plain.pt"
+    torch.save({"model": {"a": torch.zeros(2)}}, path)
+    with pytest.raises(ValueError, match="expected a pickled YOLOv5 model"):
+        converter.convert_official(path)
+    with pytest.raises(FileNotFoundError):
+        converter.convert_official(tmp_path / "missing.pt")
+
+
+def test_restricted_unpickler_direct_refusal() -> None:
+    import io
+
+    data = pickle.dumps(_Evil(os.system, "true"), protocol=2)
+    with pytest.raises(converter.UnsafeCheckpointError):
+        converter.RestrictedUnpickler(io.BytesIO(data)).load()
+
+
+# ------------------------------------------------------------------ bundle / detector
+def test_bundle_round_trip_and_mismatch(tmp_path: Path) -> None:
+    from perception_nodes import classes
+
+    names = classes.CLASS_SETS["objects"]
+    model = Y.YOLOv5(nc=len(names), size="n", width_multiple=0.125)
+    path = tmp_path / "objects.pt"
+    save_bundle(path, model, names, "objects", (256, 448))
+    det = build_detector(ModelSpec(path, "objects", conf=0.3, iou=0.5), (256, 448))
+    assert det.names == list(names) and det.conf.tolist() == pytest.approx([0.3] * 3)
+    out = det(np.full((720, 1280, 3), 90, np.uint8))
+    assert out.boxes.shape[1] == 4 and set(out.timings_ms) == {"pre", "net", "post"}
+    with pytest.raises(WeightsError, match=str(path)):
+        build_detector(ModelSpec(path, "signs"), (256, 448))
+    with pytest.raises(FileNotFoundError, match="nothing.pt"):
+        build_detector(ModelSpec(tmp_path / "nothing.pt", "objects"), (256, 448))
+
+
+def test_detector_maps_boxes_to_original() -> None:
+    class FakeModel(torch.nn.Module):
+        nc = 1
+
+        def forward(self, x: torch.Tensor):
+            assert x.shape == (1, 3, 256, 448)
+            # one box at letterboxed centre (224, 126.6), 44.8 x 25.2: pad_y = 2, gain = 0.35
+            return torch.tensor([[[224.0, 126.6, 44.8, 25.2, 0.9, 0.9]]]), None
+
+    det = YoloDetector(FakeModel(), ["vehicle"], (256, 448), conf=0.25, auto=False)
+    out = det(np.zeros((720, 1280, 3), np.uint8))
+    assert out.labels == ["vehicle"]
+    assert out.boxes[0].tolist() == pytest.approx([576.0, 320.0, 704.0, 392.0], abs=1e-2)
+
+
+def test_onnx_export(tmp_path: Path) -> None:
+    from perception_nodes.detection.export import export_onnx, onnx_available
+
+    if not onnx_available():
+        pytest.skip("the 'onnx' package is not installed (torch.onnx.export needs it); not in the pins yet")
+    path = export_onnx(Y.YOLOv5(nc=3, width_multiple=0.125), tmp_path / "m.onnx", (128, 128))
+    import onnx
+
+    graph = onnx.load(str(path)).graph
+    assert [o.name for o in graph.output] == ["pred"]
