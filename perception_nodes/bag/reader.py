@@ -57,8 +57,8 @@ class BagReader:
 
     # -- open / close ---------------------------------------------------------------------
     def open(self) -> "BagReader":
-        reader = Reader(self.path)
         try:
+            reader = Reader(self.path)
             reader.open()
         except Exception as error:  # rosbags raises ReaderError, FileNotFoundError, yaml / db errors
             raise BagError(self._why_unreadable(error)) from error
