@@ -158,7 +158,9 @@ def test_nms_matches_brute_force(seed: int) -> None:
     scores = rng.permutation(300).astype(np.float32) / 300  # distinct scores: a unique answer
     for thr in (0.3, 0.5, 0.7):
         got = nms(torch.from_numpy(boxes), torch.from_numpy(scores), thr).tolist()
-        assert got == _brute_nms(boxes.astype(np.float64), scores, thr)
+        ref = _brute_nms(boxes.astype(np.float64), scores, thr)
+        assert got == ref
+        assert nms(torch.from_numpy(boxes), torch.from_numpy(scores), thr, max_keep=7).tolist() == ref[:7]
 
 
 def test_class_aware_nms_and_max_det() -> None:

@@ -236,3 +236,29 @@ def save_bundle(path: str | Path, model: YOLOv5, names: Sequence[str], class_set
               "input_hw": list(input_hw)}
     bundle.update(extra or {})
     torch.save(bundle, path)
+
+
+def load_light_classifier(weights: str | Path | None = None) -> tuple[Any, str | None]:
+    """(classifier or None, warning or None): lights fall back to LIGHT_UNKNOWN when it cannot load."""
+    try:
+        from perception_nodes.detection.lights import TrafficLightClassifier
+    except ImportError as error:
+        return None, f"traffic-light colour classifier unavailable ({error}); lights are reported as unknown"
+    try:
+        return TrafficLightClassifier(weights or None), None
+    except (FileNotFoundError, ValueError, RuntimeError) as error:
+        return None, f"traffic-light colour classifier not loaded ({error}); lights are reported as unknown"
+
+
+def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_det: int = 300,
+                   lights: bool = True, light_weights: str | Path | None = None
+                   ) -> tuple[DetectionPipeline, list[str]]:
+    """Pipeline of the given models (+ light classifier when wanted); returns warnings to log."""
+    detectors = [build_detector(spec, input_hw, max_det) for spec in specs]
+    warnings: list[str] = []
+    classifier = None
+    if lights:
+        classifier, warning = load_light_classifier(light_weights)
+        if warning:
+            warnings.append(warning)
+    return DetectionPipeline(detectors, classifier), warnings

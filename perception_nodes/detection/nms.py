@@ -14,8 +14,11 @@ CLASS_OFFSET = 7680.0  # max_wh: larger than any image side
 MAX_NMS = 30000
 
 
-def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_thres: float) -> torch.Tensor:
-    """Greedy NMS: indices of kept boxes by descending score; suppress IoU > iou_thres."""
+def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_thres: float, max_keep: int | None = None) -> torch.Tensor:
+    """Greedy NMS: indices of kept boxes by descending score; suppress IoU > iou_thres.
+
+    Stops after `max_keep` boxes (same result as truncating the full answer).
+    """
     if boxes.numel() == 0:
         return torch.zeros(0, dtype=torch.long)
     order = scores.argsort(descending=True)
@@ -27,6 +30,8 @@ def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_thres: float) -> torch.Te
         if not alive[i]:
             continue
         keep.append(i)
+        if max_keep is not None and len(keep) >= max_keep:
+            break
         rest = alive.nonzero().squeeze(1)
         rest = rest[rest > i]
         if rest.numel() == 0:
@@ -59,6 +64,6 @@ def non_max_suppression(pred: torch.Tensor, conf_thres: float | torch.Tensor = 0
         det = torch.cat((xywh_to_xyxy(x[ok, :4]), conf[ok, None], j[ok, None].to(x.dtype)), 1)
         det = det[det[:, 4].argsort(descending=True)[:MAX_NMS]]
         offset = det[:, 5:6] * (0.0 if agnostic else CLASS_OFFSET)
-        keep = nms(det[:, :4] + offset, det[:, 4], iou_thres)[:max_det]
+        keep = nms(det[:, :4] + offset, det[:, 4], iou_thres, max_det)
         out.append(det[keep])
     return out

@@ -1,0 +1,19 @@
+# Defaults of detection_node (descriptions and ranges: perception_nodes/nodes/detection_node.py).
+detection_node:
+  ros__parameters:
+    mode: single              # single: one model (class_set) | two_models: objects + signs (as the paper)
+    weights: ""               # single mode; "" = bundled perception_nodes/weights/yolov5_synth.pt
+    class_set: all            # single mode: all | objects | signs
+    objects_weights: ""       # two_models mode: model with classes "objects"
+    signs_weights: ""         # two_models mode: model with classes "signs"
+    conf_objects: 0.4         # score threshold of vehicle / pedestrian / traffic_light
+    iou_objects: 0.45         # NMS IoU of the objects (or the single) model
+    conf_signs: 0.4           # score threshold of the sign classes
+    iou_signs: 0.45           # NMS IoU of the signs model (two_models mode)
+    input_width: 640          # letterbox target [px]; height is padded to a multiple of 32
+    input_height: 384
+    max_det: 300
+    threads: 2                # torch CPU threads
+    light_classifier: true    # colour of traffic lights by the RegNetY classifier
+    light_weights: ""         # "" = bundled perception_nodes/weights/regnety_lights.pt
+    hysteresis_frames: 3      # frames a new light colour must persist before it is reported; 1 = off

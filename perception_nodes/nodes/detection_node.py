@@ -1,0 +1,137 @@
+"""detection_node: YOLOv5 objects + traffic signs and traffic-light colours for each camera frame.
+
+In:  /camera/image_raw (sensor_msgs/Image, latest only).
+Out: /perception/detections (perception_msgs/DetectionArray, the source frame's header);
+     /perception/detections/debug (sensor_msgs/Image bgr8), only while someone subscribes.
+One model with all classes (mode single) or two models, objects + signs (mode two_models).
+Missing or mismatched weights: the node exits 1 with an error naming the file.
+
+    detection_node --ros-args -p mode:=single -p conf_objects:=0.4
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from perception_msgs.msg import Detection, DetectionArray
+from rclpy.node import Node
+from sensor_msgs.msg import Image
+
+from perception_nodes import classes
+from perception_nodes.core.image_codec import image_to_bgr, numpy_to_image
+from perception_nodes.nodes.common import (
+    LATEST_ONLY, RESULTS, Param, Stopwatch, declare_parameters, guarded, run_node)
+from perception_nodes.paths import WEIGHTS_DIR
+
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "yolov5_synth.pt"
+PARAMS = [
+    Param("mode", "'single': one model of class_set; 'two_models': objects_weights + signs_weights",
+          read_only=True),
+    Param("weights", "single mode: YOLOv5 weights (bundle, state dict or official .pt); '' = bundled",
+          read_only=True),
+    Param("class_set", "single mode: class set of the model: all | objects | signs", read_only=True),
+    Param("objects_weights", "two_models mode: weights of the objects model (vehicle, pedestrian, "
+          "traffic_light)", read_only=True),
+    Param("signs_weights", "two_models mode: weights of the 15-class traffic-sign model", read_only=True),
+    Param("conf_objects", "score (obj x cls) threshold of vehicle / pedestrian / traffic light", 0.0, 1.0),
+    Param("iou_objects", "NMS IoU threshold of the objects model (or of the single model)", 0.0, 1.0),
+    Param("conf_signs", "score threshold of the traffic-sign classes", 0.0, 1.0),
+    Param("iou_signs", "NMS IoU threshold of the signs model (two_models mode)", 0.0, 1.0),
+    Param("input_width", "network input width [px] (letterbox target)", 64, 4096, read_only=True),
+    Param("input_height", "network input height [px]; padded to a multiple of 32", 64, 4096, read_only=True),
+    Param("max_det", "most detections per model and frame", 1, 10000, read_only=True),
+    Param("threads", "torch CPU threads", 1, 64, read_only=True),
+    Param("light_classifier", "classify the colour of traffic lights (RegNetY); off: LIGHT_UNKNOWN",
+          read_only=True),
+    Param("light_weights", "weights of the light classifier; '' = bundled", read_only=True),
+    Param("hysteresis_frames", "frames a new light colour must persist before it is reported; 1 = off",
+          1, 100, read_only=True),
+]
+
+
+def model_specs(p: dict) -> list:
+    """ModelSpecs from the node parameters (also used by the CLI)."""
+    from perception_nodes.detection.detector import ModelSpec
+
+    if p["mode"] == "single":
+        return [ModelSpec(p["weights"] or DEFAULT_WEIGHTS, p["class_set"], p["conf_objects"],
+                          p["iou_objects"], sign_conf=p["conf_signs"])]
+    if p["mode"] == "two_models":
+        missing = [k for k in ("objects_weights", "signs_weights") if not p[k]]
+        if missing:
+            raise ValueError(f"mode two_models needs parameter(s) {', '.join(missing)}")
+        return [ModelSpec(p["objects_weights"], "objects", p["conf_objects"], p["iou_objects"]),
+                ModelSpec(p["signs_weights"], "signs", p["conf_signs"], p["iou_signs"])]
+    raise ValueError(f"parameter mode = '{p['mode']}': expected 'single' or 'two_models'")
+
+
+class DetectionNode(Node):
+    def __init__(self) -> None:
+        super().__init__("detection_node")
+        self.p = declare_parameters(self, "detection_node", PARAMS)
+        import torch
+
+        from perception_nodes.detection.detector import build_pipeline
+
+        torch.set_num_threads(self.p["threads"])
+        specs = model_specs(self.p)
+        self.pipeline, warnings = build_pipeline(
+            specs, (self.p["input_height"], self.p["input_width"]), self.p["max_det"],
+            lights=self.p["light_classifier"], light_weights=self.p["light_weights"] or None)
+        for warning in warnings:
+            self.get_logger().warning(warning)
+        self.hysteresis = None
+        if self.pipeline.light_classifier is not None and self.p["hysteresis_frames"] > 1:
+            from perception_nodes.detection.lights import LightStateHysteresis
+
+            self.hysteresis = LightStateHysteresis(self.p["hysteresis_frames"])
+        self.model_name = " + ".join(str(getattr(s.weights, "name", s.weights)).split("/")[-1] for s in specs)
+        self.pub = self.create_publisher(DetectionArray, "/perception/detections", RESULTS)
+        self.debug_pub = self.create_publisher(Image, "/perception/detections/debug", RESULTS)
+        self.sub = self.create_subscription(Image, "/camera/image_raw", self._on_image, LATEST_ONLY)
+        self.frames = 0
+        self.get_logger().info(f"detecting with {self.model_name} at input "
+                               f"{self.p['input_width']}x{self.p['input_height']}")
+
+    @guarded("/camera/image_raw")
+    def _on_image(self, msg: Image) -> None:
+        with Stopwatch() as sw:
+            image = image_to_bgr(msg)
+            dets = self.pipeline(image)
+            if self.hysteresis is not None:
+                self._smooth_lights(dets)
+        out = DetectionArray(header=msg.header, model=self.model_name, processing_ms=float(sw.ms))
+        out.detections = [self._to_msg(dets, i) for i in range(len(dets))]
+        self.pub.publish(out)
+        self.frames += 1
+        if self.debug_pub.get_subscription_count() > 0:
+            from perception_nodes.detection.draw import draw_detections
+
+            self.debug_pub.publish(numpy_to_image(draw_detections(image, dets), "bgr8", msg.header))
+
+    def _smooth_lights(self, dets) -> None:
+        lights = np.array([n == "traffic_light" for n in dets.labels], dtype=bool)
+        if lights.any():
+            keys = self.hysteresis.box_keys(dets.boxes[lights])
+            dets.light_states[lights] = self.hysteresis.update(keys, dets.light_states[lights])
+
+    @staticmethod
+    def _to_msg(dets, i: int) -> Detection:
+        x0, y0, x1, y1 = (float(v) for v in dets.boxes[i])
+        label = dets.labels[i]
+        return Detection(
+            x_min=x0, y_min=y0, x_max=x1, y_max=y1, class_id=int(dets.class_ids[i]), label=label,
+            category=classes.category_of_class(label), score=float(dets.scores[i]),
+            light_state=int(dets.light_states[i]), light_confidence=float(dets.light_confidences[i]),
+            sign_type=classes.sign_type_of_class(label))
+
+
+def main(args: list[str] | None = None) -> int:
+    def detection_node() -> DetectionNode:  # run_node names a node that failed to start by its factory
+        return DetectionNode()
+
+    return run_node(detection_node, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
