@@ -1,0 +1,21 @@
+# lane_node parameter defaults (descriptions and ranges: perception_nodes/nodes/lane_node.py)
+lane_node:
+  ros__parameters:
+    weights: ""                 # empty: the bundled perception_nodes/weights/pinet_synth.pt
+    n_blocks: 0                 # 0: every hourglass block in the checkpoint
+    threshold_point: 0.96       # original PINet CULane constants
+    threshold_instance: 0.08
+    min_points: 6               # "more than 5"
+    polyline_step_px: 10.0
+    polyline_degree: 2
+    dynamic_roi: true           # pair with /perception/depth_seg of the same stamp
+    roi_timeout_s: 0.5          # then the static trapezoid
+    roi_dilate_px: 15
+    roi_erode_px: 5
+    static_roi_top_y: 0.55
+    static_roi_top_left: 0.40
+    static_roi_top_right: 0.60
+    static_roi_bottom_left: 0.0
+    static_roi_bottom_right: 1.0
+    max_pending: 30
+    threads: 1

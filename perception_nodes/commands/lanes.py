@@ -1,0 +1,142 @@
+"""CLI for the lane module (PINet).
+
+perception train lane [training options; see `perception train lane --help`]
+perception bench lane [--weights PT] [--frames N] [--threads T] [--n-blocks N] [--json FILE]
+perception weights check pinet CHECKPOINT [--n-blocks N] [--input T.pt --save-outputs O.pt]
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(groups: dict) -> None:
+    # the training script owns its options: pass everything after `lane` through (prefix "+" so
+    # argparse here does not claim "--help" / "--max-minutes")
+    train = groups["train"].add_parser("lane", add_help=False, prefix_chars="+",
+                                       help="train PINet on the synthetic world (published losses)")
+    train.add_argument("train_args", nargs=argparse.REMAINDER)
+    train.set_defaults(func=_train)
+    bench = groups["bench"].add_parser(
+        "lane", help="lane module FPS at 1280x720: pre-processing + PINet + post-processing (ROI, ego lane)")
+    bench.add_argument("--weights", type=Path, default=None, help="default: the bundled pinet_synth.pt")
+    bench.add_argument("--frames", type=int, default=30)
+    bench.add_argument("--warmup", type=int, default=3)
+    bench.add_argument("--threads", type=int, default=2, help="torch threads (this machine: 2 cores)")
+    bench.add_argument("--n-blocks", type=int, default=None, help="cut the network to N hourglass blocks")
+    bench.add_argument("--seed", type=int, default=2_000_000, help="first synthetic test scene")
+    bench.add_argument("--json", type=Path, default=None)
+    bench.set_defaults(func=_bench)
+    _register_check(_check_subparsers(groups["weights"]))
+
+
+def _check_subparsers(weights: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """`weights check <network>` is shared with the other networks' modules: reuse it if present."""
+    check = weights.choices.get("check")
+    if check is None:
+        check = weights.add_parser("check", help="strictly load a checkpoint into our network; "
+                                                 "optionally run it on a saved input")
+    for action in check._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action
+    sub = check.add_subparsers(dest="network", metavar="NETWORK")
+    sub.required = True
+    return sub
+
+
+def _register_check(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("pinet", help="PINet, CULane .pkl layout (or our .pt)")
+    parser.add_argument("checkpoint", type=Path, help="<epoch>_<loss>_lane_detection_network.pkl or ours")
+    parser.add_argument("--n-blocks", type=int, default=None, help="cut to N blocks (default: all)")
+    parser.add_argument("--input", type=Path, default=None,
+                        help="saved input tensor N x 3 x 256 x 512 (BGR / 255, as the original feeds it)")
+    parser.add_argument("--save-outputs", type=Path, default=None,
+                        help="save {'confidence', 'offset', 'instance'} of the last block here")
+    parser.set_defaults(func=_check)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from perception_nodes.training import train_pinet
+
+    return train_pinet.main(args.train_args)
+
+
+def _check(args: argparse.Namespace) -> int:
+    import torch
+
+    from perception_nodes.models.pinet import PINet, check_state_dict, infer_config, read_checkpoint
+
+    if not args.checkpoint.is_file():
+        raise FileNotFoundError(f"checkpoint {args.checkpoint} does not exist")
+    state, _ = read_checkpoint(str(args.checkpoint))
+    config = infer_config(state)
+    n_blocks = args.n_blocks or config["n_blocks"]
+    model = PINet(n_blocks=n_blocks, width=config["width"])
+    cut = [k for k in state if k.startswith("layer") and int(k.split(".")[0][5:]) > n_blocks]
+    kept = {k: v.float() if v.is_floating_point() else v for k, v in state.items() if k not in set(cut)}
+    problems = check_state_dict(model, kept)
+    print(f"{args.checkpoint}: {len(state)} entries; PINet with {config['n_blocks']} hourglass block(s), "
+          f"width {config['width']}")
+    if problems:
+        print("does NOT load strictly:\n  " + "\n  ".join(problems))
+        return 1
+    model.load_state_dict(kept, strict=True)
+    n_params = sum(p.numel() for p in model.parameters())
+    print(f"loads strictly into PINet(n_blocks={n_blocks}, width={config['width']}): every key present with "
+          f"its shape, nothing unexpected; {len(kept)} entries, {n_params:,} parameters"
+          + (f"; {len(cut)} entries of the cut-off blocks not used" if cut else ""))
+    if args.input is None:
+        return 0
+    x = torch.load(args.input, map_location="cpu", weights_only=True)
+    if not isinstance(x, torch.Tensor):
+        raise ValueError(f"{args.input}: expected a tensor N x 3 x H x W, got {type(x).__name__}")
+    with torch.inference_mode():
+        results, _ = model.eval()(x.float())
+    confidence, offset, instance = results[-1]
+    print(f"ran on {tuple(x.shape)}: confidence {tuple(confidence.shape)} (max {confidence.max():.4f}), "
+          f"offset {tuple(offset.shape)}, instance {tuple(instance.shape)}")
+    if args.save_outputs:
+        args.save_outputs.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"confidence": confidence, "offset": offset, "instance": instance}, args.save_outputs)
+        print(f"saved outputs of the last block to {args.save_outputs}")
+    return 0
+
+
+def _bench_frames(seed: int, n: int) -> list:
+    """n synthetic 1280x720 test frames (image, class ids)."""
+    from perception_nodes.synth import CameraModel, render_scene
+
+    camera = CameraModel()
+    return [(f.image, f.class_ids) for f in (render_scene(seed + i, camera=camera) for i in range(n))]
+
+
+def _bench(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+
+    from perception_nodes import report
+    from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS
+    from perception_nodes.lanes.pipeline import LaneDetector
+
+    torch.set_num_threads(args.threads)
+    weights = args.weights or BUNDLED_WEIGHTS
+    if not Path(weights).is_file():
+        raise FileNotFoundError(f"weights file {weights} does not exist")
+    detector = LaneDetector.from_weights(str(weights), args.n_blocks)
+    frames = _bench_frames(args.seed, min(args.frames, 10))
+    for i in range(args.warmup):
+        detector.detect(*frames[i % len(frames)])
+    timings = [detector.detect(*frames[i % len(frames)]).timings_ms for i in range(args.frames)]
+    stages = ("pre_ms", "model_ms", "post_ms", "total_ms")
+    means = {k: float(np.mean([t[k] for t in timings])) for k in stages}
+    h, w = detector.input_hw
+    title = (f"lane module (PINet {detector.model.n_blocks} block(s), width {detector.model.width}, input {w}x{h}) "
+             f"at 1280x720, {args.threads} thread(s), {args.frames} frames")
+    rows = [[name, means[k]] for name, k in zip(("pre-processing", "model", "post-processing (ROI, ego lane)",
+                                                 "module"), stages)]
+    rows.append(["module FPS", 1000.0 / means["total_ms"]])
+    report.print_table(title, ["stage", "mean ms"], rows)
+    report.write_json(args.json, {"lane_" + k: v for k, v in means.items()} |
+                      {"lane_fps": 1000.0 / means["total_ms"], "threads": args.threads, "frames": args.frames,
+                       "n_blocks": detector.model.n_blocks, "input_hw": [h, w]})
+    return 0

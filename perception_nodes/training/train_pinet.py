@@ -1,0 +1,258 @@
+"""Train PINet on the synthetic world with its published losses; seeded, resumable, time-boxed.
+
+    python -m perception_nodes.training.train_pinet --out runs/pinet_synth --max-minutes 40
+    (= `perception train lane ...`)
+
+Data: render_scene(seed) scenes of the train split, rendered on the fly into a bounded pool
+(JPEG in memory) that is refreshed as training goes, resized to the network input; targets
+are the scene's lane polylines rasterised to the grid (lanes.groundtruth). Random horizontal
+flips and brightness jitter.
+Losses, on every block's output (intermediate supervision, as the original):
+  exist      mean (1 - conf)^2 over lane cells           x w_exist
+  nonexist   mean conf^2 over the other cells             x w_nonexist
+  offset     mean squared x / y offset error on lane cells x w_offset
+  pull       mean squared embedding distance, same lane    x w_alpha
+  push       mean max(0, K1 - distance), different lanes  x w_beta
+(the embedding distance map detaches one side, as the original). Checkpoint out/last.pt holds
+model, optimiser, step, trained seconds, the next scene seed and RNG states; rerunning the same
+command resumes. The learning rate drops x0.1 for the last 15 % of the time budget.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+import torch
+
+from perception_nodes.lanes.groundtruth import lane_targets
+from perception_nodes.models.pinet import PINet
+
+
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    p = parser or argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="runs/pinet_synth", help="run folder (checkpoints, log)")
+    p.add_argument("--seed", type=int, default=0, help="torch / numpy seed and first train-split scene seed")
+    p.add_argument("--n-blocks", type=int, default=2)
+    p.add_argument("--width", type=int, default=64, help="channel width (published: 128)")
+    p.add_argument("--input-h", type=int, default=256)
+    p.add_argument("--input-w", type=int, default=512)
+    p.add_argument("--render-w", type=int, default=640, help="scene render size (camera.scaled)")
+    p.add_argument("--render-h", type=int, default=360)
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--pool", type=int, default=1500, help="frames kept in the in-memory pool")
+    p.add_argument("--pool-init", type=int, default=48, help="frames rendered before the first step")
+    p.add_argument("--render-per-step", type=float, default=1.0, help="new scenes rendered per step")
+    p.add_argument("--w-exist", type=float, default=1.0)
+    p.add_argument("--w-nonexist", type=float, default=1.0)
+    p.add_argument("--w-offset", type=float, default=1.0)
+    p.add_argument("--w-alpha", type=float, default=1.0)
+    p.add_argument("--w-beta", type=float, default=1.0)
+    p.add_argument("--k1", type=float, default=1.0, help="push margin on squared embedding distance")
+    p.add_argument("--max-minutes", type=float, default=30.0, help="training time budget (total, over resumes)")
+    p.add_argument("--max-steps", type=int, default=10**9)
+    p.add_argument("--ckpt-every", type=int, default=100)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--export", default=None, help="also write bundled weights (fp16) here at the end")
+    return p
+
+
+# ---------------------------------------------------------------- losses
+
+def pinet_losses(results: list[list[torch.Tensor]], conf_gt: torch.Tensor, off_gt: torch.Tensor,
+                 ids: torch.Tensor, w: dict[str, float]) -> dict[str, torch.Tensor]:
+    """Published PINet losses summed over blocks. conf_gt Bxhxw, off_gt Bx2xhxw, ids Bxhxw (0 = none)."""
+    exist = conf_gt > 0.5
+    n_exist = exist.sum().clamp(min=1)
+    n_non = (~exist).sum().clamp(min=1)
+    parts = {k: torch.zeros(()) for k in ("exist", "nonexist", "offset", "pull", "push")}
+    for confidence, offset, instance in results:
+        conf = confidence[:, 0]
+        parts["exist"] = parts["exist"] + ((1 - conf[exist]) ** 2).sum() / n_exist
+        parts["nonexist"] = parts["nonexist"] + (conf[~exist] ** 2).sum() / n_non
+        err = (offset - off_gt) ** 2
+        parts["offset"] = parts["offset"] + (err[:, 0][exist].sum() + err[:, 1][exist].sum()) / n_exist
+        pull, push = embedding_losses(instance, ids, w["k1"])
+        parts["pull"] = parts["pull"] + pull
+        parts["push"] = parts["push"] + push
+    total = (w["exist"] * parts["exist"] + w["nonexist"] * parts["nonexist"] + w["offset"] * parts["offset"]
+             + w["alpha"] * parts["pull"] + w["beta"] * parts["push"])
+    return {"total": total, **parts}
+
+
+def embedding_losses(instance: torch.Tensor, ids: torch.Tensor, k1: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pull / push over the lane cells only (pairs with a background cell carry no loss upstream either)."""
+    same_sum, same_n = torch.zeros(()), 0
+    diff_sum, diff_n = torch.zeros(()), 0
+    for b in range(instance.shape[0]):
+        cells = ids[b] > 0
+        if int(cells.sum()) < 2:
+            continue
+        f = instance[b][:, cells].T                         # P x K
+        lab = ids[b][cells]
+        dist = ((f.detach()[None, :, :] - f[:, None, :]) ** 2).sum(-1)  # P x P, one side detached
+        same = lab[:, None] == lab[None, :]
+        same_sum, same_n = same_sum + dist[same].sum(), same_n + int(same.sum())
+        if (~same).any():
+            diff_sum = diff_sum + torch.relu(k1 - dist[~same]).sum()
+            diff_n += int((~same).sum())
+    return same_sum / max(same_n, 1), diff_sum / max(diff_n, 1)
+
+
+# ---------------------------------------------------------------- data
+
+class ScenePool:
+    """Rendered train scenes kept as JPEG + lane polylines in input pixels; refreshed round-robin."""
+
+    def __init__(self, args: argparse.Namespace, next_seed: int) -> None:
+        from perception_nodes.synth import CameraModel, SPLITS
+
+        self.args = args
+        self.camera = CameraModel().scaled(args.render_w, args.render_h)
+        self.split = SPLITS["train"]
+        self.next_seed = next_seed
+        self.items: list[tuple[bytes, list[np.ndarray]]] = []
+        self._write = 0
+        self.render_s = 0.0
+
+    def render_one(self) -> None:
+        from perception_nodes.synth import render_scene
+
+        t0 = time.perf_counter()
+        seed = self.split.start + (self.next_seed % len(self.split))
+        frame = render_scene(seed, camera=self.camera)
+        self.next_seed += 1
+        a = self.args
+        image = cv2.resize(frame.image, (a.input_w, a.input_h), interpolation=cv2.INTER_LINEAR)
+        scale = np.array([a.input_w / a.render_w, a.input_h / a.render_h])
+        lanes = [np.asarray(l.points_px, np.float64) * scale for l in frame.lanes if len(l.points_px) >= 2]
+        ok, jpg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        item = (jpg.tobytes(), lanes)
+        if len(self.items) < a.pool:
+            self.items.append(item)
+        else:
+            self.items[self._write % a.pool] = item
+            self._write += 1
+        self.render_s += time.perf_counter() - t0
+
+    def batch(self, rng: np.random.Generator, size: int) -> tuple[torch.Tensor, ...]:
+        a = self.args
+        images, confs, offs, idss = [], [], [], []
+        for index in rng.integers(0, len(self.items), size):
+            jpg, lanes = self.items[index]
+            image = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
+            if rng.random() < 0.5:  # horizontal flip: mirror the image and the polylines
+                image = image[:, ::-1]
+                lanes = [np.stack([a.input_w - 1 - l[:, 0], l[:, 1]], 1) for l in lanes]
+            gain = rng.uniform(0.7, 1.3)
+            images.append(np.clip(image.astype(np.float32) * gain, 0, 255).transpose(2, 0, 1) / 255.0)
+            conf, off, ids = lane_targets(lanes, (a.input_h, a.input_w))
+            confs.append(conf)
+            offs.append(off)
+            idss.append(ids)
+        return (torch.from_numpy(np.stack(images)).float(), torch.from_numpy(np.stack(confs)),
+                torch.from_numpy(np.stack(offs)), torch.from_numpy(np.stack(idss)))
+
+
+# ---------------------------------------------------------------- loop
+
+def model_config(args: argparse.Namespace) -> dict:
+    return {"n_blocks": args.n_blocks, "width": args.width, "input_hw": [args.input_h, args.input_w]}
+
+
+def save_checkpoint(path: Path, model: PINet, opt: torch.optim.Optimizer, state: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save({"state_dict": model.state_dict(), "optimizer": opt.state_dict(), **state}, tmp)
+    tmp.replace(path)  # atomic: a kill mid-save never corrupts last.pt
+
+
+def export_weights(run_ckpt: Path, out: Path, fp16: bool = True, meta: dict | None = None) -> None:
+    """Bundled weights: {'state_dict' (fp16 floats), 'config', 'meta'}; BN counters stay int64."""
+    ckpt = torch.load(run_ckpt, map_location="cpu", weights_only=False)
+    state = {k: (v.half() if fp16 and v.is_floating_point() else v) for k, v in ckpt["state_dict"].items()}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"state_dict": state, "config": ckpt["config"], "meta": {**ckpt.get("meta", {}), **(meta or {})}},
+               out)
+
+
+def train(args: argparse.Namespace) -> int:
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    model = PINet(n_blocks=args.n_blocks, width=args.width)
+    opt = torch.optim.Adam(model.parameters(), lr=args.lr)
+    step, trained_s, next_seed = 0, 0.0, args.seed * 1000
+    last = out / "last.pt"
+    if last.exists():
+        ckpt = torch.load(last, map_location="cpu", weights_only=False)
+        if ckpt["config"] != model_config(args):
+            raise ValueError(f"{last} was trained with {ckpt['config']}, not {model_config(args)}")
+        model.load_state_dict(ckpt["state_dict"])
+        opt.load_state_dict(ckpt["optimizer"])
+        step, trained_s, next_seed = ckpt["step"], ckpt["trained_s"], ckpt["next_seed"]
+        torch.set_rng_state(ckpt["torch_rng"])
+        rng.bit_generator.state = ckpt["numpy_rng"]
+        print(f"resumed {last} at step {step} ({trained_s / 60:.1f} min trained)", flush=True)
+    pool = ScenePool(args, next_seed)
+    for _ in range(args.pool_init):
+        pool.render_one()
+    weights = {"exist": args.w_exist, "nonexist": args.w_nonexist, "offset": args.w_offset,
+               "alpha": args.w_alpha, "beta": args.w_beta, "k1": args.k1}
+    budget_s, render_debt = args.max_minutes * 60.0, 0.0
+    log = (out / "log.jsonl").open("a")
+    model.train()
+
+    def state() -> dict:
+        return {"step": step, "trained_s": trained_s, "next_seed": pool.next_seed, "config": model_config(args),
+                "torch_rng": torch.get_rng_state(), "numpy_rng": rng.bit_generator.state,
+                "meta": {"seed": args.seed, "args": vars(args), "scenes_rendered": pool.next_seed - args.seed * 1000}}
+
+    while trained_s < budget_s and step < args.max_steps:
+        t0 = time.perf_counter()
+        render_debt += args.render_per_step
+        while render_debt >= 1.0:
+            pool.render_one()
+            render_debt -= 1.0
+        for group in opt.param_groups:  # time-based schedule: resumes keep it
+            group["lr"] = args.lr * (0.1 if trained_s > 0.85 * budget_s else 1.0)
+        images, conf, off, ids = pool.batch(rng, args.batch)
+        results, _ = model(images)
+        losses = pinet_losses(results, conf, off, ids, weights)
+        opt.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        opt.step()
+        step += 1
+        trained_s += time.perf_counter() - t0
+        if step % 10 == 0 or step == 1:
+            row = {"step": step, "min": round(trained_s / 60, 2), "pool": len(pool.items),
+                   **{k: round(float(v), 5) for k, v in losses.items()}}
+            log.write(json.dumps(row) + "\n")
+            log.flush()
+            print(row, flush=True)
+        if step % args.ckpt_every == 0:
+            save_checkpoint(last, model, opt, state())
+        if not math.isfinite(float(losses["total"])):
+            raise RuntimeError(f"loss is not finite at step {step}: {losses}")
+    save_checkpoint(last, model, opt, state())
+    print(f"done: step {step}, {trained_s / 60:.1f} min, {pool.next_seed - args.seed * 1000} scenes rendered "
+          f"(render {pool.render_s:.0f} s this run); checkpoint {last}", flush=True)
+    if args.export:
+        export_weights(last, Path(args.export))
+        print(f"exported {args.export}", flush=True)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return train(build_parser().parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
