@@ -1,0 +1,216 @@
+"""distance_node: detections + the same frame's depth / segmentation (+ lanes) -> objects with distance, scene.
+
+In:  /perception/detections (perception_msgs/DetectionArray)
+     /perception/depth_seg   (perception_msgs/DepthSegmentation: depth 32FC1 [m], class_ids mono8)
+     /perception/lanes       (perception_msgs/LaneArray; ego-lane polygon and ego_offset), when use_lanes
+     /camera/camera_info     (sensor_msgs/CameraInfo; the source image size, else image_width/height)
+Out: /perception/objects (perception_msgs/ObjectArray), /perception/scene (perception_msgs/Scene),
+     both with the header of the source camera frame.
+
+Streams are paired by source stamp (core.stamp_sync, bounded). A frame whose depth does not arrive within
+sync_timeout_s is still published: its detections without distance (DISTANCE_NO_DEPTH, depth_missing,
+counted in depth_timeouts_total) and a scene flagged WARN_PARTIAL. Depth / lanes that arrive for a frame
+whose detections never come are dropped and counted. The algorithms live in perception_nodes.fusion.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any
+
+import numpy as np
+
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo
+
+from perception_msgs.msg import (Detection, DepthSegmentation, DetectionArray, LaneArray, ObjectArray,
+                                 ObjectDistance, Scene, StageLatency)
+from perception_nodes.core.image_codec import image_to_numpy
+from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
+from perception_nodes.fusion.distance import DistanceConfig
+from perception_nodes.fusion.engine import FusionConfig, FusionEngine
+from perception_nodes.fusion.scene import FusedObject, LaneInfo, SceneConfig, SceneSummary
+from perception_nodes.fusion.tracking import TrackerConfig
+from perception_nodes.nodes.common import (LATEST_ONLY, RESULTS, Param, Stopwatch, declare_parameters, guarded,
+                                           latency_ms, run_node, stamp_to_ns)
+
+PARAMS = [
+    Param("method", "distance method: 'hierarchical' (the paper's) or 'median' (baseline)", read_only=True),
+    Param("use_mask", "keep only depth pixels segmented as the object's classes (original code: off)"),
+    Param("mask_classes", "Cityscapes train ids kept for vehicles when use_mask (car 13, truck 14, bus 15)"),
+    Param("min_valid_pixels", "fewer valid depth pixels in a box -> DISTANCE_NO_PIXELS", 1, 100000),
+    Param("image_width", "source image width [px] until a CameraInfo arrives", 1, 100000),
+    Param("image_height", "source image height [px] until a CameraInfo arrives", 1, 100000),
+    Param("use_lanes", "pair with /perception/lanes (ego lane, lane departure); off: default corridor",
+          read_only=True),
+    Param("sync_timeout_s", "wait this long for a frame's depth / lanes, then publish it partial [s]",
+          0.0, 10.0, read_only=True),
+    Param("max_pending", "frames waiting for their partners at most", 1, 1000, read_only=True),
+    Param("iou_threshold", "tracker: minimum IoU to continue a track", 0.0, 1.0, read_only=True),
+    Param("centre_threshold", "tracker: else max centre distance / box diagonal", 0.0, 10.0, read_only=True),
+    Param("track_max_age_s", "tracker: drop a track unseen this long [s]", 0.0, 60.0, read_only=True),
+    Param("alpha", "alpha-beta filter gain on distance", 0.0, 1.0, read_only=True),
+    Param("beta", "alpha-beta filter gain on range rate", 0.0, 2.0, read_only=True),
+    Param("min_closing_mps", "closing slower than this is 'not closing' (TTC = inf) [m/s]", 0.0, 10.0,
+          read_only=True),
+    Param("fcw_ttc_s", "forward-collision warning when the in-lane vehicle's TTC is below this [s]", 0.0, 60.0,
+          read_only=True),
+    Param("fcw_distance_m", "also warn when the in-lane vehicle is closer than this [m]; 0 = off", 0.0, 200.0,
+          read_only=True),
+    Param("lane_departure_offset", "lane-departure warning when |ego_offset| exceeds this", 0.0, 2.0,
+          read_only=True),
+    Param("pedestrian_warn_m", "pedestrian-ahead warning for in-corridor pedestrians closer than this [m]",
+          0.0, 500.0, read_only=True),
+    Param("light_min_score", "traffic lights under this detector score are ignored", 0.0, 1.0, read_only=True),
+    Param("sign_min_score", "signs under this detector score are ignored", 0.0, 1.0, read_only=True),
+    Param("ego_overlap", "share of a box's bottom edge inside the ego lane to count as in lane", 0.0, 1.0,
+          read_only=True),
+]
+
+STREAMS = ("detections", "depth_seg", "lanes")
+
+
+def fusion_config(p: dict[str, Any]) -> FusionConfig:
+    """Node parameters -> the core's configuration."""
+    distance = DistanceConfig(use_mask=bool(p["use_mask"]), mask_classes=tuple(int(c) for c in p["mask_classes"]),
+                              min_valid_pixels=int(p["min_valid_pixels"]))
+    tracker = TrackerConfig(iou_threshold=float(p["iou_threshold"]), centre_threshold=float(p["centre_threshold"]),
+                            max_age_s=float(p["track_max_age_s"]), alpha=float(p["alpha"]), beta=float(p["beta"]),
+                            min_closing_mps=float(p["min_closing_mps"]))
+    scene = SceneConfig(fcw_ttc_s=float(p["fcw_ttc_s"]), fcw_distance_m=float(p["fcw_distance_m"]),
+                        lane_departure_offset=float(p["lane_departure_offset"]),
+                        pedestrian_warn_m=float(p["pedestrian_warn_m"]),
+                        light_min_score=float(p["light_min_score"]), sign_min_score=float(p["sign_min_score"]),
+                        ego_overlap=float(p["ego_overlap"]))
+    return FusionConfig(distance=distance, tracker=tracker, scene=scene, method=str(p["method"]))
+
+
+def to_fused(d: Detection) -> FusedObject:
+    return FusedObject(box=(float(d.x_min), float(d.y_min), float(d.x_max), float(d.y_max)),
+                       category=int(d.category), label=d.label, score=float(d.score),
+                       light_state=int(d.light_state), light_confidence=float(d.light_confidence),
+                       sign_type=int(d.sign_type))
+
+
+def lane_info(msg: LaneArray | None) -> LaneInfo | None:
+    if msg is None:
+        return None
+    polygon = np.array([[p.x, p.y] for p in msg.ego_lane_polygon], np.float32).reshape(-1, 2)
+    return LaneInfo(ego_polygon=polygon, ego_offset=float(msg.ego_offset))
+
+
+def to_object_msg(det: Detection, obj: FusedObject) -> ObjectDistance:
+    valid = obj.distance_status == ObjectDistance.DISTANCE_VALID
+    return ObjectDistance(detection=det, distance_m=float(obj.distance_m) if valid else math.nan,
+                          distance_valid=valid, distance_status=int(obj.distance_status),
+                          track_id=int(obj.track_id), smoothed_distance_m=float(obj.smoothed_distance_m),
+                          range_rate_mps=float(obj.range_rate_mps), ttc_s=float(obj.ttc_s),
+                          in_ego_lane=bool(obj.in_ego_lane))
+
+
+def to_scene_msg(summary: SceneSummary, header, latency: list[StageLatency]) -> Scene:
+    return Scene(header=header, light_state=int(summary.light_state),
+                 light_confidence=float(summary.light_confidence),
+                 signs_ahead=[int(s) for s in summary.signs_ahead], vehicle_ahead=bool(summary.vehicle_ahead),
+                 nearest_track_id=int(summary.nearest_track_id),
+                 nearest_distance_m=float(summary.nearest_distance_m), nearest_ttc_s=float(summary.nearest_ttc_s),
+                 warnings=int(summary.warnings), warning_texts=list(summary.warning_texts), latency=latency)
+
+
+class DistanceNode(Node):
+    def __init__(self) -> None:
+        super().__init__("distance_node")
+        p = declare_parameters(self, "distance_node", PARAMS)
+        self.engine = FusionEngine(fusion_config(p))
+        self.image_size = (int(p["image_width"]), int(p["image_height"]))
+        streams = STREAMS if p["use_lanes"] else STREAMS[:2]
+        self.matcher = StampMatcher(streams, timeout_s=float(p["sync_timeout_s"]), max_pending=int(p["max_pending"]))
+        self.depth_timeouts = 0
+        self.orphans = 0   # depth / lanes whose detections never came
+        self.published = 0
+        self.pub_objects = self.create_publisher(ObjectArray, "/perception/objects", RESULTS)
+        self.pub_scene = self.create_publisher(Scene, "/perception/scene", RESULTS)
+        # results of other nodes: a small queue (not latest-only), so one of a pair is not lost while we fuse
+        self.create_subscription(DetectionArray, "/perception/detections", self.on_detections, RESULTS)
+        self.create_subscription(DepthSegmentation, "/perception/depth_seg", self.on_depth, RESULTS)
+        if p["use_lanes"]:
+            self.create_subscription(LaneArray, "/perception/lanes", self.on_lanes, RESULTS)
+        self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, LATEST_ONLY)
+        self.create_timer(0.02, self.on_timer)
+        self.get_logger().info(
+            f"fusing with the {p['method']} method, mask {'on' if p['use_mask'] else 'off'}, lanes "
+            f"{'on' if p['use_lanes'] else 'off'}, sync timeout {p['sync_timeout_s']} s")
+
+    def _stage(self, stage: str, msg: Any) -> StageLatency:
+        return StageLatency(stage=stage, latency_ms=float(latency_ms(self, msg.header.stamp)),
+                            processing_ms=float(msg.processing_ms))
+
+    @guarded("/camera/camera_info")
+    def on_camera_info(self, msg: CameraInfo) -> None:
+        if msg.width > 0 and msg.height > 0:
+            self.image_size = (int(msg.width), int(msg.height))
+
+    @guarded("/perception/detections")
+    def on_detections(self, msg: DetectionArray) -> None:
+        self._handle(self.matcher.add("detections", stamp_to_ns(msg.header.stamp), (msg, self._stage("detection", msg))))
+
+    @guarded("/perception/depth_seg")
+    def on_depth(self, msg: DepthSegmentation) -> None:
+        if msg.depth.encoding != "32FC1":
+            raise ValueError(f"depth must be 32FC1, got '{msg.depth.encoding}'")
+        depth = image_to_numpy(msg.depth)
+        ids = image_to_numpy(msg.class_ids) if msg.class_ids.height and msg.class_ids.width else None
+        if ids is not None and ids.shape != depth.shape:
+            raise ValueError(f"class_ids {ids.shape} and depth {depth.shape} differ in size")
+        self._handle(self.matcher.add("depth_seg", stamp_to_ns(msg.header.stamp),
+                                      (depth, ids, self._stage("depth_seg", msg))))
+
+    @guarded("/perception/lanes")
+    def on_lanes(self, msg: LaneArray) -> None:
+        self._handle(self.matcher.add("lanes", stamp_to_ns(msg.header.stamp), (msg, self._stage("lanes", msg))))
+
+    def on_timer(self) -> None:
+        self._handle(self.matcher.expire())
+
+    def _handle(self, frames: list[MatchedFrame]) -> None:
+        for frame in frames:
+            if "detections" not in frame.items:
+                self.orphans += 1
+                continue
+            self._fuse(frame)
+
+    def _fuse(self, frame: MatchedFrame) -> None:
+        with Stopwatch() as sw:
+            det_msg, det_stage = frame.items["detections"]
+            depth, ids, depth_stage = frame.items.get("depth_seg", (None, None, None))
+            lanes_msg, lanes_stage = frame.items.get("lanes", (None, None))
+            missing = list(frame.missing)
+            objects = [to_fused(d) for d in det_msg.detections]
+            summary = self.engine.process(frame.stamp_ns * 1e-9, objects, self.image_size, depth, ids,
+                                          lane_info(lanes_msg), missing)
+            out = ObjectArray(header=det_msg.header, depth_missing=depth is None,
+                              objects=[to_object_msg(d, o) for d, o in zip(det_msg.detections, objects)])
+        if depth is None:
+            self.depth_timeouts += 1
+        out.depth_timeouts_total = self.depth_timeouts
+        out.processing_ms = float(sw.ms)
+        self.pub_objects.publish(out)
+        stages = [s for s in (det_stage, depth_stage, lanes_stage) if s is not None]
+        stages.append(StageLatency(stage="fusion", latency_ms=float(latency_ms(self, det_msg.header.stamp)),
+                                   processing_ms=float(sw.ms)))
+        self.pub_scene.publish(to_scene_msg(summary, det_msg.header, stages))
+        self.published += 1
+
+    def close(self) -> None:
+        self.get_logger().info(
+            f"published {self.published} frame(s), {self.depth_timeouts} without depth; "
+            f"{self.orphans} depth / lane message(s) without detections; "
+            f"{self.matcher.dropped_late} late duplicate(s) dropped")
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(DistanceNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,123 @@
+"""distance_node and gui_node as real processes, fed by the probe (no networks needed)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from geometry_msgs.msg import Point32
+from perception_msgs.msg import (Detection, DepthSegmentation, DetectionArray, LaneArray, ObjectArray,
+                                 ObjectDistance, Scene)
+from sensor_msgs.msg import Image
+
+from harness import node
+from perception_nodes import classes
+from perception_nodes.core.image_codec import image_to_numpy, numpy_to_image
+from perception_nodes.nodes.common import ns_to_stamp, stamp_to_ns
+
+W, H = 640, 360
+BASE_NS = 1_700_000_000_000_000_000
+
+
+def stamp(k: int) -> int:
+    return BASE_NS + k * 100_000_000
+
+
+def header_of(k: int):
+    from std_msgs.msg import Header
+
+    return Header(stamp=ns_to_stamp(stamp(k)), frame_id="camera")
+
+
+def detections(k: int) -> DetectionArray:
+    """A vehicle ahead (its face at 20 - k m in the depth below), a red light and a stop sign."""
+    car = Detection(x_min=280.0, y_min=180.0, x_max=360.0, y_max=260.0, label="vehicle",
+                    category=Detection.CATEGORY_VEHICLE, score=0.9)
+    light = Detection(x_min=300.0, y_min=20.0, x_max=320.0, y_max=60.0, label="traffic_light",
+                      category=Detection.CATEGORY_TRAFFIC_LIGHT, score=0.8, light_state=Detection.LIGHT_RED,
+                      light_confidence=0.9)
+    sign = Detection(x_min=500.0, y_min=100.0, x_max=540.0, y_max=140.0, label="stop",
+                     category=Detection.CATEGORY_TRAFFIC_SIGN, score=0.8, sign_type=Detection.SIGN_STOP)
+    return DetectionArray(header=header_of(k), detections=[car, light, sign], model="test", processing_ms=5.0)
+
+
+def depth_seg(k: int) -> DepthSegmentation:
+    """Depth at a quarter of the image size: 50 m background, the car face at 20 - k m."""
+    depth = np.full((H // 4, W // 4), 50.0, np.float32)
+    ids = np.full(depth.shape, classes.ROAD, np.uint8)
+    depth[45:65, 70:90] = 20.0 - k
+    ids[45:65, 70:90] = classes.CAR
+    ids[60:, :10] = classes.SIDEWALK
+    return DepthSegmentation(header=header_of(k), depth=numpy_to_image(depth, "32FC1"),
+                             class_ids=numpy_to_image(ids, "mono8"), scale_factor=1.0, processing_ms=7.0)
+
+
+def lanes(k: int) -> LaneArray:
+    poly = [Point32(x=x, y=y) for x, y in ((150.0, 359.0), (300.0, 170.0), (340.0, 170.0), (500.0, 359.0))]
+    return LaneArray(header=header_of(k), ego_lane_polygon=poly, ego_lane_area_px=1.0, ego_offset=0.1,
+                     processing_ms=3.0)
+
+
+def distance_graph(**parameters) -> dict:
+    base = {"image_width": W, "image_height": H, "sync_timeout_s": 0.3}
+    return {"nodes": [node("distance_node", "distance", parameters={**base, **parameters}, restart="never")]}
+
+
+def test_objects_with_distances_and_scene_keep_the_source_stamps(probe, ros_graph) -> None:
+    objects = probe.subscribe("/perception/objects", ObjectArray)
+    scenes = probe.subscribe("/perception/scene", Scene)
+    pubs = {name: probe.publisher(topic, kind) for name, topic, kind in (
+        ("det", "/perception/detections", DetectionArray), ("depth", "/perception/depth_seg", DepthSegmentation),
+        ("lanes", "/perception/lanes", LaneArray))}
+    launcher = ros_graph(distance_graph())
+    assert launcher.wait_for_log("distance", "fusing with", timeout=30), launcher.logs("distance")
+    for pub in pubs.values():
+        probe.wait_for_subscribers(pub, timeout=20)
+    n = 5
+    for k in range(n):  # depth first for some frames, detections first for others: order must not matter
+        order = [("depth", depth_seg(k)), ("lanes", lanes(k)), ("det", detections(k))]
+        for name, msg in (order if k % 2 else order[::-1]):
+            pubs[name].publish(msg)
+        objects.wait_for(k + 1, timeout=15)
+    got, got_scenes = objects.wait_for(n, timeout=15), scenes.wait_for(n, timeout=15)
+    assert [stamp_to_ns(m.header.stamp) for m in got] == [stamp(k) for k in range(n)]
+    assert [stamp_to_ns(m.header.stamp) for m in got_scenes] == [stamp(k) for k in range(n)]
+    for k, msg in enumerate(got):
+        assert msg.header.frame_id == "camera" and not msg.depth_missing and msg.depth_timeouts_total == 0
+        car, light, sign = msg.objects
+        assert car.distance_valid and car.distance_status == ObjectDistance.DISTANCE_VALID
+        assert abs(car.distance_m - (20.0 - k)) < 1e-3 and car.in_ego_lane and car.track_id == got[0].objects[0].track_id
+        assert light.distance_status == ObjectDistance.DISTANCE_NOT_MEASURED and math.isnan(light.distance_m)
+        assert sign.detection.sign_type == Detection.SIGN_STOP
+    last = got[-1].objects[0]
+    assert last.range_rate_mps < -1.0 and 0 < last.ttc_s < 10  # closing at 10 m/s
+    scene = got_scenes[-1]
+    assert scene.light_state == Detection.LIGHT_RED and scene.warnings & Scene.WARN_RED_LIGHT
+    assert list(scene.signs_ahead) == [Detection.SIGN_STOP] and scene.vehicle_ahead
+    assert scene.nearest_track_id == last.track_id and abs(scene.nearest_distance_m - last.smoothed_distance_m) < 1e-3
+    assert not scene.warnings & Scene.WARN_PARTIAL
+    stages = {s.stage: s for s in scene.latency}
+    assert set(stages) == {"detection", "depth_seg", "lanes", "fusion"}
+    assert stages["detection"].processing_ms == 5.0 and stages["depth_seg"].processing_ms == 7.0
+    assert all(s.latency_ms > 0 for s in stages.values())
+
+
+def test_missing_depth_degrades_to_flagged_detections(probe, ros_graph) -> None:
+    objects = probe.subscribe("/perception/objects", ObjectArray)
+    scenes = probe.subscribe("/perception/scene", Scene)
+    det_pub = probe.publisher("/perception/detections", DetectionArray)
+    launcher = ros_graph(distance_graph(use_lanes=False, sync_timeout_s=0.2))
+    assert launcher.wait_for_log("distance", "fusing with", timeout=30), launcher.logs("distance")
+    probe.wait_for_subscribers(det_pub, timeout=20)
+    for k in range(3):
+        det_pub.publish(detections(k))
+    got = objects.wait_for(3, timeout=15)
+    assert [stamp_to_ns(m.header.stamp) for m in got] == [stamp(k) for k in range(3)]
+    assert [m.depth_timeouts_total for m in got] == [1, 2, 3]
+    for msg in got:
+        assert msg.depth_missing and len(msg.objects) == 3
+        car = msg.objects[0]
+        assert not car.distance_valid and car.distance_status == ObjectDistance.DISTANCE_NO_DEPTH
+        assert math.isnan(car.distance_m)
+    scene = scenes.wait_for(3, timeout=15)[-1]
+    assert scene.warnings & Scene.WARN_PARTIAL and scene.light_state == Detection.LIGHT_RED
+    assert any("depth_seg" in t for t in scene.warning_texts)
