@@ -25,13 +25,12 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-import torch
-import torch.nn.functional as F
 
 from perception_nodes.classes import SIDEWALK, UNLABELLED
-from perception_nodes.depth.preprocess import IMAGENET_MEAN, IMAGENET_STD, check_input_size
 from perception_nodes.depth.scale import MAX_DEPTH, MIN_DEPTH, disp_to_depth
-from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig, save_checkpoint
+
+# torch is imported inside the functions so that `perception --help` (which registers
+# this script's arguments) stays instant.
 
 TRAIN_SEED_BASE = 0          # synth SPLITS["train"] starts here
 VAL_SEED_BASE = 1_000_000    # synth SPLITS["val"]
@@ -107,6 +106,9 @@ class FrameCache:
 def to_batch(images: np.ndarray, depth: np.ndarray, ids: np.ndarray,
              rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Augment (h-flip, brightness / contrast) and convert: (N,3,H,W) input, (N,H,W) depth, (N,H,W) ids."""
+    import torch
+
+    from perception_nodes.depth.preprocess import IMAGENET_MEAN, IMAGENET_STD
     images, depth, ids = images.astype(np.float32) / 255.0, depth.copy(), ids.copy()
     flip = rng.random(len(images)) < 0.5  # a mirrored road scene is still a valid scene
     images[flip] = images[flip][:, :, ::-1]
@@ -124,6 +126,7 @@ def to_batch(images: np.ndarray, depth: np.ndarray, ids: np.ndarray,
 
 def depth_loss(outputs: dict[str, torch.Tensor], gt: torch.Tensor) -> torch.Tensor:
     """Mean over scales of log-L1 to the metric depth; sky (inf) is pulled to max depth."""
+    import torch.nn.functional as F
     target = gt.clamp(MIN_DEPTH, MAX_DEPTH)
     log_target = target.log()
     total = 0.0
@@ -135,19 +138,23 @@ def depth_loss(outputs: dict[str, torch.Tensor], gt: torch.Tensor) -> torch.Tens
 
 
 def seg_loss(outputs: dict[str, torch.Tensor], ids: torch.Tensor) -> torch.Tensor:
+    import torch.nn.functional as F
+
     return F.cross_entropy(outputs["segmentation_logits_0"], ids, ignore_index=UNLABELLED)
 
 
 # ---------------------------------------------------------------- validation
 
-@torch.inference_mode()
 def quick_val(model: SGDepth, frames: list, size: tuple[int, int]) -> dict[str, float]:
     """AbsRel (metric, no scaling) and sidewalk IoU on a few validation frames at training size."""
+    import torch
+
     from perception_nodes.depth.preprocess import to_tensor
     model.eval()
     absrel, inter, union = [], 0, 0
     for frame in frames:
-        out = model(to_tensor(frame.image))
+        with torch.inference_mode():
+            out = model(to_tensor(frame.image))
         _, pred = disp_to_depth(out["disp_0"][0, 0].numpy())
         valid = np.isfinite(frame.depth) & (frame.depth > 1e-3) & (frame.depth < 80)
         absrel.append(float(np.mean(np.abs(pred[valid] - frame.depth[valid]) / frame.depth[valid])))
@@ -170,6 +177,8 @@ def lr_at(step: int, steps: int, base: float, warmup: int = 100) -> float:
 
 def save_state(path: Path, model: SGDepth, opt: torch.optim.Optimizer, step: int, elapsed: float,
                rng: np.random.Generator, args: argparse.Namespace, history: list) -> None:
+    import torch
+
     tmp = path.with_suffix(".tmp")
     torch.save({"model": model.state_dict(), "config": model.config.to_dict(), "opt": opt.state_dict(),
                 "step": step, "elapsed_s": elapsed, "rng": rng.bit_generator.state,
@@ -178,6 +187,11 @@ def save_state(path: Path, model: SGDepth, opt: torch.optim.Optimizer, step: int
 
 
 def train(args: argparse.Namespace) -> int:
+    import torch
+
+    from perception_nodes.depth.preprocess import check_input_size
+    from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig, save_checkpoint
+
     torch.set_num_threads(args.threads)
     size = check_input_size(tuple(int(v) for v in args.input_size.lower().split("x")))
     out = Path(args.out)

@@ -1,0 +1,15 @@
+# sgdepth_node parameter defaults (descriptions and ranges: perception_nodes/nodes/sgdepth_node.py)
+sgdepth_node:
+  ros__parameters:
+    weights: ""              # empty: the bundled perception_nodes/weights/sgdepth_synth.pt
+    input_width: 320         # network input (multiples of 32); the bundled weights were trained at 320x192
+    input_height: 192
+    scale_method: ground_plane   # ground_plane | fixed | relative
+    fixed_factor: 0.0        # 0: the factor calibrated with the weights
+    camera_height_m: 1.5
+    fx: 0.0                  # intrinsics in source pixels; 0 = derive (65 deg HFOV, centred principal point)
+    fy: 0.0
+    cx: 0.0
+    cy: 0.0
+    hfov_deg: 65.0
+    threads: 1

@@ -1,0 +1,179 @@
+"""CLI: `perception eval segmentation`, `train sgdepth`, `bench sgdepth`, `weights check sgdepth`.
+
+(The lane network's train / bench / weights commands live in commands/lanes.py.)
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+DEFAULT_TEST_SEED = 2_000_000
+
+
+def register(groups: dict[str, Any]) -> None:
+    ev = groups["eval"].add_parser("segmentation", help="lane / sidewalk IoU and depth AbsRel on the synthetic test split")
+    ev.add_argument("--seed", type=int, default=DEFAULT_TEST_SEED, help="first scene seed (test split by default)")
+    ev.add_argument("--frames", type=int, default=50)
+    ev.add_argument("--weights", default="", help="SGDepth weights (default: the bundled file)")
+    ev.add_argument("--lane-weights", default="", help="PINet weights for the lane part (default: bundled)")
+    ev.add_argument("--no-lanes", action="store_true", help="skip the lane part")
+    ev.add_argument("--threads", type=int, default=2)
+    ev.add_argument("--json", default=None, metavar="FILE")
+    ev.set_defaults(func=cmd_eval)
+
+    tr = groups["train"].add_parser("sgdepth", help="train SGDepth on the synthetic world (seeded, resumable)")
+    from perception_nodes.training.train_sgdepth import add_arguments
+    add_arguments(tr)
+    tr.set_defaults(func=cmd_train)
+
+    be = groups["bench"].add_parser("sgdepth", help="SGDepth module FPS at 1280x720 (pre + model + post)")
+    be.add_argument("--weights", default="")
+    be.add_argument("--frames", type=int, default=30)
+    be.add_argument("--threads", type=int, default=2)
+    be.add_argument("--input-size", default="320x192")
+    be.add_argument("--json", default=None, metavar="FILE")
+    be.set_defaults(func=cmd_bench)
+
+    _register_check(_check_subparsers(groups["weights"]))
+
+
+def _check_subparsers(weights: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """The `weights check <network>` sub-group shared with other networks' modules: reuse it
+    (found through its parser's actions) when another module created it first."""
+    check = weights.choices.get("check")
+    if check is None:
+        check = weights.add_parser("check", help="strictly load a checkpoint into our network; "
+                                                 "optionally run it on a saved input")
+    for action in check._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action
+    sub = check.add_subparsers(dest="network", metavar="NETWORK")
+    sub.required = True
+    return sub
+
+
+def _register_check(sub: argparse._SubParsersAction) -> None:
+    sg = sub.add_parser("sgdepth", help="SGDepth model.pth (published layout) or ours")
+    sg.add_argument("checkpoint")
+    sg.add_argument("--input", default=None, help="a saved input tensor (N,3,H,W normalised RGB, as the original feeds it)")
+    sg.add_argument("--save-outputs", default=None, help="save disp_0..disp_3, segmentation_logits_0 here")
+    sg.set_defaults(func=cmd_weights_check)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from perception_nodes import report
+    from perception_nodes.depth.evaluate import evaluate_depth_seg
+
+    start = time.monotonic()
+    figures = evaluate_depth_seg(args.seed, args.frames, args.weights or None, threads=args.threads, progress=True)
+    figures.update(_lane_figures(args))
+    figures["eval_minutes"] = (time.monotonic() - start) / 60
+    nan = float("nan")
+    rows = [
+        ["lane (PINet, ROI from SGDepth)", figures.get("lane_iou", nan), figures.get("lane_share_iou_gt_0_5", nan)],
+        ["sidewalk (paper: closed, hulls)", figures["sidewalk_iou"], figures["sidewalk_iou_share_gt_0_5"]],
+        ["sidewalk (raw network mask)", figures["sidewalk_mask_iou"], figures["sidewalk_mask_iou_share_gt_0_5"]],
+        ["road (clean mask)", figures["road_iou"], figures["road_iou_share_gt_0_5"]],
+    ]
+    report.print_table(f"Segmentation, synthetic test scenes {args.seed}..{args.seed + args.frames - 1}",
+                       ["mask", "mean IoU", "share IoU>0.5"], rows)
+    depth_rows = [[f"{name} ({'factor %.3f' % figures['fixed_factor'] if name == 'fixed' else 'per frame'})",
+                   figures[f"depth_{name}_absrel"], figures[f"depth_{name}_delta"],
+                   figures[f"depth_{name}_vehicle_absrel"]] for name in ("fixed", "ground_plane")]
+    report.print_table("Depth (metric, no median scaling, gt < 80 m)",
+                       ["scale method", "AbsRel", "delta<1.25", "AbsRel vehicle px"], depth_rows)
+    report.write_json(args.json, figures)
+    return 0
+
+
+def _lane_figures(args: argparse.Namespace) -> dict:
+    """The PINet engineer's lane IoU with our road mask as the ROI, when that module and weights exist."""
+    if args.no_lanes:
+        return {}
+    try:
+        from perception_nodes.lanes.evaluate import evaluate_lanes
+    except ImportError as error:
+        print(f"lane part n/a: {error}")
+        return {}
+    from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline
+
+    pipeline = DepthSegPipeline.from_weights(args.weights or DEFAULT_WEIGHTS)
+    try:
+        lanes = evaluate_lanes(args.seed, args.frames, args.lane_weights or None,
+                               segmenter=lambda bgr: pipeline(bgr).class_ids, threads=args.threads)
+    except (FileNotFoundError, ValueError) as error:
+        print(f"lane part n/a: {error}")
+        return {}
+    return {k: v for k, v in lanes.items() if k != "lane_ious"}
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from perception_nodes.training.train_sgdepth import train
+
+    return train(args)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+
+    from perception_nodes import report
+    from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, PipelineConfig
+    from perception_nodes.synth import CameraModel, render_scene
+
+    torch.set_num_threads(args.threads)
+    size = tuple(int(v) for v in args.input_size.lower().split("x"))
+    rows, figures = [], {"threads": args.threads, "input": "1280x720", "network_input": args.input_size}
+    images = [render_scene(DEFAULT_TEST_SEED + i, camera=CameraModel()).image for i in range(4)]
+    for method in ("fixed", "ground_plane"):
+        pipeline = DepthSegPipeline.from_weights(args.weights or DEFAULT_WEIGHTS,
+                                                 PipelineConfig(input_size=size, scale_method=method))
+        for image in images[:2]:  # warm-up
+            pipeline(image)
+        total, net, post = [], [], []
+        for i in range(args.frames):
+            result = pipeline(images[i % len(images)])
+            total.append(result.processing_ms)
+            net.append(result.timings_ms["network_ms"])
+            post.append(result.timings_ms["post_ms"])
+        ms = float(np.median(total))
+        figures[method] = {"total_ms": ms, "fps": 1000 / ms, "network_ms": float(np.median(net)),
+                           "post_ms": float(np.median(post))}
+        rows.append([f"sgdepth ({method} scale)", float(np.median(net)), float(np.median(post)), ms, 1000 / ms])
+    report.print_table(f"SGDepth module, 1280x720 input, network {args.input_size}, {args.threads} thread(s), "
+                       f"median of {args.frames} frames",
+                       ["module", "pre+net ms", "post ms", "total ms", "FPS"], rows)
+    report.write_json(args.json, figures)
+    return 0
+
+
+def cmd_weights_check(args: argparse.Namespace) -> int:
+    import torch
+
+    from perception_nodes.models.sgdepth import OUTPUT_KEYS, SGDepth, compare_state_dict, read_checkpoint
+
+    state_dict, config = read_checkpoint(args.checkpoint)
+    model = SGDepth(config)
+    result = compare_state_dict(model, state_dict)
+    print(f"{args.checkpoint}: SGDepth(base_width={config.base_width}, decoder {list(config.decoder_channels)})")
+    print(result.describe())
+    if not result.ok:
+        print("NOT loadable strictly")
+        return 1
+    print("loads strictly (every inference key present with the right shape)")
+    model.load_state_dict({k: v.float() if v.is_floating_point() else v
+                           for k, v in state_dict.items() if k not in result.skipped})
+    if args.input:
+        x = torch.load(args.input, map_location="cpu", weights_only=True)
+        if isinstance(x, dict):
+            x = x.get("input", next(iter(x.values())))
+        with torch.inference_mode():
+            out = model.eval()(x.float())
+        outputs = {k: out[k] for k in OUTPUT_KEYS}
+        for key, value in outputs.items():
+            print(f"  {key}: {list(value.shape)} min {value.min():.4f} max {value.max():.4f}")
+        if args.save_outputs:
+            torch.save(outputs, args.save_outputs)
+            print(f"wrote {args.save_outputs}")
+    return 0

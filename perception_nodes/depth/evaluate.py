@@ -1,0 +1,141 @@
+"""SGDepth on the synthetic test split: the paper's sidewalk IoU, road IoU, depth AbsRel / delta<1.25.
+
+Scenes render_scene(seed + i), i < frames, at the 1280x720 camera. Per frame the network runs once;
+both metric-scale methods are applied to the same relative depth so they are compared on equal terms.
+Depth follows the KITTI protocol of the original (prediction upsampled bilinearly to the ground-truth
+size, pixels with 1e-3 < depth < 80 m, per-frame means averaged over frames) but WITHOUT the median
+rescaling: our depth is meant to be metric. Masks follow the lanes' convention: both empty -> IoU 1.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+
+from perception_nodes.classes import ROAD, SIDEWALK, VEHICLE_TRAIN_IDS
+
+MAX_EVAL_DEPTH = 80.0
+
+
+def mask_iou(pred: np.ndarray, truth: np.ndarray) -> float:
+    """IoU of two boolean masks; both empty -> 1, one empty -> 0."""
+    union = np.logical_or(pred, truth).sum()
+    return 1.0 if union == 0 else float(np.logical_and(pred, truth).sum() / union)
+
+
+def depth_errors(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> tuple[float, float, int]:
+    """(AbsRel, share delta < 1.25, pixels) over valid ground truth (and mask)."""
+    valid = np.isfinite(gt) & (gt > 1e-3) & (gt < MAX_EVAL_DEPTH)
+    if mask is not None:
+        valid &= mask
+    n = int(valid.sum())
+    if n == 0:
+        return float("nan"), float("nan"), 0
+    p, g = np.clip(pred[valid], 1e-3, MAX_EVAL_DEPTH), gt[valid]
+    ratio = np.maximum(p / g, g / p)
+    return float(np.mean(np.abs(p - g) / g)), float(np.mean(ratio < 1.25)), n
+
+
+def upsample_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Bilinear in disparity (as the original's eval), back to depth at size (width, height)."""
+    return 1.0 / cv2.resize(1.0 / depth, size, interpolation=cv2.INTER_LINEAR)
+
+
+def _nanmean(values: list[float]) -> float:
+    arr = np.asarray(values, np.float64)
+    arr = arr[np.isfinite(arr)]
+    return float(arr.mean()) if len(arr) else float("nan")
+
+
+class _Accumulator:
+    def __init__(self) -> None:
+        self.values: dict[str, list[float]] = {}
+
+    def add(self, key: str, value: float) -> None:
+        self.values.setdefault(key, []).append(value)
+
+    def mean(self, key: str) -> float:
+        return _nanmean(self.values.get(key, []))
+
+    def share_above(self, key: str, threshold: float) -> float:
+        arr = np.asarray(self.values.get(key, []))
+        return float((arr > threshold).mean()) if len(arr) else float("nan")
+
+
+def evaluate_depth_seg(seed: int, frames: int, weights: str | Path | None = None, threads: int = 1,
+                       progress: bool = False, on_frame: Callable | None = None) -> dict:
+    """Figures over render_scene(seed .. seed+frames-1); see the module doc."""
+    import torch
+
+    from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, PipelineConfig
+    from perception_nodes.depth.scale import GroundPlaneScaler
+    from perception_nodes.synth import CameraModel, render_scene
+
+    torch.set_num_threads(threads)
+    pipeline = DepthSegPipeline.from_weights(weights or DEFAULT_WEIGHTS, PipelineConfig(scale_method="fixed"))
+    camera = CameraModel()
+    acc = _Accumulator()
+    fitted = 0
+    for i in range(frames):
+        frame = render_scene(seed + i, camera=camera)
+        result = pipeline(frame.image)
+        size = (frame.image.shape[1], frame.image.shape[0])
+        _score_masks(acc, result, frame, size)
+        k = pipeline.intrinsics(size).scaled(*result.rel_depth.shape[::-1])
+        gp_factor, ok = GroundPlaneScaler(pipeline.cfg.camera_height_m, fallback=pipeline.fixed_factor).factor(
+            result.rel_depth, result.seg.road_mask, k)
+        fitted += ok
+        rel_full = upsample_depth(result.rel_depth, size)
+        vehicles = np.isin(frame.class_ids, VEHICLE_TRAIN_IDS)
+        for name, factor in (("fixed", pipeline.fixed_factor), ("ground_plane", gp_factor)):
+            absrel, delta, _ = depth_errors(rel_full * factor, frame.depth)
+            acc.add(f"{name}_absrel", absrel)
+            acc.add(f"{name}_delta", delta)
+            acc.add(f"{name}_vehicle_absrel", depth_errors(rel_full * factor, frame.depth, vehicles)[0])
+        acc.add("ms", result.processing_ms)
+        if on_frame is not None:
+            on_frame(frame, result)
+        if progress and (i + 1) % 10 == 0:
+            print(f"  {i + 1}/{frames} frames: sidewalk IoU {acc.mean('sidewalk_iou'):.3f}, "
+                  f"AbsRel fixed {acc.mean('fixed_absrel'):.3f} ground-plane {acc.mean('ground_plane_absrel'):.3f}",
+                  flush=True)
+    return _summary(acc, seed, frames, fitted, pipeline.fixed_factor)
+
+
+def _score_masks(acc: _Accumulator, result, frame, size: tuple[int, int]) -> None:
+    """Sidewalk (paper: filled hulls; also the raw mask) and road IoU at source resolution."""
+    def up(mask: np.ndarray) -> np.ndarray:
+        return cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool)
+
+    truth_sw, truth_road = frame.class_ids == SIDEWALK, frame.class_ids == ROAD
+    acc.add("sidewalk_iou", mask_iou(up(result.seg.sidewalk_mask), truth_sw))
+    acc.add("sidewalk_mask_iou", mask_iou(up(result.class_ids == SIDEWALK), truth_sw))
+    acc.add("road_iou", mask_iou(up(result.seg.road_mask), truth_road))
+
+
+def _summary(acc: _Accumulator, seed: int, frames: int, fitted: int, fixed_factor: float) -> dict:
+    out = {"seed": seed, "frames": frames, "fixed_factor": fixed_factor,
+           "ground_plane_fitted_share": fitted / max(frames, 1), "sgdepth_ms_mean": acc.mean("ms")}
+    for key in ("sidewalk_iou", "sidewalk_mask_iou", "road_iou"):
+        out[key] = acc.mean(key)
+        out[f"{key}_share_gt_0_5"] = acc.share_above(key, 0.5)
+    for name in ("fixed", "ground_plane"):
+        for metric in ("absrel", "delta", "vehicle_absrel"):
+            out[f"depth_{name}_{metric}"] = acc.mean(f"{name}_{metric}")
+    return out
+
+
+def calibrate_fixed_factor(pipeline, seed: int, frames: int) -> float:
+    """Median over frames of median(gt / relative prediction): the one constant for 'fixed' scaling."""
+    from perception_nodes.synth import CameraModel, render_scene
+
+    ratios = []
+    for i in range(frames):
+        frame = render_scene(seed + i, camera=CameraModel())
+        result = pipeline(frame.image)
+        rel = upsample_depth(result.rel_depth, frame.image.shape[1::-1])
+        valid = np.isfinite(frame.depth) & (frame.depth > 1e-3) & (frame.depth < MAX_EVAL_DEPTH)
+        ratios.append(float(np.median(frame.depth[valid] / rel[valid])))
+    return float(np.median(ratios))

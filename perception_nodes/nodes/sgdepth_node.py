@@ -1,0 +1,106 @@
+"""sgdepth_node: camera image -> metric depth + Cityscapes train ids + road / sidewalk polygons.
+
+In:  /camera/image_raw (sensor_msgs/Image, latest-only)
+Out: /perception/depth_seg (perception_msgs/DepthSegmentation, one message per processed frame,
+     the source header), and, only while someone subscribes, /perception/depth (32FC1 m),
+     /perception/segmentation (mono8 train ids) and /perception/depth_seg/debug (bgr8).
+A missing or mismatched weights file stops the node at start-up with a message naming it (exit 1);
+a bad image message is logged and dropped.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from rclpy.node import Node
+from geometry_msgs.msg import Point32, Polygon
+from sensor_msgs.msg import Image
+
+from perception_msgs.msg import DepthSegmentation
+from perception_nodes.core.image_codec import image_to_bgr, numpy_to_image
+from perception_nodes.nodes.common import LATEST_ONLY, RESULTS, Param, declare_parameters, guarded, run_node
+
+PARAMS = [
+    Param("weights", "SGDepth weights file; empty = the bundled perception_nodes/weights/sgdepth_synth.pt",
+          read_only=True),
+    Param("input_width", "network input width [px], multiple of 32", 32, 2048, read_only=True),
+    Param("input_height", "network input height [px], multiple of 32", 32, 2048, read_only=True),
+    Param("scale_method", "metric scale: 'ground_plane' (per frame, road pixels + camera height), "
+                          "'fixed' (one constant factor) or 'relative'", read_only=True),
+    Param("fixed_factor", "constant depth factor for 'fixed' (and the ground-plane fallback); "
+                          "0 = the one calibrated with the weights", 0.0, 1000.0, read_only=True),
+    Param("camera_height_m", "camera height above the road [m]", 0.1, 10.0, read_only=True),
+    Param("fx", "focal length x in source pixels; 0 = from hfov_deg", 0.0, 1e5, read_only=True),
+    Param("fy", "focal length y in source pixels; 0 = fx", 0.0, 1e5, read_only=True),
+    Param("cx", "principal point x in source pixels; 0 = image centre", 0.0, 1e5, read_only=True),
+    Param("cy", "principal point y in source pixels; 0 = image centre", 0.0, 1e5, read_only=True),
+    Param("hfov_deg", "horizontal field of view used when fx = 0 [deg]", 10.0, 170.0, read_only=True),
+    Param("threads", "torch CPU threads", 1, 64, read_only=True),
+]
+
+
+def to_polygon(points: np.ndarray) -> Polygon:
+    return Polygon(points=[Point32(x=float(x), y=float(y), z=0.0) for x, y in points])
+
+
+class SgdepthNode(Node):
+    def __init__(self) -> None:
+        super().__init__("sgdepth_node")
+        p = declare_parameters(self, "sgdepth_node", PARAMS)
+        import torch  # heavy imports after the parameters are known to be valid
+
+        from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, PipelineConfig
+
+        torch.set_num_threads(int(p["threads"]))
+        weights = Path(p["weights"]) if p["weights"] else DEFAULT_WEIGHTS
+        cfg = PipelineConfig(input_size=(int(p["input_width"]), int(p["input_height"])),
+                             scale_method=str(p["scale_method"]), fixed_factor=float(p["fixed_factor"]),
+                             camera_height_m=float(p["camera_height_m"]), fx=float(p["fx"]), fy=float(p["fy"]),
+                             cx=float(p["cx"]), cy=float(p["cy"]), hfov_deg=float(p["hfov_deg"]))
+        self.pipeline = DepthSegPipeline.from_weights(weights, cfg)  # raises naming the file
+        self.pub = self.create_publisher(DepthSegmentation, "/perception/depth_seg", RESULTS)
+        self.pub_depth = self.create_publisher(Image, "/perception/depth", RESULTS)
+        self.pub_seg = self.create_publisher(Image, "/perception/segmentation", RESULTS)
+        self.pub_debug = self.create_publisher(Image, "/perception/depth_seg/debug", RESULTS)
+        self.create_subscription(Image, "/camera/image_raw", self.on_image, LATEST_ONLY)
+        self.frames = 0
+        self.get_logger().info(f"SGDepth from {weights}, input {cfg.input_size[0]}x{cfg.input_size[1]}, "
+                               f"scale {cfg.scale_method} (fixed factor {self.pipeline.fixed_factor:.3f})")
+
+    @guarded("/camera/image_raw")
+    def on_image(self, msg: Image) -> None:
+        bgr = image_to_bgr(msg)  # ImageFormatError on a bad encoding / buffer
+        result = self.pipeline(bgr)  # ValueError on a too-small image
+        out = DepthSegmentation()
+        out.header = msg.header
+        out.depth = numpy_to_image(result.depth, "32FC1", msg.header)
+        out.class_ids = numpy_to_image(result.class_ids, "mono8", msg.header)
+        out.scale_method = int(result.scale_method)
+        out.scale_factor = float(result.scale_factor)
+        out.road_polygon = to_polygon(result.seg.road_polygon)
+        out.sidewalk_polygons = [to_polygon(poly) for poly in result.seg.sidewalk_polygons]
+        out.processing_ms = float(result.processing_ms)
+        self.pub.publish(out)
+        self.frames += 1
+        self._publish_viewers(msg, bgr, result, out)
+
+    def _publish_viewers(self, msg: Image, bgr: np.ndarray, result, out: DepthSegmentation) -> None:
+        """Viewer copies only while someone looks (encoding the debug image costs milliseconds)."""
+        if self.pub_depth.get_subscription_count() > 0:
+            self.pub_depth.publish(out.depth)
+        if self.pub_seg.get_subscription_count() > 0:
+            self.pub_seg.publish(out.class_ids)
+        if self.pub_debug.get_subscription_count() > 0:
+            from perception_nodes.depth.visualize import debug_image
+
+            self.pub_debug.publish(numpy_to_image(debug_image(bgr, result), "bgr8", msg.header))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(SgdepthNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
