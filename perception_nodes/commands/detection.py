@@ -1,0 +1,212 @@
+"""CLI: `perception eval detection`, `train detector`, `bench detection`, `weights check yolov5`."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+DEFAULT_FRAMES = 200
+
+
+def register(groups: dict[str, argparse._SubParsersAction]) -> None:
+    ev = groups["eval"].add_parser(
+        "detection", help="paper's detection table on synthetic test scenes (P/R/F1/accuracy @IoU .5, mAP50)",
+        description="Per class: precision, recall, F1 and accuracy = TP/(TP+FP+FN) at IoU 0.5; a light "
+                    "counts only with the right colour (from the classifier), a sign only with the right "
+                    "type; plus mAP50 of the detector classes. Scenes seed .. seed+frames-1 at 1280x720.")
+    ev.add_argument("--seed", type=int, default=None, help="first scene seed (default: the test split's)")
+    ev.add_argument("--frames", type=int, default=DEFAULT_FRAMES)
+    ev.add_argument("--json", default=None, help="also write the figures here")
+    _add_pipeline_args(ev)
+    ev.set_defaults(func=cmd_eval)
+
+    tr = groups["train"].add_parser(
+        "detector", help="train YOLOv5 on the synthetic world (args: see --help of the script)",
+        description="Runs perception_nodes.training.train_detector; all further arguments go to it.",
+        add_help=False)
+    tr.add_argument("script_args", nargs=argparse.REMAINDER)
+    tr.set_defaults(func=cmd_train)
+
+    be = groups["bench"].add_parser(
+        "detection", help="module FPS at 1280x720 (pre-processing + YOLOv5 + NMS + light classifier)")
+    be.add_argument("--frames", type=int, default=30)
+    be.add_argument("--seed", type=int, default=None)
+    be.add_argument("--json", default=None)
+    _add_pipeline_args(be, threads=2)
+    be.set_defaults(func=cmd_bench)
+
+    _register_check(_check_subparsers(groups["weights"]))
+
+
+def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
+    p.add_argument("--mode", choices=("single", "two_models"), default="single")
+    p.add_argument("--weights", default="", help="single mode weights (default: bundled yolov5_synth.pt)")
+    p.add_argument("--class-set", default="all", choices=("all", "objects", "signs"))
+    p.add_argument("--objects-weights", default="")
+    p.add_argument("--signs-weights", default="")
+    p.add_argument("--conf-objects", type=float, default=None, help="default: config/detection_node.yaml")
+    p.add_argument("--iou-objects", type=float, default=None)
+    p.add_argument("--conf-signs", type=float, default=None)
+    p.add_argument("--iou-signs", type=float, default=None)
+    p.add_argument("--input-width", type=int, default=None)
+    p.add_argument("--input-height", type=int, default=None)
+    p.add_argument("--no-lights", action="store_true", help="skip the colour classifier")
+    p.add_argument("--light-weights", default="")
+    p.add_argument("--threads", type=int, default=threads)
+
+
+def _check_subparsers(weights: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """`weights check <network>` is shared with other networks' modules: reuse it when it exists."""
+    check = weights.choices.get("check")
+    if check is None:
+        check = weights.add_parser("check", help="strictly load a checkpoint into our network; "
+                                                 "optionally run it on a saved input")
+    for action in check._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action
+    sub = check.add_subparsers(dest="network", metavar="NETWORK")
+    sub.required = True
+    return sub
+
+
+def _register_check(sub: argparse._SubParsersAction) -> None:
+    yc = sub.add_parser("yolov5", help="YOLOv5 state dict, our bundle, or an official ultralytics .pt",
+                        description="Loads strictly into our YOLOv5 (architecture inferred from the shapes); "
+                                    "an official .pt goes through the restricted converter (no code from "
+                                    "the file runs). With --input, runs the network in eval mode and saves "
+                                    "{'pred': [1, N, 5+nc]} (before NMS) to --save-outputs.")
+    yc.add_argument("checkpoint")
+    yc.add_argument("--input", default=None, help="saved input tensor [1,3,H,W] RGB in [0,1] (letterboxed)")
+    yc.add_argument("--save-outputs", default=None, help="where to save {'pred': tensor}")
+    yc.set_defaults(func=cmd_weights_check)
+
+
+def pipeline_params(args: argparse.Namespace) -> dict:
+    """Node parameter dict: config/detection_node.yaml defaults overridden by the CLI flags."""
+    from perception_nodes.nodes.common import load_defaults
+
+    p = load_defaults("detection_node")
+    for key in ("mode", "weights", "class_set", "objects_weights", "signs_weights", "conf_objects",
+                "iou_objects", "conf_signs", "iou_signs", "input_width", "input_height", "light_weights"):
+        value = getattr(args, key, None)
+        if value not in (None, ""):
+            p[key] = value
+    p["light_classifier"] = p["light_classifier"] and not args.no_lights
+    return p
+
+
+def build_from_args(args: argparse.Namespace):
+    import torch
+
+    from perception_nodes.detection.detector import build_pipeline
+    from perception_nodes.paths import WEIGHTS_DIR
+
+    torch.set_num_threads(args.threads)
+    p = pipeline_params(args)
+    if p["mode"] == "single" and not p["weights"]:
+        p["weights"] = str(WEIGHTS_DIR / "yolov5_synth.pt")
+    specs = _specs(p)
+    pipeline, warnings = build_pipeline(specs, (p["input_height"], p["input_width"]), p["max_det"],
+                                        lights=p["light_classifier"], light_weights=p["light_weights"] or None)
+    for warning in warnings:
+        print(f"warning: {warning}", flush=True)
+    return pipeline, p
+
+
+def _specs(p: dict) -> list:
+    from perception_nodes.detection.detector import ModelSpec
+
+    if p["mode"] == "single":
+        return [ModelSpec(p["weights"], p["class_set"], p["conf_objects"], p["iou_objects"],
+                          sign_conf=p["conf_signs"])]
+    if not p["objects_weights"] or not p["signs_weights"]:
+        raise ValueError("--mode two_models needs --objects-weights and --signs-weights")
+    return [ModelSpec(p["objects_weights"], "objects", p["conf_objects"], p["iou_objects"]),
+            ModelSpec(p["signs_weights"], "signs", p["conf_signs"], p["iou_signs"])]
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from perception_nodes import report
+    from perception_nodes.detection.evaluate import evaluate_detection, table_rows
+
+    pipeline, p = build_from_args(args)
+    figures = evaluate_detection(pipeline, args.seed, args.frames, progress=True)
+    figures["config"] = {k: p[k] for k in ("mode", "weights", "class_set", "objects_weights", "signs_weights",
+                                           "conf_objects", "iou_objects", "conf_signs", "iou_signs",
+                                           "input_width", "input_height", "light_classifier")}
+    columns, rows = table_rows(figures)
+    report.print_table(f"detection on synthetic scenes {figures['seed']}..{figures['seed'] + args.frames - 1} "
+                       f"(IoU 0.5; lights colour-correct, signs type-correct)", columns, rows)
+    print(f"mAP50 = {figures['map50']:.3f}", flush=True)
+    report.write_json(args.json, figures)
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from perception_nodes.training.train_detector import main
+
+    return main(args.script_args)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+
+    from perception_nodes import report
+    from perception_nodes.synth import DEFAULT_TEST_SEED, CameraModel, render_scene
+
+    pipeline, p = build_from_args(args)
+    seed = DEFAULT_TEST_SEED if args.seed is None else args.seed
+    images = [render_scene(seed + k, camera=CameraModel()).image for k in range(min(args.frames, 10))]
+    for image in images[:2]:  # warm-up
+        pipeline(image)
+    totals, parts = [], {"pre": [], "net": [], "post": [], "lights": []}
+    for k in range(args.frames):
+        t0 = time.perf_counter()
+        dets = pipeline(images[k % len(images)])
+        totals.append((time.perf_counter() - t0) * 1e3)
+        for key in parts:
+            parts[key].append(dets.timings_ms.get(key, 0.0))
+    ms = float(np.median(totals))
+    figures = {"frames": args.frames, "input": f"{images[0].shape[1]}x{images[0].shape[0]}",
+               "network_input": f"{p['input_width']}x{p['input_height']}", "threads": args.threads,
+               "median_ms": ms, "fps": 1000.0 / ms, **{f"{k}_ms": float(np.median(v)) for k, v in parts.items()},
+               "light_classifier": pipeline.light_classifier is not None}
+    rows = [[k, figures[f"{k}_ms"]] for k in parts] + [["total", ms], ["FPS", figures["fps"]]]
+    report.print_table(f"detection module at {figures['input']} ({figures['network_input']} network input, "
+                       f"{args.threads} threads)", ["stage", "median ms"], rows)
+    report.write_json(args.json, figures)
+    return 0
+
+
+def cmd_weights_check(args: argparse.Namespace) -> int:
+    import torch
+
+    from perception_nodes.detection.detector import read_weights, strict_load_report
+    from perception_nodes.models.yolov5 import YOLOv5
+
+    info = read_weights(args.checkpoint)
+    model = YOLOv5(nc=info["nc"], depth_multiple=info["depth"], width_multiple=info["width"])
+    print(f"{args.checkpoint}: {info['meta'].get('source', 'state dict')}, {len(info['state_dict'])} tensors; "
+          f"YOLOv5 with {info['nc']} classes, depth x{info['depth']:.2f}, width x{info['width']:.3f}")
+    problems = strict_load_report(model, info["state_dict"])
+    if problems:
+        print(f"does NOT load strictly: {len(problems)} problem(s)")
+        for problem in problems:
+            print(f"  {problem}")
+        return 1
+    model.load_state_dict(info["state_dict"], strict=True)
+    n_params = sum(t.numel() for t in model.parameters())
+    print(f"loads strictly: every key present, none unexpected, every shape matches ({n_params:,} parameters)")
+    if args.input:
+        x = torch.load(args.input, map_location="cpu", weights_only=True)
+        if isinstance(x, dict):
+            x = next(iter(x.values()))
+        with torch.inference_mode():
+            pred = model.eval()(x.float())[0]
+        print(f"ran on input {tuple(x.shape)}: pred {tuple(pred.shape)}")
+        if args.save_outputs:
+            Path(args.save_outputs).parent.mkdir(parents=True, exist_ok=True)
+            torch.save({"pred": pred.clone()}, args.save_outputs)
+            print(f"saved {args.save_outputs}")
+    return 0

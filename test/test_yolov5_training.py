@@ -1,0 +1,76 @@
+"""YOLOv5 training loss: anchor matching (ratio 4.0, neighbour cells), CIoU, a learning step."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from perception_nodes.models.yolov5 import YOLOv5
+from perception_nodes.training.train_detector import YoloLoss, bbox_ciou, frame_targets
+
+torch.set_num_threads(1)
+
+
+def _preds(model: YOLOv5, hw: tuple[int, int]) -> list[torch.Tensor]:
+    model.train()
+    return model(torch.zeros(1, 3, *hw))
+
+
+def test_build_targets_anchor_ratio_and_neighbours() -> None:
+    model = YOLOv5(nc=2, width_multiple=0.125)
+    hw = (128, 128)
+    loss = YoloLoss(model, hw)
+    preds = _preds(model, hw)
+    # one box 16x16 px centred at (36, 44) px: P3 grid (16x16 cells) centre (4.5, 5.5) -> frac 0.5,0.5
+    # shift to (4.25, 5.25) so both fractions < 0.5: own cell + left + up neighbours
+    t = torch.tensor([[0, 1, 4.25 * 8 / 128, 5.25 * 8 / 128, 16 / 128, 16 / 128]])
+    tcls, tbox, indices, anchors = loss.build_targets(preds, t)
+    b, a, gj, gi = indices[0]
+    # P3 anchors (grid units) 1.25x1.625, 2x3.75, 4.125x2.875 vs target 2x2: ratios all < 4
+    assert sorted(set(a.tolist())) == [0, 1, 2]
+    cells = sorted(set(zip(gi.tolist(), gj.tolist())))
+    assert cells == [(3, 5), (4, 4), (4, 5)]
+    assert len(b) == 9 and set(tcls[0].tolist()) == {1}
+    # the regression target is the offset from the assigned cell: in (-0.5, 1.5)
+    assert (tbox[0][:, :2] > -0.5).all() and (tbox[0][:, :2] < 1.5).all()
+    # P5 (stride 32): target 0.5x0.5 grid vs anchors >= 3.6 -> ratio > 4 everywhere: no match
+    assert len(indices[2][0]) == 0
+
+
+def test_ciou_identity_and_disjoint() -> None:
+    box = torch.tensor([[5.0, 5.0, 2.0, 4.0]])
+    assert bbox_ciou(box, box).item() == pytest.approx(1.0, abs=1e-5)
+    far = torch.tensor([[50.0, 50.0, 2.0, 4.0]])
+    assert bbox_ciou(box, far).item() < 0
+
+
+def test_loss_decreases_on_a_fixed_batch() -> None:
+    torch.manual_seed(0)
+    model = YOLOv5(nc=3, width_multiple=0.125)
+    hw = (96, 96)
+    loss_fn = YoloLoss(model, hw)
+    x = torch.rand(2, 3, *hw)
+    t = torch.tensor([[0, 0, 0.3, 0.4, 0.2, 0.3], [1, 2, 0.6, 0.6, 0.1, 0.1]])
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    model.train()
+    losses = []
+    for _ in range(8):
+        loss, parts = loss_fn(model(x), t)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+        assert parts.shape == (3,) and math.isfinite(loss.item())
+    assert losses[-1] < losses[0]
+
+
+def test_frame_targets_filters_class_set_and_tiny_boxes() -> None:
+    class Obj:
+        def __init__(self, label: str, box: tuple) -> None:
+            self.label, self.box = label, box
+
+    objs = [Obj("vehicle", (0, 0, 10, 10)), Obj("stop", (5, 5, 20, 25)), Obj("pedestrian", (1, 1, 2, 2))]
+    boxes, labels = frame_targets(objs, ("vehicle", "pedestrian", "traffic_light"))
+    assert labels.tolist() == [0] and np.allclose(boxes, [[0, 0, 10, 10]])
