@@ -50,6 +50,7 @@ OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=R
                         durability=DurabilityPolicy.VOLATILE)
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+SETTLE_S = 0.5
 STAMPS_KEPT = 256  # per wait_for topic; a consumer answers recent frames only
 
 
@@ -148,9 +149,9 @@ class BagPlayer(Node):
             waits_ok = all(t in self._wait_subs and self.count_publishers(t) > 0 for t in self.wait_topics)
             if subs_ok and waits_ok:
                 if self.wait_topics or self.p["min_subscribers"]:
-                    # the publisher sees a reader before that reader has matched us; volatile
-                    # samples sent in between are lost, so give discovery a moment
-                    self._stop.wait(0.5)
+                    # the publisher sees a reader before that reader has matched us (up to ~0.5 s
+                    # on a loaded machine); frames sent in between arrive late or not at all
+                    self._stop.wait(SETTLE_S)
                 return
             time.sleep(0.05)
         self.get_logger().warning("startup: not every subscriber / wait_for publisher is there; starting anyway")
@@ -176,10 +177,13 @@ class BagPlayer(Node):
         for message in self.bag.messages([self.topic.name], start_ns=self.start_ns):
             if self._stop.is_set():
                 return
+            image = self._convert(message)  # before pacing: decoding time must not push frames late
+            if image is None:
+                continue
             if first_bag_ns is None:
                 first_bag_ns, first_wall = message.timestamp_ns, time.monotonic()
             self._pace(message.timestamp_ns - first_bag_ns, first_wall)
-            self._send(message)
+            self._send(image)
 
     def _pace(self, bag_offset_ns: int, first_wall: float) -> None:
         if self.p["rate"] > 0:
@@ -187,13 +191,15 @@ class BagPlayer(Node):
             if delay > 0:
                 self._stop.wait(delay)
 
-    def _send(self, message: BagMessage) -> None:
+    def _convert(self, message: BagMessage) -> Image | None:
         try:
-            image = self._to_image(message)
+            return self._to_image(message)
         except (ImageFormatError, ValueError) as error:
             self.skipped += 1
             self.get_logger().warning(f"skipped an unreadable frame at {message.timestamp_ns} ns: {error}")
-            return
+            return None
+
+    def _send(self, image: Image) -> None:
         stamp_ns = stamp_to_ns(image.header.stamp)
         self.board.forget(stamp_ns)
         if self.clock_pub is not None:
