@@ -335,3 +335,32 @@ def test_onnx_export(tmp_path: Path) -> None:
 
     graph = onnx.load(str(path)).graph
     assert [o.name for o in graph.output] == ["pred"]
+
+
+def test_two_model_pipeline_and_light_classifier(tmp_path: Path) -> None:
+    from perception_nodes import classes
+    from perception_nodes.detection.detector import DetectionPipeline
+
+    specs = []
+    for class_set in ("objects", "signs"):
+        names = classes.CLASS_SETS[class_set]
+        model = Y.YOLOv5(nc=len(names), width_multiple=0.125)
+        with torch.no_grad():  # make every cell confident so both models report boxes
+            for conv in model.detect.m:
+                conv.bias += 8.0
+        path = tmp_path / f"{class_set}.pt"
+        save_bundle(path, model, names, class_set, (128, 192))
+        specs.append(build_detector(ModelSpec(path, class_set, conf=0.5, iou=0.45), (128, 192), max_det=50))
+
+    class FakeLights:
+        def classify(self, image, boxes):
+            return np.full(len(boxes), classes.LIGHT_GREEN), np.full(len(boxes), 0.9, np.float32)
+
+    out = DetectionPipeline(specs, FakeLights())(np.full((360, 640, 3), 100, np.uint8))
+    labels = set(out.labels)
+    assert labels & set(classes.OBJECT_CLASSES) and labels & set(classes.SIGN_CLASSES)
+    lights = np.array([n == "traffic_light" for n in out.labels])
+    assert (out.light_states[lights] == classes.LIGHT_GREEN).all()
+    assert (out.light_states[~lights] == classes.LIGHT_UNKNOWN).all()
+    assert (out.sign_types[np.isin(out.labels, classes.SIGN_CLASSES)] > 0).all()
+    assert set(out.timings_ms) == {"pre", "net", "post", "lights"}
