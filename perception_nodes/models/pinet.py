@@ -15,6 +15,7 @@ small bundled model; the published layout needs width=128.
 """
 from __future__ import annotations
 
+import os
 from typing import Mapping
 
 import torch
@@ -267,7 +268,10 @@ def check_state_dict(model: nn.Module, state: Mapping[str, torch.Tensor], limit:
 
 def read_checkpoint(path: str) -> tuple[dict[str, torch.Tensor], dict]:
     """A published .pkl (flat state dict) or our .pt ({'state_dict', 'config', ...}) -> (state, config)."""
-    obj = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # truncated file, not a torch file, pickled classes: say which file
+        raise ValueError(f"{path} is not a readable PINet checkpoint ({type(error).__name__}: {error})") from None
     if not isinstance(obj, Mapping):
         raise ValueError(f"{path}: expected a state dict or a dict with 'state_dict', got {type(obj).__name__}")
     if "state_dict" in obj:
@@ -286,6 +290,8 @@ def infer_config(state: Mapping[str, torch.Tensor]) -> dict:
 
 def build_from_checkpoint(path: str, n_blocks: int | None = None) -> tuple[PINet, dict]:
     """Build a PINet matching the checkpoint (optionally cut to n_blocks), load strictly, eval mode."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"PINet weights file {path} does not exist")
     state, config = read_checkpoint(path)
     config = {**config, **infer_config(state)}  # the keys and shapes are authoritative
     if n_blocks is not None:
@@ -294,5 +300,8 @@ def build_from_checkpoint(path: str, n_blocks: int | None = None) -> tuple[PINet
         config["n_blocks"] = n_blocks
     model = PINet(n_blocks=config["n_blocks"], width=config["width"])
     state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
-    load_pinet_state_dict(model, state)
+    try:
+        load_pinet_state_dict(model, state)
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from None
     return model.eval(), config
