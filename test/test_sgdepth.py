@@ -220,3 +220,18 @@ def test_seg_postprocessing_on_hand_made_masks():
 def test_seg_postprocessing_without_road_or_sidewalk():
     res = postprocess_segmentation(np.full((40, 60), SKY, np.uint8), (640, 480))
     assert res.road_polygon.shape == (0, 2) and res.sidewalk_polygons == [] and not res.road_mask.any()
+
+
+def test_photometric_warp_with_identity_pose_returns_the_source():
+    from perception_nodes.training.train_sgdepth import photometric_error, pose_matrix, warp
+
+    torch.manual_seed(0)
+    image = torch.rand(1, 3, 24, 40)
+    K = torch.tensor([[30.0, 0, 20], [0, 30.0, 12], [0, 0, 1]])
+    T = pose_matrix(torch.zeros(1, 3), torch.zeros(1, 3), invert=False)
+    warped = warp(image, torch.full((1, 1, 24, 40), 5.0), T, K)
+    assert torch.allclose(warped, image, atol=1e-4)
+    assert float(photometric_error(warped, image).max()) < 1e-3
+    assert float(photometric_error(image.roll(3, dims=3), image).mean()) > 0.05
+    moved = pose_matrix(torch.zeros(1, 3), torch.tensor([[0.5, 0.0, 0.0]]), invert=True)
+    assert torch.allclose(moved[0, :3, 3], torch.tensor([-0.5, 0.0, 0.0]))

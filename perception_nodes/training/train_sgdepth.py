@@ -143,6 +143,123 @@ def seg_loss(outputs: dict[str, torch.Tensor], ids: torch.Tensor) -> torch.Tenso
     return F.cross_entropy(outputs["segmentation_logits_0"], ids, ignore_index=UNLABELLED)
 
 
+# ---------------------------------------------------------------- self-supervised option
+
+def rotation_from_axisangle(axisangle: torch.Tensor) -> torch.Tensor:
+    """(N,3) axis-angle -> (N,3,3) rotation (Rodrigues)."""
+    import torch
+
+    angle = axisangle.norm(dim=1, keepdim=True).clamp_min(1e-7)
+    x, y, z = (axisangle / angle).unbind(1)
+    c, s = torch.cos(angle[:, 0]), torch.sin(angle[:, 0])
+    C = 1 - c
+    return torch.stack([
+        torch.stack([c + x * x * C, x * y * C - z * s, x * z * C + y * s], 1),
+        torch.stack([y * x * C + z * s, c + y * y * C, y * z * C - x * s], 1),
+        torch.stack([z * x * C - y * s, z * y * C + x * s, c + z * z * C], 1)], 1)
+
+
+def pose_matrix(axisangle: torch.Tensor, translation: torch.Tensor, invert: bool) -> torch.Tensor:
+    """monodepth2's transformation_from_parameters: (N,4,4), rotation then translation (inverted if asked)."""
+    import torch
+
+    R = rotation_from_axisangle(axisangle)
+    t = translation[:, :, None]
+    if invert:
+        R = R.transpose(1, 2)
+        t = -R @ t
+    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0]).expand(len(R), 1, 4)
+    return torch.cat([torch.cat([R, t], 2), bottom], 1)
+
+
+def warp(source: torch.Tensor, depth: torch.Tensor, T: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Sample `source` where the target pixels (with depth) land after the camera motion T."""
+    import torch
+    import torch.nn.functional as F
+
+    n, _, h, w = source.shape
+    v, u = torch.meshgrid(torch.arange(h, dtype=torch.float32), torch.arange(w, dtype=torch.float32), indexing="ij")
+    pix = torch.stack([u, v, torch.ones_like(u)]).reshape(3, -1)
+    cam = (torch.linalg.inv(K) @ pix)[None] * depth.reshape(n, 1, -1)
+    cam = T[:, :3, :3] @ cam + T[:, :3, 3:]
+    proj = K[None] @ cam
+    uv = proj[:, :2] / proj[:, 2:].clamp_min(1e-3)
+    grid = torch.stack([uv[:, 0] / (w - 1) * 2 - 1, uv[:, 1] / (h - 1) * 2 - 1], -1).reshape(n, h, w, 2)
+    return F.grid_sample(source, grid, padding_mode="border", align_corners=True)
+
+
+def photometric_error(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """0.85 (1 - SSIM) / 2 + 0.15 L1, per pixel (N,1,H,W), 3x3 reflection-padded windows as monodepth2."""
+    import torch.nn.functional as F
+
+    pa, pb = F.pad(a, (1, 1, 1, 1), mode="reflect"), F.pad(b, (1, 1, 1, 1), mode="reflect")
+    mu_a, mu_b = F.avg_pool2d(pa, 3, 1), F.avg_pool2d(pb, 3, 1)
+    var_a = F.avg_pool2d(pa * pa, 3, 1) - mu_a ** 2
+    var_b = F.avg_pool2d(pb * pb, 3, 1) - mu_b ** 2
+    cov = F.avg_pool2d(pa * pb, 3, 1) - mu_a * mu_b
+    c1, c2 = 0.01 ** 2, 0.03 ** 2
+    ssim = ((2 * mu_a * mu_b + c1) * (2 * cov + c2)) / ((mu_a ** 2 + mu_b ** 2 + c1) * (var_a + var_b + c2))
+    dssim = ((1 - ssim) / 2).clamp(0, 1).mean(1, keepdim=True)
+    return 0.85 * dssim + 0.15 * (a - b).abs().mean(1, keepdim=True)
+
+
+def smoothness(disp: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
+    """Edge-aware smoothness of mean-normalised disparity."""
+    disp = disp / disp.mean((2, 3), keepdim=True).clamp_min(1e-7)
+    dx, dy = (disp[..., :, :-1] - disp[..., :, 1:]).abs(), (disp[..., :-1, :] - disp[..., 1:, :]).abs()
+    ix = (image[..., :, :-1] - image[..., :, 1:]).abs().mean(1, keepdim=True)
+    iy = (image[..., :-1, :] - image[..., 1:, :]).abs().mean(1, keepdim=True)
+    return (dx * (-ix).exp()).mean() + (dy * (-iy).exp()).mean()
+
+
+class PhotometricLoss:
+    """The original's self-supervised loss on consecutive Drive frames (t-1, t, t+1), batch of one triplet."""
+
+    def __init__(self, size: tuple[int, int], seed: int, drive_frames: int = 150) -> None:
+        import torch
+
+        from perception_nodes.synth import CameraModel
+        self.camera = CameraModel().scaled(*size)
+        self.K = torch.tensor(self.camera.K, dtype=torch.float32)
+        self.seed, self.drive_frames = seed, drive_frames
+        self.drive, self.index, self.drives = None, 0, 0
+
+    def _triplet(self) -> list[np.ndarray]:
+        from perception_nodes.synth import Drive
+        if self.drive is None or self.index + 3 > self.drive_frames:
+            self.drive = Drive(TRAIN_SEED_BASE + 500_000 + self.seed * 10_000 + self.drives, camera=self.camera)
+            self.drives, self.index = self.drives + 1, 0
+        frames = [self.drive.frame(self.index + k).image for k in range(3)]
+        self.index += 1
+        return frames
+
+    def __call__(self, model: SGDepth, rng: np.random.Generator) -> torch.Tensor:
+        import torch
+        import torch.nn.functional as F
+
+        from perception_nodes.depth.preprocess import IMAGENET_MEAN, IMAGENET_STD
+        raw = [torch.from_numpy(np.ascontiguousarray(f[:, :, ::-1].transpose(2, 0, 1)))[None].float() / 255
+               for f in self._triplet()]
+        mean, std = torch.tensor(IMAGENET_MEAN)[:, None, None], torch.tensor(IMAGENET_STD)[:, None, None]
+        norm = [(r - mean) / std for r in raw]
+        prev, cur, nxt = raw
+        out = model(norm[1])
+        poses = [pose_matrix(*model.pose(torch.cat([norm[0], norm[1]], 1)), invert=True),
+                 pose_matrix(*model.pose(torch.cat([norm[1], norm[2]], 1)), invert=False)]
+        identity = torch.cat([photometric_error(s, cur) for s in (prev, nxt)], 1)
+        identity = identity + 1e-5 * torch.randn_like(identity)  # break ties as monodepth2
+        total = 0.0
+        for r in range(4):
+            disp = F.interpolate(out[f"disp_{r}"], size=cur.shape[-2:], mode="bilinear", align_corners=False)
+            _, depth = disp_to_depth(disp)
+            reproj = torch.cat([photometric_error(warp(src, depth, T, self.K), cur)
+                                for src, T in zip((prev, nxt), poses)], 1)
+            total = total + torch.cat([reproj, identity], 1).min(1)[0].mean()
+            small = F.interpolate(cur, size=out[f"disp_{r}"].shape[-2:], mode="area")
+            total = total + 1e-3 * smoothness(out[f"disp_{r}"], small) / 2 ** r
+        return total / 4
+
+
 # ---------------------------------------------------------------- validation
 
 def quick_val(model: SGDepth, frames: list, size: tuple[int, int]) -> dict[str, float]:
@@ -219,7 +336,6 @@ def train(args: argparse.Namespace) -> int:
     val_frames = [render_scene(VAL_SEED_BASE + i, camera=val_cam) for i in range(args.val_frames)]
     photometric = None
     if args.photometric_weight > 0:
-        from perception_nodes.training.photometric import PhotometricLoss
         photometric = PhotometricLoss(size, seed=args.seed)
     n_params = sum(p.numel() for p in model.parameters())
     log(out, f"SGDepth width {args.width} ({n_params / 1e6:.2f} M params), input {size[0]}x{size[1]}, "
