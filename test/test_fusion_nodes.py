@@ -121,3 +121,52 @@ def test_missing_depth_degrades_to_flagged_detections(probe, ros_graph) -> None:
     scene = scenes.wait_for(3, timeout=15)[-1]
     assert scene.warnings & Scene.WARN_PARTIAL and scene.light_state == Detection.LIGHT_RED
     assert any("depth_seg" in t for t in scene.warning_texts)
+
+
+def camera_image(k: int) -> Image:
+    image = np.full((H, W, 3), 60 + 10 * k, np.uint8)
+    return numpy_to_image(image, "bgr8", header_of(k))
+
+
+def hud_summary(msg: Image) -> tuple:
+    hud = image_to_numpy(msg)
+    return stamp_to_ns(msg.header.stamp), msg.header.frame_id, hud.shape, tuple(int(v) for v in hud[0, 0]), \
+        tuple(int(v) for v in hud[220, 320])
+
+
+def test_gui_node_renders_the_fused_frames_and_marks_partial_ones(probe, ros_graph, tmp_path) -> None:
+    from perception_nodes.hud.render import PARTIAL_COLOUR, panel_width
+
+    huds = probe.subscribe("/perception/hud/image", Image, transform=hud_summary)
+    pubs = {name: probe.publisher(topic, kind) for name, topic, kind in (
+        ("image", "/camera/image_raw", Image), ("det", "/perception/detections", DetectionArray),
+        ("depth", "/perception/depth_seg", DepthSegmentation), ("lanes", "/perception/lanes", LaneArray))}
+    video = tmp_path / "hud.mp4"
+    launcher = ros_graph({"nodes": [
+        node("distance_node", "distance", parameters={"image_width": W, "image_height": H}, restart="never"),
+        node("gui_node", "gui", parameters={"sync_timeout_s": 1.0, "video_path": str(video)}, restart="never")]})
+    assert launcher.wait_for_log("gui", "rendering HUD", timeout=30), launcher.logs("gui")
+    assert launcher.wait_for_log("distance", "fusing with", timeout=30), launcher.logs("distance")
+    for name, pub in pubs.items():
+        probe.wait_for_subscribers(pub, n=2 if name in ("depth", "lanes") else 1, timeout=20)
+    for k in range(3):
+        for name, msg in (("image", camera_image(k)), ("det", detections(k)), ("depth", depth_seg(k)),
+                          ("lanes", lanes(k))):
+            pubs[name].publish(msg)
+        huds.wait_for(k + 1, timeout=15)
+    pubs["image"].publish(camera_image(3))  # no results for this frame: drawn partial after the timeout
+    got = huds.wait_for(4, timeout=15)
+    assert [g[0] for g in got] == [stamp(k) for k in range(4)]
+    for stamp_ns, frame_id, shape, corner, car_pixel in got:
+        assert frame_id == "camera" and shape == (H, W + panel_width(H), 3)
+    assert all(g[3] != PARTIAL_COLOUR for g in got[:3]) and got[3][3] == PARTIAL_COLOUR
+    assert got[0][4] != (60, 60, 60)  # the ego lane / box is drawn over the car area
+    launcher.stop()
+    assert launcher.wait_for_log("gui", "HUD frames: 4 rendered (1 partial)", timeout=10), launcher.logs("gui")
+    import cv2
+
+    capture = cv2.VideoCapture(str(video))
+    frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+    ok, first = capture.read()
+    capture.release()
+    assert frames == 4 and ok and first.shape == (H, W + panel_width(H), 3)

@@ -1,0 +1,16 @@
+# gui_node parameter defaults (descriptions and ranges: perception_nodes/nodes/gui_node.py)
+gui_node:
+  ros__parameters:
+    use_objects: true        # wait for each of these result streams (per source stamp) ...
+    use_lanes: true
+    use_depth_seg: true
+    use_scene: true
+    sync_timeout_s: 0.5      # ... at most this long, then draw the frame with what is there, marked PARTIAL
+    max_pending: 10          # frames held at most (each holds its decoded image)
+    video_path: ""           # e.g. /tmp/hud.mp4 (mp4v); '' = off
+    video_fps: 10.0
+    live_port: 0             # e.g. 8080 -> http://127.0.0.1:8080/ ; 0 = off
+    live_host: 127.0.0.1
+    live_max_clients: 8
+    jpeg_quality: 80
+    safe_zone_m: 40.0        # no vehicle nearer than this -> "SAFE ZONE"

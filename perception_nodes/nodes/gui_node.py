@@ -1,0 +1,212 @@
+"""gui_node: camera frame + the same frame's results -> the annotated HUD frame (topic, MP4, live page).
+
+In:  /camera/image_raw (sensor_msgs/Image), /perception/objects (ObjectArray), /perception/lanes (LaneArray),
+     /perception/depth_seg (DepthSegmentation), /perception/scene (Scene); each result stream can be switched off.
+Out: /perception/hud/image (bgr8, the source header; only while someone subscribes), optionally an MP4 file
+     (video_path) and a live page on 127.0.0.1:live_port (0 = off).
+Streams are paired by source stamp; the image is required, the results are waited for up to
+sync_timeout_s, then the frame is drawn with what is there and marked PARTIAL (never held back).
+"""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from rclpy.node import Node
+from sensor_msgs.msg import Image
+
+from perception_msgs.msg import DepthSegmentation, LaneArray, ObjectArray, Scene
+from perception_nodes.core.image_codec import image_to_bgr, image_to_numpy, numpy_to_image
+from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
+from perception_nodes.fusion.scene import FusedObject, SceneSummary
+from perception_nodes.hud.live import LiveServer, scene_state
+from perception_nodes.hud.render import HudLanes, HudSegmentation, HudStyle, render_hud
+from perception_nodes.nodes.common import (LATEST_ONLY, RESULTS, Param, Stopwatch, declare_parameters, guarded,
+                                           run_node, stamp_to_ns)
+
+PARAMS = [
+    Param("use_objects", "wait for /perception/objects", read_only=True),
+    Param("use_lanes", "wait for /perception/lanes", read_only=True),
+    Param("use_depth_seg", "wait for /perception/depth_seg (sidewalk tint)", read_only=True),
+    Param("use_scene", "wait for /perception/scene (panel)", read_only=True),
+    Param("sync_timeout_s", "wait this long for a frame's results, then draw it PARTIAL [s]", 0.0, 10.0,
+          read_only=True),
+    Param("max_pending", "frames waiting for their results at most", 1, 1000, read_only=True),
+    Param("video_path", "write the HUD to this MP4 (mp4v); '' = off", read_only=True),
+    Param("video_fps", "frame rate written into the MP4", 0.1, 240.0, read_only=True),
+    Param("live_port", "serve the live page on this port; 0 = off", 0, 65535, read_only=True),
+    Param("live_host", "address the live page binds to (keep 127.0.0.1 unless you mean it)", read_only=True),
+    Param("live_max_clients", "live page: concurrent requests at most", 1, 256, read_only=True),
+    Param("jpeg_quality", "live page JPEG quality", 10, 100, read_only=True),
+    Param("safe_zone_m", "no vehicle nearer than this -> 'SAFE ZONE' in the panel [m]", 0.0, 1000.0,
+          read_only=True),
+]
+TOPICS = {"objects": ("/perception/objects", ObjectArray), "lanes": ("/perception/lanes", LaneArray),
+          "depth_seg": ("/perception/depth_seg", DepthSegmentation), "scene": ("/perception/scene", Scene)}
+
+
+def objects_from_msg(msg: ObjectArray) -> list[FusedObject]:
+    out = []
+    for o in msg.objects:
+        d = o.detection
+        out.append(FusedObject(box=(d.x_min, d.y_min, d.x_max, d.y_max), category=int(d.category), label=d.label,
+                               score=float(d.score), light_state=int(d.light_state), sign_type=int(d.sign_type),
+                               distance_m=float(o.distance_m), distance_status=int(o.distance_status),
+                               track_id=int(o.track_id), smoothed_distance_m=float(o.smoothed_distance_m),
+                               range_rate_mps=float(o.range_rate_mps), ttc_s=float(o.ttc_s),
+                               in_ego_lane=bool(o.in_ego_lane)))
+    return out
+
+
+def _points(points) -> np.ndarray:
+    return np.array([[p.x, p.y] for p in points], np.float32).reshape(-1, 2)
+
+
+def lanes_from_msg(msg: LaneArray) -> HudLanes:
+    return HudLanes(lines=[(_points(lane.points), int(lane.position)) for lane in msg.lanes],
+                    ego_polygon=_points(msg.ego_lane_polygon))
+
+
+def segmentation_from_msg(msg: DepthSegmentation) -> HudSegmentation:
+    ids = image_to_numpy(msg.class_ids) if msg.class_ids.width and msg.class_ids.height else None
+    return HudSegmentation(class_ids=ids, sidewalk_polygons=[_points(p.points) for p in msg.sidewalk_polygons])
+
+
+def scene_from_msg(msg: Scene) -> SceneSummary:
+    return SceneSummary(light_state=int(msg.light_state), light_confidence=float(msg.light_confidence),
+                        signs_ahead=[int(s) for s in msg.signs_ahead], vehicle_ahead=bool(msg.vehicle_ahead),
+                        nearest_track_id=int(msg.nearest_track_id), nearest_distance_m=float(msg.nearest_distance_m),
+                        nearest_ttc_s=float(msg.nearest_ttc_s), warnings=int(msg.warnings),
+                        warning_texts=list(msg.warning_texts))
+
+
+class GuiNode(Node):
+    def __init__(self) -> None:
+        super().__init__("gui_node")
+        p = declare_parameters(self, "gui_node", PARAMS)
+        self.style = HudStyle(safe_zone_m=float(p["safe_zone_m"]))
+        enabled = [name for name in TOPICS if p[f"use_{name}"]]
+        self.matcher = StampMatcher(["image", *enabled], timeout_s=float(p["sync_timeout_s"]),
+                                    max_pending=int(p["max_pending"]))
+        self.counts = {"rendered": 0, "partial": 0, "no_image": 0, "skipped": 0}
+        self.video_path, self.video_fps = str(p["video_path"]), float(p["video_fps"])
+        self.writer: cv2.VideoWriter | None = None
+        self.live: LiveServer | None = None
+        if int(p["live_port"]):
+            self.live = LiveServer(int(p["live_port"]), str(p["live_host"]), int(p["live_max_clients"]),
+                                   int(p["jpeg_quality"]))
+            self.live.start()
+        self.pub = self.create_publisher(Image, "/perception/hud/image", RESULTS)
+        self.create_subscription(Image, "/camera/image_raw", self.on_image, LATEST_ONLY)
+        for name in enabled:
+            topic, kind = TOPICS[name]
+            self.create_subscription(kind, topic, self._result_callback(name, topic), RESULTS)
+        self.create_timer(0.02, self.on_timer)
+        live = self.live.url if self.live else "off"
+        self.get_logger().info(f"rendering HUD: waiting for {enabled or 'nothing'} up to {p['sync_timeout_s']} s; "
+                               f"video {self.video_path or 'off'}; live page {live}")
+
+    def _result_callback(self, name: str, topic: str):
+        @guarded(topic)
+        def callback(self: "GuiNode", msg: Any) -> None:
+            self._handle(self.matcher.add(name, stamp_to_ns(msg.header.stamp), msg))
+
+        return lambda msg: callback(self, msg)
+
+    @guarded("/camera/image_raw")
+    def on_image(self, msg: Image) -> None:
+        frame = image_to_bgr(msg)  # decode now: a bad image is dropped here, not at render time
+        self._handle(self.matcher.add("image", stamp_to_ns(msg.header.stamp), (msg.header, frame)))
+
+    def on_timer(self) -> None:
+        self._handle(self.matcher.expire())
+
+    def _handle(self, frames: list[MatchedFrame]) -> None:
+        for frame in frames:
+            if "image" not in frame.items:
+                self.counts["no_image"] += 1  # results of a frame the camera topic skipped
+                continue
+            try:
+                self._render(frame)
+            except Exception as error:  # a malformed result must not stop the HUD
+                self._bad_messages = getattr(self, "_bad_messages", 0) + 1
+                self.get_logger().error(f"could not render frame {frame.stamp_ns} "
+                                        f"({type(error).__name__}: {error})")
+
+    def _wanted(self) -> bool:
+        return self.pub.get_subscription_count() > 0 or bool(self.video_path) or self.live is not None
+
+    def _render(self, frame: MatchedFrame) -> None:
+        if not self._wanted():
+            self.counts["skipped"] += 1
+            return
+        header, image = frame.items["image"]
+        items = frame.items
+        scene_msg = items.get("scene")
+        with Stopwatch() as sw:
+            hud = render_hud(
+                image,
+                objects_from_msg(items["objects"]) if "objects" in items else None,
+                scene_from_msg(scene_msg) if scene_msg is not None else None,
+                lanes_from_msg(items["lanes"]) if "lanes" in items else None,
+                segmentation_from_msg(items["depth_seg"]) if "depth_seg" in items else None,
+                missing=frame.missing, info=self._info(frame, scene_msg), style=self.style)
+        self.counts["rendered"] += 1
+        self.counts["partial"] += int(bool(frame.missing))
+        if self.pub.get_subscription_count() > 0:
+            self.pub.publish(numpy_to_image(hud, "bgr8", header))
+        self._write_video(hud)
+        if self.live is not None:
+            latency = {s.stage: float(s.latency_ms) for s in scene_msg.latency} if scene_msg is not None else {}
+            latency["render"] = sw.ms
+            self.live.update(hud, scene_state(scene_from_msg(scene_msg) if scene_msg is not None else None,
+                                              frame.stamp_ns, frame.missing, latency))
+
+    @staticmethod
+    def _info(frame: MatchedFrame, scene: Scene | None) -> str:
+        text = f"stamp {frame.stamp_ns * 1e-9:.3f}"
+        fusion = [s for s in scene.latency if s.stage == "fusion"] if scene is not None else []
+        if fusion and math.isfinite(fusion[0].latency_ms) and fusion[0].latency_ms < 1e5:
+            text += f"  fusion +{fusion[0].latency_ms:.0f} ms"
+        return text
+
+    def _write_video(self, hud: np.ndarray) -> None:
+        if not self.video_path:
+            return
+        h, w = hud.shape[:2]
+        if self.writer is None:
+            Path(self.video_path).parent.mkdir(parents=True, exist_ok=True)
+            self.writer = cv2.VideoWriter(self.video_path, cv2.VideoWriter_fourcc(*"mp4v"), self.video_fps, (w, h))
+            if not self.writer.isOpened():
+                self.get_logger().error(f"cannot write video {self.video_path}; video off")
+                self.video_path, self.writer = "", None
+                return
+            self._video_size = (w, h)
+        if (w, h) != self._video_size:  # an MP4 has one frame size
+            self.counts["skipped"] += 1
+            return
+        self.writer.write(hud)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+            self.writer = None
+        if self.live is not None:
+            self.live.stop()
+        c = self.counts
+        self.get_logger().info(f"HUD frames: {c['rendered']} rendered ({c['partial']} partial), "
+                               f"{c['skipped']} skipped (no viewer / size change), {c['no_image']} results "
+                               f"without image; {self.matcher.dropped_late} late result(s) dropped")
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(GuiNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
