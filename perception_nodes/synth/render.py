@@ -1,0 +1,635 @@
+"""Rendering one instant of a World: ground pass, 3D props, lighting, sensor effects, ground truth."""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from .. import classes as C
+from . import models as M
+from . import textures as T
+from .camera import CameraModel
+from .raster import Canvas, Face, clip_polygon
+from .types import LaneGT, ObjectGT, SynthFrame
+from .world import CHUNK, GROUND_FAR, SIDE_Y, TERRAIN, VIEW_FAR, Prop, RoadFrame, Vehicle, World
+
+LANE_FAR = 120.0          # lane ground truth is sampled up to this arc length
+MARK_W = 0.15
+
+
+class Ctx:
+    """Everything one frame's drawing functions share."""
+
+    def __init__(self, world: World, t: float, cam: CameraModel) -> None:
+        cfg = world.cfg
+        self.world, self.cfg, self.t, self.cam = world, cfg, t, cam
+        self.s_ego = cfg.ego_speed * t
+        lateral = cfg.drift_amp * math.sin(2 * math.pi * t / 9.0 + cfg.drift_phase)
+        self.road = RoadFrame(cfg, self.s_ego, lateral)
+        self.canvas = Canvas(cam)
+        self.amb = cfg.ambient
+        self.night = cfg.time_of_day == "night"
+        self.dark = cfg.time_of_day != "day"
+        self.objects: list[dict] = []
+
+    def lit(self, color: tuple, shade: float = 1.0) -> tuple[int, int, int]:
+        f = self.amb * shade
+        return (int(min(255, color[0] * f)), int(min(255, color[1] * f)), int(min(255, color[2] * f)))
+
+    def to_cam(self, pts: np.ndarray) -> np.ndarray:
+        return self.cam.world_to_cam(pts)
+
+    def add_object(self, **info) -> int:
+        self.objects.append(info)
+        return len(self.objects) - 1
+
+
+# ---------------------------------------------------------------------------------------
+# sky and ground
+# ---------------------------------------------------------------------------------------
+SKY = {"day": ((235, 185, 130), (240, 225, 210)), "dusk": ((110, 70, 80), (90, 150, 235)),
+       "night": ((28, 14, 8), (55, 42, 38))}
+
+
+def draw_sky(ctx: Ctx) -> None:
+    cam, cv = ctx.cam, ctx.canvas
+    top, hor = (np.array(c, np.float32) for c in SKY[ctx.cfg.time_of_day])
+    jitter = (ctx.world.seed % 7 - 3) * 4.0
+    hv = cam.horizon_v()
+    f = np.clip((np.arange(cam.height) - (hv - cam.height * 0.6)) / (cam.height * 0.6), 0, 1)[:, None]
+    grad = (top * (1 - f) + hor * f + jitter).clip(0, 255).astype(np.uint8)
+    cv.image[:] = grad[:, None, :]
+    cv.cls[:] = C.SKY
+
+
+def _ground_poly(ctx: Ctx, ds: np.ndarray, la, lb, y: float) -> np.ndarray:
+    a = ctx.road.point(ds, la, y)
+    b = ctx.road.point(ds[::-1], lb if np.isscalar(lb) else lb[::-1], y)
+    pts = ctx.to_cam(np.concatenate([a, b]))
+    pts = clip_polygon(pts, 2, 0.3)
+    return ctx.cam.project(pts) if len(pts) >= 3 else np.zeros((0, 2))
+
+
+def _fill(img: np.ndarray, uv: np.ndarray, value) -> None:
+    if len(uv) >= 3:
+        pts = np.clip(np.round(uv * 8), -(1 << 26), 1 << 26).astype(np.int32)
+        cv2.fillPoly(img, [pts], value, cv2.LINE_8, shift=3)
+
+
+@lru_cache(maxsize=8)
+def _ground_depth(cam: CameraModel) -> tuple[np.ndarray, np.ndarray]:
+    return cam.ground_depth_rows(0.0)[:, None], cam.ground_depth_rows(SIDE_Y)[:, None]
+
+
+def draw_ground(ctx: Ctx) -> None:
+    cfg, world, cam, cv = ctx.cfg, ctx.world, ctx.cam, ctx.canvas
+    hv = cam.horizon_v()
+    first = max(int(math.floor(hv)) + 1, 0)
+    ds = np.concatenate([[-2.0], np.geomspace(1.0, GROUND_FAR, 70)])
+    if first < cam.height:
+        cv.image[first:] = ctx.lit(cfg.terrain_color)
+        cv.cls[first:] = TERRAIN
+    rl, rr = world.road_left, world.road_right
+    for side, width in ((-1, cfg.sidewalk_l), (1, cfg.sidewalk_r)):
+        if width > 0:
+            inner = rl if side < 0 else rr
+            uv = _ground_poly(ctx, ds, inner, inner + side * width, SIDE_Y)
+            _fill(cv.image, uv, ctx.lit(cfg.sidewalk_color))
+            _fill(cv.cls, uv, C.SIDEWALK)
+            kerb = _ground_poly(ctx, ds, inner, inner + side * 0.25, SIDE_Y)
+            _fill(cv.image, kerb, ctx.lit(cfg.sidewalk_color, 1.2))
+    road = _ground_poly(ctx, ds, rl, rr, 0.0)
+    _fill(cv.image, road, ctx.lit(cfg.road_color))
+    _fill(cv.cls, road, C.ROAD)
+    draw_markings(ctx)
+    draw_crosswalks(ctx)
+    draw_shadows(ctx)
+    d0, d1 = _ground_depth(cam)
+    if first < cam.height:
+        rows = slice(first, cam.height)
+        on_road = cv.cls[rows] == C.ROAD
+        cv.depth[rows] = np.where(on_road, d0[rows], d1[rows])
+
+
+def draw_markings(ctx: Ctx) -> None:
+    cfg, world, cv = ctx.cfg, ctx.world, ctx.canvas
+    mark_col = ctx.lit(cfg.marking_color, 1.0 / max(ctx.amb, 0.5) * 0.95) if False else ctx.lit(cfg.marking_color)
+    ds_solid = np.geomspace(1.0, 250.0, 40)
+    for j, kind in enumerate(cfg.markings):
+        if kind == "none":
+            continue
+        lat = world.lane_boundary(j)
+        centre = cfg.bidirectional and j == cfg.n_lanes // 2
+        col = ctx.lit(cfg.centre_color) if centre else mark_col
+        if kind == "solid":
+            _fill(cv.image, _ground_poly(ctx, ds_solid, lat - MARK_W / 2, lat + MARK_W / 2, 0.0), col)
+            continue
+        period = cfg.dash_len + cfg.dash_gap
+        k0 = math.floor((ctx.s_ego - 3.0) / period)
+        k1 = math.ceil((ctx.s_ego + 160.0) / period)
+        for k in range(k0, k1):  # one polygon per dash (tens per line)
+            a = k * period - ctx.s_ego
+            ds = np.linspace(max(a, -2.0), a + cfg.dash_len, 3)
+            if ds[-1] <= ds[0]:
+                continue
+            _fill(cv.image, _ground_poly(ctx, ds, lat - MARK_W / 2, lat + MARK_W / 2, 0.0), col)
+
+
+def draw_crosswalks(ctx: Ctx) -> None:
+    world, cv = ctx.world, ctx.canvas
+    col = ctx.lit((220, 220, 220))
+    for prop in visible_props(ctx, ("crosswalk",)):
+        ds0 = prop.s - ctx.s_ego
+        if ds0 < -6 or ds0 > 150:
+            continue
+        ds = np.array([ds0, ds0 + prop.params["width"]])
+        lat = world.road_left + 0.3
+        while lat < world.road_right - 0.6:
+            _fill(cv.image, _ground_poly(ctx, ds, lat, lat + 0.5, 0.0), col)
+            lat += 1.0
+        stop = np.array([ds0 - 1.5, ds0 - 1.1])
+        _fill(cv.image, _ground_poly(ctx, stop, world.lane_boundary(ctx.cfg.n_lanes // 2 if ctx.cfg.bidirectional else 0),
+                                     world.lane_boundary(ctx.cfg.n_lanes), 0.0), col)
+
+
+def draw_shadows(ctx: Ctx) -> None:
+    """Dark contact patches under vehicles (so the road under a car is not lit like open road)."""
+    for v, ds in ctx.vehicle_poses:
+        ds_lo = ds - 0.3
+        uv = _ground_poly(ctx, np.array([ds_lo, ds_lo + v.length + 0.6]), v.lat - 1.1, v.lat + 1.1, 0.0)
+        _fill(ctx.canvas.image, uv, ctx.lit(ctx.cfg.road_color, 0.35))
+
+
+# ---------------------------------------------------------------------------------------
+# 3D props
+# ---------------------------------------------------------------------------------------
+def _local_to_world(origin: np.ndarray, yaw: float, pts: np.ndarray) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    out = np.empty_like(pts)
+    out[..., 0] = origin[0] + pts[..., 0] * c + pts[..., 2] * s
+    out[..., 1] = origin[1] + pts[..., 1]
+    out[..., 2] = origin[2] - pts[..., 0] * s + pts[..., 2] * c
+    return out
+
+
+FACE_DEF = {   # name -> (corner indices into the 8 box corners, local normal)
+    "rear": ((0, 1, 3, 2), (0, 0, -1)), "front": ((4, 5, 7, 6), (0, 0, 1)),
+    "left": ((0, 4, 6, 2), (-1, 0, 0)), "right": ((1, 5, 7, 3), (1, 0, 0)),
+    "top": ((2, 3, 7, 6), (0, 1, 0)),
+}
+SHADE = {"rear": 1.0, "front": 1.0, "left": 0.8, "right": 0.8, "top": 1.15}
+
+
+def _corners(b: M.Box) -> np.ndarray:
+    return np.array([[x, y, z] for z in (b.z0, b.z1) for y in (b.y0, b.y1) for x in (b.x0, b.x1)], np.float64)
+
+
+def draw_box(ctx: Ctx, b: M.Box, origin: np.ndarray, yaw: float, cls: int, inst: int,
+             textures: dict | None = None, emissive_on: bool = False) -> None:
+    """Draw the camera-facing faces of a box placed at origin (world) with heading yaw."""
+    corners = _local_to_world(origin, yaw, _corners(b))
+    cam_pos = np.array([0.0, ctx.cam.height_m, 0.0])
+    c, s = math.cos(yaw), math.sin(yaw)
+    for name, (idx, nrm) in FACE_DEF.items():
+        n_w = np.array([nrm[0] * c + nrm[2] * s, nrm[1], -nrm[0] * s + nrm[2] * c])
+        quad = corners[list(idx)]  # order: (s0,t0) (s1,t0) (s1,t1) (s0,t1)
+        if n_w @ (cam_pos - quad.mean(axis=0)) <= 0:
+            continue
+        cam_quad = ctx.to_cam(quad)
+        tex = textures.get(name) if textures else None
+        layers = []
+        for (s0, t0, s1, t1), col, emissive in b.layers.get(name, ()):
+            p = [quad[0] + u * (quad[1] - quad[0]) + v * (quad[3] - quad[0]) for u, v in ((s0, t0), (s1, t0), (s1, t1), (s0, t1))]
+            lcol = _emit(col) if emissive and emissive_on else ctx.lit(col, SHADE[name])
+            layers.append((ctx.to_cam(np.array(p)), lcol))
+        if tex is not None:  # texture corners: top-left, top-right, bottom-right, bottom-left
+            cam_quad = cam_quad[[3, 2, 1, 0]]
+        ctx.canvas.draw(Face(cam_quad, ctx.lit(b.color, SHADE[name]), cls, inst, layers, tex))
+
+
+def _emit(col: tuple) -> tuple[int, int, int]:
+    """Colour of a lit lamp: saturated and bright regardless of the ambient light."""
+    m = max(col)
+    return tuple(int(min(255, 60 + v * 255 / max(m, 1))) for v in col)
+
+
+VEHICLE_CLS = {"car": C.CAR, "bus": C.BUS, "truck": C.TRUCK}
+
+
+def vehicle_poses(ctx: Ctx) -> list[tuple[Vehicle, float]]:
+    """(vehicle, arc length of its rear) at time t, dropping overlaps within a lane."""
+    t = ctx.t
+    poses = []
+    for v in ctx.world.vehicles:
+        if v.lead:
+            dmin, dmax = 5.0, 80.0
+            u0 = (1 - (v.ds0 - dmin) / (dmax - dmin)) / 2
+            u = (t / v.lead_period + u0) % 1.0
+            near = dmin + (dmax - dmin) * abs(1 - 2 * u)
+        else:
+            near = (v.ds0 + v.v_rel * t + 40.0) % 200.0 - 40.0
+        rear = near - v.length if v.oncoming else near
+        poses.append((v, rear, near))
+    poses.sort(key=lambda p: abs(p[2]))
+    kept: list[tuple[Vehicle, float]] = []
+    for v, rear, near in poses:
+        if any(abs(v.lat - o.lat) < 2.0 and rear < r + o.length + 1.0 and r < rear + v.length + 1.0 for o, r in kept):
+            continue
+        kept.append((v, rear))
+    return kept
+
+
+def draw_vehicle(ctx: Ctx, v: Vehicle, rear: float) -> None:
+    near_ds = rear + v.length if v.oncoming else rear
+    if near_ds > VIEW_FAR or rear + v.length < -5:
+        return
+    yaw = ctx.road.yaw(rear + v.length / 2) + (math.pi if v.oncoming else 0.0)
+    origin = ctx.road.point(rear + v.length if v.oncoming else rear, v.lat, 0.0)[0]
+    near_face = ctx.to_cam(_local_to_world(origin, yaw, np.array([[0.0, v.height / 2, 0.0]])))[0]
+    inst = ctx.add_object(category=C.CATEGORY_VEHICLE, label="vehicle", kind=v.kind, track_id=v.track_id,
+                          distance=float(near_face[2]))
+    lights_on = ctx.dark or (v.braking and not v.oncoming)
+    for b in v.boxes:
+        draw_box(ctx, b, origin, yaw, VEHICLE_CLS[v.kind], inst, emissive_on=lights_on)
+    if lights_on:
+        glow_lights(ctx, v, origin, yaw)
+
+
+def glow_lights(ctx: Ctx, v: Vehicle, origin: np.ndarray, yaw: float) -> None:
+    """Soft halos around lit lamps at dusk/night (drawn after, over everything near them)."""
+    ctx.halos.append((v, origin, yaw))
+
+
+def visible_props(ctx: Ctx, kinds: tuple[str, ...]) -> list[Prop]:
+    c0 = int(math.floor((ctx.s_ego - 120.0) / CHUNK))
+    c1 = int(math.floor((ctx.s_ego + VIEW_FAR) / CHUNK))
+    out = []
+    for idx in range(c0, c1 + 1):
+        out.extend(p for p in ctx.world.chunk(idx) if p.kind in kinds)
+    return out
+
+
+def draw_building(ctx: Ctx, p: Prop) -> None:
+    ds0 = p.s - ctx.s_ego
+    length, side = p.params["length"], p.params["side"]
+    lo, hi = max(ds0, 1.0), min(ds0 + length, VIEW_FAR)
+    if hi - lo < 1.0:
+        return
+    yaw = ctx.road.yaw((lo + hi) / 2)
+    origin = ctx.road.point(lo, p.lat, 0.0)[0]
+    depth = p.params["depth"]
+    x0, x1 = (0.0, depth) if side > 0 else (-depth, 0.0)
+    b = M.Box(x0, x1, 0.0, p.params["height"], 0.0, hi - lo, STYLE_COLORS[p.params["style"]])
+    floors = max(1, int(p.params["height"] / 3.2))
+    bays = max(1, int((hi - lo) / 3.5))
+    tex = facade_texture(p.params["style"], floors, bays, ctx.night, int(ctx.amb * 20))
+    front_tex = facade_texture(p.params["style"], floors, max(1, int(depth / 3.5)), ctx.night, int(ctx.amb * 20))
+    draw_box(ctx, b, origin, yaw, C.BUILDING, -1, {"left" if side > 0 else "right": tex, "rear": front_tex})
+
+
+STYLE_COLORS = [(170, 180, 190), (120, 130, 150), (90, 100, 140), (200, 200, 205), (140, 150, 150), (80, 90, 110),
+                (160, 170, 200), (110, 110, 115), (180, 160, 140), (70, 80, 90), (150, 120, 100), (190, 200, 215)]
+
+
+@lru_cache(maxsize=512)
+def facade_texture(style: int, floors: int, bays: int, night: bool, amb_q: int) -> tuple[np.ndarray, np.ndarray]:
+    """Facade with a window grid (lit windows at night), 16 px per window cell."""
+    amb = amb_q / 20.0
+    cell = 16
+    h, w = floors * cell, bays * cell
+    base = np.array(STYLE_COLORS[style], np.float32) * amb
+    img = np.empty((h, w, 3), np.uint8)
+    img[:] = base.clip(0, 255).astype(np.uint8)
+    rng = np.random.default_rng([style, floors, bays])
+    glass = np.array((70, 60, 50), np.float32) * amb * (1.3 if style % 3 == 0 else 1.0)
+    lit = np.array((110, 190, 235), np.float32)
+    for fl in range(floors):
+        for bay in range(bays):
+            col = lit if night and rng.random() < 0.3 else glass
+            y0, x0 = fl * cell + 4, bay * cell + 3
+            img[y0:y0 + 8, x0:x0 + 10] = col.clip(0, 255).astype(np.uint8)
+    if floors >= 1:   # ground floor: darker shop band
+        img[h - cell + 3:h, :] = (base * 0.55).clip(0, 255).astype(np.uint8)
+    return img, np.full((h, w), 255, np.uint8)
+
+
+def _blob(cx: float, cy: float, r: float, rng: np.random.Generator, n: int = 14) -> np.ndarray:
+    a = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    rr = r * rng.uniform(0.75, 1.1, n)
+    return np.stack([cx + rr * np.cos(a), cy + rr * np.sin(a) * 0.9], 1)
+
+
+def _billboard(ctx: Ctx, ds: float, lat: float, pts2d: list[tuple[np.ndarray, tuple]], width: float, height: float,
+               cls: int, inst: int, y0: float = 0.0) -> None:
+    """Vertical plane across the road at ds; pts2d are (x right, y up) polygons in metres."""
+    origin = ctx.road.point(ds, lat, y0)[0]
+    yaw = ctx.road.yaw(ds)
+    def lift(p2: np.ndarray) -> np.ndarray:
+        return ctx.to_cam(_local_to_world(origin, yaw, np.stack([p2[:, 0], p2[:, 1], np.zeros(len(p2))], 1)))
+    outline = lift(np.array([[-width / 2, 0], [width / 2, 0], [width / 2, height], [-width / 2, height]]))
+    layers = [(lift(p), col) for p, col in pts2d]
+    ctx.canvas.draw(Face(outline, (0, 0, 0), cls, inst, layers, mask_layers=True))
+
+
+def draw_tree(ctx: Ctx, p: Prop) -> None:
+    ds = p.s - ctx.s_ego
+    if ds < 1.5 or ds > VIEW_FAR:
+        return
+    h, r = p.params["height"], p.params["crown"]
+    rng = np.random.default_rng(p.params["seed"])
+    trunk = M.Box(-0.12, 0.12, 0.0, h - r * 0.8, -0.12, 0.12, (40, 60, 80))
+    draw_box(ctx, trunk, ctx.road.point(ds, p.lat, SIDE_Y)[0], ctx.road.yaw(ds), C.VEGETATION, -1)
+    greens = [(40, 110, 60), (30, 90, 45), (50, 130, 80), (35, 100, 90)]
+    g = greens[p.params["shade"]]
+    layers = [(_blob(0, h - r, r, rng), ctx.lit(g))]
+    for _ in range(3):
+        layers.append((_blob(rng.uniform(-r / 2, r / 2), h - r + rng.uniform(-r / 2, r / 2), r * 0.45, rng, 10),
+                       ctx.lit(g, rng.uniform(0.65, 1.25))))
+    _billboard(ctx, ds - 0.05, p.lat, layers, 2 * r + 1, h + r, C.VEGETATION, -1, SIDE_Y)
+
+
+def draw_lamp(ctx: Ctx, p: Prop) -> None:
+    ds = p.s - ctx.s_ego
+    if ds < 1.5 or ds > VIEW_FAR:
+        return
+    h, side = p.params["height"], p.params["side"]
+    origin = ctx.road.point(ds, p.lat, SIDE_Y)[0]
+    yaw = ctx.road.yaw(ds)
+    col = (110, 110, 115)
+    draw_box(ctx, M.Box(-0.09, 0.09, 0.0, h, -0.09, 0.09, col), origin, yaw, C.POLE, -1)
+    arm = M.Box(-1.8, 0.0, h - 0.15, h, -0.06, 0.06, col) if side > 0 else M.Box(0.0, 1.8, h - 0.15, h, -0.06, 0.06, col)
+    draw_box(ctx, arm, origin, yaw, C.POLE, -1)
+    hx = -1.8 if side > 0 else 1.4
+    head = M.Box(hx, hx + 0.4, h - 0.3, h - 0.1, -0.15, 0.15, (90, 90, 95))
+    if ctx.dark:
+        head.layers = {k: [((0, 0, 1, 1), (150, 220, 255), True)] for k in ("rear", "front", "left", "right")}
+    draw_box(ctx, head, origin, yaw, C.POLE, -1, emissive_on=ctx.dark)
+
+
+def light_state(p: Prop, t: float) -> int:
+    if p.params["off"]:
+        return C.LIGHT_OFF
+    phase = (t + p.params["phase"]) % 20.0
+    return C.LIGHT_GREEN if phase < 8.0 else C.LIGHT_YELLOW if phase < 11.0 else C.LIGHT_RED
+
+
+def draw_light(ctx: Ctx, p: Prop) -> None:
+    ds = p.s - ctx.s_ego
+    if ds < 2.0 or ds > VIEW_FAR:
+        return
+    side = p.params["side"]
+    origin = ctx.road.point(ds, p.lat, SIDE_Y)[0]
+    yaw = ctx.road.yaw(ds)
+    overhead = p.params["overhead"]
+    pole_h = 6.0 if overhead else p.params["height"] + 1.0
+    grey = (70, 72, 70)
+    draw_box(ctx, M.Box(-0.08, 0.08, 0.0, pole_h, -0.08, 0.08, grey), origin, yaw, C.POLE, -1)
+    if overhead:
+        reach = max(2.0, p.lat - ctx.world.lane_centre(ctx.cfg.ego_lane))
+        draw_box(ctx, M.Box(-reach, 0.0, pole_h - 0.2, pole_h - 0.05, -0.06, 0.06, grey), origin, yaw, C.POLE, -1)
+        hx, hy = -reach + 0.3, pole_h - 1.25
+    else:
+        hx, hy = (-0.2 if side > 0 else 0.2), p.params["height"]
+    state = light_state(p, ctx.t)
+    centre = ctx.to_cam(_local_to_world(origin, yaw, np.array([[hx, hy + 0.5, -0.1]])))[0]
+    inst = ctx.add_object(category=C.CATEGORY_TRAFFIC_LIGHT, label="traffic_light", kind="traffic_light",
+                          track_id=p.track_id, light_state=state, distance=float(centre[2]))
+    tex = T.light_texture(state, int(round(ctx.amb * 20)), ctx.night)
+    head = M.Box(hx - 0.17, hx + 0.17, hy, hy + 1.0, -0.28, 0.0, (28, 30, 28))
+    draw_box(ctx, head, origin, yaw, C.TRAFFIC_LIGHT_ID, inst, {"rear": tex})
+    if state != C.LIGHT_OFF and ctx.dark:
+        lamp_y = {C.LIGHT_RED: 0.83, C.LIGHT_YELLOW: 0.5, C.LIGHT_GREEN: 0.17}[state]
+        pt = ctx.to_cam(_local_to_world(origin, yaw, np.array([[hx, hy + lamp_y, -0.3]])))
+        col = {C.LIGHT_RED: (60, 60, 255), C.LIGHT_YELLOW: (40, 200, 255), C.LIGHT_GREEN: (160, 255, 80)}[state]
+        ctx.points_glow.append((pt[0], 0.25, col))
+
+
+def draw_sign(ctx: Ctx, p: Prop) -> None:
+    ds = p.s - ctx.s_ego
+    if ds < 2.0 or ds > VIEW_FAR:
+        return
+    size, h = p.params["size"], p.params["height"]
+    origin = ctx.road.point(ds, p.lat, SIDE_Y)[0]
+    yaw = ctx.road.yaw(ds) + p.params["yaw"]
+    draw_box(ctx, M.Box(-0.04, 0.04, 0.0, h + size * 0.5, 0.02, 0.1, (140, 140, 145)), origin, yaw, C.POLE, -1)
+    sq = np.array([[-size / 2, h + size, 0], [size / 2, h + size, 0], [size / 2, h, 0], [-size / 2, h, 0]])
+    centre = ctx.to_cam(_local_to_world(origin, yaw, np.array([[0.0, h + size / 2, 0.0]])))[0]
+    st = p.params["type"]
+    inst = ctx.add_object(category=C.CATEGORY_TRAFFIC_SIGN, label=C.SIGN_NAMES[st], kind="sign", track_id=p.track_id,
+                          sign_type=st, distance=float(centre[2]))
+    quad = ctx.to_cam(_local_to_world(origin, yaw, sq))
+    bgr, alpha = T.sign_texture(st)
+    lit = _lit_texture(st, int(round(min(1.0, ctx.amb * (1.6 if ctx.dark else 1.0)) * 20)))
+    ctx.canvas.draw(Face(quad, (0, 0, 0), C.TRAFFIC_SIGN_ID, inst, texture=(lit, alpha)))
+
+
+@lru_cache(maxsize=None)
+def _lit_texture(sign_type: int, amb_q: int) -> np.ndarray:
+    """Sign texture under ambient light (retro-reflective signs stay brighter at night)."""
+    bgr, _ = T.sign_texture(sign_type)
+    return (bgr.astype(np.float32) * (amb_q / 20.0)).clip(0, 255).astype(np.uint8)
+
+
+def person_layers(ctx: Ctx, p: Prop, walking_phase: float, profile: bool) -> list:
+    h = p.params["height"]
+    sh, pa, sk = ctx.lit(p.params["shirt"]), ctx.lit(p.params["pants"]), ctx.lit(p.params["skin"])
+    hip, shoulder = 0.52 * h, 0.82 * h
+    swing = 0.0 if p.params["standing"] else 0.35 * math.sin(walking_phase)
+    def limb(x, y, length, width, ang):
+        d = np.array([math.sin(ang), -math.cos(ang)])
+        n = np.array([d[1], -d[0]]) * width / 2
+        a = np.array([x, y])
+        b = a + d * length
+        return np.array([a + n, b + n, b - n, a - n])
+    tw = 0.2 if profile else 0.38
+    out = [
+        (limb(-0.05 if not profile else 0, hip, hip, 0.13, swing), pa),
+        (limb(0.05 if not profile else 0, hip, hip, 0.13, -swing), pa),
+        (np.array([[-tw / 2, hip - 0.05], [tw / 2, hip - 0.05], [tw / 2 + 0.02, shoulder], [-tw / 2 - 0.02, shoulder]]), sh),
+        (limb(-tw / 2 - 0.04 if not profile else 0, shoulder, 0.58 * (shoulder - hip) + 0.3, 0.09, -swing * 0.8), sh),
+        (limb(tw / 2 + 0.04 if not profile else 0, shoulder, 0.58 * (shoulder - hip) + 0.3, 0.09, swing * 0.8), sh),
+        (_blob(0.0, h - 0.11, 0.105, np.random.default_rng(1), 10), sk),
+        (np.array([[-0.04, shoulder - 0.02], [0.04, shoulder - 0.02], [0.04, h - 0.2], [-0.04, h - 0.2]]), sk),
+    ]
+    return out
+
+
+def draw_person(ctx: Ctx, p: Prop) -> None:
+    prm = p.params
+    if p.kind == "crossing_person":
+        w = ctx.world
+        span = w.road_right - w.road_left + 4.0
+        speed = prm["speed"]
+        x = (prm["phase"] + abs(speed) * ctx.t) % span
+        lat = w.road_left - 2.0 + (x if speed > 0 else span - x)
+        ds = p.s - ctx.s_ego
+        walked = prm["phase"] + abs(speed) * ctx.t
+        profile = True
+    else:
+        speed = 0.0 if prm["standing"] else prm["speed"]
+        ds = p.s + speed * ctx.t - ctx.s_ego
+        lat = p.lat
+        walked = prm["phase"] + abs(speed) * ctx.t
+        profile = True
+    if ds < 1.5 or ds > 150:
+        return
+    y0 = SIDE_Y if (lat < ctx.world.road_left or lat > ctx.world.road_right) else 0.0
+    centre = ctx.to_cam(ctx.road.point(ds, lat, y0 + prm["height"] / 2))[0]
+    inst = ctx.add_object(category=C.CATEGORY_PEDESTRIAN, label="pedestrian", kind="person", track_id=p.track_id,
+                          distance=float(centre[2]))
+    layers = person_layers(ctx, p, walked * 2.2, profile)
+    _billboard(ctx, ds, lat, layers, 1.4, prm["height"] + 0.1, C.PERSON, inst, y0)
+
+
+def draw_background(ctx: Ctx) -> None:
+    """Far skyline / tree line at 900 m so the ground does not meet the sky in a hard line."""
+    rng = np.random.default_rng([ctx.world.seed, 3])
+    xs = np.linspace(-3000, 3000, 60)
+    tops = rng.uniform(10, 45, 60) if ctx.cfg.urban else rng.uniform(12, 30, 60)
+    if ctx.cfg.urban:
+        tops = np.repeat(tops[::2], 2)
+    pts = np.concatenate([np.stack([xs, tops, np.full(60, 900.0)], 1), [[3000, -1, 900.0], [-3000, -1, 900.0]]])
+    haze = np.array(SKY[ctx.cfg.time_of_day][1], np.float32)
+    base = np.array((110, 120, 110) if not ctx.cfg.urban else (150, 140, 135), np.float32) * ctx.amb
+    col = tuple(int(v) for v in (0.5 * base + 0.5 * haze * min(1.0, ctx.amb + 0.2)))
+    ctx.canvas.draw(Face(ctx.to_cam(pts), col, C.BUILDING if ctx.cfg.urban else C.VEGETATION, -1))
+
+
+# ---------------------------------------------------------------------------------------
+# lighting and sensor effects
+# ---------------------------------------------------------------------------------------
+@lru_cache(maxsize=8)
+def _headlight_gain(cam: CameraModel) -> np.ndarray:
+    """Multiplicative gain (x/64) of the ego's low beams on the scene (night)."""
+    d = cam.ground_depth_rows(0.0)[:, None].astype(np.float32)
+    d = np.where(np.isfinite(d), d, 1e4)
+    x = ((np.arange(cam.width) - cam.cx) / cam.fx)[None, :] * d
+    cone = np.exp(-(x / (0.35 * d + 1.2)) ** 2) * np.clip(1 - d / 55.0, 0, 1)
+    gain = 64 * (1 + 3.0 * cone)
+    return np.repeat(gain.clip(0, 255).astype(np.uint8)[..., None], 3, axis=2)
+
+
+def _draw_halos(ctx: Ctx) -> None:
+    img = ctx.canvas.image
+    for v, origin, yaw in ctx.halos:
+        face_z = v.length if v.oncoming else 0.0
+        for sx in (-0.7, 0.7):
+            for sz in ([face_z] if True else []):
+                pass
+        pts = _local_to_world(origin, yaw, np.array([[-0.7 * 0.9 * 1.0, 0.75, face_z], [0.7 * 0.9, 0.75, face_z]]))
+        col = (220, 230, 240) if v.oncoming else (50, 50, 230)
+        for pt in ctx.to_cam(pts):
+            ctx.points_glow.append((pt, 0.35 if v.oncoming else 0.2, col))
+    for pt, radius_m, col in ctx.points_glow:
+        if pt[2] < 1.0:
+            continue
+        u, vv = ctx.cam.project(pt[None])[0]
+        r = radius_m * ctx.cam.fx / pt[2]
+        if r < 0.7 or not (-r < u < ctx.cam.width + r and -r < vv < ctx.cam.height + r):
+            continue
+        x0, y0 = int(max(u - 2 * r - 1, 0)), int(max(vv - 2 * r - 1, 0))
+        x1, y1 = int(min(u + 2 * r + 2, ctx.cam.width)), int(min(vv + 2 * r + 2, ctx.cam.height))
+        if x1 <= x0 or y1 <= y0:
+            continue
+        roi = img[y0:y1, x0:x1]
+        glow = np.zeros_like(roi)
+        cv2.circle(glow, (int(round(u - x0)), int(round(vv - y0))), max(1, int(round(r))), col, -1, cv2.LINE_AA)
+        glow = cv2.GaussianBlur(glow, (0, 0), max(r * 0.6, 0.6))
+        cv2.add(roi, glow, dst=roi)
+
+
+@lru_cache(maxsize=4)
+def _noise_bank(h: int, w: int) -> np.ndarray:
+    rng = np.random.default_rng(12345)
+    return (rng.standard_normal((h + 32, w + 32, 3), np.float32) * 8).astype(np.int16)
+
+
+def sensor_effects(ctx: Ctx, rng: np.random.Generator) -> None:
+    cv, cfg, cam = ctx.canvas, ctx.cfg, ctx.cam
+    if ctx.night:
+        cv2.multiply(cv.image, _headlight_gain(cam), dst=cv.image, scale=1 / 64.0)
+    _draw_halos(ctx)
+    if cfg.blur > 0:
+        sigma = cfg.blur * cam.width / 1280.0
+        if sigma > 0.3:
+            cv2.GaussianBlur(cv.image, (0, 0), sigma, dst=cv.image)
+    bank = _noise_bank(cam.height, cam.width)
+    oy, ox = int(rng.integers(0, 32)), int(rng.integers(0, 32))
+    noise = bank[oy:oy + cam.height, ox:ox + cam.width]
+    cv.image[:] = cv2.addWeighted(cv.image, 1.0, noise, cfg.noise / 8.0, 0.0, dtype=cv2.CV_8U)
+
+
+# ---------------------------------------------------------------------------------------
+# ground truth
+# ---------------------------------------------------------------------------------------
+def lane_gt(ctx: Ctx) -> tuple[list[LaneGT], np.ndarray]:
+    cfg, world, cam = ctx.cfg, ctx.world, ctx.cam
+    if cfg.unmarked:
+        return [], np.zeros((0, 2), np.float32)
+    ds = np.geomspace(1.0, LANE_FAR, 80)
+    e = cfg.ego_lane
+    positions = {e - 1: -2, e: -1, e + 1: 1, e + 2: 2}
+    lanes = []
+    for j, pos in positions.items():
+        if not 0 <= j <= cfg.n_lanes or cfg.markings[j] == "none":
+            continue
+        world_pts = ctx.road.point(ds, world.lane_boundary(j), 0.0)
+        uv = cam.project(ctx.to_cam(world_pts))
+        keep = (uv[:, 0] >= 0) & (uv[:, 0] <= cam.width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= cam.height - 1)
+        if keep.sum() < 2:
+            continue
+        lanes.append(LaneGT(uv[keep].astype(np.float32), world_pts[keep][:, [0, 2]].astype(np.float32),
+                            cfg.markings[j], pos))
+    left = cam.project(ctx.to_cam(ctx.road.point(ds, world.lane_boundary(e), 0.0)))
+    right = cam.project(ctx.to_cam(ctx.road.point(ds, world.lane_boundary(e + 1), 0.0)))
+    poly = np.concatenate([left, right[::-1]])
+    for axis, value, greater in ((0, 0.0, True), (0, cam.width - 1.0, False), (1, 0.0, True), (1, cam.height - 1.0, False)):
+        poly = clip_polygon(poly, axis, value, greater)
+    return lanes, poly.astype(np.float32).reshape(-1, 2)
+
+
+def objects_gt(ctx: Ctx) -> list[ObjectGT]:
+    out = []
+    for inst, info in enumerate(ctx.objects):
+        stats = ctx.canvas.object_stats(inst)
+        if stats is None:
+            continue
+        box, occ, visible = stats
+        if visible < 4 or box[3] - box[1] < 2:
+            continue
+        dist = info["distance"]
+        if dist < 0.5:  # near face behind the camera (vehicle alongside): nearest visible surface
+            dist = float(ctx.canvas.depth[ctx.canvas.inst == inst].min())
+        out.append(ObjectGT(box=box, category=info["category"], label=info["label"], kind=info["kind"],
+                            sign_type=info.get("sign_type", 0), light_state=info.get("light_state", 0),
+                            occlusion=float(occ), distance_m=float(dist), track_id=int(info["track_id"])))
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+def render_world(world: World, t: float, cam: CameraModel, frame_index: int = 0) -> SynthFrame:
+    ctx = Ctx(world, t, cam)
+    ctx.halos, ctx.points_glow = [], []
+    ctx.vehicle_poses = vehicle_poses(ctx)
+    draw_sky(ctx)
+    draw_ground(ctx)
+    draw_background(ctx)
+    drawers = {"building": draw_building, "tree": draw_tree, "lamp": draw_lamp, "light": draw_light,
+               "sign": draw_sign, "person": draw_person, "crossing_person": draw_person}
+    for p in visible_props(ctx, tuple(drawers)):
+        drawers[p.kind](ctx, p)
+    for v, rear in ctx.vehicle_poses:
+        draw_vehicle(ctx, v, rear)
+    rng = np.random.default_rng([world.seed, 4, frame_index])
+    sensor_effects(ctx, rng)
+    lanes, ego_poly = lane_gt(ctx)
+    objects = objects_gt(ctx)
+    cfg = world.cfg
+    meta = {"seed": world.seed, "time_of_day": cfg.time_of_day, "n_lanes": cfg.n_lanes, "unmarked": cfg.unmarked,
+            "curvature": ctx.road.curvature, "ego_lane": cfg.ego_lane, "lane_width": cfg.lane_w,
+            "bidirectional": cfg.bidirectional, "urban": cfg.urban, "sidewalk_left": cfg.sidewalk_l > 0,
+            "sidewalk_right": cfg.sidewalk_r > 0, "t": float(t), "frame_index": int(frame_index),
+            "ego_speed": cfg.ego_speed}
+    return SynthFrame(ctx.canvas.image, ctx.canvas.depth, ctx.canvas.cls, lanes, ego_poly, objects, meta, cam)

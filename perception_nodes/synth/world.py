@@ -1,0 +1,314 @@
+"""Procedural road world: scene configuration, road geometry, actors and per-frame rendering.
+
+A World is a long road with lazily generated roadside chunks (buildings, trees, poles, signs,
+lights, pedestrians) plus moving vehicles. World.render(t) places the ego camera at arc length
+v_ego * t and renders every buffer. A single scene (render_scene) is a World seen at t = 0.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .. import classes as C
+from . import models as M
+from . import textures as T
+from .camera import CameraModel
+from .raster import Canvas, Face, clip_polygon
+from .types import LaneGT, ObjectGT, SynthFrame
+
+CHUNK = 40.0            # roadside generation unit [m]
+VIEW_FAR = 300.0        # objects beyond this are not drawn
+GROUND_FAR = 1000.0
+SIDE_Y = 0.15           # kerb height: sidewalks and verges are raised
+TERRAIN = 9
+TOD_AMBIENT = {"day": (0.85, 1.1), "dusk": (0.42, 0.6), "night": (0.16, 0.26)}
+
+
+@dataclass
+class RoadConfig:
+    n_lanes: int
+    lane_w: float
+    ego_lane: int
+    unmarked: bool
+    bidirectional: bool
+    markings: list[str]              # per boundary 0..n: "solid" | "dashed" | "none"
+    marking_color: tuple[int, int, int]
+    centre_color: tuple[int, int, int]
+    dash_len: float
+    dash_gap: float
+    shoulder_l: float
+    shoulder_r: float
+    sidewalk_l: float
+    sidewalk_r: float
+    urban: bool
+    k0: float
+    k_amp: float
+    k_period: float
+    k_phase: float
+    time_of_day: str
+    ambient: float
+    road_color: tuple[int, int, int]
+    sidewalk_color: tuple[int, int, int]
+    terrain_color: tuple[int, int, int]
+    noise: float
+    blur: float
+    ego_speed: float
+    drift_amp: float
+    drift_phase: float
+    crosswalks: bool = True
+
+
+def _col(rng: np.random.Generator, base: tuple, jitter: float) -> tuple[int, int, int]:
+    return tuple(int(np.clip(b + rng.normal(0, jitter), 0, 255)) for b in base)
+
+
+def make_config(rng: np.random.Generator) -> RoadConfig:
+    n = int(rng.choice([1, 2, 2, 3, 3, 4]))
+    unmarked = bool(rng.random() < 0.2)
+    bidir = n >= 2 and rng.random() < 0.5
+    inner = []
+    for j in range(1, n):
+        centre = bidir and j == n // 2
+        inner.append("solid" if (centre and rng.random() < 0.5) or rng.random() < 0.15 else "dashed")
+    edge = lambda: "solid" if rng.random() < 0.85 else "none"
+    markings = [edge()] + inner + [edge()]
+    if unmarked:
+        markings = ["none"] * (n + 1)
+    ego_lane = int(rng.integers(n // 2 if bidir else 0, n))
+    tod = str(rng.choice(["day", "dusk", "night"], p=[0.6, 0.2, 0.2]))
+    urban = bool(rng.random() < 0.6)
+    straight = rng.random() < 0.4
+    grey = float(rng.uniform(70, 120))
+    return RoadConfig(
+        n_lanes=n, lane_w=float(rng.uniform(2.9, 3.75)), ego_lane=ego_lane, unmarked=unmarked,
+        bidirectional=bool(bidir), markings=markings,
+        marking_color=(225, 225, 225) if rng.random() < 0.9 else (40, 190, 230),
+        centre_color=(40, 190, 230) if bidir and rng.random() < 0.3 else (225, 225, 225),
+        dash_len=float(rng.uniform(2.0, 4.0)), dash_gap=float(rng.uniform(4.0, 9.0)),
+        shoulder_l=float(rng.uniform(0.2, 0.8)), shoulder_r=float(rng.choice([rng.uniform(0.2, 0.8), rng.uniform(2.0, 2.6)])),
+        sidewalk_l=float(rng.uniform(1.5, 4.0)) if rng.random() < (0.8 if urban else 0.3) else 0.0,
+        sidewalk_r=float(rng.uniform(1.5, 4.0)) if rng.random() < (0.9 if urban else 0.4) else 0.0,
+        urban=urban,
+        k0=0.0 if straight else float(rng.uniform(-1 / 180, 1 / 180)),
+        k_amp=0.0 if straight else float(rng.uniform(0, 1 / 300)),
+        k_period=float(rng.uniform(150, 500)), k_phase=float(rng.uniform(0, 2 * math.pi)),
+        time_of_day=tod, ambient=float(rng.uniform(*TOD_AMBIENT[tod])),
+        road_color=_col(rng, (grey, grey, grey * 0.97), 4),
+        sidewalk_color=_col(rng, (150, 150, 145), 15),
+        terrain_color=_col(rng, (60, 110, 85), 12),
+        noise=float(rng.uniform(1.0, 4.0) * (2.0 if tod == "night" else 1.0)),
+        blur=float(rng.choice([0.0, rng.uniform(0.4, 1.1)])),
+        ego_speed=float(rng.uniform(7, 16)), drift_amp=float(rng.uniform(0, 0.35)),
+        drift_phase=float(rng.uniform(0, 2 * math.pi)),
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# road geometry relative to the ego camera
+# ---------------------------------------------------------------------------------------
+class RoadFrame:
+    """Centre line of the ego lane relative to the camera at one instant (arc length ds >= -60)."""
+
+    def __init__(self, cfg: RoadConfig, s_ego: float, lateral: float) -> None:
+        self.ds = np.arange(-60.0, GROUND_FAR + 1.0, 1.0)
+        k = cfg.k0 + cfg.k_amp * np.sin(2 * math.pi * (s_ego + self.ds) / cfg.k_period + cfg.k_phase)
+        heading = np.cumsum(k) * 1.0
+        heading -= np.interp(0.0, self.ds, heading)
+        self.heading = np.clip(heading, -0.6, 0.6)
+        x = np.cumsum(np.sin(self.heading))
+        z = np.cumsum(np.cos(self.heading))
+        self.cx = x - np.interp(0.0, self.ds, x) - lateral
+        self.cz = z - np.interp(0.0, self.ds, z)
+        self.curvature = float(np.interp(0.0, self.ds, k))
+
+    def point(self, ds, lat, y=0.0) -> np.ndarray:
+        """World points of arc lengths ds, lateral offsets lat (right +) and heights y -> (N,3)."""
+        ds = np.atleast_1d(np.asarray(ds, np.float64))
+        lat = np.broadcast_to(np.asarray(lat, np.float64), ds.shape)
+        th = np.interp(ds, self.ds, self.heading)
+        x = np.interp(ds, self.ds, self.cx) + lat * np.cos(th)
+        z = np.interp(ds, self.ds, self.cz) - lat * np.sin(th)
+        return np.stack([x, np.broadcast_to(y, ds.shape), z], axis=-1)
+
+    def yaw(self, ds: float) -> float:
+        return float(np.interp(ds, self.ds, self.heading))
+
+
+# ---------------------------------------------------------------------------------------
+# actors
+# ---------------------------------------------------------------------------------------
+@dataclass
+class Vehicle:
+    track_id: int
+    kind: str
+    lat: float
+    ds0: float                 # relative arc length of the near face at t = 0
+    v_rel: float               # relative speed [m/s]
+    oncoming: bool
+    boxes: list
+    length: float
+    height: float
+    lead: bool = False
+    lead_period: float = 30.0
+    braking: bool = False
+    parked: bool = False
+
+
+@dataclass
+class Prop:
+    """Static roadside element generated in a chunk."""
+    kind: str                  # building | tree | lamp | sign | light | person | crossing_person
+    s: float                   # absolute arc length
+    lat: float
+    params: dict = field(default_factory=dict)
+    track_id: int = -1
+
+
+class World:
+    def __init__(self, seed: int) -> None:
+        self.seed = int(seed)
+        rng = np.random.default_rng([self.seed, 1])
+        self.cfg = make_config(rng)
+        self.vehicles = self._make_vehicles(rng)
+        self._chunks: dict[int, list[Prop]] = {}
+
+    # -- layout helpers ----------------------------------------------------------------
+    def lane_boundary(self, j: int) -> float:
+        """Lateral offset of lane boundary j (0 = left road edge) from the ego-lane centre."""
+        return (j - self.cfg.ego_lane - 0.5) * self.cfg.lane_w
+
+    def lane_centre(self, lane: int) -> float:
+        return (lane - self.cfg.ego_lane) * self.cfg.lane_w
+
+    @property
+    def road_left(self) -> float:
+        return self.lane_boundary(0) - self.cfg.shoulder_l
+
+    @property
+    def road_right(self) -> float:
+        return self.lane_boundary(self.cfg.n_lanes) + self.cfg.shoulder_r
+
+    def oncoming_lane(self, lane: int) -> bool:
+        return self.cfg.bidirectional and lane < self.cfg.n_lanes // 2
+
+    def _make_vehicles(self, rng: np.random.Generator) -> list[Vehicle]:
+        cfg = self.cfg
+        out: list[Vehicle] = []
+        tid = 1
+        if rng.random() < 0.65:   # lead vehicle in the ego lane that the ego closes in on
+            out.append(self._vehicle(rng, tid, cfg.ego_lane, float(rng.uniform(3, 80)), 0.0))
+            out[-1].lead = True
+            out[-1].lead_period = float(rng.uniform(20, 40))
+            tid += 1
+        for _ in range(int(rng.integers(0, 9))):
+            lane = int(rng.integers(0, cfg.n_lanes))
+            on = self.oncoming_lane(lane)
+            v_rel = -(cfg.ego_speed + rng.uniform(6, 15)) if on else float(rng.normal(0, 3))
+            out.append(self._vehicle(rng, tid, lane, float(rng.uniform(3, 120)), v_rel))
+            tid += 1
+        if cfg.urban and cfg.shoulder_r > 1.9:   # parked cars on the right shoulder
+            for _ in range(int(rng.integers(0, 4))):
+                v = self._vehicle(rng, tid, cfg.n_lanes - 1, float(rng.uniform(4, 90)), -cfg.ego_speed, kind="car")
+                v.lat = self.lane_boundary(cfg.n_lanes) + cfg.shoulder_r / 2
+                v.parked, v.oncoming = True, False
+                out.append(v)
+                tid += 1
+        return out
+
+    def _vehicle(self, rng, tid: int, lane: int, ds0: float, v_rel: float, kind: str | None = None) -> Vehicle:
+        kind = kind or str(rng.choice(["car", "bus", "truck"], p=[0.7, 0.12, 0.18]))
+        (w0, w1), (l0, l1), (h0, h1) = M.VEHICLE_DIMS[kind]
+        w, length, h = rng.uniform(w0, w1), rng.uniform(l0, l1), rng.uniform(h0, h1)
+        paints = M.BUS_PAINTS if kind == "bus" else M.CAR_PAINTS
+        paint = _col(rng, paints[int(rng.integers(len(paints)))], 8)
+        boxes = M.BUILDERS[kind](w, length, h, paint, rng)
+        lat = self.lane_centre(lane) + float(rng.normal(0, 0.2))
+        return Vehicle(tid, kind, lat, ds0, v_rel, self.oncoming_lane(lane), boxes, length, h,
+                       braking=bool(rng.random() < 0.3))
+
+    def chunk(self, idx: int) -> list[Prop]:
+        props = self._chunks.get(idx)
+        if props is None:
+            props = generate_chunk(self, idx)
+            self._chunks[idx] = props
+        return props
+
+    def render(self, t: float, cam: CameraModel, frame_index: int = 0) -> SynthFrame:
+        from .render import render_world  # local import: render depends on this module
+        return render_world(self, t, cam, frame_index)
+
+
+def generate_chunk(world: World, idx: int) -> list[Prop]:
+    """Roadside props of absolute arc range [idx*CHUNK, (idx+1)*CHUNK), deterministic per (seed, idx)."""
+    cfg = world.cfg
+    rng = np.random.default_rng([world.seed, 2, idx + 100_000])
+    s0 = idx * CHUNK
+    props: list[Prop] = []
+    tid = 1000 + (idx + 100_000) * 100
+    side_edges = {-1: world.road_left - cfg.sidewalk_l, 1: world.road_right + cfg.sidewalk_r}
+    for side in (-1, 1):
+        edge = side_edges[side]
+        if cfg.urban and rng.random() < 0.85:
+            s = s0 + rng.uniform(0, 8)
+            while s < s0 + CHUNK:
+                length = float(rng.uniform(8, 30))
+                props.append(Prop("building", s, edge + side * rng.uniform(0.0, 2.0), {
+                    "side": side, "length": min(length, s0 + CHUNK - s + 10), "height": float(rng.uniform(6, 24)),
+                    "depth": float(rng.uniform(8, 15)), "style": int(rng.integers(0, 12))}))
+                s += length + rng.uniform(0, 6)
+        n_trees = int(rng.integers(0, 3 if cfg.urban else 7))
+        for _ in range(n_trees):
+            lat = edge + side * rng.uniform(-0.6 if cfg.urban else 0.5, 0.2 if cfg.urban else 9)
+            props.append(Prop("tree", s0 + rng.uniform(0, CHUNK), float(lat), {
+                "height": float(rng.uniform(4, 11)), "crown": float(rng.uniform(1.5, 3.5)),
+                "shade": int(rng.integers(0, 4)), "seed": int(rng.integers(1 << 30))}))
+    if rng.random() < 0.6:
+        side = 1 if rng.random() < 0.7 else -1
+        props.append(Prop("lamp", s0 + rng.uniform(0, CHUNK), side_edges[side] * 0 + (world.road_right + 0.4 if side > 0 else world.road_left - 0.4),
+                          {"side": side, "height": float(rng.uniform(7, 9))}))
+    if rng.random() < 0.55:
+        side = 1 if rng.random() < 0.8 else -1
+        lat = world.road_right + rng.uniform(0.3, 1.2) if side > 0 else world.road_left - rng.uniform(0.3, 1.2)
+        props.append(Prop("sign", s0 + rng.uniform(0, CHUNK), float(lat), {
+            "type": int(rng.integers(1, C.NUM_SIGN_TYPES + 1)), "size": float(rng.uniform(0.6, 0.9)),
+            "yaw": float(rng.normal(0, 0.12)), "height": float(rng.uniform(1.9, 2.6))}, track_id=tid))
+        tid += 1
+    if rng.random() < 0.3:   # signalised crossing: stop line, zebra, lights
+        s_stop = s0 + rng.uniform(5, CHUNK - 10)
+        state_off = rng.random() < 0.12
+        phase = float(rng.uniform(0, 20))
+        overhead = bool(rng.random() < 0.4)
+        for side in (1, -1) if rng.random() < 0.6 else (1,):
+            lat = world.road_right + 0.5 if side > 0 else world.road_left - 0.5
+            props.append(Prop("light", s_stop + 2.0, float(lat), {
+                "side": side, "off": state_off, "phase": phase, "height": float(rng.uniform(2.6, 3.4)),
+                "overhead": overhead and side > 0}, track_id=tid))
+            tid += 1
+        props.append(Prop("crosswalk", s_stop, 0.0, {"width": 4.0}))
+        for _ in range(int(rng.integers(0, 4))):
+            props.append(Prop("crossing_person", s_stop + rng.uniform(0.5, 3.5), 0.0, _person_params(rng, crossing=True),
+                              track_id=tid))
+            tid += 1
+    for side in (-1, 1):
+        width = cfg.sidewalk_l if side < 0 else cfg.sidewalk_r
+        if width <= 0:
+            continue
+        for _ in range(int(rng.poisson(1.2 if cfg.urban else 0.3))):
+            inner = world.road_left if side < 0 else world.road_right
+            lat = inner + side * rng.uniform(0.4, max(width - 0.3, 0.5))
+            props.append(Prop("person", s0 + rng.uniform(0, CHUNK), float(lat), _person_params(rng, crossing=False),
+                              track_id=tid))
+            tid += 1
+    return props
+
+
+def _person_params(rng: np.random.Generator, crossing: bool) -> dict:
+    return {
+        "height": float(rng.uniform(1.5, 1.95)), "speed": float(rng.uniform(0.8, 1.7)) * (1 if rng.random() < 0.5 else -1),
+        "phase": float(rng.uniform(0, 100)), "shirt": _col(rng, M.CAR_PAINTS[int(rng.integers(len(M.CAR_PAINTS)))], 30),
+        "pants": _col(rng, (60, 50, 45), 25), "skin": _col(rng, (110, 140, 185), 35),
+        "standing": bool(rng.random() < 0.25), "crossing": crossing,
+    }
