@@ -1,0 +1,18 @@
+# Defaults of camera_node (descriptions and ranges: perception_nodes/nodes/camera_node.py).
+camera_node:
+  ros__parameters:
+    source: synthetic         # video file | image folder | /dev/videoN | synthetic | test_pattern
+    seed: 0
+    rate: 30.0                # Hz; 0 = the source's own frame rate
+    loop: true                # video file / image folder start again at the end
+    width: 0                  # output size [px]; 0 = native
+    height: 0
+    frame_id: camera
+    calibration_file: ""      # ROS camera_info YAML; overrides fx/fy/cx/cy
+    fx: 0.0                   # 0 = from hfov_deg
+    fy: 0.0
+    cx: 0.0
+    cy: 0.0
+    hfov_deg: 65.0
+    wait_for_subscribers: 0   # >0: hold the first frame until that many image subscribers
+    qos_depth: 10             # publisher history; 0 = keep all (never lose a frame, may slow down)

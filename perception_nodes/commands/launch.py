@@ -1,0 +1,62 @@
+"""`perception launch [GRAPH.yaml]`: run a node graph under the process supervisor (core/launcher.py)."""
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from pathlib import Path
+
+DEFAULT_GRAPH = "camera.yaml"
+
+
+def resolve_graph_path(name: str) -> Path:
+    """A graph path as given, else config/graphs/<name>[.yaml]."""
+    from perception_nodes.paths import config_dir
+
+    given = Path(name)
+    candidates = [given, config_dir() / "graphs" / name, config_dir() / "graphs" / f"{name}.yaml"]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise FileNotFoundError(f"graph {name} not found (looked at: {', '.join(map(str, candidates))})")
+
+
+def run_launch(args: argparse.Namespace) -> int:
+    from perception_nodes.core.launcher import Launcher, load_graph
+
+    graph = load_graph(resolve_graph_path(args.graph))
+    env = {"ROS_DOMAIN_ID": args.domain_id} if args.domain_id is not None else {}
+    launcher = Launcher(graph, env=env)
+    if args.dry_run:
+        for spec in graph.nodes:
+            print(f"[{spec.name}] " + " ".join(launcher.command(spec)))
+        return 0
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    launcher.start()
+    launcher.emit("launch", f"{len(graph.nodes)} node(s) from {graph.source}; Ctrl-C to stop")
+    # Wake up regularly: the signal handler only sets the event, and the graph may end by itself.
+    while not stop.wait(0.2):
+        if launcher.wait(timeout=0) is not None:
+            break
+    launcher.emit("launch", "shutting down")
+    launcher.stop(args.sigint_timeout, args.sigterm_timeout)
+    return launcher.wait(timeout=0) or 0  # 1 when a node was given up (FAILED)
+
+
+def register(groups: dict[str, argparse._SubParsersAction]) -> None:
+    parser = groups[""].add_parser(
+        "launch", help="run a node graph (config/graphs/*.yaml), each node its own process",
+        description="Start each node of a YAML graph as its own process, prefix its log lines with "
+                    "its name, restart crashed nodes with back-off, and stop all of them on "
+                    "Ctrl-C / SIGTERM. Graph schema: config/graphs/README.md.")
+    parser.add_argument("graph", nargs="?", default=DEFAULT_GRAPH,
+                        help=f"graph file, or a name under config/graphs/ (default: {DEFAULT_GRAPH})")
+    parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for every node")
+    parser.add_argument("--dry-run", action="store_true", help="print each node's command and exit")
+    parser.add_argument("--sigint-timeout", type=float, default=5.0,
+                        help="seconds to wait after SIGINT before SIGTERM (default 5)")
+    parser.add_argument("--sigterm-timeout", type=float, default=3.0,
+                        help="seconds to wait after SIGTERM before SIGKILL (default 3)")
+    parser.set_defaults(func=run_launch)

@@ -1,0 +1,543 @@
+"""Process supervisor for roadsense node graphs (launch / launch_ros are not in the ROS wheels).
+
+Each node of a YAML graph runs as its own process, in its own process group, as
+
+    <executable> <args...> --ros-args -r __node:=<name> -r __ns:=<namespace>
+        --params-file <file>... -r <from>:=<to>...
+
+Every output line of a node is prefixed with ``[<name>]``. A node that crashes is
+reported with its exit code (or signal) and restarted with exponential back-off,
+a bounded number of times. ``stop()`` (Ctrl-C / SIGTERM in ``perception launch``)
+sends SIGINT to each process group, then SIGTERM, then SIGKILL after timeouts.
+
+Graph schema (all keys but ``nodes`` / ``name`` / ``executable`` optional)::
+
+    env:                          # environment for every node (values become strings)
+      ROS_DOMAIN_ID: 7
+    defaults:                     # restart policy for every node (a node may override each key)
+      restart: on-failure         # on-failure | always | never
+      max_restarts: 3             # consecutive restarts before the node is given up (FAILED)
+      backoff_s: 0.5              # delay before the first restart, doubled each time ...
+      backoff_max_s: 8.0          # ... up to this
+      stable_s: 30.0              # a node that ran this long before it crashed starts its count afresh
+    nodes:
+      - name: camera              # ROS node name, unique in the graph, also the log prefix
+        executable: camera_node   # console script (venv bin/ first, then PATH) or a path
+        params: camera_node.yaml  # params file(s) relative to config/ (or absolute): str or list
+        parameters: {rate: 30.0}  # inline overrides, written to a temporary params file ("/**" section)
+        namespace: /              # -r __ns:=...
+        remaps: {/camera/image_raw: /cam0/image_raw}
+        args: []                  # extra program arguments, placed before --ros-args
+        env: {}                   # this node's environment on top of the graph's
+        ros_args: true            # false: a plain program, nothing is appended
+
+Core library: no rclpy here, only subprocess / threads.
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Iterable, TextIO
+
+import yaml
+
+RESTART_POLICIES = ("on-failure", "always", "never")
+NODE_KEYS = {"name", "executable", "params", "parameters", "namespace", "remaps", "args", "env",
+             "ros_args", "restart", "max_restarts", "backoff_s", "backoff_max_s", "stable_s"}
+POLICY_KEYS = {"restart", "max_restarts", "backoff_s", "backoff_max_s", "stable_s"}
+LOG_LINES_KEPT = 2000
+
+# Node states
+PENDING, RUNNING, RESTARTING, EXITED, FAILED, STOPPED = (
+    "pending", "running", "restarting", "exited", "failed", "stopped")
+FINAL_STATES = (EXITED, FAILED, STOPPED)
+
+
+class GraphError(ValueError):
+    """A graph file that does not follow the schema."""
+
+
+@dataclass(frozen=True)
+class RestartPolicy:
+    restart: str = "on-failure"
+    max_restarts: int = 3
+    backoff_s: float = 0.5
+    backoff_max_s: float = 8.0
+    stable_s: float = 30.0
+
+    def delay(self, attempt: int) -> float:
+        """Back-off before consecutive restart number `attempt` (1-based)."""
+        return min(self.backoff_s * 2 ** (attempt - 1), self.backoff_max_s)
+
+    def wants_restart(self, code: int) -> bool:
+        return self.restart == "always" or (self.restart == "on-failure" and code != 0)
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    name: str
+    executable: str
+    params: tuple[str, ...] = ()
+    parameters: dict[str, Any] = field(default_factory=dict)
+    namespace: str = "/"
+    remaps: dict[str, str] = field(default_factory=dict)
+    args: tuple[str, ...] = ()
+    env: dict[str, str] = field(default_factory=dict)
+    ros_args: bool = True
+    policy: RestartPolicy = RestartPolicy()
+
+    @property
+    def fqn(self) -> str:
+        return f"{self.namespace.rstrip('/')}/{self.name}"
+
+
+@dataclass
+class Graph:
+    nodes: list[NodeSpec]
+    env: dict[str, str] = field(default_factory=dict)
+    source: str = "<dict>"
+
+    def with_env(self, **env: Any) -> "Graph":
+        """A copy with more graph-wide environment (e.g. ROS_DOMAIN_ID for a test)."""
+        return Graph(self.nodes, {**self.env, **_str_env(env)}, self.source)
+
+
+@dataclass(frozen=True)
+class NodeStatus:
+    """Snapshot of one supervised node."""
+
+    name: str
+    state: str
+    pid: int | None
+    restarts: int            # total restarts since start()
+    exit_codes: tuple[int, ...]  # every exit seen, oldest first (negative: killed by that signal)
+
+
+def _str_env(env: dict[str, Any] | None) -> dict[str, str]:
+    return {str(k): str(v) for k, v in (env or {}).items()}
+
+
+def _as_tuple(value: Any, what: str) -> tuple[str, ...]:
+    if value is None:
+        return ()
+    if isinstance(value, (str, Path)):
+        return (str(value),)
+    if isinstance(value, (list, tuple)):
+        return tuple(str(v) for v in value)
+    raise GraphError(f"{what} must be a string or a list, got {type(value).__name__}")
+
+
+def _parse_policy(data: dict[str, Any], base: RestartPolicy, where: str) -> RestartPolicy:
+    fields = {k: data[k] for k in POLICY_KEYS if k in data}
+    policy = replace(base, **fields)
+    if policy.restart not in RESTART_POLICIES:
+        raise GraphError(f"{where}: restart must be one of {RESTART_POLICIES}, got '{policy.restart}'")
+    if policy.max_restarts < 0 or policy.backoff_s < 0 or policy.backoff_max_s < 0:
+        raise GraphError(f"{where}: max_restarts / backoff_s / backoff_max_s must be >= 0")
+    return policy
+
+
+def _parse_node(data: Any, index: int, defaults: RestartPolicy) -> NodeSpec:
+    where = f"nodes[{index}]"
+    if not isinstance(data, dict):
+        raise GraphError(f"{where} must be a mapping")
+    unknown = set(data) - NODE_KEYS
+    if unknown:
+        raise GraphError(f"{where}: unknown key(s) {sorted(unknown)} (known: {sorted(NODE_KEYS)})")
+    for key in ("name", "executable"):
+        if not data.get(key):
+            raise GraphError(f"{where}: '{key}' is required")
+    namespace = str(data.get("namespace") or "/")
+    if not namespace.startswith("/"):
+        namespace = "/" + namespace
+    return NodeSpec(
+        name=str(data["name"]), executable=str(data["executable"]),
+        params=_as_tuple(data.get("params"), f"{where}.params"),
+        parameters=dict(data.get("parameters") or {}), namespace=namespace,
+        remaps={str(k): str(v) for k, v in (data.get("remaps") or {}).items()},
+        args=_as_tuple(data.get("args"), f"{where}.args"), env=_str_env(data.get("env")),
+        ros_args=bool(data.get("ros_args", True)),
+        policy=_parse_policy(data, defaults, f"{where} ({data['name']})"))
+
+
+def parse_graph(data: dict[str, Any], source: str = "<dict>") -> Graph:
+    """Validate a graph mapping (the YAML schema above) into a Graph."""
+    if not isinstance(data, dict) or not isinstance(data.get("nodes"), list) or not data["nodes"]:
+        raise GraphError(f"{source}: a graph needs a non-empty 'nodes' list")
+    unknown = set(data) - {"env", "defaults", "nodes"}
+    if unknown:
+        raise GraphError(f"{source}: unknown top-level key(s) {sorted(unknown)}")
+    defaults = _parse_policy(data.get("defaults") or {}, RestartPolicy(), f"{source}: defaults")
+    nodes = [_parse_node(node, i, defaults) for i, node in enumerate(data["nodes"])]
+    names = [n.fqn for n in nodes]
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    if duplicates:
+        raise GraphError(f"{source}: duplicate node name(s) {duplicates}")
+    return Graph(nodes, _str_env(data.get("env")), source)
+
+
+def load_graph(graph: Graph | dict[str, Any] | str | Path) -> Graph:
+    """A Graph from a Graph, a mapping, a YAML file path, or YAML text."""
+    if isinstance(graph, Graph):
+        return graph
+    if isinstance(graph, dict):
+        return parse_graph(graph)
+    text, source = str(graph), "<yaml>"
+    if isinstance(graph, Path) or "\n" not in text and text.endswith((".yaml", ".yml")):
+        path = Path(graph)
+        if not path.is_file():
+            raise FileNotFoundError(f"graph file {path} does not exist")
+        text, source = path.read_text(), str(path)
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise GraphError(f"{source}: not valid YAML: {error}") from None
+    return parse_graph(data, source)
+
+
+def resolve_executable(name: str) -> str:
+    """A console script from the running interpreter's bin/ (the venv), then PATH; or a path."""
+    if os.sep in name:
+        if not os.access(name, os.X_OK):
+            raise FileNotFoundError(f"executable {name} does not exist or is not executable")
+        return name
+    candidate = Path(sys.executable).parent / name
+    if candidate.is_file() and os.access(candidate, os.X_OK):
+        return str(candidate)
+    found = shutil.which(name)
+    if found is None:
+        raise FileNotFoundError(f"executable '{name}' not found in {candidate.parent} or on PATH")
+    return found
+
+
+def _params_file_keys(path: Path) -> set[str]:
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as error:
+        raise GraphError(f"params file {path} is not valid YAML: {error}") from None
+    return set(data) if isinstance(data, dict) else set()
+
+
+def _section_applies(keys: Iterable[str], spec: NodeSpec) -> bool:
+    names = {spec.name, spec.fqn, spec.fqn.lstrip("/")}
+    return any("*" in key or key in names for key in keys)
+
+
+_PR_SET_PDEATHSIG = 1
+try:
+    _LIBC = ctypes.CDLL("libc.so.6", use_errno=True)
+except OSError:  # not glibc Linux: no parent-death signal, stop() still cleans up
+    _LIBC = None
+
+
+def _child_setup() -> None:
+    # If the supervising thread dies without stop() (launcher SIGKILLed), the kernel sends
+    # SIGTERM to the node, so a hard-killed launcher leaves no orphan behind.
+    if _LIBC is not None:
+        _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+
+def _signal_group(pid: int, sig: int) -> bool:
+    """Send sig to the process group led by pid; False when the group is gone."""
+    try:
+        os.killpg(pid, sig)
+        return True
+    except (ProcessLookupError, PermissionError):
+        return False
+
+
+def describe_exit(code: int) -> str:
+    if code < 0:
+        try:
+            return f"was killed by signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"was killed by signal {-code}"
+    return f"exited with code {code}"
+
+
+class _Supervisor:
+    """One node: spawn, pump its output, restart on crash, stop on request."""
+
+    def __init__(self, spec: NodeSpec, command: list[str], env: dict[str, str],
+                 emit: Callable[[str, str], None]) -> None:
+        self.spec = spec
+        self.command = command
+        self.env = env
+        self._emit = emit
+        self._lock = threading.Lock()
+        self._stopping = threading.Event()
+        self._changed = threading.Condition(self._lock)
+        self.proc: subprocess.Popen | None = None
+        self.state = PENDING
+        self.restarts = 0
+        self.exit_codes: list[int] = []
+        self.pids: list[int] = []  # every process this node has had, oldest first
+        self.lines: deque[str] = deque(maxlen=LOG_LINES_KEPT)
+        self.line_count = 0
+        self.thread = threading.Thread(target=self._run, name=f"supervise-{spec.name}", daemon=True)
+
+    # --- called from the Launcher -------------------------------------------------
+    def status(self) -> NodeStatus:
+        with self._lock:
+            pid = self.proc.pid if self.proc is not None and self.state == RUNNING else None
+            return NodeStatus(self.spec.name, self.state, pid, self.restarts, tuple(self.exit_codes))
+
+    def begin_stop(self) -> None:
+        with self._lock:
+            self._stopping.set()
+            self._changed.notify_all()
+
+    def signal(self, sig: int) -> bool:
+        """Signal the running process group; False when nothing is running."""
+        with self._lock:
+            proc = self.proc
+        if proc is None or proc.poll() is not None:
+            return False
+        return _signal_group(proc.pid, sig)
+
+    def wait_for(self, predicate: Callable[["_Supervisor"], bool], timeout: float | None) -> bool:
+        with self._changed:
+            return self._changed.wait_for(lambda: predicate(self), timeout)
+
+    # --- the supervising thread ---------------------------------------------------
+    def _set_state(self, state: str) -> None:
+        with self._changed:
+            self.state = state
+            self._changed.notify_all()
+
+    def _spawn(self) -> subprocess.Popen | None:
+        with self._changed:
+            if self._stopping.is_set():
+                return None
+            self.proc = subprocess.Popen(
+                self.command, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=_child_setup)
+            self.pids.append(self.proc.pid)
+            self.state = RUNNING
+            self._changed.notify_all()
+            return self.proc
+
+    def _pump(self, proc: subprocess.Popen) -> None:
+        assert proc.stdout is not None
+        for raw in iter(proc.stdout.readline, b""):
+            line = raw.decode("utf-8", errors="replace").rstrip("\r\n")
+            with self._changed:
+                self.lines.append(line)
+                self.line_count += 1
+                self._changed.notify_all()
+            self._emit(self.spec.name, line)
+        proc.stdout.close()
+
+    def _run(self) -> None:
+        consecutive = 0
+        while True:
+            try:
+                proc = self._spawn()
+            except OSError as error:
+                self._emit("launch", f"node '{self.spec.name}' cannot start: {error}")
+                self._set_state(FAILED)
+                return
+            if proc is None:
+                self._set_state(STOPPED)
+                return
+            started = time.monotonic()
+            pump = threading.Thread(target=self._pump, args=(proc,), daemon=True)
+            pump.start()
+            code = proc.wait()
+            _signal_group(proc.pid, signal.SIGKILL)  # leftovers the node started must not outlive it
+            pump.join(timeout=2.0)
+            with self._changed:
+                self.exit_codes.append(code)
+            if self._stopping.is_set():
+                self._set_state(STOPPED)
+                return
+            if time.monotonic() - started >= self.spec.policy.stable_s:
+                consecutive = 0
+            if not self._after_exit(code, consecutive):
+                return
+            consecutive += 1
+
+    def _after_exit(self, code: int, consecutive: int) -> bool:
+        """Report an exit; wait out the back-off. True when the node should be started again."""
+        policy, name = self.spec.policy, self.spec.name
+        if not policy.wants_restart(code):
+            self._emit("launch", f"node '{name}' {describe_exit(code)}")
+            self._set_state(EXITED if code == 0 else FAILED)
+            return False
+        if consecutive >= policy.max_restarts:
+            self._emit("launch", f"node '{name}' {describe_exit(code)}; giving up after "
+                                 f"{consecutive} restart(s) (max_restarts {policy.max_restarts})")
+            self._set_state(FAILED)
+            return False
+        delay = policy.delay(consecutive + 1)
+        self._emit("launch", f"node '{name}' {describe_exit(code)}; restart "
+                             f"{consecutive + 1}/{policy.max_restarts} in {delay:.2g} s")
+        self._set_state(RESTARTING)
+        if self._stopping.wait(delay):
+            self._set_state(STOPPED)
+            return False
+        with self._changed:
+            self.restarts += 1
+        return True
+
+
+class Launcher:
+    """Run a graph: ``Launcher(graph).start()``, ``.status()``, ``.wait()``, ``.stop()``.
+
+    `output` receives the prefixed log lines (default: the current sys.stdout, looked up
+    per line so pytest's capture sees them); `env` is laid over the graph's env.
+    """
+
+    def __init__(self, graph: Graph | dict[str, Any] | str | Path, *, env: dict[str, Any] | None = None,
+                 output: TextIO | None = None, config_root: Path | None = None) -> None:
+        self.graph = load_graph(graph)
+        self._env = _str_env(env)
+        self._output = output
+        self._config_root = config_root
+        self._write_lock = threading.Lock()
+        self._tmpdir: tempfile.TemporaryDirectory | None = None
+        self._sups: dict[str, _Supervisor] = {}
+        self.warnings: list[str] = []
+
+    # --- building the commands ----------------------------------------------------
+    def _config_dir(self) -> Path:
+        if self._config_root is None:
+            from perception_nodes.paths import config_dir
+
+            self._config_root = config_dir()
+        return self._config_root
+
+    def _params_path(self, name: str) -> Path:
+        path = Path(name)
+        path = path if path.is_absolute() else self._config_dir() / path
+        if not path.is_file():
+            raise FileNotFoundError(f"params file {path} does not exist")
+        return path
+
+    def _inline_params(self, spec: NodeSpec) -> Path:
+        if self._tmpdir is None:
+            self._tmpdir = tempfile.TemporaryDirectory(prefix="roadsense-launch-")
+        path = Path(self._tmpdir.name) / f"{spec.fqn.strip('/').replace('/', '__')}.yaml"
+        path.write_text(yaml.safe_dump({"/**": {"ros__parameters": spec.parameters}}))
+        return path
+
+    def command(self, spec: NodeSpec) -> list[str]:
+        """The argv that starts one node (its params files checked to exist)."""
+        argv = [resolve_executable(spec.executable), *spec.args]
+        if not spec.ros_args:
+            return argv
+        argv += ["--ros-args", "-r", f"__node:={spec.name}", "-r", f"__ns:={spec.namespace}"]
+        for name in spec.params:
+            path = self._params_path(name)
+            if not _section_applies(_params_file_keys(path), spec):
+                self.warnings.append(f"params file {path} has no section for node '{spec.fqn}' "
+                                     f"(use '/**:' or '{spec.name}:'); it will not apply")
+            argv += ["--params-file", str(path)]
+        if spec.parameters:
+            argv += ["--params-file", str(self._inline_params(spec))]
+        for source, target in spec.remaps.items():
+            argv += ["-r", f"{source}:={target}"]
+        return argv
+
+    def _node_env(self, spec: NodeSpec) -> dict[str, str]:
+        env = {**os.environ, **self.graph.env, **self._env, **spec.env}
+        env.setdefault("PYTHONUNBUFFERED", "1")  # log lines arrive as they are written
+        env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+        return env
+
+    # --- lifecycle ----------------------------------------------------------------
+    def emit(self, prefix: str, line: str) -> None:
+        out = self._output or sys.stdout
+        with self._write_lock:
+            try:
+                out.write(f"[{prefix}] {line}\n")
+                out.flush()
+            except (ValueError, OSError):  # output closed (interpreter exit): drop the line
+                pass
+
+    def start(self) -> "Launcher":
+        """Start every node. Raises (and starts nothing) if an executable or params file is missing."""
+        if self._sups:
+            raise RuntimeError("launcher already started")
+        commands = {spec.name: self.command(spec) for spec in self.graph.nodes}
+        for warning in self.warnings:
+            self.emit("launch", f"warning: {warning}")
+        for spec in self.graph.nodes:
+            sup = _Supervisor(spec, commands[spec.name], self._node_env(spec), self.emit)
+            self._sups[spec.name] = sup
+        for sup in self._sups.values():
+            sup.thread.start()
+        return self
+
+    def stop(self, sigint_timeout_s: float = 5.0, sigterm_timeout_s: float = 3.0) -> None:
+        """SIGINT each node's group, then SIGTERM, then SIGKILL; wait for all supervisors."""
+        sups = list(self._sups.values())
+        for sup in sups:
+            sup.begin_stop()
+        for sig, timeout in ((signal.SIGINT, sigint_timeout_s), (signal.SIGTERM, sigterm_timeout_s),
+                             (signal.SIGKILL, 5.0)):
+            signalled = [sup for sup in sups if sup.signal(sig)]
+            if sig != signal.SIGINT and signalled:
+                self.emit("launch", f"{signal.Signals(sig).name} to " + ", ".join(s.spec.name for s in signalled))
+            deadline = time.monotonic() + timeout
+            for sup in sups:
+                sup.thread.join(max(0.0, deadline - time.monotonic()))
+            if not any(sup.thread.is_alive() for sup in sups):
+                break
+        if self._tmpdir is not None:
+            self._tmpdir.cleanup()
+            self._tmpdir = None
+
+    def wait(self, timeout: float | None = None) -> int | None:
+        """Block until every node has ended; 0 when none FAILED, else 1; None on timeout."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        for sup in self._sups.values():
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if not sup.wait_for(lambda s: s.state in FINAL_STATES, left):
+                return None
+        return 1 if any(s.state == FAILED for s in self._sups.values()) else 0
+
+    def __enter__(self) -> "Launcher":
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+    # --- inspection (tests, perception run) ---------------------------------------
+    def status(self) -> dict[str, NodeStatus]:
+        return {name: sup.status() for name, sup in self._sups.items()}
+
+    def pids(self) -> list[int]:
+        """Pids of the node processes running now."""
+        return [s.pid for s in self.status().values() if s.pid is not None]
+
+    def spawned_pids(self) -> list[int]:
+        """Every pid (= process group id) any node has had since start()."""
+        return [pid for sup in self._sups.values() for pid in list(sup.pids)]
+
+    def logs(self, name: str) -> list[str]:
+        """The last lines a node printed (all its runs), oldest first."""
+        sup = self._sups[name]
+        with sup._lock:
+            return list(sup.lines)
+
+    def wait_for_state(self, name: str, states: str | Iterable[str], timeout: float,
+                       min_restarts: int = 0) -> bool:
+        """True once node `name` is in one of `states` with at least `min_restarts` restarts."""
+        wanted = (states,) if isinstance(states, str) else tuple(states)
+        return self._sups[name].wait_for(
+            lambda s: s.state in wanted and s.restarts >= min_restarts, timeout)
+
+    def wait_for_log(self, name: str, text: str, timeout: float) -> bool:
+        """True once a line of node `name` contains `text`."""
+        return self._sups[name].wait_for(lambda s: any(text in line for line in s.lines), timeout)

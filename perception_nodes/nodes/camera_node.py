@@ -1,0 +1,134 @@
+"""camera_node: sensor_msgs/Image (bgr8) on /camera/image_raw + CameraInfo on /camera/camera_info.
+
+Sources (parameter `source`): a video file, an image folder (sorted), a V4L2 device
+(/dev/videoN), `synthetic` (the synthetic world) or `test_pattern`; see core/frame_sources.py.
+Topic names change by remapping (`-r /camera/image_raw:=/cam0/image_raw`).
+Stamps come from the node clock and always rise. A missing file / folder / device
+makes the node exit 1 with an error naming it.
+
+    camera_node --ros-args -p source:=video.mp4 -p rate:=30.0 -p loop:=false
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Header
+
+from perception_nodes.core.frame_sources import Intrinsics, open_source, resize_frame
+from perception_nodes.core.image_codec import numpy_to_image
+from perception_nodes.nodes.common import RESULTS, Param, declare_parameters, ns_to_stamp, run_node
+
+PARAMS = [
+    Param("source", "video file, image folder, /dev/videoN, 'synthetic' or 'test_pattern'", read_only=True),
+    Param("seed", "seed of the synthetic source / test pattern", 0, 2**31 - 1, read_only=True),
+    Param("rate", "publish rate [Hz]; 0 = the source's own frame rate (30 Hz when it has none)",
+          0.0, 1000.0, read_only=True),
+    Param("loop", "start again at the end of a video file / image folder", read_only=True),
+    Param("width", "output width [px]; 0 = native (or keep the aspect ratio of height)", 0, 8192, read_only=True),
+    Param("height", "output height [px]; 0 = native (or keep the aspect ratio of width)", 0, 8192, read_only=True),
+    Param("frame_id", "header.frame_id of the images and camera info", read_only=True),
+    Param("calibration_file", "ROS camera_info YAML; '' = use fx/fy/cx/cy or hfov_deg", read_only=True),
+    Param("fx", "focal length x [px] at the output size; 0 = from hfov_deg", 0.0, 1e6, read_only=True),
+    Param("fy", "focal length y [px]; 0 = fx", 0.0, 1e6, read_only=True),
+    Param("cx", "principal point x [px]; 0 = image centre", 0.0, 1e5, read_only=True),
+    Param("cy", "principal point y [px]; 0 = image centre", 0.0, 1e5, read_only=True),
+    Param("hfov_deg", "horizontal field of view [deg] when no intrinsics are given", 1.0, 179.0, read_only=True),
+    Param("wait_for_subscribers", "hold the first frame until this many image subscribers are matched "
+          "(0 = start at once); makes a finite source deliver every frame", 0, 100, read_only=True),
+    Param("qos_depth", "history depth of the publishers; 0 = keep all (a slow reliable subscriber "
+          "slows the camera down instead of losing frames)", 0, 1000, read_only=True),
+]
+DISCOVERY_SETTLE_S = 0.5  # after our writer sees the reader, give the reader time to see our writer
+
+
+def _publisher_qos(depth: int) -> QoSProfile:
+    # A reliable KEEP_LAST writer overwrites samples a busy reader has not acknowledged yet
+    # (measured: ~2-5 % of 960x540 frames lost at 50-100 Hz); KEEP_ALL blocks instead.
+    if depth == 0:
+        return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=RESULTS.reliability,
+                          durability=RESULTS.durability)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=RESULTS.reliability,
+                      durability=RESULTS.durability)
+
+
+class CameraNode(Node):
+    def __init__(self) -> None:
+        super().__init__("camera_node")
+        self.p = declare_parameters(self, "camera_node", PARAMS)
+        self.source, note = open_source(
+            self.p["source"], loop=self.p["loop"], seed=self.p["seed"], width=self.p["width"],
+            height=self.p["height"], fps=self.p["rate"] or 30.0)
+        if note:
+            self.get_logger().warning(note)
+        rate = self.p["rate"] or self.source.fps or 30.0
+        qos = _publisher_qos(self.p["qos_depth"])
+        self.image_pub = self.create_publisher(Image, "/camera/image_raw", qos)
+        self.info_pub = self.create_publisher(CameraInfo, "/camera/camera_info", qos)
+        self.frames = 0
+        self._last_ns = 0
+        self._intrinsics: Intrinsics | None = None
+        self._ready_since: float | None = None
+        self.timer = self.create_timer(1.0 / rate, self._tick)
+        self.get_logger().info(f"publishing {self.source.description} at {rate:.3g} Hz")
+
+    def _intrinsics_for(self, width: int, height: int) -> Intrinsics:
+        if self._intrinsics is None or (self._intrinsics.width, self._intrinsics.height) != (width, height):
+            p = self.p
+            if p["calibration_file"]:
+                self._intrinsics = Intrinsics.from_file(p["calibration_file"]).scaled(width, height)
+            elif p["fx"] > 0:
+                self._intrinsics = Intrinsics.from_values(
+                    width, height, p["fx"], p["fy"] or p["fx"], p["cx"] or width / 2.0, p["cy"] or height / 2.0)
+            else:
+                self._intrinsics = Intrinsics.from_fov(width, height, p["hfov_deg"])
+        return self._intrinsics
+
+    def _subscribers_ready(self) -> bool:
+        wanted = self.p["wait_for_subscribers"]
+        if wanted <= 0:
+            return True
+        if self.image_pub.get_subscription_count() < wanted:
+            self._ready_since = None
+            return False
+        self._ready_since = self._ready_since or time.monotonic()
+        return time.monotonic() - self._ready_since >= DISCOVERY_SETTLE_S
+
+    def _stamp_ns(self) -> int:
+        # Node clock, forced strictly rising (two frames within the clock's resolution, a clock step back).
+        now = self.get_clock().now().nanoseconds
+        self._last_ns = max(now, self._last_ns + 1)
+        return self._last_ns
+
+    def _tick(self) -> None:
+        if self.frames == 0 and not self._subscribers_ready():
+            return
+        frame = self.source.read()
+        if frame is None:
+            self.get_logger().info(f"end of {self.source.description} after {self.frames} frame(s)")
+            self.timer.cancel()
+            return
+        frame = resize_frame(frame, self.p["width"], self.p["height"])
+        header = Header(stamp=ns_to_stamp(self._stamp_ns()), frame_id=self.p["frame_id"])
+        self.image_pub.publish(numpy_to_image(frame, "bgr8", header))
+        self.info_pub.publish(self._camera_info(header, frame.shape[1], frame.shape[0]))
+        self.frames += 1
+
+    def _camera_info(self, header: Header, width: int, height: int) -> CameraInfo:
+        intr = self._intrinsics_for(width, height)
+        return CameraInfo(header=header, width=width, height=height, distortion_model=intr.distortion_model,
+                          d=list(intr.d), k=list(intr.k), r=list(intr.r), p=list(intr.projection()))
+
+    def close(self) -> None:
+        self.source.close()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(CameraNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

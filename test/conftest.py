@@ -1,0 +1,95 @@
+"""Shared pytest fixtures for roadsense. Integration tests start REAL nodes as separate processes.
+
+Fixtures
+--------
+ros_domain_id   int. A ROS_DOMAIN_ID no other test process on this machine holds right now
+                (flock in /tmp/roadsense-ros-domains), fresh for every test; also set in
+                os.environ for the test, so plain subprocesses inherit it. Discovery is
+                localhost-only (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, set here for all).
+probe           harness.Probe: an rclpy node in the test process on that domain (own Context,
+                spun in a background thread, shut down after the test).
+                    col = probe.subscribe("/camera/image_raw", Image, transform=lambda m: m.header)
+                    headers = col.wait_for(10, timeout=15)    # AssertionError naming the topic on timeout
+                    col.wait_quiet(1.0)                        # until nothing arrived for 1 s
+                    pub = probe.publisher("/x", Image); probe.wait_for_subscribers(pub); pub.publish(msg)
+                Use `transform=` (or `keep=`) for images: the probe stores every item.
+ros_graph       factory: ros_graph(graph) -> a started core.launcher.Launcher, graph being a
+                dict, a YAML path or YAML text (schema: config/graphs/README.md). ROS_DOMAIN_ID
+                of the test is put in the graph env. After the test every launcher is stopped
+                and the test FAILS if any process of it is still alive.
+                    from harness import node
+                    launcher = ros_graph({"nodes": [node("camera_node", "camera",
+                                         parameters={"source": "test_pattern", "rate": 50.0})]})
+                    launcher.wait_for_log("camera", "publishing", timeout=20)
+                    launcher.status()["camera"].restarts; launcher.logs("camera")
+shared_dir      pathlib.Path of ../shared; skips the test with a clear reason when absent.
+
+Start the probe's subscriptions BEFORE the graph (or let the node wait, e.g. camera_node's
+`wait_for_subscribers`), since VOLATILE topics drop what is sent before discovery.
+Always pass timeouts: there is no per-test timeout plugin.
+"""
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # `from harness import ...` in every test
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+
+from harness import DomainLease, Probe, processes_in_groups  # noqa: E402
+
+
+@pytest.fixture
+def ros_domain_id(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
+    lease = DomainLease()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(lease.domain_id))
+    try:
+        yield lease.domain_id
+    finally:
+        lease.release()
+
+
+@pytest.fixture
+def probe(ros_domain_id: int) -> Iterator[Probe]:
+    instance = Probe(ros_domain_id)
+    try:
+        yield instance
+    finally:
+        instance.close()
+
+
+@pytest.fixture
+def ros_graph(ros_domain_id: int) -> Iterator[Callable[..., Any]]:
+    from perception_nodes.core.launcher import Launcher
+
+    launchers: list[Launcher] = []
+
+    def start(graph: Any, **kwargs: Any) -> Launcher:
+        env = {"ROS_DOMAIN_ID": ros_domain_id, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+               **kwargs.pop("env", {})}
+        launcher = Launcher(graph, env=env, **kwargs)
+        launchers.append(launcher)
+        return launcher.start()
+
+    yield start
+    leftovers: list[int] = []
+    for launcher in launchers:
+        launcher.stop()
+        leftovers += processes_in_groups(launcher.spawned_pids())
+    assert not leftovers, f"processes left behind by the graph: {leftovers}"
+
+
+@pytest.fixture
+def shared_dir() -> Path:
+    from perception_nodes.paths import shared_dir as find_shared
+
+    path = find_shared()
+    if not path.is_dir():
+        pytest.skip(f"{path} (the shared real-data folder beside the checkout) is absent")
+    return path

@@ -1,0 +1,187 @@
+"""Integration-test harness: ROS domain allocation, a Probe node in the test process, process checks.
+
+Used through the fixtures in conftest.py (read its docstring first). Every wait has
+a timeout and fails with a message saying what did (not) arrive, so no test hangs.
+"""
+from __future__ import annotations
+
+import fcntl
+import os
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+DOMAIN_RANGE = range(10, 102)  # <= 101 keeps Fast DDS ports below the Linux ephemeral range
+LOCK_DIR = Path("/tmp/roadsense-ros-domains")
+# Probe subscriptions: reliable and deep, so a test sees every message a node sends.
+PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500,
+                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+class DomainLease:
+    """A ROS_DOMAIN_ID no other test process on this machine holds (flock, freed when we exit)."""
+
+    def __init__(self) -> None:
+        LOCK_DIR.mkdir(parents=True, exist_ok=True)
+        ids = list(DOMAIN_RANGE)
+        start = os.getpid() % len(ids)  # different processes start at different ids
+        for domain in ids[start:] + ids[:start]:
+            handle = open(LOCK_DIR / f"{domain}.lock", "w")
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                handle.close()
+                continue
+            self.domain_id, self._handle = domain, handle
+            return
+        raise RuntimeError(f"every ROS domain in {DOMAIN_RANGE} is held by another test process")
+
+    def release(self) -> None:
+        fcntl.flock(self._handle, fcntl.LOCK_UN)
+        self._handle.close()
+
+
+class Collector:
+    """Messages of one subscription; `transform` keeps something small instead of the message."""
+
+    def __init__(self, topic: str, transform: Callable[[Any], Any] | None = None, keep: int | None = None) -> None:
+        self.topic = topic
+        self._transform = transform
+        self._keep = keep
+        self._cond = threading.Condition()
+        self.items: list[Any] = []
+        self.arrivals: list[float] = []  # time.monotonic() of each message
+        self.count = 0
+
+    def on_message(self, msg: Any) -> None:
+        item = self._transform(msg) if self._transform else msg
+        with self._cond:
+            self.count += 1
+            self.items.append(item)
+            self.arrivals.append(time.monotonic())
+            if self._keep is not None and len(self.items) > self._keep:
+                del self.items[0], self.arrivals[0]
+            self._cond.notify_all()
+
+    def wait_for(self, n: int = 1, timeout: float = 10.0) -> list[Any]:
+        """Block until `n` messages in total have arrived; the items kept. AssertionError on timeout."""
+        with self._cond:
+            if not self._cond.wait_for(lambda: self.count >= n, timeout):
+                raise AssertionError(f"{self.topic}: got {self.count} of {n} message(s) within {timeout} s")
+            return list(self.items)
+
+    def wait_quiet(self, quiet_s: float, timeout: float = 30.0) -> list[Any]:
+        """Block until no message has arrived for `quiet_s` (e.g. a finite source is done)."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                last = self.arrivals[-1] if self.arrivals else 0.0
+                now = time.monotonic()
+                if self.count and now - last >= quiet_s:
+                    return list(self.items)
+                if now >= deadline:
+                    raise AssertionError(f"{self.topic}: still receiving (or nothing) after {timeout} s; "
+                                         f"{self.count} message(s)")
+                self._cond.wait(min(deadline - now, max(0.01, quiet_s - (now - last))))
+
+    def first(self, timeout: float = 10.0) -> Any:
+        return self.wait_for(1, timeout)[0]
+
+
+class Probe:
+    """An rclpy node in the test process, in its own Context on the test's domain, spun in a thread."""
+
+    def __init__(self, domain_id: int, name: str = "probe") -> None:
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)  # leave Ctrl-C to pytest
+        self.node: Node = rclpy.create_node(name, context=self.context)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._lock = threading.Lock()  # entity creation vs. the spin loop
+        self._running = True
+        self._thread = threading.Thread(target=self._spin, name="probe-spin", daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while self._running and self.context.ok():
+            with self._lock:
+                self._executor.spin_once(timeout_sec=0.02)
+            time.sleep(0)  # let the test thread take the lock
+
+    def subscribe(self, topic: str, msg_type: type, *, qos: QoSProfile = PROBE_QOS,
+                  transform: Callable[[Any], Any] | None = None, keep: int | None = None) -> Collector:
+        """Collect messages of `topic` (all of them, or the last `keep`)."""
+        collector = Collector(topic, transform, keep)
+        with self._lock:
+            collector.subscription = self.node.create_subscription(msg_type, topic, collector.on_message, qos)
+        return collector
+
+    def publisher(self, topic: str, msg_type: type, qos: QoSProfile = PROBE_QOS):
+        with self._lock:
+            return self.node.create_publisher(msg_type, topic, qos)
+
+    def wait_for_subscribers(self, publisher, n: int = 1, timeout: float = 10.0) -> None:
+        """Until `n` subscriptions have matched `publisher` (then a short settle for the other side)."""
+        _poll(lambda: publisher.get_subscription_count() >= n, timeout,
+              lambda: f"{publisher.topic_name}: {publisher.get_subscription_count()} of {n} subscriber(s)")
+        time.sleep(0.3)
+
+    def wait_for_publishers(self, topic: str, n: int = 1, timeout: float = 10.0) -> None:
+        """Until `n` publishers of `topic` are discovered."""
+        _poll(lambda: self.node.count_publishers(topic) >= n, timeout,
+              lambda: f"{topic}: {self.node.count_publishers(topic)} of {n} publisher(s)")
+
+    def close(self) -> None:
+        self._running = False
+        self._thread.join(timeout=5.0)
+        self._executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def _poll(condition: Callable[[], bool], timeout: float, describe: Callable[[], str],
+          interval: float = 0.05) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout} s: {describe()}")
+        time.sleep(interval)
+
+
+def alive(pid: int) -> bool:
+    """True if process `pid` exists and is not a zombie."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return False
+    return state != "Z"
+
+
+def processes_in_groups(pgids: Iterable[int]) -> list[int]:
+    """Live pids (not zombies) whose process group is one of `pgids`, from /proc."""
+    wanted = set(pgids)
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except (FileNotFoundError, ProcessLookupError, IndexError):
+            continue
+        if fields[0] != "Z" and int(fields[2]) in wanted:  # state, ppid, pgrp
+            found.append(int(entry.name))
+    return found
+
+
+def node(executable: str, name: str | None = None, **fields: Any) -> dict[str, Any]:
+    """One node entry of a graph: node("camera_node", parameters={...}, remaps={...})."""
+    return {"name": name or executable, "executable": executable, **fields}
