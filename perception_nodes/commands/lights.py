@@ -1,0 +1,150 @@
+"""CLI for the traffic-light colour classifier.
+
+perception eval lights [--npz FILE] [--split val|all] [--weights PT] [--json FILE]
+perception train lights [training options; see --help]
+perception weights check regnety CHECKPOINT [--input T.pt --save-outputs O.pt]
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(groups: dict) -> None:
+    _register_eval(groups["eval"])
+    # The training script owns its options; pass everything after `lights` through to it.
+    # prefix_chars="+" keeps argparse from claiming "--steps" / "--help" here.
+    train = groups["train"].add_parser("lights", add_help=False, prefix_chars="+",
+                                       help="train the RegNetY traffic-light colour classifier")
+    train.add_argument("train_args", nargs=argparse.REMAINDER)
+    train.set_defaults(func=_train)
+    _register_check(_check_subparsers(groups["weights"]))
+
+
+def _register_eval(group: argparse._SubParsersAction) -> None:
+    parser = group.add_parser(
+        "lights", help="colour accuracy + confusion matrix of the light classifier on a crops file",
+        description="Evaluate on an .npz of crops in the real-crops format (images_bgr N x H x W x 3 uint8 "
+                    "BGR; labels as names red/yellow/green/off or LIGHT_* integers 1-4).")
+    parser.add_argument("--npz", type=Path, default=None,
+                        help="crops file (default: ../shared/realdata/traffic_light_crops_train.npz)")
+    parser.add_argument("--split", choices=("val", "all"), default=None,
+                        help="val: the held-out stratified 20%% split used in training (seed 0); "
+                             "all: every crop (default: val for the default file, all otherwise)")
+    parser.add_argument("--weights", type=Path, default=None, help="state-dict (default: the bundled one)")
+    parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    parser.set_defaults(func=_eval)
+
+
+def _check_subparsers(weights: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """The `weights check <network>` sub-group, shared with other networks' modules: reuse it when
+    another module created it first (argparse refuses a second `check`)."""
+    check = weights.choices.get("check")
+    if check is None:
+        check = weights.add_parser("check", help="strictly load a checkpoint into our network; "
+                                                 "optionally run it on a saved input")
+    for action in check._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action
+    sub = check.add_subparsers(dest="network", metavar="NETWORK")
+    sub.required = True
+    return sub
+
+
+def _register_check(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("regnety", help="RegNetY-200MF (timm regnety_002 layout, 4 classes)")
+    parser.add_argument("checkpoint", type=Path, help="a state-dict .pt (plain or under 'state_dict'/'model')")
+    parser.add_argument("--num-classes", type=int, default=4)
+    parser.add_argument("--input", type=Path, default=None, help="a saved input tensor N x 3 x H x W (.pt)")
+    parser.add_argument("--save-outputs", type=Path, default=None,
+                        help="save the raw network's output as {'logits': tensor} here")
+    parser.set_defaults(func=_check)
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from perception_nodes import report
+    from perception_nodes.detection.lights import DEFAULT_WEIGHTS, load_classifier
+    from perception_nodes.training import train_lights as tl
+
+    npz = args.npz or tl.default_real_npz()
+    split = args.split or ("val" if args.npz is None else "all")
+    images, targets = tl.load_crops(npz)
+    if split == "val":
+        val = tl.split_indices(targets)[1]
+        images, targets = images[val], targets[val]
+    predicted = tl.predict(load_classifier(args.weights), images).argmax(1)
+    matrix = tl.confusion_matrix(targets, predicted)
+    acc = tl.accuracy(targets, predicted)
+    title = f"traffic-light colour: {npz} ({split}, {len(targets)} crops)"
+    report.print_table(title, ["metric", "value"], [["colour accuracy", acc], ["crops", len(targets)]])
+    rows = [[f"true {name}"] + row.tolist() + [_recall(row, i)] for i, (name, row) in
+            enumerate(zip(tl.CLASS_NAMES, matrix))]
+    report.print_table("confusion matrix (rows true, columns predicted)",
+                       ["", *(f"pred {n}" for n in tl.CLASS_NAMES), "recall"], rows)
+    report.write_json(args.json, {
+        "npz": str(npz), "split": split, "n": len(targets), "accuracy": acc,
+        "classes": list(tl.CLASS_NAMES), "confusion": matrix.tolist(),
+        "weights": str(args.weights or DEFAULT_WEIGHTS),
+        "per_class_recall": {n: _recall(r, i) for i, (n, r) in enumerate(zip(tl.CLASS_NAMES, matrix))}})
+    return 0
+
+
+def _recall(row, index: int) -> float:
+    total = int(row.sum())
+    return float(row[index]) / total if total else float("nan")
+
+
+def _train(args: argparse.Namespace) -> int:
+    from perception_nodes.training import train_lights
+
+    return train_lights.main(args.train_args)
+
+
+def _check(args: argparse.Namespace) -> int:
+    import torch
+
+    from perception_nodes.models.regnety import RegNetY, compare_state_dict, extract_state_dict, load_strict
+
+    if not args.checkpoint.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {args.checkpoint}")
+    state = extract_state_dict(torch.load(args.checkpoint, map_location="cpu", weights_only=True))
+    model = RegNetY(num_classes=args.num_classes)
+    missing, unexpected, misshaped = compare_state_dict(model, state)
+    print(f"{args.checkpoint}: {len(state)} tensors; RegNetY-200MF expects {len(model.state_dict())}")
+    _print_keys("missing from the checkpoint", missing)
+    _print_keys("unexpected in the checkpoint (not in our network)", unexpected)
+    _print_keys("present but with the wrong shape", misshaped)
+    if missing or unexpected or misshaped:
+        print("strict load: FAILED")
+        return 1
+    load_strict(model, state)
+    print("strict load: OK (every key and shape matches)")
+    if args.input is not None:
+        return _run_raw(model.eval(), args.input, args.save_outputs)
+    return 0
+
+
+def _print_keys(what: str, keys: list[str], limit: int = 20) -> None:
+    print(f"  {len(keys)} key(s) {what}")
+    for key in keys[:limit]:
+        print(f"    {key}")
+    if len(keys) > limit:
+        print(f"    ... and {len(keys) - limit} more")
+
+
+def _run_raw(model, input_path: Path, save_path: Path | None) -> int:
+    import torch
+
+    x = torch.load(input_path, map_location="cpu", weights_only=True)
+    if isinstance(x, dict):  # accept {'input': tensor} as well as a bare tensor
+        x = next(iter(x.values()))
+    if not torch.is_tensor(x) or x.ndim != 4 or x.shape[1] != 3:
+        raise ValueError(f"{input_path}: expected an N x 3 x H x W tensor")
+    with torch.inference_mode():
+        logits = model(x.float())
+    print(f"ran on input {list(x.shape)}: logits {list(logits.shape)}")
+    if save_path is not None:
+        save_path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"logits": logits.clone()}, save_path)
+        print(f"wrote {save_path}")
+    return 0
