@@ -13,6 +13,7 @@ import json
 import math
 import threading
 import time
+from collections import Counter
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any, Sequence
@@ -174,6 +175,7 @@ class _Handler(BaseHTTPRequestHandler):
             return
         try:
             path = self.path.split("?", 1)[0]
+            owner._count(path)
             route = {"/": self._page, "/index.html": self._page, "/frame.jpg": self._frame,
                      "/stream.mjpg": self._stream, "/scene.json": self._scene, "/healthz": self._health}
             route.get(path, self._not_found)()
@@ -252,6 +254,12 @@ class LiveServer:
         self._server: _Server | None = None
         self._thread: threading.Thread | None = None
         self.port = 0
+        self.requests: Counter[str] = Counter()  # path -> requests served (the page polls; tests watch)
+        self._requests_lock = threading.Lock()
+
+    def _count(self, path: str) -> None:
+        with self._requests_lock:
+            self.requests[path] += 1
 
     def start(self) -> int:
         self._server = _Server((self.host, self.requested_port), _Handler, self)
