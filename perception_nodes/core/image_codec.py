@@ -55,6 +55,7 @@ def image_to_numpy(msg: Image) -> np.ndarray:
         flat = np.frombuffer(buffer, dtype=dt, count=msg.step * msg.height // itemsize)
         array = flat.reshape(msg.height, msg.step // itemsize)[:, : msg.width * channels]
         array = array.reshape(msg.height, msg.width, channels)
+        array.flags.writeable = False  # a view of the message: drawing on it would change the message
     else:  # odd padding or a short last row: copy row by row
         raw = np.frombuffer(buffer, dtype=np.uint8, count=needed)
         rows = [raw[r * msg.step: r * msg.step + row_bytes] for r in range(msg.height)]
