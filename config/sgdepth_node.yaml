@@ -2,8 +2,8 @@
 sgdepth_node:
   ros__parameters:
     weights: ""              # empty: the bundled perception_nodes/weights/sgdepth_synth.pt
-    input_width: 320         # network input (multiples of 32); the bundled weights were trained at 320x192
-    input_height: 192
+    input_width: 288         # network input (multiples of 32); the bundled weights were trained at 288x160
+    input_height: 160
     scale_method: ground_plane   # ground_plane | fixed | relative
     fixed_factor: 0.0        # 0: the factor calibrated with the weights
     camera_height_m: 1.5

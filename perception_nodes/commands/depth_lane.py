@@ -31,7 +31,7 @@ def register(groups: dict[str, Any]) -> None:
     be.add_argument("--weights", default="")
     be.add_argument("--frames", type=int, default=30)
     be.add_argument("--threads", type=int, default=2)
-    be.add_argument("--input-size", default="320x192")
+    be.add_argument("--input-size", default="288x160")
     be.add_argument("--json", default=None, metavar="FILE")
     be.set_defaults(func=cmd_bench)
 

@@ -45,7 +45,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/sgdepth", help="run folder: checkpoint, frame cache, log")
     p.add_argument("--width", type=int, default=32, help="encoder base width (64 = published)")
-    p.add_argument("--input-size", default="320x192", help="WxH of the network input (multiples of 32)")
+    p.add_argument("--input-size", default="288x160", help="WxH of the network input (multiples of 32)")
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--steps", type=int, default=3000, help="planned steps (the LR schedule spans them)")
@@ -56,6 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seeds the model init, sampling and the train-scene offset")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seg-weight", type=float, default=1.0)
+    p.add_argument("--sidewalk-weight", type=float, default=2.0, help="cross-entropy weight of the sidewalk class")
     p.add_argument("--photometric-weight", type=float, default=0.0,
                    help="> 0 adds the original's self-supervised loss on Drive triplets")
     p.add_argument("--val-frames", type=int, default=12)
@@ -137,10 +138,14 @@ def depth_loss(outputs: dict[str, torch.Tensor], gt: torch.Tensor) -> torch.Tens
     return total / 4
 
 
-def seg_loss(outputs: dict[str, torch.Tensor], ids: torch.Tensor) -> torch.Tensor:
+def seg_loss(outputs: dict[str, torch.Tensor], ids: torch.Tensor, sidewalk_weight: float = 1.0) -> torch.Tensor:
+    """Cross-entropy on train ids; sidewalks (thin, ~4 % of pixels, the paper's target) weighted up."""
+    import torch
     import torch.nn.functional as F
 
-    return F.cross_entropy(outputs["segmentation_logits_0"], ids, ignore_index=UNLABELLED)
+    weight = torch.ones(outputs["segmentation_logits_0"].shape[1])
+    weight[SIDEWALK] = sidewalk_weight
+    return F.cross_entropy(outputs["segmentation_logits_0"], ids, weight=weight, ignore_index=UNLABELLED)
 
 
 # ---------------------------------------------------------------- self-supervised option
@@ -284,12 +289,17 @@ def quick_val(model: SGDepth, frames: list, size: tuple[int, int]) -> dict[str, 
 
 # ---------------------------------------------------------------- loop
 
-def lr_at(step: int, steps: int, base: float, warmup: int = 100) -> float:
-    """Linear warm-up then cosine to 5 % of base over the planned steps."""
-    if step < warmup:
-        return base * (step + 1) / warmup
-    t = min(1.0, (step - warmup) / max(1, steps - warmup))
+def lr_at(progress: float, base: float, warmup: float = 0.03) -> float:
+    """Linear warm-up then cosine to 5 % of base; progress in [0, 1] of the run's budget."""
+    if progress < warmup:
+        return base * max(progress, 1e-3) / warmup
+    t = min(1.0, (progress - warmup) / (1 - warmup))
     return base * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def progress_of(step: int, elapsed_s: float, args: argparse.Namespace) -> float:
+    """Share of the budget used: steps or minutes, whichever runs out first, so the LR always anneals."""
+    return max(step / args.steps, elapsed_s / (args.max_minutes * 60))
 
 
 def save_state(path: Path, model: SGDepth, opt: torch.optim.Optimizer, step: int, elapsed: float,
@@ -347,10 +357,11 @@ def train(args: argparse.Namespace) -> int:
         cache.render_more(args.render_per_step)
         idx = np.sort(rng.choice(cache.filled, size=args.batch, replace=cache.filled < args.batch))
         x, gt, ids = to_batch(cache.images[idx], cache.depth[idx].astype(np.float32), cache.ids[idx], rng)
+        lr = lr_at(progress_of(step, time.monotonic() - start, args), args.lr)
         for group in opt.param_groups:
-            group["lr"] = lr_at(step, args.steps, args.lr)
+            group["lr"] = lr
         outputs = model(x)
-        l_depth, l_seg = depth_loss(outputs, gt), seg_loss(outputs, ids)
+        l_depth, l_seg = depth_loss(outputs, gt), seg_loss(outputs, ids, args.sidewalk_weight)
         loss = l_depth + args.seg_weight * l_seg
         if photometric is not None:
             loss = loss + args.photometric_weight * photometric(model, rng)
@@ -361,7 +372,7 @@ def train(args: argparse.Namespace) -> int:
         step += 1
         if step % 25 == 0:
             now = time.monotonic() - start
-            log(out, f"step {step} depth {l_depth.item():.4f} seg {l_seg.item():.4f} lr {lr_at(step, args.steps, args.lr):.2e} "
+            log(out, f"step {step} depth {l_depth.item():.4f} seg {l_seg.item():.4f} lr {lr:.2e} "
                      f"cache {cache.filled} {now / step:.2f} s/step {now / 60:.1f} min")
         if time.monotonic() - last_ckpt > args.checkpoint_minutes * 60:
             history.append({"step": step, **quick_val(model, val_frames, size)})
