@@ -1,6 +1,7 @@
 """CLI for the lane module (PINet).
 
 perception train lane [training options; see `perception train lane --help`]
+perception eval lane [--seed S --frames N] [--weights PT] [--roi gt|static] [--json FILE]
 perception bench lane [--weights PT] [--frames N] [--threads T] [--n-blocks N] [--json FILE]
 perception weights check pinet CHECKPOINT [--n-blocks N] [--input T.pt --save-outputs O.pt]
 """
@@ -27,7 +28,33 @@ def register(groups: dict) -> None:
     bench.add_argument("--seed", type=int, default=2_000_000, help="first synthetic test scene")
     bench.add_argument("--json", type=Path, default=None)
     bench.set_defaults(func=_bench)
+    ev = groups["eval"].add_parser(
+        "lane", help="lane IoU (ego-lane area inside the ROI vs the true ego lane) on synthetic test scenes")
+    ev.add_argument("--seed", type=int, default=2_000_000, help="first scene (default: the test split's first)")
+    ev.add_argument("--frames", type=int, default=200)
+    ev.add_argument("--weights", type=Path, default=None, help="default: the bundled pinet_synth.pt")
+    ev.add_argument("--roi", choices=("gt", "static"), default="gt",
+                    help="ROI from the scene's true road mask (gt) or the static trapezoid")
+    ev.add_argument("--n-blocks", type=int, default=None)
+    ev.add_argument("--threads", type=int, default=1)
+    ev.add_argument("--json", type=Path, default=None)
+    ev.set_defaults(func=_eval)
     _register_check(_check_subparsers(groups["weights"]))
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from perception_nodes import report
+    from perception_nodes.lanes.evaluate import evaluate_lanes
+
+    figures = evaluate_lanes(args.seed, args.frames, str(args.weights) if args.weights else None, roi=args.roi,
+                             n_blocks=args.n_blocks, threads=args.threads, progress=True)
+    title = (f"lanes: synthetic scenes {args.seed}..{args.seed + args.frames - 1} at 1280x720, ROI {args.roi} "
+             f"({figures['lane_unmarked_frames']} unmarked)")
+    report.print_table(title, ["metric", "value"], [
+        ["lane IoU (mean)", figures["lane_iou"]], ["share of frames IoU > 0.5", figures["lane_share_iou_gt_0_5"]],
+        ["frames", figures["lane_frames"]], ["module ms (mean)", figures["lane_ms_mean"]]])
+    report.write_json(args.json, {k: v for k, v in figures.items() if k != "lane_ious"})
+    return 0
 
 
 def _check_subparsers(weights: argparse._SubParsersAction) -> argparse._SubParsersAction:
