@@ -192,6 +192,16 @@ def synthetic_source(seed: int, width: int, height: int, fps: float) -> tuple[Fr
     return source, None
 
 
+def source_intrinsics(source: FrameSource) -> "Intrinsics | None":
+    """The exact intrinsics a source knows (the synthetic camera's `camera` model), else None."""
+    camera = getattr(source, "camera", None)
+    try:
+        return Intrinsics.from_values(int(camera.width), int(camera.height), float(camera.fx),
+                                      float(camera.fy), float(camera.cx), float(camera.cy))
+    except (AttributeError, TypeError, ValueError):
+        return None
+
+
 def open_source(spec: str, *, loop: bool = False, seed: int = 0, width: int = 0, height: int = 0,
                 fps: float = 30.0) -> tuple[FrameSource, str | None]:
     """Open the source named by `spec`; returns it and an optional note for the log.

@@ -2,7 +2,9 @@
 
 Sources (parameter `source`): a video file, an image folder (sorted), a V4L2 device
 (/dev/videoN), `synthetic` (the synthetic world) or `test_pattern`; see core/frame_sources.py.
-Topic names change by remapping (`-r /camera/image_raw:=/cam0/image_raw`).
+Topic names are relative (camera/image_raw): a namespace moves them (`-r __ns:=/front` gives
+/front/camera/image_raw), remapping renames them (`-r camera/image_raw:=/cam0/image_raw`).
+Intrinsics: calibration_file, else fx/fy/cx/cy, else the synthetic camera's own, else hfov_deg.
 Stamps come from the node clock and always rise. A missing file / folder / device
 makes the node exit 1 with an error naming it.
 
@@ -18,7 +20,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
 
-from perception_nodes.core.frame_sources import Intrinsics, open_source, resize_frame
+from perception_nodes.core.frame_sources import Intrinsics, open_source, resize_frame, source_intrinsics
 from perception_nodes.core.image_codec import numpy_to_image
 from perception_nodes.nodes.common import RESULTS, Param, declare_parameters, ns_to_stamp, run_node
 
@@ -66,8 +68,9 @@ class CameraNode(Node):
             self.get_logger().warning(note)
         rate = self.p["rate"] or self.source.fps or 30.0
         qos = _publisher_qos(self.p["qos_depth"])
-        self.image_pub = self.create_publisher(Image, "/camera/image_raw", qos)
-        self.info_pub = self.create_publisher(CameraInfo, "/camera/camera_info", qos)
+        # relative names: /camera/... in the root namespace, /<ns>/camera/... under a namespace
+        self.image_pub = self.create_publisher(Image, "camera/image_raw", qos)
+        self.info_pub = self.create_publisher(CameraInfo, "camera/camera_info", qos)
         self.frames = 0
         self._last_ns = 0
         self._intrinsics: Intrinsics | None = None
@@ -83,6 +86,8 @@ class CameraNode(Node):
             elif p["fx"] > 0:
                 self._intrinsics = Intrinsics.from_values(
                     width, height, p["fx"], p["fy"] or p["fx"], p["cx"] or width / 2.0, p["cy"] or height / 2.0)
+            elif (native := source_intrinsics(self.source)) is not None:  # synthetic: the true camera
+                self._intrinsics = native.scaled(width, height)
             else:
                 self._intrinsics = Intrinsics.from_fov(width, height, p["hfov_deg"])
         return self._intrinsics
