@@ -120,14 +120,16 @@ def _box_colour(obj: FusedObject):
     return CATEGORY_COLOURS.get(obj.category, (255, 255, 255))
 
 
-def draw_objects(img: np.ndarray, objects: Sequence[FusedObject]) -> None:
+def draw_objects(img: np.ndarray, objects: Sequence[FusedObject], min_label_area: float = 500.0) -> None:
+    """Boxes, small (far) first so near objects' labels end on top; tiny boxes get no label (clutter)."""
     s = _scale(img.shape[0])
-    for obj in objects:
+    for obj in sorted(objects, key=lambda o: (o.box[2] - o.box[0]) * (o.box[3] - o.box[1])):
         x0, y0, x1, y1 = (int(round(v)) for v in obj.box)
         colour = _box_colour(obj)
         cv2.rectangle(img, (x0, y0), (x1, y1), colour, max(1, round(2 * s)), AA)
-        _text(img, _box_label(obj), (x0 + 2, max(int(14 * s), y0 - 4)), 0.5 * s, (0, 0, 0), max(1, round(s)),
-              bg=colour)
+        if (x1 - x0) * (y1 - y0) >= min_label_area * s * s:
+            _text(img, _box_label(obj), (x0 + 2, max(int(14 * s), y0 - 4)), 0.5 * s, (0, 0, 0),
+                  max(1, round(s)), bg=colour)
 
 
 def draw_warnings(img: np.ndarray, texts: Sequence[str]) -> None:

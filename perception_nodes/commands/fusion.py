@@ -1,0 +1,96 @@
+"""CLI of the fusion / HUD feature: `perception eval distance` and `perception hud-demo`."""
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+
+def register(groups: dict[str, argparse._SubParsersAction]) -> None:
+    p = groups["eval"].add_parser(
+        "distance", help="the paper's distance table (mean RA, share RA > 0.8) on the synthetic test split",
+        description="Hierarchical distance vs the median baseline, mask on / off, from the ground-truth depth "
+                    "and from the bundled SGDepth, for vehicles whose box is >= --min-area px^2 at 1280x720.")
+    p.add_argument("--seed", type=int, default=None, help="first scene seed (default: the test split's first)")
+    p.add_argument("--frames", type=int, default=100, help="scenes to render (seed .. seed + frames - 1)")
+    p.add_argument("--depth", choices=("gt", "sgdepth", "both"), default="both", help="depth source(s)")
+    p.add_argument("--weights", default="", help="SGDepth weights (default: the bundled sgdepth_synth.pt)")
+    p.add_argument("--min-area", type=float, default=6000.0, help="box area threshold at 1280x720 [px^2]")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    p.set_defaults(func=eval_distance)
+
+    h = groups[""].add_parser("hud-demo", help="render one HUD frame from the synthetic world to a PNG",
+                              description="Fuses the world's ground truth (boxes, depth, lanes, segmentation) "
+                                          "over a few frames of a drive and renders the last one with the HUD.")
+    h.add_argument("--out", required=True, help="PNG to write")
+    h.add_argument("--seed", type=int, default=2_000_112, help="drive seed")
+    h.add_argument("--frame", type=int, default=5, help="index of the frame to render (earlier ones feed the tracker)")
+    h.set_defaults(func=hud_demo)
+
+
+def _sgdepth_source(weights: str, threads: int):
+    """(depth source, description) or (None, reason) when the bundled SGDepth is not available."""
+    try:
+        import torch
+
+        from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline
+    except ImportError as error:
+        return None, f"perception_nodes.depth is not available ({error})"
+    path = Path(weights) if weights else DEFAULT_WEIGHTS
+    if not path.is_file():
+        return None, f"no SGDepth weights at {path}"
+    torch.set_num_threads(threads)
+    pipeline = DepthSegPipeline.from_weights(path)
+
+    def source(frame):
+        out = pipeline(frame.image)
+        return out.depth, out.class_ids
+
+    return source, str(path)
+
+
+def eval_distance(args: argparse.Namespace) -> int:
+    from perception_nodes.fusion.evaluate import evaluate_distance, ground_truth_source, variants
+    from perception_nodes.report import print_table, write_json
+    from perception_nodes.synth import DEFAULT_TEST_SEED, render_scene
+
+    seed = DEFAULT_TEST_SEED if args.seed is None else args.seed
+    if args.frames < 1:
+        raise ValueError("--frames must be at least 1")
+    sources, notes = {}, {}
+    if args.depth in ("gt", "both"):
+        sources["gt"] = ground_truth_source
+    if args.depth in ("sgdepth", "both"):
+        source, note = _sgdepth_source(args.weights, args.threads)
+        notes["sgdepth"] = note
+        if source is not None:
+            sources["sgdepth"] = source
+        else:
+            print(f"sgdepth: n/a ({note})", flush=True)
+    frames = (render_scene(seed + i) for i in range(args.frames))
+    results = evaluate_distance(frames, sources, min_area=args.min_area)
+    wanted = [s for s in ("gt", "sgdepth") if args.depth in (s, "both")]
+    rows = []
+    for src in wanted:
+        for name, method, mask in variants():
+            fig = results.get(src, {}).get(name, {"mean_ra": math.nan, "share_correct": math.nan, "count": 0})
+            rows.append([src, method, "on" if mask else "off", fig["mean_ra"], fig["share_correct"], fig["count"]])
+    print_table(f"distance, seeds {seed}..{seed + args.frames - 1}, vehicles with box >= {args.min_area:.0f} px^2 "
+                f"at 1280x720", ["depth", "method", "mask", "mean RA", "share RA>0.8", "count"], rows)
+    write_json(args.json, {"seed": seed, "frames": args.frames, "min_area": args.min_area, "sources": notes,
+                           "results": results})
+    return 0
+
+
+def hud_demo(args: argparse.Namespace) -> int:
+    import cv2
+
+    from perception_nodes.hud.demo import demo_frame
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out), demo_frame(args.seed, args.frame)):
+        raise ValueError(f"could not write {out}")
+    print(f"wrote {out}", flush=True)
+    return 0

@@ -1,0 +1,78 @@
+"""The paper's distance table on the synthetic world: mean RA and share RA > 0.8, per method and mask.
+
+Vehicles count when their box is at least min_area px^2 at 1280x720 (the paper's rule; the threshold
+scales with the camera's pixel count). Each depth source maps a SynthFrame to (depth [m], class ids) at
+any resolution; boxes are scaled to it by the distance functions themselves.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+import numpy as np
+
+from perception_nodes.classes import CATEGORY_VEHICLE
+from perception_nodes.fusion.distance import METHODS, DistanceConfig, relative_accuracy
+
+DepthSource = Callable[[object], tuple[np.ndarray, np.ndarray | None]]
+PAPER_AREA = 6000.0
+PAPER_PIXELS = 1280 * 720
+RA_CORRECT = 0.8
+
+
+@dataclass
+class Scores:
+    ra: list[float] = field(default_factory=list)
+
+    def add(self, true_m: float, pred_m: float) -> None:
+        self.ra.append(relative_accuracy(true_m, pred_m))
+
+    def figures(self) -> dict[str, float]:
+        ra = np.asarray(self.ra, np.float64)
+        if not ra.size:
+            return {"mean_ra": math.nan, "share_correct": math.nan, "count": 0}
+        return {"mean_ra": float(ra.mean()), "share_correct": float((ra > RA_CORRECT).mean()), "count": int(ra.size)}
+
+
+def variants() -> list[tuple[str, str, bool]]:
+    """(row name, method, mask) in table order."""
+    return [(f"{m} mask {'on' if mask else 'off'}", m, mask) for m in METHODS for mask in (False, True)]
+
+
+def eligible_vehicles(frame, min_area: float = PAPER_AREA) -> list:
+    width, height = frame.image.shape[1], frame.image.shape[0]
+    area_min = min_area * width * height / PAPER_PIXELS
+    out = []
+    for obj in frame.objects:
+        x0, y0, x1, y1 = obj.box
+        if obj.category == CATEGORY_VEHICLE and (x1 - x0) * (y1 - y0) >= area_min and obj.distance_m > 0:
+            out.append(obj)
+    return out
+
+
+def score_frame(frame, depth: np.ndarray, class_ids: np.ndarray | None, scores: dict[str, Scores],
+                base: DistanceConfig = DistanceConfig(), min_area: float = PAPER_AREA) -> None:
+    size = (frame.image.shape[1], frame.image.shape[0])
+    vehicles = eligible_vehicles(frame, min_area)
+    for name, method, mask in variants():
+        cfg = dataclasses.replace(base, use_mask=mask)
+        for obj in vehicles:
+            scores[name].add(obj.distance_m, METHODS[method](depth, obj.box, size, class_ids, cfg))
+
+
+def evaluate_distance(frames: Iterable, sources: dict[str, DepthSource], min_area: float = PAPER_AREA,
+                      base: DistanceConfig = DistanceConfig()) -> dict[str, dict[str, dict[str, float]]]:
+    """{source: {variant: {mean_ra, share_correct, count}}} over the frames."""
+    scores = {src: {name: Scores() for name, _, _ in variants()} for src in sources}
+    for frame in frames:
+        for src, source in sources.items():
+            depth, class_ids = source(frame)
+            score_frame(frame, depth, class_ids, scores[src], base, min_area)
+    return {src: {name: s.figures() for name, s in rows.items()} for src, rows in scores.items()}
+
+
+def ground_truth_source(frame) -> tuple[np.ndarray, np.ndarray]:
+    """The world's own depth and class ids (sanity check of the method itself)."""
+    return frame.depth, frame.class_ids
