@@ -185,3 +185,52 @@ def test_to_ros_fixed_arrays_and_nested_sequences() -> None:
 def test_read_messages_helper(official: Path) -> None:
     items = list(read_messages(official / "talker_mcap", ["/topic"]))
     assert len(items) == 10 and items[-1][1].data == "Hello, world! 9"
+
+
+def test_demo_bag_small(tmp_path: Path) -> None:
+    from perception_nodes.bag.demo import IMAGE_TOPIC, INFO_TOPIC, ground_truth_path, load_ground_truth, write_demo_bag
+    from perception_nodes.synth import CameraModel
+
+    out = tmp_path / "demo"
+    summary = write_demo_bag(out, seconds=0.6, seed=2_500_000, fps=10.0, camera=CameraModel().scaled(160, 90),
+                             candidates=1, log=lambda _: None)
+    assert summary["frames"] == 6 and [s["name"] for s in summary["segments"]] == ["city", "approach", "unmarked"]
+    gt = load_ground_truth(ground_truth_path(out))
+    with BagReader(out) as bag:
+        assert bag.image_topic().name == IMAGE_TOPIC
+        assert {t.name: t.count for t in bag.topics} == {IMAGE_TOPIC: 6, INFO_TOPIC: 6}
+        images = [bag.to_ros(m) for m in bag.messages([IMAGE_TOPIC])]
+    stamps = [im.header.stamp.sec * 10**9 + im.header.stamp.nanosec for im in images]
+    assert stamps == [f["stamp_ns"] for f in gt["frames"]] and set(gt["by_stamp"]) == set(stamps)
+    assert np.all(np.diff(stamps) == 100_000_000)  # 10 fps, continuous across segments
+    assert images[0].format == "jpeg" and bytes(images[0].data[:2]) == b"\xff\xd8"
+    assert [f["segment"] for f in gt["frames"]] == ["city"] * 2 + ["approach"] * 2 + ["unmarked"] * 2
+    assert all({"box", "label", "distance_m", "track_id"} <= set(o) for f in gt["frames"] for o in f["objects"])
+
+
+def test_results_summary(tmp_path: Path) -> None:
+    from perception_nodes.bag.results import summarize_results
+
+    stage = T["perception_msgs/msg/StageLatency"]
+    with BagWriter(tmp_path / "results") as writer:
+        writer.add_topic("/perception/detections", "perception_msgs/msg/DetectionArray")
+        writer.add_topic("/perception/scene", "perception_msgs/msg/Scene")
+        for i in range(4):  # 4 of 5 frames detected; scenes 100 ms apart; stamp = send time
+            stamp = 10**9 + i * 100_000_000
+            header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=i * 100_000_000),
+                                              frame_id="c")
+            writer.write("/perception/detections", stamp + 40_000_000, T["perception_msgs/msg/DetectionArray"](
+                header=header, detections=[], model="m", processing_ms=30.0 + i))
+            writer.write("/perception/scene", stamp + 50_000_000, T["perception_msgs/msg/Scene"](
+                header=header, light_state=0, light_confidence=0.0, signs_ahead=np.zeros(0, np.uint8),
+                vehicle_ahead=False, nearest_track_id=0, nearest_distance_m=float("nan"), nearest_ttc_s=float("nan"),
+                warnings=32 if i == 3 else 0, warning_texts=[],
+                latency=[stage(stage="detection", latency_ms=40.0 + i, processing_ms=30.0),
+                         stage(stage="fusion", latency_ms=50.0 + i, processing_ms=1.0)]))
+    summary = summarize_results(tmp_path / "results", frames_in=5)
+    assert summary["nodes"]["detection_node"]["processed"] == 4 and summary["nodes"]["detection_node"]["skipped"] == 1
+    assert summary["nodes"]["sgdepth_node"]["processed"] == 0
+    assert summary["nodes"]["detection_node"]["processing_ms"]["p50"] == pytest.approx(31.5)
+    assert summary["stage_latency_ms"]["fusion"]["p50"] == pytest.approx(51.5)
+    assert summary["scenes"] == 4 and summary["partial_scenes"] == 1
+    assert summary["graph_fps"] == pytest.approx(4 / 0.35)  # first stamp 1.0 s, last scene received 1.35 s

@@ -87,8 +87,8 @@ def _score(found: set[str], required: list[str], nice: list[str]) -> int:
     return 100 * len(found & set(required)) + 10 * len(found & set(nice)) + len(found)
 
 
-def choose_segments(seed: int, frames_per_segment: int, fps: float,
-                    log: Callable[[str], None] = print) -> list[Segment]:
+def choose_segments(seed: int, frames_per_segment: int, fps: float, log: Callable[[str], None] = print,
+                    candidates: int = CANDIDATES_PER_SEGMENT) -> list[Segment]:
     """For each segment, the first drive seed from `seed` on that shows all it wants (or the best)."""
     from perception_nodes.synth import CameraModel, Drive
 
@@ -97,7 +97,7 @@ def choose_segments(seed: int, frames_per_segment: int, fps: float,
     segments = []
     for index, (name, (required, nice)) in enumerate(SEGMENT_WANTS.items()):
         best: tuple[int, int, set[str]] = (-1, seed, set())
-        for k in range(CANDIDATES_PER_SEGMENT):
+        for k in range(candidates):
             candidate = seed + 1000 * index + k  # disjoint seed ranges per segment
             drive = Drive(candidate, camera=preview, fps=fps)
             found = _features([drive.frame(int(i)) for i in samples])
@@ -166,7 +166,8 @@ def _header(stamp_ns: int) -> Any:
 
 
 def write_demo_bag(out: str | Path, seconds: float, seed: int, fps: float = 10.0, quality: int = 75,
-                   overwrite: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
+                   overwrite: bool = False, log: Callable[[str], None] = print, camera: Any = None,
+                   candidates: int = CANDIDATES_PER_SEGMENT) -> dict[str, Any]:
     """Render the demo drive into the MCAP bag `out` and its ground truth; return a summary."""
     from perception_nodes.synth import CameraModel, Drive
 
@@ -176,8 +177,8 @@ def write_demo_bag(out: str | Path, seconds: float, seed: int, fps: float = 10.0
         shutil.rmtree(out)
     n_segments = len(SEGMENT_WANTS)
     per_segment = max(1, int(round(seconds * fps / n_segments)))
-    segments = choose_segments(seed, per_segment, fps, log)
-    camera = CameraModel()
+    segments = choose_segments(seed, per_segment, fps, log, candidates)
+    camera = camera or CameraModel()
     types = typestore().types
     gt_frames: list[dict[str, Any]] = []
     jpeg_bytes = 0
