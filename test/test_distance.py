@@ -179,3 +179,38 @@ def test_mask_off_ignores_the_class_map() -> None:
     depth, classes = _scene_patch()
     box = (0, 80, 20, 100)
     assert hierarchical_distance(depth, box, (100, 100), classes) == pytest.approx(40.0)
+
+
+def test_evaluate_distance_table_on_a_hand_made_frame() -> None:
+    from types import SimpleNamespace
+
+    from perception_nodes.classes import CATEGORY_PEDESTRIAN, CATEGORY_VEHICLE
+    from perception_nodes.fusion.evaluate import evaluate_distance, ground_truth_source, variants
+
+    depth, classes = _scene_patch()
+    big = np.kron(depth, np.ones((8, 8), np.float32))          # 800x800 "camera": boxes of 320x320 px
+    ids = np.kron(classes, np.ones((8, 8), np.uint8))
+    objects = [SimpleNamespace(box=(200, 200, 600, 600), category=CATEGORY_VEHICLE, distance_m=10.0),
+               SimpleNamespace(box=(240, 240, 560, 560), category=CATEGORY_VEHICLE, distance_m=20.0),  # RA 0.5
+               SimpleNamespace(box=(0, 0, 50, 50), category=CATEGORY_VEHICLE, distance_m=40.0),       # too small
+               SimpleNamespace(box=(0, 0, 400, 400), category=CATEGORY_PEDESTRIAN, distance_m=40.0)]  # not a vehicle
+    frame = SimpleNamespace(image=np.zeros((800, 800, 3), np.uint8), objects=objects, depth=big, class_ids=ids)
+    table = evaluate_distance([frame], {"gt": ground_truth_source})["gt"]
+    assert set(table) == {name for name, _, _ in variants()}
+    masked = table["hierarchical mask on"]
+    assert masked["count"] == 2 and masked["share_correct"] == 0.5
+    assert masked["mean_ra"] == pytest.approx((1.0 + 0.5) / 2, abs=1e-4)
+
+
+def test_eval_distance_cli_prints_the_table(tmp_path, capsys) -> None:
+    import json
+
+    from perception_nodes.cli import main
+
+    out = tmp_path / "d.json"
+    assert main(["eval", "distance", "--frames", "2", "--depth", "gt", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "hierarchical" in text and "median" in text and "share RA>0.8" in text
+    figures = json.loads(out.read_text())
+    assert set(figures["results"]["gt"]) == {"hierarchical mask off", "hierarchical mask on",
+                                              "median mask off", "median mask on"}

@@ -202,3 +202,12 @@ def test_live_server_bounds_concurrent_clients() -> None:
         server.stop()
         conn.close()
     assert threading.active_count() < 50
+
+
+def test_hud_demo_command_writes_a_png(tmp_path) -> None:
+    from perception_nodes.cli import main
+
+    out = tmp_path / "hud.png"
+    assert main(["hud-demo", "--out", str(out), "--frame", "1"]) == 0
+    image = cv2.imread(str(out))
+    assert image is not None and image.shape == (720, 1280 + panel_width(720), 3)
