@@ -14,7 +14,7 @@ from harness import node
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosgraph_msgs.msg import Clock
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import Image, TimeReference
 from std_msgs.msg import Empty, Header
 
 from perception_nodes.bag import BagReader, typestore
@@ -146,12 +146,16 @@ def test_offset_rate_clock_restamp_and_done(ros_graph, probe, tmp_path: Path) ->
     assert span >= 0.9 * (len(expected) - 3) * PERIOD_NS / 1e9 / 2.0  # never faster than 2x recorded
 
     restamped = probe.subscribe("/cam1/image", Image, transform=lambda m: stamp_to_ns(m.header.stamp))
+    refs = probe.subscribe("/bag_player/time_reference", TimeReference,
+                           transform=lambda m: (stamp_to_ns(m.header.stamp), stamp_to_ns(m.time_ref)))
     before = time.time_ns()
     launcher2 = ros_graph({"nodes": [player(source, rate=0.0, restamp=True, loop=True,
                                             output_topic="/cam1/image", min_subscribers=1)]})
     stamps = restamped.wait_for(2 * N_FRAMES + 1, timeout=20)  # looping: more frames than the bag has
     assert all(s >= before for s in stamps) and stamps == sorted(stamps)
     launcher2.stop()
+    pairs = dict(refs.wait_for(2 * N_FRAMES, timeout=5))  # sent stamp -> recorded stamp
+    assert [pairs[s] for s in stamps[:2 * N_FRAMES]] == [stamp_ns(i % N_FRAMES) for i in range(2 * N_FRAMES)]
 
 
 BAD_CASES = ["missing", "no_images", "truncated"]

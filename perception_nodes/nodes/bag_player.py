@@ -1,7 +1,9 @@
 """bag_player: replays the image topic of a rosbag2 bag (sqlite3 / mcap) onto /camera/image_raw.
 
 Publishes sensor_msgs/Image bgr8 (CompressedImage is decoded; rgb8 / mono8 converted), keeping
-the recorded header stamps unless `restamp`. Pacing: `rate` x the recorded rate (0 = unpaced).
+the recorded header stamps unless `restamp`; each frame's sent and recorded stamps also go out as
+sensor_msgs/TimeReference on /bag_player/time_reference (header = sent, time_ref = recorded), so
+results of a restamped replay can be matched to the bag's ground truth. Pacing: `rate` x the recorded rate (0 = unpaced).
 Lockstep ("as fast as the slowest consumer"): with `wait_for` topics, after each frame the
 player waits until every one of them has published a message carrying that frame's stamp (or
 `wait_timeout_s`), so a latest-only consumer is idle when the next frame arrives: no frame is
@@ -21,7 +23,7 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import Image, TimeReference
 from std_msgs.msg import Empty, Header
 
 from perception_nodes.bag import BagError, BagMessage, BagReader, ros_class
@@ -51,6 +53,7 @@ OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=R
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SETTLE_S = 0.5
+TIME_REFERENCE_TOPIC = "/bag_player/time_reference"
 STAMPS_KEPT = 256  # per wait_for topic; a consumer answers recent frames only
 
 
@@ -113,6 +116,9 @@ class BagPlayer(Node):
         self.publisher = self.create_publisher(Image, self.p["output_topic"], OUTPUT_QOS)
         self.clock_pub = self.create_publisher(Clock, "/clock", 10) if self.p["publish_clock"] else None
         self.done_pub = self.create_publisher(Empty, self.p["done_topic"], LATCHED)
+        # sent stamp -> recorded stamp of every frame, so results of a restamped replay can be
+        # matched to the bag's ground truth (record it beside the results)
+        self.time_ref_pub = self.create_publisher(TimeReference, TIME_REFERENCE_TOPIC, OUTPUT_QOS)
         self.sent = self.skipped = self.timeouts = 0
         self.failed = False
         self._stop = threading.Event()
@@ -177,13 +183,13 @@ class BagPlayer(Node):
         for message in self.bag.messages([self.topic.name], start_ns=self.start_ns):
             if self._stop.is_set():
                 return
-            image = self._convert(message)  # before pacing: decoding time must not push frames late
-            if image is None:
+            converted = self._convert(message)  # before pacing: decoding must not push frames late
+            if converted is None:
                 continue
             if first_bag_ns is None:
                 first_bag_ns, first_wall = message.timestamp_ns, time.monotonic()
             self._pace(message.timestamp_ns - first_bag_ns, first_wall)
-            self._send(image)
+            self._send(*converted)
 
     def _pace(self, bag_offset_ns: int, first_wall: float) -> None:
         if self.p["rate"] > 0:
@@ -191,7 +197,7 @@ class BagPlayer(Node):
             if delay > 0:
                 self._stop.wait(delay)
 
-    def _convert(self, message: BagMessage) -> Image | None:
+    def _convert(self, message: BagMessage) -> tuple[Image, int] | None:
         try:
             return self._to_image(message)
         except (ImageFormatError, ValueError) as error:
@@ -199,11 +205,13 @@ class BagPlayer(Node):
             self.get_logger().warning(f"skipped an unreadable frame at {message.timestamp_ns} ns: {error}")
             return None
 
-    def _send(self, image: Image) -> None:
+    def _send(self, image: Image, recorded_ns: int) -> None:
         stamp_ns = stamp_to_ns(image.header.stamp)
         self.board.forget(stamp_ns)
         if self.clock_pub is not None:
             self.clock_pub.publish(Clock(clock=image.header.stamp))
+        self.time_ref_pub.publish(TimeReference(header=image.header, time_ref=ns_to_stamp(recorded_ns),
+                                                source=self.topic.name))
         self.publisher.publish(image)
         self.sent += 1
         if self.wait_topics:
@@ -213,16 +221,15 @@ class BagPlayer(Node):
                 self.get_logger().warning(f"frame {stamp_ns}: no answer from {', '.join(missing)} "
                                           f"within {self.p['wait_timeout_s']} s")
 
-    def _to_image(self, message: BagMessage) -> Image:
+    def _to_image(self, message: BagMessage) -> tuple[Image, int]:
+        """The frame as bgr8 Image with the stamp it goes out with, and its recorded stamp."""
         obj = self.bag.deserialize(message)
         bgr = compressed_to_bgr(obj) if message.msgtype.endswith("CompressedImage") else image_to_bgr(obj)
-        stamp_ns = stamp_to_ns(obj.header.stamp)
-        if self.p["restamp"]:
-            stamp_ns = self.get_clock().now().nanoseconds
-        elif stamp_ns == 0:  # unstamped recordings: the receive time is the best source time there is
-            stamp_ns = message.timestamp_ns
+        # unstamped recordings: the receive time is the best source time there is
+        recorded_ns = stamp_to_ns(obj.header.stamp) or message.timestamp_ns
+        stamp_ns = self.get_clock().now().nanoseconds if self.p["restamp"] else recorded_ns
         header = Header(stamp=ns_to_stamp(stamp_ns), frame_id=obj.header.frame_id or "camera")
-        return numpy_to_image(bgr, "bgr8", header=header)
+        return numpy_to_image(bgr, "bgr8", header=header), recorded_ns
 
     def _finish(self, elapsed_s: float) -> None:
         self.done_pub.publish(Empty())
