@@ -24,7 +24,7 @@ class Box:
     color: tuple[int, int, int]
     # face name ("rear", "front", "left", "right", "top") -> [(rect, colour, emissive)]
     layers: dict[str, list[tuple[Rect, tuple[int, int, int], bool]]] = field(default_factory=dict)
-    main: bool = True          # counts for the object's silhouette / instance
+    top: bool = True           # draw the top face (off for parts hidden under a body)
 
 
 GLASS = (45, 40, 35)
@@ -59,12 +59,8 @@ def car(w: float, length: float, h: float, paint: tuple, rng: np.random.Generato
 
 
 def _wheels(w: float, length: float, r: float, at: tuple[float, ...]) -> list[Box]:
-    out = []
-    for zf in at:
-        zc = zf * length
-        for x0 in (-w / 2 + 0.02, w / 2 - 0.27):
-            out.append(Box(x0, x0 + 0.25, 0.0, 2 * r, zc - r, zc + r, TYRE))
-    return out
+    """One dark box per axle (tyres plus the shadowed under-body between them): few faces to draw."""
+    return [Box(-w / 2 + 0.02, w / 2 - 0.02, 0.0, 2 * r, zf * length - r, zf * length + r, TYRE, top=False) for zf in at]
 
 
 def bus(w: float, length: float, h: float, paint: tuple, rng: np.random.Generator) -> list[Box]:
@@ -92,7 +88,7 @@ def truck(w: float, length: float, h: float, paint: tuple, rng: np.random.Genera
                       ((0.8, 0.06, 0.95, 0.16), (200, 200, 190), True), ((0.3, 0.1, 0.7, 0.4), DARK, False)],
             "left": [((0.55, 0.55, 0.95, 0.9), GLASS, False)], "right": [((0.55, 0.55, 0.95, 0.9), GLASS, False)],
         }),
-        Box(-w / 2 + 0.25, w / 2 - 0.25, 0.45, 0.95, 0.05, length, DARK),
+        Box(-w / 2 + 0.25, w / 2 - 0.25, 0.45, 0.95, 0.05, length, DARK, top=False),
         Box(-w / 2 + 0.1, w / 2 - 0.1, 0.42, 0.62, 0.0, 0.08, DARK, {
             "rear": [((0.0, 0.0, 0.12, 1.0), (40, 40, 180), True), ((0.88, 0.0, 1.0, 1.0), (40, 40, 180), True),
                      ((0.42, 0.0, 0.58, 1.0), (40, 170, 220), False)],

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import math
+
 import cv2
 import numpy as np
 
@@ -51,59 +53,79 @@ class Face:
     layers: list[tuple[np.ndarray, tuple[int, int, int]]] = field(default_factory=list)
     texture: tuple[np.ndarray, np.ndarray] | None = None   # (bgr, alpha) mapped onto the outline's 4 corners
     mask_layers: bool = False      # coverage = union of the layers (billboards: people, tree crowns)
+    opaque_texture: bool = False   # texture alpha is all 255: coverage = outline, warp only visible part
 
 
 class Canvas:
-    """Frame buffers plus the per-object silhouette bookkeeping needed for occlusion shares."""
+    """Frame buffers plus the per-object silhouette bookkeeping needed for occlusion shares.
+
+    `label` packs class id (low byte) and instance id + 1 (high byte) so one write per face
+    updates both; `cls` / `inst` unpack it at the end.
+    """
 
     def __init__(self, cam: CameraModel) -> None:
         self.cam = cam
         h, w = cam.height, cam.width
         self.image = np.zeros((h, w, 3), np.uint8)
         self.depth = np.full((h, w), np.inf, np.float32)
-        self.cls = np.full((h, w), 255, np.uint8)
-        self.inst = np.full((h, w), -1, np.int32)
+        self.label = np.full((h, w), 255, np.uint16)
         self.xn = ((np.arange(w) - cam.cx) / cam.fx).astype(np.float32)
         self.yn = ((np.arange(h) - cam.cy) / cam.fy).astype(np.float32)
         self.silhouettes: dict[int, list[tuple[int, int, np.ndarray]]] = {}
 
+    @property
+    def cls(self) -> np.ndarray:
+        return (self.label & 255).astype(np.uint8)
+
+    @property
+    def inst(self) -> np.ndarray:
+        return (self.label >> 8).astype(np.int32) - 1
+
     # -- helpers -------------------------------------------------------------------------
     def _project(self, poly: np.ndarray) -> np.ndarray:
-        poly = clip_polygon(poly, 2, NEAR_Z)
-        if len(poly) < 3:
-            return np.zeros((0, 2))
-        return self.cam.project(poly)
+        if poly[:, 2].min() < NEAR_Z:
+            poly = clip_polygon(poly, 2, NEAR_Z)
+            if len(poly) < 3:
+                return np.zeros((0, 2))
+        cam = self.cam
+        out = np.empty((len(poly), 2))
+        out[:, 0] = cam.cx + cam.fx * poly[:, 0] / poly[:, 2]
+        out[:, 1] = cam.cy + cam.fy * poly[:, 1] / poly[:, 2]
+        return out
 
     def _roi(self, uv: np.ndarray) -> tuple[int, int, int, int] | None:
-        x0 = max(int(np.floor(uv[:, 0].min())), 0)
-        x1 = min(int(np.ceil(uv[:, 0].max())) + 1, self.cam.width)
-        y0 = max(int(np.floor(uv[:, 1].min())), 0)
-        y1 = min(int(np.ceil(uv[:, 1].max())) + 1, self.cam.height)
+        lo = uv.min(axis=0)
+        hi = uv.max(axis=0)
+        x0 = max(int(math.floor(lo[0])), 0)
+        x1 = min(int(math.ceil(hi[0])) + 1, self.cam.width)
+        y0 = max(int(math.floor(lo[1])), 0)
+        y1 = min(int(math.ceil(hi[1])) + 1, self.cam.height)
         if x1 <= x0 or y1 <= y0:
             return None
         return x0, y0, x1, y1
 
     @staticmethod
     def _fill(canvas: np.ndarray, uv: np.ndarray, x0: int, y0: int, value) -> None:
-        pts = np.round((uv - (x0, y0)) * SCALE).astype(np.int32)
-        pts = np.clip(pts, -(1 << 26), 1 << 26)  # keep far-off-screen vertices in int range
-        cv2.fillPoly(canvas, [pts], value, lineType=cv2.LINE_8, shift=SHIFT)
+        pts = np.round((uv - (x0, y0)) * SCALE)
+        if np.abs(pts).max() > (1 << 26):  # keep far-off-screen vertices in int range
+            pts = np.clip(pts, -(1 << 26), 1 << 26)
+        cv2.fillPoly(canvas, [pts.astype(np.int32)], value, lineType=cv2.LINE_8, shift=SHIFT)
 
     def _plane_depth(self, poly: np.ndarray, roi: tuple[int, int, int, int]) -> np.ndarray | None:
-        c = poly.mean(axis=0)
-        n = np.zeros(3)
-        for i in range(len(poly)):  # Newell normal: robust for any planar polygon
-            a, b = poly[i], poly[(i + 1) % len(poly)]
-            n += np.cross(a - c, b - c)
-        if np.linalg.norm(n) < 1e-12:
+        n = _normal(poly)
+        if n is None:
             return None
-        d = float(n @ c)
+        d = np.float32(n[0] * poly[0, 0] + n[1] * poly[0, 1] + n[2] * poly[0, 2])
         x0, y0, x1, y1 = roi
-        denom = (n[0] * self.xn[x0:x1])[None, :] + (n[1] * self.yn[y0:y1])[:, None] + np.float32(n[2])
+        denom = np.add.outer(np.float32(n[1]) * self.yn[y0:y1] + np.float32(n[2]), np.float32(n[0]) * self.xn[x0:x1])
+        # denom is linear in (xn, yn): its sign over the ROI is known from the corners
+        corners = (denom[0, 0], denom[0, -1], denom[-1, 0], denom[-1, -1])
+        safe = all(c * d > 0 for c in corners)
         with np.errstate(divide="ignore", invalid="ignore"):
-            z = np.float32(d) / denom
-        z[~(z > NEAR_Z)] = np.inf
-        return z.astype(np.float32, copy=False)
+            z = np.divide(d, denom, out=denom)
+        if not safe:
+            z[~(z > NEAR_Z)] = np.inf
+        return z
 
     # -- drawing -------------------------------------------------------------------------
     def draw(self, face: Face) -> None:
@@ -117,15 +139,16 @@ class Canvas:
         x0, y0, x1, y1 = roi
         h, w = y1 - y0, x1 - x0
         tex_rgb = None
-        if face.texture is not None:
-            mask, tex_rgb = self._warp_texture(face, outline, roi)
+        layer_uv = []
+        if face.texture is not None and not face.opaque_texture:
+            mask, tex_rgb = self._warp_texture(face, outline, roi, roi)
             if mask is None:
                 return
         else:
             mask = np.zeros((h, w), np.uint8)
+            layer_uv = [(self._project(np.asarray(poly, np.float64)), color) for poly, color in face.layers]
             if face.mask_layers:
-                for poly, _ in face.layers:
-                    luv = self._project(np.asarray(poly, np.float64))
+                for luv, _ in layer_uv:
                     if len(luv) >= 3:
                         self._fill(mask, luv, x0, y0, 1)
             else:
@@ -133,40 +156,61 @@ class Canvas:
         z = self._plane_depth(outline, roi)
         if z is None:
             return
-        drawn = mask.astype(bool)
         if face.inst >= 0:
-            self.silhouettes.setdefault(face.inst, []).append((x0, y0, drawn))
+            self.silhouettes.setdefault(face.inst, []).append((x0, y0, mask.view(bool)))
         depth_roi = self.depth[y0:y1, x0:x1]
-        vis = drawn & (z < depth_roi)
+        vis = np.less(z, depth_roi).view(np.uint8)
+        vis &= mask
         if not vis.any():
             return
-        if tex_rgb is None:
+        if face.texture is not None and face.opaque_texture:
+            rows = np.flatnonzero(vis.any(axis=1))
+            cols = np.flatnonzero(vis.any(axis=0))
+            sub = (x0 + int(cols[0]), y0 + int(rows[0]), x0 + int(cols[-1]) + 1, y0 + int(rows[-1]) + 1)
+            _, rgb = self._warp_texture(face, outline, roi, sub)
+            if rgb is None:
+                return
+            tex_rgb = np.zeros((h, w, 3), np.uint8)
+            tex_rgb[sub[1] - y0:sub[3] - y0, sub[0] - x0:sub[2] - x0] = rgb
+        elif tex_rgb is None:
             tex_rgb = np.empty((h, w, 3), np.uint8)
-            tex_rgb[:] = face.color
-            for poly, color in face.layers:
-                luv = self._project(np.asarray(poly, np.float64))
-                if len(luv) >= 3:
-                    self._fill(tex_rgb, luv, x0, y0, color)
-        np.copyto(depth_roi, z, where=vis)
-        np.copyto(self.cls[y0:y1, x0:x1], np.uint8(face.cls), where=vis)
-        np.copyto(self.inst[y0:y1, x0:x1], np.int32(face.inst), where=vis)
-        np.copyto(self.image[y0:y1, x0:x1], tex_rgb, where=vis[..., None])
+            if face.mask_layers:
+                for luv, color in layer_uv:
+                    if len(luv) >= 3:
+                        self._fill(tex_rgb, luv, x0, y0, color)
+            else:
+                self._fill(tex_rgb, uv, x0, y0, face.color)
+                for luv, color in layer_uv:
+                    if len(luv) >= 3:
+                        self._fill(tex_rgb, luv, x0, y0, color)
+        visb = vis.view(bool)
+        if h * w < 4096:   # numpy is quicker on small regions, OpenCV on large ones
+            np.copyto(depth_roi, z, where=visb)
+            np.copyto(self.image[y0:y1, x0:x1], tex_rgb, where=visb[..., None])
+        else:
+            cv2.copyTo(z, vis, depth_roi)
+            cv2.copyTo(tex_rgb, vis, self.image[y0:y1, x0:x1])
+        np.copyto(self.label[y0:y1, x0:x1], np.uint16(face.cls | ((face.inst + 1) << 8)), where=visb)
 
-    def _warp_texture(self, face: Face, outline: np.ndarray, roi) -> tuple:
+    def _warp_texture(self, face: Face, outline: np.ndarray, roi, sub) -> tuple:
+        """Warp the face's texture onto its projected quad, over the region `sub` of the image."""
         if len(outline) != 4 or (outline[:, 2] <= NEAR_Z).any():
             return None, None
-        x0, y0, x1, y1 = roi
-        uv = self.cam.project(outline) - (x0, y0)
+        sx0, sy0, sx1, sy1 = sub
+        uv = self._project(outline)
         bgr, alpha = face.texture
         size = max(uv[:, 0].max() - uv[:, 0].min(), uv[:, 1].max() - uv[:, 1].min())
         bgr, alpha = _mip(bgr, alpha, size)
         th, tw = alpha.shape
-        src = np.float32([[0, 0], [tw, 0], [tw, th], [0, th]]) - 0.5
-        hmat = cv2.getPerspectiveTransform(src, uv.astype(np.float32))
-        dsize = (x1 - x0, y1 - y0)
+        src = np.array([[0, 0], [tw, 0], [tw, th], [0, th]], np.float64) - 0.5
+        hmat = _homography(src, uv - (sx0, sy0))
+        dsize = (sx1 - sx0, sy1 - sy0)
+        interp = cv2.INTER_NEAREST if face.opaque_texture else cv2.INTER_LINEAR  # facades: speed over finesse
+        rgb = cv2.warpPerspective(bgr, hmat, dsize, flags=interp, borderMode=cv2.BORDER_REPLICATE)
+        if face.opaque_texture:
+            return None, rgb
         a = cv2.warpPerspective(alpha, hmat, dsize, flags=cv2.INTER_LINEAR, borderValue=0)
-        rgb = cv2.warpPerspective(bgr, hmat, dsize, flags=cv2.INTER_LINEAR, borderValue=0)
-        mask = (a > 127).astype(np.uint8)
+        mask = (a > 127).view(np.uint8)
         if not mask.any():
             return None, None
         return mask, rgb
@@ -189,8 +233,35 @@ class Canvas:
         rows = np.flatnonzero(union.any(axis=1))
         cols = np.flatnonzero(union.any(axis=0))
         box = (float(bx0 + cols[0]), float(by0 + rows[0]), float(bx0 + cols[-1] + 1), float(by0 + rows[-1] + 1))
-        visible = int((self.inst[by0:by1, bx0:bx1][union] == inst).sum())
+        visible = int(((self.label[by0:by1, bx0:bx1] >> 8) == inst + 1)[union].sum())
         return box, 1.0 - visible / total, visible
+
+
+def _normal(poly: np.ndarray) -> np.ndarray | None:
+    """Unit normal of a planar polygon: cross product of the diagonals for quads, Newell otherwise."""
+    if len(poly) == 4:
+        a = poly[2] - poly[0]
+        b = poly[3] - poly[1]
+        n = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    else:
+        x, y, z = poly[:, 0], poly[:, 1], poly[:, 2]
+        nxt = np.r_[1:len(poly), 0]
+        x2, y2, z2 = x[nxt], y[nxt], z[nxt]
+        n = np.array([((y - y2) * (z + z2)).sum(), ((z - z2) * (x + x2)).sum(), ((x - x2) * (y + y2)).sum()])
+    norm = math.sqrt(float(n @ n))
+    return n / norm if norm > 1e-12 else None
+
+
+def _homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """3x3 homography mapping 4 src points onto 4 dst points (direct linear solve)."""
+    a = np.zeros((8, 8))
+    b = dst.reshape(8).astype(np.float64)
+    for i in range(4):
+        x, y = src[i]
+        u, v = dst[i]
+        a[2 * i] = (x, y, 1, 0, 0, 0, -u * x, -u * y)
+        a[2 * i + 1] = (0, 0, 0, x, y, 1, -v * x, -v * y)
+    return np.append(np.linalg.solve(a, b), 1.0).reshape(3, 3)
 
 
 _MIP_CACHE: dict[int, list] = {}

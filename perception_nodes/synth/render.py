@@ -53,15 +53,19 @@ SKY = {"day": ((235, 185, 130), (240, 225, 210)), "dusk": ((110, 70, 80), (90, 1
        "night": ((28, 14, 8), (55, 42, 38))}
 
 
-def draw_sky(ctx: Ctx) -> None:
-    cam, cv = ctx.cam, ctx.canvas
-    top, hor = (np.array(c, np.float32) for c in SKY[ctx.cfg.time_of_day])
-    jitter = (ctx.world.seed % 7 - 3) * 4.0
+@lru_cache(maxsize=32)
+def _sky_image(cam: CameraModel, tod: str, jitter: int) -> np.ndarray:
+    top, hor = (np.array(c, np.float32) for c in SKY[tod])
     hv = cam.horizon_v()
     f = np.clip((np.arange(cam.height) - (hv - cam.height * 0.6)) / (cam.height * 0.6), 0, 1)[:, None]
-    grad = (top * (1 - f) + hor * f + jitter).clip(0, 255).astype(np.uint8)
-    cv.image[:] = grad[:, None, :]
-    cv.cls[:] = C.SKY
+    grad = (top * (1 - f) + hor * f + jitter * 4.0).clip(0, 255).astype(np.uint8)
+    return cv2.resize(grad[:, None, :], (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
+
+
+def draw_sky(ctx: Ctx) -> None:
+    cv = ctx.canvas
+    np.copyto(cv.image, _sky_image(ctx.cam, ctx.cfg.time_of_day, ctx.world.seed % 7 - 3))
+    cv.label.fill(C.SKY)
 
 
 def _ground_poly(ctx: Ctx, ds: np.ndarray, la, lb, y: float) -> np.ndarray:
@@ -80,7 +84,11 @@ def _fill(img: np.ndarray, uv: np.ndarray, value) -> None:
 
 @lru_cache(maxsize=8)
 def _ground_depth(cam: CameraModel) -> tuple[np.ndarray, np.ndarray]:
-    return cam.ground_depth_rows(0.0)[:, None], cam.ground_depth_rows(SIDE_Y)[:, None]
+    """Full-frame z-depth of the road plane and of the raised (kerb height) plane."""
+    size = (cam.width, cam.height)
+    d0 = cv2.resize(cam.ground_depth_rows(0.0)[:, None], size, interpolation=cv2.INTER_NEAREST)
+    d1 = cv2.resize(cam.ground_depth_rows(SIDE_Y)[:, None], size, interpolation=cv2.INTER_NEAREST)
+    return d0, d1
 
 
 def draw_ground(ctx: Ctx) -> None:
@@ -89,28 +97,28 @@ def draw_ground(ctx: Ctx) -> None:
     first = max(int(math.floor(hv)) + 1, 0)
     ds = np.concatenate([[-2.0], np.geomspace(1.0, GROUND_FAR, 70)])
     if first < cam.height:
-        cv.image[first:] = ctx.lit(cfg.terrain_color)
-        cv.cls[first:] = TERRAIN
+        cv2.rectangle(cv.image, (0, first), (cam.width, cam.height), ctx.lit(cfg.terrain_color), -1)
+        cv.label[first:] = TERRAIN
     rl, rr = world.road_left, world.road_right
     for side, width in ((-1, cfg.sidewalk_l), (1, cfg.sidewalk_r)):
         if width > 0:
             inner = rl if side < 0 else rr
             uv = _ground_poly(ctx, ds, inner, inner + side * width, SIDE_Y)
             _fill(cv.image, uv, ctx.lit(cfg.sidewalk_color))
-            _fill(cv.cls, uv, C.SIDEWALK)
+            _fill(cv.label, uv, C.SIDEWALK)
             kerb = _ground_poly(ctx, ds, inner, inner + side * 0.25, SIDE_Y)
             _fill(cv.image, kerb, ctx.lit(cfg.sidewalk_color, 1.2))
     road = _ground_poly(ctx, ds, rl, rr, 0.0)
     _fill(cv.image, road, ctx.lit(cfg.road_color))
-    _fill(cv.cls, road, C.ROAD)
+    _fill(cv.label, road, C.ROAD)
     draw_markings(ctx)
     draw_crosswalks(ctx)
     draw_shadows(ctx)
     d0, d1 = _ground_depth(cam)
     if first < cam.height:
         rows = slice(first, cam.height)
-        on_road = cv.cls[rows] == C.ROAD
-        cv.depth[rows] = np.where(on_road, d0[rows], d1[rows])
+        np.copyto(cv.depth[rows], d1[rows])
+        np.copyto(cv.depth[rows], d0[rows], where=cv.label[rows] == C.ROAD)
 
 
 def draw_markings(ctx: Ctx) -> None:
@@ -193,6 +201,8 @@ def draw_box(ctx: Ctx, b: M.Box, origin: np.ndarray, yaw: float, cls: int, inst:
     cam_pos = np.array([0.0, ctx.cam.height_m, 0.0])
     c, s = math.cos(yaw), math.sin(yaw)
     for name, (idx, nrm) in FACE_DEF.items():
+        if name == "top" and (not b.top or corners[2, 1] >= ctx.cam.height_m):
+            continue
         n_w = np.array([nrm[0] * c + nrm[2] * s, nrm[1], -nrm[0] * s + nrm[2] * c])
         quad = corners[list(idx)]  # order: (s0,t0) (s1,t0) (s1,t1) (s0,t1)
         if n_w @ (cam_pos - quad.mean(axis=0)) <= 0:
@@ -202,17 +212,22 @@ def draw_box(ctx: Ctx, b: M.Box, origin: np.ndarray, yaw: float, cls: int, inst:
         layers = []
         for (s0, t0, s1, t1), col, emissive in b.layers.get(name, ()):
             p = [quad[0] + u * (quad[1] - quad[0]) + v * (quad[3] - quad[0]) for u, v in ((s0, t0), (s1, t0), (s1, t1), (s0, t1))]
-            lcol = _emit(col) if emissive and emissive_on else ctx.lit(col, SHADE[name])
-            layers.append((ctx.to_cam(np.array(p)), lcol))
+            lit_lamp = emissive and emissive_on
+            lcol = _emit(col) if lit_lamp else ctx.lit(col, SHADE[name])
+            cam_poly = ctx.to_cam(np.array(p))
+            layers.append((cam_poly, lcol))
+            if lit_lamp and ctx.dark:
+                size = float(np.linalg.norm(cam_poly[1] - cam_poly[0]))
+                ctx.points_glow.append((cam_poly.mean(axis=0), max(0.12, size), _emit(col)))
         if tex is not None:  # texture corners: top-left, top-right, bottom-right, bottom-left
             cam_quad = cam_quad[[3, 2, 1, 0]]
-        ctx.canvas.draw(Face(cam_quad, ctx.lit(b.color, SHADE[name]), cls, inst, layers, tex))
+        ctx.canvas.draw(Face(cam_quad, ctx.lit(b.color, SHADE[name]), cls, inst, layers, tex, opaque_texture=True))
 
 
 def _emit(col: tuple) -> tuple[int, int, int]:
     """Colour of a lit lamp: saturated and bright regardless of the ambient light."""
-    m = max(col)
-    return tuple(int(min(255, 60 + v * 255 / max(m, 1))) for v in col)
+    m = max(max(col), 1)
+    return tuple(int(min(255, 30 + v * 255 / m)) for v in col)
 
 
 VEHICLE_CLS = {"car": C.CAR, "bus": C.BUS, "truck": C.TRUCK}
@@ -253,13 +268,6 @@ def draw_vehicle(ctx: Ctx, v: Vehicle, rear: float) -> None:
     lights_on = ctx.dark or (v.braking and not v.oncoming)
     for b in v.boxes:
         draw_box(ctx, b, origin, yaw, VEHICLE_CLS[v.kind], inst, emissive_on=lights_on)
-    if lights_on:
-        glow_lights(ctx, v, origin, yaw)
-
-
-def glow_lights(ctx: Ctx, v: Vehicle, origin: np.ndarray, yaw: float) -> None:
-    """Soft halos around lit lamps at dusk/night (drawn after, over everything near them)."""
-    ctx.halos.append((v, origin, yaw))
 
 
 def visible_props(ctx: Ctx, kinds: tuple[str, ...]) -> list[Prop]:
@@ -335,19 +343,18 @@ def _billboard(ctx: Ctx, ds: float, lat: float, pts2d: list[tuple[np.ndarray, tu
 
 def draw_tree(ctx: Ctx, p: Prop) -> None:
     ds = p.s - ctx.s_ego
-    if ds < 1.5 or ds > VIEW_FAR:
+    if ds < 1.5 or ds > 200:
         return
     h, r = p.params["height"], p.params["crown"]
     rng = np.random.default_rng(p.params["seed"])
-    trunk = M.Box(-0.12, 0.12, 0.0, h - r * 0.8, -0.12, 0.12, (40, 60, 80))
-    draw_box(ctx, trunk, ctx.road.point(ds, p.lat, SIDE_Y)[0], ctx.road.yaw(ds), C.VEGETATION, -1)
     greens = [(40, 110, 60), (30, 90, 45), (50, 130, 80), (35, 100, 90)]
     g = greens[p.params["shade"]]
-    layers = [(_blob(0, h - r, r, rng), ctx.lit(g))]
+    trunk = np.array([[-0.13, 0.0], [0.13, 0.0], [0.1, h - r], [-0.1, h - r]])
+    layers = [(trunk, ctx.lit((40, 60, 80))), (_blob(0, h - r, r, rng), ctx.lit(g))]
     for _ in range(3):
         layers.append((_blob(rng.uniform(-r / 2, r / 2), h - r + rng.uniform(-r / 2, r / 2), r * 0.45, rng, 10),
                        ctx.lit(g, rng.uniform(0.65, 1.25))))
-    _billboard(ctx, ds - 0.05, p.lat, layers, 2 * r + 1, h + r, C.VEGETATION, -1, SIDE_Y)
+    _billboard(ctx, ds, p.lat, layers, 2 * r + 1, h + r, C.VEGETATION, -1, SIDE_Y)
 
 
 def draw_lamp(ctx: Ctx, p: Prop) -> None:
@@ -513,37 +520,42 @@ def _headlight_gain(cam: CameraModel) -> np.ndarray:
 
 def _draw_halos(ctx: Ctx) -> None:
     img = ctx.canvas.image
-    for v, origin, yaw in ctx.halos:
-        face_z = v.length if v.oncoming else 0.0
-        for sx in (-0.7, 0.7):
-            for sz in ([face_z] if True else []):
-                pass
-        pts = _local_to_world(origin, yaw, np.array([[-0.7 * 0.9 * 1.0, 0.75, face_z], [0.7 * 0.9, 0.75, face_z]]))
-        col = (220, 230, 240) if v.oncoming else (50, 50, 230)
-        for pt in ctx.to_cam(pts):
-            ctx.points_glow.append((pt, 0.35 if v.oncoming else 0.2, col))
     for pt, radius_m, col in ctx.points_glow:
         if pt[2] < 1.0:
             continue
         u, vv = ctx.cam.project(pt[None])[0]
-        r = radius_m * ctx.cam.fx / pt[2]
-        if r < 0.7 or not (-r < u < ctx.cam.width + r and -r < vv < ctx.cam.height + r):
+        r = int(round(radius_m * ctx.cam.fx / pt[2]))
+        if r < 1 or not (-2 * r < u < ctx.cam.width + 2 * r and -2 * r < vv < ctx.cam.height + 2 * r):
             continue
-        x0, y0 = int(max(u - 2 * r - 1, 0)), int(max(vv - 2 * r - 1, 0))
-        x1, y1 = int(min(u + 2 * r + 2, ctx.cam.width)), int(min(vv + 2 * r + 2, ctx.cam.height))
+        sprite = _glow_sprite(min(r, 60), col)
+        k = sprite.shape[0] // 2
+        cx, cy = int(round(u)), int(round(vv))
+        x0, y0 = max(cx - k, 0), max(cy - k, 0)
+        x1, y1 = min(cx + k + 1, ctx.cam.width), min(cy + k + 1, ctx.cam.height)
         if x1 <= x0 or y1 <= y0:
             continue
         roi = img[y0:y1, x0:x1]
-        glow = np.zeros_like(roi)
-        cv2.circle(glow, (int(round(u - x0)), int(round(vv - y0))), max(1, int(round(r))), col, -1, cv2.LINE_AA)
-        glow = cv2.GaussianBlur(glow, (0, 0), max(r * 0.6, 0.6))
-        cv2.add(roi, glow, dst=roi)
+        cv2.add(roi, sprite[y0 - cy + k:y1 - cy + k, x0 - cx + k:x1 - cx + k], dst=roi)
 
 
-@lru_cache(maxsize=4)
-def _noise_bank(h: int, w: int) -> np.ndarray:
-    rng = np.random.default_rng(12345)
-    return (rng.standard_normal((h + 32, w + 32, 3), np.float32) * 8).astype(np.int16)
+@lru_cache(maxsize=512)
+def _glow_sprite(r: int, col: tuple) -> np.ndarray:
+    """Additive Gaussian halo of radius r px in colour col."""
+    k = 2 * r
+    g = np.exp(-((np.arange(-k, k + 1) / max(r * 0.8, 0.5)) ** 2) / 2)
+    blob = np.outer(g, g)[..., None] * np.array(col, np.float32)[None, None, :] * 0.8
+    return blob.clip(0, 255).astype(np.uint8)
+
+
+NOISE_LEVELS = (1.5, 3.0, 5.0, 8.0)
+
+
+@lru_cache(maxsize=8)
+def _noise_bank(h: int, w: int, level: int) -> tuple[np.ndarray, np.ndarray]:
+    """Fixed Gaussian noise split into positive / negative uint8 parts (saturating add / subtract)."""
+    rng = np.random.default_rng(12345 + level)
+    n = rng.standard_normal((h + 32, w + 32, 3), np.float32) * NOISE_LEVELS[level]
+    return np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8)
 
 
 def sensor_effects(ctx: Ctx, rng: np.random.Generator) -> None:
@@ -554,11 +566,14 @@ def sensor_effects(ctx: Ctx, rng: np.random.Generator) -> None:
     if cfg.blur > 0:
         sigma = cfg.blur * cam.width / 1280.0
         if sigma > 0.3:
-            cv2.GaussianBlur(cv.image, (0, 0), sigma, dst=cv.image)
-    bank = _noise_bank(cam.height, cam.width)
+            k = 3 if sigma < 0.8 else 5
+            cv2.GaussianBlur(cv.image, (k, k), sigma, dst=cv.image)
+    level = int(np.argmin([abs(cfg.noise - v) for v in NOISE_LEVELS]))
+    pos, neg = _noise_bank(cam.height, cam.width, level)
     oy, ox = int(rng.integers(0, 32)), int(rng.integers(0, 32))
-    noise = bank[oy:oy + cam.height, ox:ox + cam.width]
-    cv.image[:] = cv2.addWeighted(cv.image, 1.0, noise, cfg.noise / 8.0, 0.0, dtype=cv2.CV_8U)
+    cv2.add(cv.image, pos[oy:oy + cam.height, ox:ox + cam.width], dst=cv.image)
+    oy, ox = int(rng.integers(0, 32)), int(rng.integers(0, 32))
+    cv2.subtract(cv.image, neg[oy:oy + cam.height, ox:ox + cam.width], dst=cv.image)
 
 
 # ---------------------------------------------------------------------------------------
@@ -601,7 +616,7 @@ def objects_gt(ctx: Ctx) -> list[ObjectGT]:
             continue
         dist = info["distance"]
         if dist < 0.5:  # near face behind the camera (vehicle alongside): nearest visible surface
-            dist = float(ctx.canvas.depth[ctx.canvas.inst == inst].min())
+            dist = float(ctx.canvas.depth[(ctx.canvas.label >> 8) == inst + 1].min())
         out.append(ObjectGT(box=box, category=info["category"], label=info["label"], kind=info["kind"],
                             sign_type=info.get("sign_type", 0), light_state=info.get("light_state", 0),
                             occlusion=float(occ), distance_m=float(dist), track_id=int(info["track_id"])))
@@ -611,17 +626,22 @@ def objects_gt(ctx: Ctx) -> list[ObjectGT]:
 # ---------------------------------------------------------------------------------------
 def render_world(world: World, t: float, cam: CameraModel, frame_index: int = 0) -> SynthFrame:
     ctx = Ctx(world, t, cam)
-    ctx.halos, ctx.points_glow = [], []
+    ctx.points_glow = []
     ctx.vehicle_poses = vehicle_poses(ctx)
     draw_sky(ctx)
     draw_ground(ctx)
-    draw_background(ctx)
     drawers = {"building": draw_building, "tree": draw_tree, "lamp": draw_lamp, "light": draw_light,
                "sign": draw_sign, "person": draw_person, "crossing_person": draw_person}
-    for p in visible_props(ctx, tuple(drawers)):
-        drawers[p.kind](ctx, p)
-    for v, rear in ctx.vehicle_poses:
-        draw_vehicle(ctx, v, rear)
+    # near to far: hidden faces then fail the depth test early and skip texturing / copying
+    items = [(max(p.s - ctx.s_ego, 0.0), 0, i, p) for i, p in enumerate(visible_props(ctx, tuple(drawers)))]
+    items += [(max(rear, 0.0), 1, i, (v, rear)) for i, (v, rear) in enumerate(ctx.vehicle_poses)]
+    items.sort(key=lambda it: (it[0], it[1], it[2]))
+    for _, is_vehicle, _, item in items:
+        if is_vehicle:
+            draw_vehicle(ctx, *item)
+        else:
+            drawers[item.kind](ctx, item)
+    draw_background(ctx)
     rng = np.random.default_rng([world.seed, 4, frame_index])
     sensor_effects(ctx, rng)
     lanes, ego_poly = lane_gt(ctx)
