@@ -60,21 +60,44 @@ def line_positions(lines: list[np.ndarray], width: int, height: int) -> tuple[li
     return positions, left, right
 
 
-def ego_lane(lines: list[np.ndarray], roi: Roi, step_px: float = 5.0) -> EgoLane:
-    """Positions, and the region between the ego lines (over their common rows) inside the ROI."""
+def roi_edges(mask: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Leftmost / rightmost ROI pixel per row (NaN where the row is empty)."""
+    rows = mask[np.clip(np.round(ys).astype(np.int64), 0, mask.shape[0] - 1)] > 0
+    any_ = rows.any(axis=1)
+    left = np.where(any_, rows.argmax(axis=1), np.nan)
+    right = np.where(any_, mask.shape[1] - 1 - rows[:, ::-1].argmax(axis=1), np.nan)
+    return left.astype(np.float64), right.astype(np.float64)
+
+
+def ego_lane(lines: list[np.ndarray], roi: Roi, step_px: float = 5.0, road_edge: bool = True,
+             width_factor: float = 1.15) -> EgoLane:
+    """Positions, and the region between the ego lines (over their common rows) inside the ROI.
+
+    With road_edge, a missing ego line (an unmarked road edge) is replaced by the ROI edge on
+    that side, capped at width_factor x the neighbouring lane's width when an outer line on the
+    other side gives one. Without any ego line the ego lane is unknown.
+    """
     height, width = roi.mask.shape
     positions, left, right = line_positions(lines, width, height)
     result = EgoLane(positions, left=left, right=right)
-    if left is None or right is None:
+    if (left is None and right is None) or (not road_edge and (left is None or right is None)):
         return result
-    top = max(lines[left][:, 1].min(), lines[right][:, 1].min())
+    present = [i for i in (left, right) if i is not None]
+    top = max(lines[i][:, 1].min() for i in present)
     ys = np.arange(height - 1, top - 1e-6, -step_px)
     if len(ys) < 2:
         return result
-    xl = np.array([x_at(lines[left], y) for y in ys])
-    xr = np.array([x_at(lines[right], y) for y in ys])
-    keep = xr > xl  # the lines may meet towards the horizon: stop there
-    if keep.sum() < 2:
+    xl = _line_x(lines, left, ys)
+    xr = _line_x(lines, right, ys)
+    if left is None or right is None:
+        edge_l, edge_r = roi_edges(roi.mask, ys)
+        outer = _nearest_outer(lines, positions, POSITION_OUTER_RIGHT if left is None else POSITION_OUTER_LEFT, height)
+        if left is None:
+            xl = edge_l if outer is None else np.fmax(edge_l, xr - width_factor * (_line_x(lines, outer, ys) - xr))
+        else:
+            xr = edge_r if outer is None else np.fmin(edge_r, xl + width_factor * (xl - _line_x(lines, outer, ys)))
+    keep = np.isfinite(xl) & np.isfinite(xr) & (xr > xl)  # the lines meet towards the horizon: stop there
+    if keep.sum() < 2 or not keep[0]:
         return result
     cut = int(np.argmin(keep)) if not keep.all() else len(ys)
     ys, xl, xr = ys[:cut], xl[:cut], xr[:cut]
@@ -92,3 +115,18 @@ def ego_lane(lines: list[np.ndarray], roi: Roi, step_px: float = 5.0) -> EgoLane
     half = (xr[0] - xl[0]) / 2.0
     result.offset = float(((width - 1) / 2.0 - (xl[0] + xr[0]) / 2.0) / half)
     return result
+
+
+def _line_x(lines: list[np.ndarray], index: int | None, ys: np.ndarray) -> np.ndarray:
+    if index is None:
+        return np.full(len(ys), np.nan)
+    return np.array([x_at(lines[index], y) for y in ys])
+
+
+def _nearest_outer(lines: list[np.ndarray], positions: list[int], side: int, height: int) -> int | None:
+    """The outer line on `side` nearest the image centre at the bottom (None if there is none)."""
+    ids = [i for i, p in enumerate(positions) if p == side]
+    if not ids:
+        return None
+    xs = {i: x_at(lines[i], height - 1) for i in ids}
+    return max(ids, key=xs.get) if side == POSITION_OUTER_LEFT else min(ids, key=xs.get)
