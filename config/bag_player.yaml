@@ -6,6 +6,7 @@ bag_player:
     rate: 1.0                      # 1 = recorded rate, 2 = twice as fast, 0 = no pacing
     wait_for: [""]                 # lockstep: topics that must answer each frame's stamp before the next ("" = none)
     wait_timeout_s: 10.0           # longest lockstep wait per frame
+    max_consecutive_timeouts: 5    # lockstep: give up (exit 1) after this many unanswered frames in a row; 0 = never
     restamp: false                 # false: keep the recorded header stamps; true: stamp with the current time
     loop: false
     start_offset_s: 0.0            # skip this much of the bag's start

@@ -158,6 +158,16 @@ def test_offset_rate_clock_restamp_and_done(ros_graph, probe, tmp_path: Path) ->
     assert [pairs[s] for s in stamps[:2 * N_FRAMES]] == [stamp_ns(i % N_FRAMES) for i in range(2 * N_FRAMES)]
 
 
+def test_lockstep_gives_up_on_a_silent_consumer(ros_graph, tmp_path: Path) -> None:
+    source = tmp_path / "source"
+    write_source_bag(source, "sqlite3", compressed=False)
+    launcher = ros_graph({"nodes": [player(source, rate=0.0, wait_for=["/nobody"], wait_timeout_s=0.2,
+                                           max_consecutive_timeouts=3, startup_timeout_s=0.5)]})
+    assert launcher.wait_for_state("player", ("exited", "failed"), timeout=60), launcher.logs("player")
+    assert launcher.status()["player"].exit_codes == (1,)
+    assert any("3 frames in a row got no answer from /nobody" in line for line in launcher.logs("player"))
+
+
 BAD_CASES = ["missing", "no_images", "truncated"]
 
 

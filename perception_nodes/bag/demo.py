@@ -26,7 +26,8 @@ IMAGE_TOPIC = "/camera/image_raw/compressed"
 INFO_TOPIC = "/camera/camera_info"
 START_NS = 1_767_225_600 * 1_000_000_000  # 2026-01-01T00:00:00Z: fixed, so the bag is reproducible
 CANDIDATES_PER_SEGMENT = 40
-PREVIEW_SAMPLES = 5
+PREVIEW_SAMPLES = 8
+TOO_CLOSE_M = 6.0  # a vehicle nearer than this in front of the camera looks like a crash
 GT_FORMAT = "roadsense-demo-gt/1"
 
 
@@ -61,16 +62,21 @@ def _features(frames: list[Any]) -> set[str]:
         found.add("dusk")
     if _lead_closing(frames):
         found.add("lead vehicle approaching")
+    if any(d < TOO_CLOSE_M for f in frames for d in _central_vehicles(f).values()):
+        found.add("vehicle too close")
     return found
+
+
+def _central_vehicles(frame: Any) -> dict[int, float]:
+    """track id -> distance of the vehicles near the image centre (in or near the ego lane)."""
+    width = frame.image.shape[1]
+    return {o.track_id: o.distance_m for o in frame.objects if o.category == CATEGORY_VEHICLE
+            and abs((o.box[0] + o.box[2]) / 2 - width / 2) < 0.12 * width}
 
 
 def _lead_closing(frames: list[Any]) -> bool:
     """A vehicle near the image centre whose distance shrinks by a third and ends within 25 m."""
-    def central(f: Any) -> dict[int, float]:
-        width = f.image.shape[1]
-        return {o.track_id: o.distance_m for o in f.objects if o.category == CATEGORY_VEHICLE
-                and abs((o.box[0] + o.box[2]) / 2 - width / 2) < 0.12 * width}
-    first, last = central(frames[0]), central(frames[-1])
+    first, last = _central_vehicles(frames[0]), _central_vehicles(frames[-1])
     return any(last[t] < 25.0 and last[t] < 0.67 * first[t] for t in first.keys() & last.keys())
 
 
@@ -84,7 +90,8 @@ SEGMENT_WANTS = {
 
 
 def _score(found: set[str], required: list[str], nice: list[str]) -> int:
-    return 100 * len(found & set(required)) + 10 * len(found & set(nice)) + len(found)
+    penalty = 1000 if "vehicle too close" in found else 0
+    return 100 * len(found & set(required)) + 10 * len(found & set(nice)) + len(found) - penalty
 
 
 def choose_segments(seed: int, frames_per_segment: int, fps: float, log: Callable[[str], None] = print,
@@ -104,7 +111,7 @@ def choose_segments(seed: int, frames_per_segment: int, fps: float, log: Callabl
             score = _score(found, required, nice)
             if score > best[0]:
                 best = (score, candidate, found)
-            if set(required + nice) <= found:
+            if set(required + nice) <= found and "vehicle too close" not in found:
                 break
         _, chosen, found = best
         missing = [w for w in required + nice if w not in found]

@@ -38,6 +38,8 @@ PARAMS = [
     Param("rate", "playback speed: 1 recorded rate, 2 twice as fast, 0 no pacing", 0.0, 1000.0),
     Param("wait_for", "lockstep: topics that must publish each frame's stamp before the next frame; '' = none"),
     Param("wait_timeout_s", "longest lockstep wait per frame [s]", 0.0, 3600.0),
+    Param("max_consecutive_timeouts", "lockstep: fail (exit 1) after this many frames in a row got no answer; "
+          "0 = never", 0, 1000000),
     Param("restamp", "stamp frames with the current time instead of keeping the recorded stamps"),
     Param("loop", "play the bag again and again"),
     Param("start_offset_s", "skip this many seconds from the start of the bag", 0.0, 1e7),
@@ -119,7 +121,7 @@ class BagPlayer(Node):
         # sent stamp -> recorded stamp of every frame, so results of a restamped replay can be
         # matched to the bag's ground truth (record it beside the results)
         self.time_ref_pub = self.create_publisher(TimeReference, TIME_REFERENCE_TOPIC, OUTPUT_QOS)
-        self.sent = self.skipped = self.timeouts = 0
+        self.sent = self.skipped = self.timeouts = self.timeouts_in_a_row = 0
         self.failed = False
         self._stop = threading.Event()
         self.create_timer(0.2, self._subscribe_wait_topics)
@@ -217,9 +219,19 @@ class BagPlayer(Node):
         if self.wait_topics:
             missing = self.board.wait(stamp_ns, self.p["wait_timeout_s"], self._stop)
             if missing and not self._stop.is_set():
-                self.timeouts += 1
-                self.get_logger().warning(f"frame {stamp_ns}: no answer from {', '.join(missing)} "
-                                          f"within {self.p['wait_timeout_s']} s")
+                self._timed_out(stamp_ns, missing)
+            else:
+                self.timeouts_in_a_row = 0
+
+    def _timed_out(self, stamp_ns: int, missing: list[str]) -> None:
+        self.timeouts += 1
+        self.timeouts_in_a_row += 1
+        self.get_logger().warning(f"frame {stamp_ns}: no answer from {', '.join(missing)} "
+                                  f"within {self.p['wait_timeout_s']} s")
+        limit = self.p["max_consecutive_timeouts"]
+        if limit and self.timeouts_in_a_row >= limit:  # a dead consumer must not stall us for hours
+            raise BagError(f"bag {self.bag.path}: {limit} frames in a row got no answer from "
+                           f"{', '.join(missing)}; is the graph running? giving up")
 
     def _to_image(self, message: BagMessage) -> tuple[Image, int]:
         """The frame as bgr8 Image with the stamp it goes out with, and its recorded stamp."""
