@@ -114,6 +114,8 @@ def draw_ground(ctx: Ctx) -> None:
     draw_markings(ctx)
     draw_crosswalks(ctx)
     draw_shadows(ctx)
+    if ctx.night:  # the ego's low beams light the road ahead
+        cv2.multiply(cv.image, _headlight_gain(cam), dst=cv.image, scale=1 / 64.0)
     d0, d1 = _ground_depth(cam)
     if first < cam.height:
         rows = slice(first, cam.height)
@@ -165,9 +167,9 @@ def draw_crosswalks(ctx: Ctx) -> None:
 def draw_shadows(ctx: Ctx) -> None:
     """Dark contact patches under vehicles (so the road under a car is not lit like open road)."""
     for v, ds in ctx.vehicle_poses:
-        ds_lo = ds - 0.3
-        uv = _ground_poly(ctx, np.array([ds_lo, ds_lo + v.length + 0.6]), v.lat - 1.1, v.lat + 1.1, 0.0)
-        _fill(ctx.canvas.image, uv, ctx.lit(ctx.cfg.road_color, 0.35))
+        ds_lo = ds - 0.15
+        uv = _ground_poly(ctx, np.array([ds_lo, ds_lo + v.length + 0.3]), v.lat - 1.0, v.lat + 1.0, 0.0)
+        _fill(ctx.canvas.image, uv, ctx.lit(ctx.cfg.road_color, 0.45))
 
 
 # ---------------------------------------------------------------------------------------
@@ -514,7 +516,7 @@ def _headlight_gain(cam: CameraModel) -> np.ndarray:
     d = np.where(np.isfinite(d), d, 1e4)
     x = ((np.arange(cam.width) - cam.cx) / cam.fx)[None, :] * d
     cone = np.exp(-(x / (0.35 * d + 1.2)) ** 2) * np.clip(1 - d / 55.0, 0, 1)
-    gain = 64 * (1 + 3.0 * cone)
+    gain = 64 * (1 + 2.2 * cone)
     return np.repeat(gain.clip(0, 255).astype(np.uint8)[..., None], 3, axis=2)
 
 
@@ -524,6 +526,9 @@ def _draw_halos(ctx: Ctx) -> None:
         if pt[2] < 1.0:
             continue
         u, vv = ctx.cam.project(pt[None])[0]
+        iu, iv = int(round(u)), int(round(vv))
+        if 0 <= iu < ctx.cam.width and 0 <= iv < ctx.cam.height and ctx.canvas.depth[iv, iu] < pt[2] - 0.3:
+            continue  # lamp hidden behind something nearer
         r = int(round(radius_m * ctx.cam.fx / pt[2]))
         if r < 1 or not (-2 * r < u < ctx.cam.width + 2 * r and -2 * r < vv < ctx.cam.height + 2 * r):
             continue
@@ -560,8 +565,6 @@ def _noise_bank(h: int, w: int, level: int) -> tuple[np.ndarray, np.ndarray]:
 
 def sensor_effects(ctx: Ctx, rng: np.random.Generator) -> None:
     cv, cfg, cam = ctx.canvas, ctx.cfg, ctx.cam
-    if ctx.night:
-        cv2.multiply(cv.image, _headlight_gain(cam), dst=cv.image, scale=1 / 64.0)
     _draw_halos(ctx)
     if cfg.blur > 0:
         sigma = cfg.blur * cam.width / 1280.0
