@@ -155,9 +155,11 @@ def test_empty_and_all_nan_boxes_are_invalid() -> None:
     holes = np.zeros((100, 100), np.float32)
     assert math.isnan(hierarchical_distance(holes, (10, 10, 40, 40), (100, 100)))
     assert math.isnan(median_distance(holes, (10, 10, 40, 40), (100, 100)))
-    # the mask removes every pixel of a box on the road only
+    # the mask removes every pixel of a box on the road only: invalid, or unmasked with the fallback
     road_box = (0, 80, 20, 100)
-    assert math.isnan(hierarchical_distance(depth, road_box, (100, 100), classes, DistanceConfig(use_mask=True)))
+    strict = DistanceConfig(use_mask=True, mask_fallback=False)
+    assert math.isnan(hierarchical_distance(depth, road_box, (100, 100), classes, strict))
+    assert hierarchical_distance(depth, road_box, (100, 100), classes, DistanceConfig(use_mask=True)) == 40.0
     assert math.isnan(hierarchical_from_crop(np.empty((0, 0), np.float32)))
 
 

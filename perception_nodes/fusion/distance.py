@@ -35,6 +35,7 @@ class DistanceConfig:
     inlier_sigmas: float = 2.0
     pool_kernels: tuple[int, ...] = (2, 3, 5)
     min_valid_pixels: int = 1  # fewer valid depth pixels in the box -> invalid
+    mask_fallback: bool = True  # mask leaves too few pixels (segmentation missed the object): measure unmasked
 
 
 def scale_box(box: Box, image_size: tuple[int, int], depth_shape: tuple[int, int]) -> tuple[int, int, int, int] | None:
@@ -156,15 +157,21 @@ class BoxDepth:
 
 def box_depth(depth: np.ndarray, box: Box, image_size: tuple[int, int],
               class_ids: np.ndarray | None = None, config: DistanceConfig = DistanceConfig()) -> BoxDepth:
-    """Steps 1-3: crop by the box scaled to the depth resolution, mask (if on), invalid -> NaN."""
+    """Steps 1-3: crop by the box scaled to the depth resolution, invalid -> NaN, mask (if on).
+
+    With mask_fallback, a mask that leaves fewer than min_valid_pixels is ignored: a detected object the
+    segmentation missed still gets a (background-biased) distance instead of none.
+    """
     bounds = scale_box(box, image_size, depth.shape[:2])
-    crop = crop_depth(depth, bounds)
+    crop = invalid_to_nan(crop_depth(depth, bounds))
     if config.use_mask and class_ids is not None and crop.size:
         if class_ids.shape[:2] != depth.shape[:2]:
             raise ValueError(f"class ids {class_ids.shape} and depth {depth.shape} differ in size")
         x0, y0, x1, y1 = bounds
-        crop = mask_by_classes(crop, class_ids[y0:y1, x0:x1], config.mask_classes)
-    return BoxDepth(invalid_to_nan(crop))
+        masked = BoxDepth(mask_by_classes(crop, class_ids[y0:y1, x0:x1], config.mask_classes))
+        if masked.valid_pixels >= max(1, config.min_valid_pixels) or not config.mask_fallback:
+            return masked
+    return BoxDepth(crop)
 
 
 def hierarchical_from_crop(crop: np.ndarray, config: DistanceConfig = DistanceConfig()) -> float:
