@@ -13,7 +13,7 @@ from perception_nodes.classes import ROAD, SIDEWALK, SKY
 from perception_nodes.depth.preprocess import IMAGENET_MEAN, IMAGENET_STD, preprocess
 from perception_nodes.depth.scale import (GroundPlaneScaler, Intrinsics, depth_to_disp, disp_to_depth,
                                           fit_plane_height)
-from perception_nodes.depth.segpost import postprocess_segmentation
+from perception_nodes.depth.segpost import postprocess_class_ids
 from perception_nodes.models.sgdepth import (CheckpointMismatchError, SGDepth, SGDepthConfig, load_sgdepth,
                                              load_state_dict_strict, save_checkpoint)
 from perception_nodes.paths import shared_dir
@@ -205,7 +205,7 @@ def test_seg_postprocessing_on_hand_made_masks():
     ids[60:, 140:160] = SIDEWALK         # second, smaller sidewalk
     ids[20:22, 80:82] = SIDEWALK         # speck: dropped as too small
     ids[30:32, 100:103] = ROAD           # road speck: removed from the clean road
-    res = postprocess_segmentation(ids, (1280, 720))
+    res = postprocess_class_ids(ids, (1280, 720))
     assert len(res.sidewalk_polygons) == 2
     areas = [cv2.contourArea(p.astype(np.float32)) for p in res.sidewalk_polygons]
     assert areas[0] > areas[1]  # largest first
@@ -218,7 +218,7 @@ def test_seg_postprocessing_on_hand_made_masks():
 
 
 def test_seg_postprocessing_without_road_or_sidewalk():
-    res = postprocess_segmentation(np.full((40, 60), SKY, np.uint8), (640, 480))
+    res = postprocess_class_ids(np.full((40, 60), SKY, np.uint8), (640, 480))
     assert res.road_polygon.shape == (0, 2) and res.sidewalk_polygons == [] and not res.road_mask.any()
 
 

@@ -76,8 +76,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
         ["sidewalk (raw network mask)", figures["sidewalk_mask_iou"], figures["sidewalk_mask_iou_share_gt_0_5"]],
         ["road (clean mask)", figures["road_iou"], figures["road_iou_share_gt_0_5"]],
     ]
-    report.print_table(f"Segmentation, synthetic test scenes {args.seed}..{args.seed + args.frames - 1}",
-                       ["mask", "mean IoU", "share IoU>0.5"], rows)
+    report.print_table(f"Segmentation, synthetic test scenes {args.seed}..{args.seed + args.frames - 1} "
+                       f"(sidewalk: the {figures['sidewalk_frames']} frames with one; "
+                       f"{figures['no_sidewalk_correct_share']:.2f} of the {figures['no_sidewalk_frames']} "
+                       f"others predicted without)", ["mask", "mean IoU", "share IoU>0.5"], rows)
     depth_rows = [[f"{name} ({'factor %.3f' % figures['fixed_factor'] if name == 'fixed' else 'per frame'})",
                    figures[f"depth_{name}_absrel"], figures[f"depth_{name}_delta"],
                    figures[f"depth_{name}_vehicle_absrel"]] for name in ("fixed", "ground_plane")]

@@ -4,7 +4,8 @@ Scenes render_scene(seed + i), i < frames, at the 1280x720 camera. Per frame the
 both metric-scale methods are applied to the same relative depth so they are compared on equal terms.
 Depth follows the KITTI protocol of the original (prediction upsampled bilinearly to the ground-truth
 size, pixels with 1e-3 < depth < 80 m, per-frame means averaged over frames) but WITHOUT the median
-rescaling: our depth is meant to be metric. Masks follow the lanes' convention: both empty -> IoU 1.
+rescaling: our depth is meant to be metric. Sidewalk IoU is averaged over the frames whose ground truth
+has a sidewalk (the others are scored separately: share with no sidewalk predicted).
 """
 from __future__ import annotations
 
@@ -110,14 +111,21 @@ def _score_masks(acc: _Accumulator, result, frame, size: tuple[int, int]) -> Non
         return cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool)
 
     truth_sw, truth_road = frame.class_ids == SIDEWALK, frame.class_ids == ROAD
-    acc.add("sidewalk_iou", mask_iou(up(result.seg.sidewalk_mask), truth_sw))
-    acc.add("sidewalk_mask_iou", mask_iou(up(result.class_ids == SIDEWALK), truth_sw))
+    hulls = up(result.seg.sidewalk_mask)
+    if truth_sw.any():  # IoU over frames that have a sidewalk; the others score false alarms
+        acc.add("sidewalk_iou", mask_iou(hulls, truth_sw))
+        acc.add("sidewalk_mask_iou", mask_iou(up(result.class_ids == SIDEWALK), truth_sw))
+    else:
+        acc.add("no_sidewalk_correct", float(not hulls.any()))
     acc.add("road_iou", mask_iou(up(result.seg.road_mask), truth_road))
 
 
 def _summary(acc: _Accumulator, seed: int, frames: int, fitted: int, fixed_factor: float) -> dict:
     out = {"seed": seed, "frames": frames, "fixed_factor": fixed_factor,
-           "ground_plane_fitted_share": fitted / max(frames, 1), "sgdepth_ms_mean": acc.mean("ms")}
+           "ground_plane_fitted_share": fitted / max(frames, 1), "sgdepth_ms_mean": acc.mean("ms"),
+           "sidewalk_frames": len(acc.values.get("sidewalk_iou", [])),
+           "no_sidewalk_frames": len(acc.values.get("no_sidewalk_correct", [])),
+           "no_sidewalk_correct_share": acc.mean("no_sidewalk_correct")}
     for key in ("sidewalk_iou", "sidewalk_mask_iou", "road_iou"):
         out[key] = acc.mean(key)
         out[f"{key}_share_gt_0_5"] = acc.share_above(key, 0.5)

@@ -15,7 +15,8 @@ import torch
 
 from perception_nodes.depth.preprocess import DEFAULT_INPUT_SIZE, check_input_size, resize_bgr, to_tensor
 from perception_nodes.depth.scale import GroundPlaneScaler, Intrinsics, disp_to_depth
-from perception_nodes.depth.segpost import SegPostConfig, SegPostResult, postprocess_segmentation
+from perception_nodes.classes import ROAD, SIDEWALK
+from perception_nodes.depth.segpost import SegPostConfig, SegPostResult, clean_road_mask, postprocess_segmentation
 from perception_nodes.models.sgdepth import SGDepth, load_sgdepth
 from perception_nodes.paths import WEIGHTS_DIR
 
@@ -36,6 +37,7 @@ class PipelineConfig:
     cx: float = 0.0
     cy: float = 0.0
     hfov_deg: float = 65.0
+    mask_width: int = 0                # road / sidewalk masks at this width (source aspect); 0 = output width
 
 
 @dataclass
@@ -81,25 +83,37 @@ class DepthSegPipeline:
         return Intrinsics.from_params(source_size[0], source_size[1], c.fx, c.fy, c.cx, c.cy, c.hfov_deg)
 
     @torch.inference_mode()
-    def infer(self, bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Frame -> (sigmoid disparity, class ids) at the network's input size."""
+    def infer(self, bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Frame -> (sigmoid disparity, class ids, road / sidewalk margins 2xHxW) at the network's input size.
+
+        A margin is the class's logit minus the best other logit: > 0 where argmax picks it, and smooth,
+        so upsampling it bilinearly gives sub-pixel mask boundaries.
+        """
         out = self.model(to_tensor(resize_bgr(bgr, self.input_size)))
-        disp = out["disp_0"][0, 0].numpy()
-        class_ids = out["segmentation_logits_0"][0].argmax(0).numpy().astype(np.uint8)
-        return disp, class_ids
+        logits = out["segmentation_logits_0"][0]
+        class_ids = logits.argmax(0)
+        margins = []
+        for cls in (ROAD, SIDEWALK):
+            others = logits.clone()
+            others[cls] = -torch.inf
+            margins.append(logits[cls] - others.max(0).values)
+        return out["disp_0"][0, 0].numpy(), class_ids.numpy().astype(np.uint8), torch.stack(margins).numpy()
 
     def __call__(self, bgr: np.ndarray) -> DepthSegOutput:
         start = time.perf_counter()
         source_size = (bgr.shape[1], bgr.shape[0])
-        disp, ids = self.infer(bgr)
+        disp, ids, margins = self.infer(bgr)
         t_net = time.perf_counter()
         size = output_size(self.input_size, source_size)
         # resize in disparity space (smooth), nearest for labels
         scaled_disp, _ = disp_to_depth(cv2.resize(disp, size, interpolation=cv2.INTER_LINEAR))
         rel_depth = (1.0 / scaled_disp).astype(np.float32)
         class_ids = cv2.resize(ids, size, interpolation=cv2.INTER_NEAREST)
-        seg = postprocess_segmentation(class_ids, source_size, self.seg_cfg)
-        method, factor = self._scale(rel_depth, seg.road_mask, source_size, size)
+        mask_size = output_size((self.cfg.mask_width or size[0], 0), source_size)
+        road, sidewalk = (cv2.resize(m, mask_size, interpolation=cv2.INTER_LINEAR) > 0 for m in margins)
+        seg = postprocess_segmentation(road, sidewalk, source_size, self.seg_cfg)
+        fit_road = seg.road_mask if mask_size == size else clean_road_mask(class_ids == ROAD, self.seg_cfg)
+        method, factor = self._scale(rel_depth, fit_road, source_size, size)
         depth = (rel_depth * factor).astype(np.float32)
         end = time.perf_counter()
         return DepthSegOutput(depth, class_ids, rel_depth, method, factor, seg, (end - start) * 1e3,

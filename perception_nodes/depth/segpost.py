@@ -67,17 +67,25 @@ def sidewalk_hulls(sidewalk: np.ndarray, cfg: SegPostConfig = SegPostConfig()) -
     return [cv2.convexHull(c) for c in _contours_by_area(closed, min_area)[: cfg.max_sidewalks]]
 
 
-def postprocess_segmentation(class_ids: np.ndarray, source_size: tuple[int, int],
+def postprocess_segmentation(road: np.ndarray, sidewalk: np.ndarray, source_size: tuple[int, int],
                              cfg: SegPostConfig = SegPostConfig()) -> SegPostResult:
-    """HxW train-id map -> cleaned road / sidewalk masks and polygons in source pixels (width, height)."""
-    road = clean_road_mask(class_ids == ROAD, cfg)
+    """Raw road / sidewalk masks (HxW bool, any resolution) -> cleaned masks and polygons in source
+    pixels (width, height)."""
+    shape = road.shape
+    road = clean_road_mask(road, cfg)
     road_polygon = np.zeros((0, 2), np.float32)
     road_contours = _contours_by_area(road, 1.0)
     if road_contours:
-        road_polygon = _to_source(cv2.convexHull(road_contours[0]), class_ids.shape, source_size)
-    hulls = sidewalk_hulls(class_ids == SIDEWALK, cfg)
-    sidewalk_mask = np.zeros(class_ids.shape, np.uint8)
+        road_polygon = _to_source(cv2.convexHull(road_contours[0]), shape, source_size)
+    hulls = sidewalk_hulls(sidewalk, cfg)
+    sidewalk_mask = np.zeros(shape, np.uint8)
     if hulls:
         cv2.fillPoly(sidewalk_mask, hulls, 1)
     return SegPostResult(road_mask=road, sidewalk_mask=sidewalk_mask.astype(bool), road_polygon=road_polygon,
-                         sidewalk_polygons=[_to_source(h, class_ids.shape, source_size) for h in hulls])
+                         sidewalk_polygons=[_to_source(h, shape, source_size) for h in hulls])
+
+
+def postprocess_class_ids(class_ids: np.ndarray, source_size: tuple[int, int],
+                          cfg: SegPostConfig = SegPostConfig()) -> SegPostResult:
+    """The same from a train-id map."""
+    return postprocess_segmentation(class_ids == ROAD, class_ids == SIDEWALK, source_size, cfg)

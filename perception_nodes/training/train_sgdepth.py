@@ -61,6 +61,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="> 0 adds the original's self-supervised loss on Drive triplets")
     p.add_argument("--val-frames", type=int, default=12)
     p.add_argument("--export", default="", help="write the bundled fp16 weights here when the run ends")
+    p.add_argument("--export-only", action="store_true", help="only export --out's last.pt to --export")
+    p.add_argument("--calibrate-frames", type=int, default=20, help="val scenes for the fixed depth factor")
 
 
 # ---------------------------------------------------------------- data
@@ -314,6 +316,9 @@ def save_state(path: Path, model: SGDepth, opt: torch.optim.Optimizer, step: int
 
 
 def train(args: argparse.Namespace) -> int:
+    if args.export_only:
+        export(Path(args.out), Path(args.export), args.calibrate_frames)
+        return 0
     import torch
 
     from perception_nodes.depth.preprocess import check_input_size
@@ -386,11 +391,34 @@ def train(args: argparse.Namespace) -> int:
     save_state(ckpt_path, model, opt, step, elapsed, rng, args, history)
     log(out, f"stopped at step {step} after {elapsed / 60:.1f} min; val {history[-1]}")
     if args.export:
-        meta = {"steps": step, "minutes": round(elapsed / 60, 1), "seed": args.seed, "input_size": list(size),
-                "train_frames": cache.filled, "command": " ".join(sys.argv)}
-        save_checkpoint(model.eval(), args.export, half=True, meta=meta)
-        log(out, f"exported {args.export}")
+        export(out, Path(args.export), args.calibrate_frames)
     return 0
+
+
+def export(run_dir: Path, path: Path, calibrate_frames: int = 20) -> None:
+    """Run folder's last.pt -> bundled fp16 weights, with the fixed depth factor calibrated on val scenes."""
+    import torch
+
+    from perception_nodes.depth.evaluate import calibrate_fixed_factor
+    from perception_nodes.depth.pipeline import DepthSegPipeline, PipelineConfig
+    from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig, TRAINING_ONLY_PREFIX, save_checkpoint
+
+    state = torch.load(run_dir / "last.pt", map_location="cpu", weights_only=False)
+    model = SGDepth(SGDepthConfig.from_dict({**state["config"], "with_pose": False}))
+    model.load_state_dict({k: v for k, v in state["model"].items() if not k.startswith(TRAINING_ONLY_PREFIX)})
+    a = state["args"]
+    size = [int(v) for v in a["input_size"].lower().split("x")]
+    factor = 1.0
+    if calibrate_frames > 0:
+        pipeline = DepthSegPipeline(model, PipelineConfig(input_size=tuple(size), scale_method="relative"))
+        factor = calibrate_fixed_factor(pipeline, VAL_SEED_BASE + 1000, calibrate_frames)
+    meta = {"steps": state["step"], "minutes": round(state["elapsed_s"] / 60, 1), "seed": a["seed"],
+            "input_size": size, "train_frames": min(a["cache_frames"], state["step"] * a["render_per_step"] + a["batch"]),
+            "fixed_scale_factor": factor, "calibration": f"median of per-frame median(gt/pred), val scenes "
+                                                        f"{VAL_SEED_BASE + 1000}..+{calibrate_frames}",
+            "args": a, "val_history": state.get("history", [])}
+    save_checkpoint(model.eval(), path, half=True, meta=meta)
+    log(run_dir, f"exported {path} (fixed factor {factor:.4f})")
 
 
 def log(out: Path, line: str) -> None:
