@@ -30,6 +30,9 @@ def run_launch(args: argparse.Namespace) -> int:
     if args.dry_run:
         for spec in graph.nodes:
             print(f"[{spec.name}] " + " ".join(launcher.command(spec)))
+            if spec.parameters:  # the temporary params file is gone when this returns
+                print(f"[{spec.name}]   parameters: {spec.parameters}")
+        launcher.stop()
         return 0
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
