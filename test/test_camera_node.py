@@ -172,3 +172,16 @@ def test_output_size_keeps_the_aspect_ratio_when_one_side_is_zero() -> None:
     assert output_size((960, 540), 480, 0) == (480, 270)
     assert output_size((960, 540), 0, 135) == (240, 135)
     assert resize_frame(np.zeros((540, 960, 3), np.uint8), 320, 200).shape == (200, 320, 3)
+
+
+def test_synthetic_source_publishes_at_the_requested_size(probe, ros_graph) -> None:
+    images = probe.subscribe("/camera/image_raw", Image, transform=lambda m: (m.width, m.height, m.encoding))
+    infos = probe.subscribe("/camera/camera_info", CameraInfo, keep=1)
+    launcher = ros_graph(camera(source="synthetic", width=320, height=180, rate=10.0))
+    assert set(images.wait_for(2, timeout=60)) == {(320, 180, "bgr8")}, launcher.logs("camera")
+    info = infos.first(timeout=10)
+    assert 200.0 < info.k[0] < 300.0 and info.k[2] == pytest.approx(160.0)  # ~65 deg FOV at 320 px
+    try:
+        import perception_nodes.synth.camera_source  # noqa: F401
+    except ImportError:  # until the synthetic world provides it: the test pattern, with a warning
+        assert any("using the test pattern" in line for line in launcher.logs("camera"))
