@@ -170,3 +170,40 @@ def test_gui_node_renders_the_fused_frames_and_marks_partial_ones(probe, ros_gra
     ok, first = capture.read()
     capture.release()
     assert frames == 4 and ok and first.shape == (H, W + panel_width(H), 3)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_gui_node_serves_the_live_page_without_any_subscriber(probe, ros_graph) -> None:
+    import json
+    import time
+    import urllib.request
+
+    port = _free_port()
+    pub = probe.publisher("/camera/image_raw", Image)
+    params = {"use_objects": False, "use_lanes": False, "use_depth_seg": False, "use_scene": False,
+              "live_port": port}
+    launcher = ros_graph({"nodes": [node("gui_node", "gui", parameters=params, restart="never")]})
+    assert launcher.wait_for_log("gui", f"127.0.0.1:{port}", timeout=30), launcher.logs("gui")
+    probe.wait_for_subscribers(pub, timeout=20)
+    url = f"http://127.0.0.1:{port}"
+    def served_frames() -> int:
+        return json.loads(urllib.request.urlopen(url + "/scene.json", timeout=5).read())["frame"]
+
+    for k in range(3):  # one at a time: the camera input is latest-only
+        pub.publish(camera_image(k))
+        deadline = time.monotonic() + 15
+        while served_frames() < k + 1 and time.monotonic() < deadline:  # rendered with no subscriber
+            time.sleep(0.05)
+        assert served_frames() == k + 1
+    with urllib.request.urlopen(url + "/frame.jpg", timeout=5) as response:
+        assert response.headers["Content-Type"] == "image/jpeg" and len(response.read()) > 1000
+    assert b"scene.json" in urllib.request.urlopen(url + "/", timeout=5).read()
+    launcher.stop()
+    assert launcher.wait_for_log("gui", "HUD frames: 3 rendered (0 partial)", timeout=10), launcher.logs("gui")
