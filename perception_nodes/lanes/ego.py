@@ -97,10 +97,13 @@ def ego_lane(lines: list[np.ndarray], roi: Roi, step_px: float = 5.0, road_edge:
         else:
             xr = edge_r if outer is None else np.fmin(edge_r, xl + width_factor * (xl - _line_x(lines, outer, ys)))
     keep = np.isfinite(xl) & np.isfinite(xr) & (xr > xl)  # the lines meet towards the horizon: stop there
-    if keep.sum() < 2 or not keep[0]:
+    if keep.sum() < 2:
         return result
-    cut = int(np.argmin(keep)) if not keep.all() else len(ys)
-    ys, xl, xr = ys[:cut], xl[:cut], xr[:cut]
+    first = int(np.argmax(keep))  # rows below the ROI (if any) are skipped
+    cut = first + (int(np.argmin(keep[first:])) if not keep[first:].all() else len(ys) - first)
+    ys, xl, xr = ys[first:cut], xl[first:cut], xr[first:cut]
+    if len(ys) < 2:
+        return result
     outline = np.concatenate([np.stack([xl, ys], 1), np.stack([xr, ys], 1)[::-1]])
     region = np.zeros((height, width), np.uint8)
     cv2.fillPoly(region, [np.round(outline).astype(np.int32)], 1)

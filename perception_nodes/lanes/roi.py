@@ -72,7 +72,9 @@ def road_roi(class_ids: np.ndarray, image_size: tuple[int, int], dilate_px: int 
         mask = cv2.erode(mask, _disk(max(int(round(erode_px * scale)), 1)))
     outline, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     hull = cv2.convexHull(max(outline, key=cv2.contourArea)).reshape(-1, 2).astype(np.float64)
-    polygon = np.clip((hull + 0.5) / scale - 0.5, 0, [width - 1, height - 1]).astype(np.float32)
+    # edge pixels map to edge pixels, so a road reaching the image border keeps its bottom row
+    gain = np.array([(width - 1) / max(work[0] - 1, 1), (height - 1) / max(work[1] - 1, 1)])
+    polygon = np.clip(hull * gain, 0, [width - 1, height - 1]).astype(np.float32)
     full = np.zeros((height, width), np.uint8)
     cv2.fillConvexPoly(full, np.round(polygon).astype(np.int32), 1)
     return Roi(full, polygon, dynamic=True)
