@@ -208,9 +208,3 @@ def median_distance(depth: np.ndarray, box: Box, image_size: tuple[int, int],
 
 METHODS = {"hierarchical": hierarchical_distance, "median": median_distance}
 
-
-def relative_accuracy(true_m: float, pred_m: float) -> float:
-    """The paper's RA = 1 - |d_true - d_pred| / d_true; NaN prediction counts as RA 0 (a miss)."""
-    if not math.isfinite(pred_m):
-        return 0.0
-    return 1.0 - abs(true_m - pred_m) / true_m

@@ -7,14 +7,14 @@ any resolution; boxes are scaled to it by the distance functions themselves.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
 import numpy as np
 
 from perception_nodes.classes import CATEGORY_VEHICLE
-from perception_nodes.fusion.distance import METHODS, DistanceConfig, relative_accuracy
+from perception_nodes.fusion.distance import METHODS, DistanceConfig
+from perception_nodes.metrics import distance_stats
 
 DepthSource = Callable[[object], tuple[np.ndarray, np.ndarray | None]]
 PAPER_AREA = 6000.0
@@ -24,16 +24,19 @@ RA_CORRECT = 0.8
 
 @dataclass
 class Scores:
-    ra: list[float] = field(default_factory=list)
+    true_m: list[float] = field(default_factory=list)
+    pred_m: list[float] = field(default_factory=list)
 
     def add(self, true_m: float, pred_m: float) -> None:
-        self.ra.append(relative_accuracy(true_m, pred_m))
+        self.true_m.append(true_m)
+        self.pred_m.append(pred_m)
 
     def figures(self) -> dict[str, float]:
-        ra = np.asarray(self.ra, np.float64)
-        if not ra.size:
-            return {"mean_ra": math.nan, "share_correct": math.nan, "count": 0}
-        return {"mean_ra": float(ra.mean()), "share_correct": float((ra > RA_CORRECT).mean()), "count": int(ra.size)}
+        """metrics.distance_stats; an invalid (NaN) distance counts as a miss: predicted 0 m, RA 0."""
+        pred = np.nan_to_num(np.asarray(self.pred_m, np.float64), nan=0.0)
+        stats = distance_stats(self.true_m, pred, RA_CORRECT)
+        return {"mean_ra": stats["mean_ra"], "share_correct": stats["share_correct"], "count": stats["n"],
+                "invalid": int(np.isnan(np.asarray(self.pred_m, np.float64)).sum())}
 
 
 def variants() -> list[tuple[str, str, bool]]:
