@@ -5,7 +5,8 @@ previews) to show something: a city stretch with traffic lights that change, ped
 signs; a lead vehicle that the ego closes in on; an unmarked road. Frames are JPEG
 CompressedImage on /camera/image_raw/compressed (+ CameraInfo on /camera/camera_info) with
 continuous stamps. The ground truth (<out>_gt.json) holds per frame: stamp, segment, boxes with
-labels / light state / sign type / true distance / track id, lane polylines, ego-lane polygon.
+labels / light state / sign type / true distance / track id, lane polylines, ego-lane polygon,
+road and sidewalk outlines (polygons of the class-id masks, simplified to 2 px).
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ import cv2
 import numpy as np
 
 from perception_nodes.bag.types import typestore
-from perception_nodes.classes import CATEGORY_VEHICLE
+from perception_nodes.classes import CATEGORY_VEHICLE, ROAD, SIDEWALK
 from perception_nodes.bag.writer import BagWriter
 
 IMAGE_TOPIC = "/camera/image_raw/compressed"
@@ -126,6 +127,16 @@ def _r(values: Any) -> Any:
     return np.round(np.asarray(values, np.float64), 1).tolist()
 
 
+def mask_polygons(mask: np.ndarray, min_area_px: float = 50.0, epsilon_px: float = 2.0) -> list[list[list[float]]]:
+    """Outlines of a binary mask, largest first, simplified to `epsilon_px` (compact GT, not full masks).
+
+    Holes are not kept: fill the polygons to get the mask back (what the IoU metrics need).
+    """
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    contours = sorted((c for c in contours if cv2.contourArea(c) >= min_area_px), key=cv2.contourArea, reverse=True)
+    return [_r(cv2.approxPolyDP(c, epsilon_px, True).reshape(-1, 2)) for c in contours]
+
+
 def frame_ground_truth(frame: Any, index: int, stamp_ns: int, segment: str) -> dict[str, Any]:
     return {
         "index": index, "stamp_ns": stamp_ns, "segment": segment,
@@ -138,6 +149,8 @@ def frame_ground_truth(frame: Any, index: int, stamp_ns: int, segment: str) -> d
         "lanes": [{"position": int(lane.position), "marking": lane.marking, "points_px": _r(lane.points_px)}
                   for lane in frame.lanes],
         "ego_lane_polygon": _r(frame.ego_lane_polygon),
+        "road_polygons": mask_polygons(frame.class_ids == ROAD),
+        "sidewalk_polygons": mask_polygons(frame.class_ids == SIDEWALK),
     }
 
 

@@ -1,0 +1,164 @@
+"""The paper's accuracy tables for a graph run: the results bag scored against the drive's ground truth.
+
+Results are matched to ground-truth frames by the recorded stamp: /bag_player/time_reference
+(recorded with the results) maps each sent stamp to the stamp in the source bag; without it the
+result stamps are taken as recorded stamps. Metrics are perception_nodes.metrics (DESIGN 7):
+- lane: IoU of the ego-lane polygon (LaneArray.ego_lane_polygon) with the true one, over frames
+  whose ground truth has an ego lane; sidewalk: IoU of the filled sidewalk polygons, over frames
+  with a true sidewalk. "confidence" = share of frames with IoU > 0.5.
+- detection per paper row (vehicles, pedestrians, traffic lights with the right colour, signs
+  with the right type) at IoU 0.5. Ground truth smaller than MIN_BOX_HEIGHT_PX or more than
+  MAX_OCCLUSION hidden is "ignore": predictions on it count neither way.
+- distance: RA of each valid vehicle distance whose box matches a true vehicle at IoU 0.5.
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from perception_nodes import metrics
+from perception_nodes.bag.reader import BagReader
+from perception_nodes.classes import CATEGORY_TRAFFIC_LIGHT, CATEGORY_TRAFFIC_SIGN, CATEGORY_VEHICLE
+
+TIME_REFERENCE_TOPIC = "/bag_player/time_reference"
+RESULT_TOPICS = {"detections": "/perception/detections", "lanes": "/perception/lanes",
+                 "depth_seg": "/perception/depth_seg", "objects": "/perception/objects"}
+MIN_BOX_HEIGHT_PX = 10.0
+MAX_OCCLUSION = 0.5
+PAPER_ROWS = ("vehicle", "pedestrian", "traffic_light", "signs")
+
+
+def _stamp(obj: Any) -> int:
+    return int(obj.header.stamp.sec) * 1_000_000_000 + int(obj.header.stamp.nanosec)
+
+
+def load_results(path: str | Path) -> dict[int, dict[str, Any]]:
+    """recorded stamp -> {"detections": msg, "lanes": msg, "depth_seg": msg, "objects": msg} (rosbags objects)."""
+    with BagReader(path) as bag:
+        present = {t.name for t in bag.topics}
+        sent_to_recorded: dict[int, int] = {}
+        if TIME_REFERENCE_TOPIC in present:
+            for message in bag.messages([TIME_REFERENCE_TOPIC]):
+                ref = bag.deserialize(message)
+                sent_to_recorded[_stamp(ref)] = int(ref.time_ref.sec) * 1_000_000_000 + int(ref.time_ref.nanosec)
+        frames: dict[int, dict[str, Any]] = defaultdict(dict)
+        for key, topic in RESULT_TOPICS.items():
+            for message in bag.messages([topic]) if topic in present else []:
+                obj = bag.deserialize(message)
+                frames[sent_to_recorded.get(_stamp(obj), _stamp(obj))][key] = obj
+    return dict(frames)
+
+
+def _points(points: Any) -> np.ndarray:
+    return np.array([[p.x, p.y] for p in points], np.float64).reshape(-1, 2)
+
+
+def _filled(polygons: list[np.ndarray], shape: tuple[int, int]) -> np.ndarray:
+    mask = np.zeros(shape, bool)
+    for polygon in polygons:
+        mask |= metrics.polygon_mask(polygon, shape)
+    return mask
+
+
+def _row_of(label: str, category: int) -> str:
+    return "signs" if category == CATEGORY_TRAFFIC_SIGN else label
+
+
+def _gt_boxes(objects: list[dict]) -> tuple[list[metrics.GTBox], list[metrics.GTBox]]:
+    """(scored, ignored) true boxes of one frame."""
+    scored, ignored = [], []
+    for o in objects:
+        attr = o["light_state"] if o["category"] == CATEGORY_TRAFFIC_LIGHT else 0
+        box = metrics.GTBox(tuple(o["box"]), o["label"], attr)
+        small = o["box"][3] - o["box"][1] < MIN_BOX_HEIGHT_PX
+        (ignored if small or o["occlusion"] > MAX_OCCLUSION else scored).append(box)
+    return scored, ignored
+
+
+def _pred_boxes(detections: Any, ignored: list[metrics.GTBox]) -> list[metrics.PredBox]:
+    preds = []
+    for d in detections.detections if detections is not None else []:
+        box = (d.x_min, d.y_min, d.x_max, d.y_max)
+        if any(g.label == d.label and metrics.box_iou(box, g.box) >= 0.5 for g in ignored):
+            continue  # a hit on an ignored object is neither TP nor FP
+        attr = int(d.light_state) if d.category == CATEGORY_TRAFFIC_LIGHT else 0
+        preds.append(metrics.PredBox(box, d.label, float(d.score), attr))
+    return preds
+
+
+def _paper_rows(per_label: dict[str, dict[str, float]], categories: dict[str, int]) -> dict[str, dict[str, float]]:
+    """Per-label counts pooled into the paper's rows (all sign types into "signs")."""
+    counts: dict[str, list[int]] = defaultdict(lambda: [0, 0, 0])
+    for label, row in per_label.items():
+        if label == "all":
+            continue
+        pooled = counts[_row_of(label, categories.get(label, -1))]
+        pooled[0] += row["tp"]
+        pooled[1] += row["fp"]
+        pooled[2] += row["fn"]
+    return {name: metrics._scores(*counts[name]) for name in PAPER_ROWS}
+
+
+def _distance_pairs(objects: Any, gt_objects: list[dict]) -> list[tuple[float, float]]:
+    pairs = []
+    truth = [o for o in gt_objects if o["category"] == CATEGORY_VEHICLE]
+    for od in objects.objects if objects is not None else []:
+        d = od.detection
+        if d.category != CATEGORY_VEHICLE or not od.distance_valid:
+            continue
+        box = (d.x_min, d.y_min, d.x_max, d.y_max)
+        ious = [metrics.box_iou(box, o["box"]) for o in truth]
+        if ious and max(ious) >= 0.5:
+            pairs.append((truth[int(np.argmax(ious))]["distance_m"], float(od.distance_m)))
+    return pairs
+
+
+def evaluate_results(path: str | Path, ground_truth: dict[str, Any]) -> dict[str, Any]:
+    """Accuracy figures of the results bag at `path` against a demo ground truth (load_ground_truth)."""
+    shape = (int(ground_truth["camera"]["height"]), int(ground_truth["camera"]["width"]))
+    results = load_results(path)
+    lane_ious, sidewalk_ious, det_frames, distances = [], [], [], []
+    categories: dict[str, int] = {}
+    matched = 0
+    for gt in ground_truth["frames"]:
+        result = results.get(gt["stamp_ns"], {})
+        matched += bool(result)
+        if "lanes" in result and len(gt["ego_lane_polygon"]) >= 3:
+            pred = metrics.polygon_mask(_points(result["lanes"].ego_lane_polygon), shape)
+            lane_ious.append(metrics.mask_iou(pred, metrics.polygon_mask(np.array(gt["ego_lane_polygon"]), shape)))
+        if "depth_seg" in result and gt.get("sidewalk_polygons"):
+            pred = _filled([_points(p.points) for p in result["depth_seg"].sidewalk_polygons], shape)
+            truth = _filled([np.array(p) for p in gt["sidewalk_polygons"]], shape)
+            sidewalk_ious.append(metrics.mask_iou(pred, truth))
+        scored, ignored = _gt_boxes(gt["objects"])
+        det_frames.append((scored, _pred_boxes(result.get("detections"), ignored)))
+        categories.update({o["label"]: o["category"] for o in gt["objects"]})
+        for d in result.get("detections").detections if "detections" in result else []:
+            categories.setdefault(d.label, int(d.category))
+        distances += _distance_pairs(result.get("objects"), gt["objects"])
+    per_label = metrics.detection_scores(det_frames)
+    d_true, d_pred = (np.array(v) for v in zip(*distances)) if distances else (np.zeros(0), np.zeros(0))
+    return {
+        "frames_gt": len(ground_truth["frames"]), "frames_with_results": matched,
+        "lane": metrics.iou_stats(lane_ious), "sidewalk": metrics.iou_stats(sidewalk_ious),
+        "detection": _paper_rows(per_label, categories), "detection_per_label": per_label,
+        "distance": metrics.distance_stats(d_true, d_pred),
+    }
+
+
+def accuracy_tables(figures: dict[str, Any]) -> list[tuple[str, list[str], list[list[Any]]]]:
+    """(title, columns, rows) for report.print_table: segmentation, detection, distance."""
+    seg = [[name, figures[name]["mean_iou"], figures[name]["confidence"], figures[name]["n"]]
+           for name in ("lane", "sidewalk")]
+    det = [[name, r["tp"], r["fp"], r["fn"], r["precision"], r["recall"], r["f1"], r["accuracy"]]
+           for name, r in figures["detection"].items()]
+    dist = figures["distance"]
+    return [
+        ("segmentation (IoU)", ["mask", "mean IoU", "confidence (IoU>0.5)", "frames"], seg),
+        ("detection (IoU 0.5)", ["class", "TP", "FP", "FN", "precision", "recall", "F1", "accuracy"], det),
+        ("distance (vehicles)", ["mean RA", "share RA>0.8", "objects"],
+         [[dist["mean_ra"], dist["share_correct"], dist["n"]]]),
+    ]
