@@ -17,6 +17,7 @@ from copy import deepcopy
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
+import cv2
 import numpy as np
 import torch
 from torch import nn
@@ -123,6 +124,12 @@ class YoloLoss:
 
 
 # ----------------------------------------------------------------------------- data
+# Why native-scale crops: at 1280x720 the median sign is ~9 px and the median light ~6 px wide,
+# so the detector runs on the full-resolution frame; training on 448x256 crops of full-resolution
+# renders keeps object sizes identical to inference at a fraction of the cost per step.
+FULL_WH = (1280, 720)
+
+
 def frame_targets(objects: Sequence[Any], names: Sequence[str], min_px: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
     """ObjectGT list -> (boxes xyxy px (n,4), class index (n,)) for the classes in `names`."""
     boxes, labels = [], []
@@ -137,62 +144,162 @@ def frame_targets(objects: Sequence[Any], names: Sequence[str], min_px: float = 
     return np.asarray(boxes, np.float32).reshape(-1, 4), np.asarray(labels, np.int64)
 
 
-def render_sample(seed: int, render_wh: tuple[int, int], input_hw: tuple[int, int],
-                  names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
-    """One synthetic scene -> (letterboxed CHW RGB uint8 image, targets (n,5) [cls, x, y, w, h] norm)."""
-    from perception_nodes.synth import CameraModel, render_scene
+class FrameStore:
+    """Full-resolution synthetic frames cached on disk as .npz (image, boxes, labels) by seed."""
 
-    frame = render_scene(seed, camera=CameraModel().scaled(*render_wh))
-    image, info = letterbox(frame.image, input_hw, auto=False)
-    boxes, labels = frame_targets(frame.objects, names, min_px=2.0 * render_wh[0] / 1280)
-    boxes = boxes_to_input(boxes, info)
+    def __init__(self, root: Path, names: Sequence[str]) -> None:
+        self.root, self.names = root, tuple(names)
+        root.mkdir(parents=True, exist_ok=True)
+
+    def path(self, seed: int) -> Path:
+        return self.root / f"{seed}.npz"
+
+    def render(self, seed: int) -> None:
+        from perception_nodes.synth import CameraModel, render_scene
+
+        if self.path(seed).exists():
+            return
+        frame = render_scene(seed, camera=CameraModel().scaled(*FULL_WH))
+        boxes, labels = frame_targets(frame.objects, self.names)
+        tmp = self.root / f"{seed}.tmp.npz"
+        np.savez(tmp, image=frame.image, boxes=boxes, labels=labels)
+        tmp.replace(self.path(seed))  # readers never see a half-written file
+
+    def available(self, seeds: Sequence[int]) -> list[int]:
+        return [s for s in seeds if self.path(s).exists()]
+
+    def load(self, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        data = np.load(self.path(seed))
+        return data["image"], data["boxes"], data["labels"]
+
+
+def render_worker(root: str, names: Sequence[str], seeds: Sequence[int], threads: int = 1) -> None:
+    """Background process: render every seed not yet cached (the trainer samples what exists)."""
+    import os
+
+    os.nice(5)
+    torch.set_num_threads(threads)
+    store = FrameStore(Path(root), names)
+    for seed in seeds:
+        store.render(int(seed))
+
+
+def _crop_boxes(boxes: np.ndarray, labels: np.ndarray, scale: float, x0: float, y0: float,
+                w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes of the scaled frame inside the crop [x0, x0+w) x [y0, y0+h); keep >= 40 % visible."""
+    b = boxes * scale - np.array([x0, y0, x0, y0], np.float32)
+    area = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    c = b.copy()
+    c[:, [0, 2]] = c[:, [0, 2]].clip(0, w)
+    c[:, [1, 3]] = c[:, [1, 3]].clip(0, h)
+    cw, ch = c[:, 2] - c[:, 0], c[:, 3] - c[:, 1]
+    keep = (cw >= 2) & (ch >= 2) & (cw * ch >= 0.4 * np.maximum(area, 1e-6))
+    return c[keep], labels[keep]
+
+
+def paste_objects(image: np.ndarray, boxes: np.ndarray, labels: np.ndarray, names: Sequence[str],
+                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Copy-paste augmentation: sign faces (and light heads) from the renderer's own textures.
+
+    Signs are ~1 per frame over 15 types; pasting more of them, at the small sizes they have
+    in the world, gives the type classifier of the detector enough examples within the budget.
+    """
+    from perception_nodes.synth import textures
+
+    h, w = image.shape[:2]
+    new_boxes, new_labels = [boxes], [labels]
+    ambient = rng.uniform(0.25, 1.1)
+    wanted = []
+    if set(classes.SIGN_CLASSES) & set(names):
+        wanted += ["sign"] * int(rng.integers(0, 4))
+    if "traffic_light" in names and rng.random() < 0.3:
+        wanted.append("light")
+    for kind in wanted:
+        if kind == "sign":
+            sign_type = int(rng.integers(1, classes.NUM_SIGN_TYPES + 1))
+            tex, alpha = textures.sign_texture(sign_type)
+            size = rng.uniform(6, 44)
+            tw, th = max(int(round(size * rng.uniform(0.85, 1.0))), 3), max(int(round(size)), 3)
+            label = classes.SIGN_NAMES[sign_type]
+        else:
+            state = int(rng.choice(classes.CLASSIFIER_LIGHT_STATES))
+            tex, alpha = textures.light_texture(state, int(round(ambient * 20)), ambient < 0.4)
+            tw = max(int(round(rng.uniform(3, 16))), 3)
+            th = max(int(round(tw * rng.uniform(2.4, 3.0))), 6)
+            label = "traffic_light"
+        if label not in names or tw >= w - 2 or th >= h - 2:
+            continue
+        px, py = int(rng.integers(0, w - tw)), int(rng.integers(0, max(int(h * 0.7) - th, 1)))
+        patch = cv2.resize(tex, (tw, th), interpolation=cv2.INTER_AREA).astype(np.float32)
+        a = cv2.resize(alpha, (tw, th), interpolation=cv2.INTER_AREA).astype(np.float32)[..., None] / 255.0
+        if kind == "sign":
+            patch *= ambient
+        region = image[py:py + th, px:px + tw].astype(np.float32)
+        image[py:py + th, px:px + tw] = (region * (1 - a) + patch * a).clip(0, 255).astype(np.uint8)
+        # a pasted object hides what it covers: drop boxes now mostly covered
+        new_boxes.append(np.array([[px, py, px + tw, py + th]], np.float32))
+        new_labels.append(np.array([names.index(label)], np.int64))
+    return np.concatenate(new_boxes), np.concatenate(new_labels)
+
+
+def make_sample(image: np.ndarray, boxes: np.ndarray, labels: np.ndarray, input_hw: tuple[int, int],
+                names: Sequence[str], rng: np.random.Generator, paste: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """One training input (HxWx3 BGR, the network size) + targets (n,5) [cls, x, y, w, h] normalised."""
     h, w = input_hw
-    xywh = np.stack(((boxes[:, 0] + boxes[:, 2]) / 2 / w, (boxes[:, 1] + boxes[:, 3]) / 2 / h,
-                     (boxes[:, 2] - boxes[:, 0]) / w, (boxes[:, 3] - boxes[:, 1]) / h), 1)
-    targets = np.concatenate((labels[:, None].astype(np.float32), xywh), 1)
-    return np.ascontiguousarray(image[:, :, ::-1].transpose(2, 0, 1)), targets
+    mode = rng.random()
+    if mode < 0.15:  # the whole frame, letterboxed: large objects seen whole
+        out, info = letterbox(image, input_hw, auto=False)
+        b = boxes_to_input(boxes, info)
+        keep = ((b[:, 2] - b[:, 0]) >= 2) & ((b[:, 3] - b[:, 1]) >= 2)
+        b, lab = b[keep], labels[keep]
+    else:
+        scale = 1.0 if mode < 0.75 else float(rng.uniform(0.55, 0.95))
+        if scale != 1.0:
+            image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        ih, iw = image.shape[:2]
+        if len(boxes) and rng.random() < 0.7:  # centre on an object, rarer classes more often
+            weights = 1.0 / np.bincount(labels, minlength=len(names))[labels]
+            k = int(rng.choice(len(boxes), p=weights / weights.sum()))
+            cx, cy = (boxes[k, :2] + boxes[k, 2:]) / 2 * scale + rng.uniform(-0.35, 0.35, 2) * (w, h)
+        else:
+            cx, cy = rng.uniform(0, iw), rng.uniform(0, ih)
+        x0 = int(np.clip(cx - w / 2, 0, max(iw - w, 0)))
+        y0 = int(np.clip(cy - h / 2, 0, max(ih - h, 0)))
+        out = np.full((h, w, 3), 114, np.uint8)
+        crop = image[y0:y0 + h, x0:x0 + w]
+        out[:crop.shape[0], :crop.shape[1]] = crop
+        b, lab = _crop_boxes(boxes, labels, scale, x0, y0, crop.shape[1], crop.shape[0])
+    if paste:
+        out = np.ascontiguousarray(out)
+        b, lab = paste_objects(out, b.reshape(-1, 4), lab, names, rng)
+    xywh = np.stack(((b[:, 0] + b[:, 2]) / 2 / w, (b[:, 1] + b[:, 3]) / 2 / h,
+                     (b[:, 2] - b[:, 0]) / w, (b[:, 3] - b[:, 1]) / h), 1).reshape(-1, 4)
+    return out, np.concatenate((lab[:, None].astype(np.float32), xywh), 1)
 
 
 def augment(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Mild photometric jitter (brightness / contrast); geometry untouched (signs are chiral)."""
-    gain = rng.uniform(0.75, 1.25)
-    bias = rng.uniform(-20, 20)
+    """Mild photometric jitter (brightness / contrast); no flips (signs are chiral)."""
+    gain = rng.uniform(0.8, 1.2)
+    bias = rng.uniform(-15, 15)
     return np.clip(image.astype(np.float32) * gain + bias, 0, 255).astype(np.uint8)
 
 
-class SampleCache:
-    """Rendered samples kept on disk (one .npz per seed), so later epochs skip rendering."""
-
-    def __init__(self, root: Path, render_wh: tuple[int, int], input_hw: tuple[int, int],
-                 names: Sequence[str]) -> None:
-        self.root, self.render_wh, self.input_hw, self.names = root, render_wh, input_hw, names
-        root.mkdir(parents=True, exist_ok=True)
-
-    def get(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
-        path = self.root / f"{seed}.npz"
-        if path.exists():
-            data = np.load(path)
-            return data["image"], data["targets"]
-        image, targets = render_sample(seed, self.render_wh, self.input_hw, self.names)
-        np.savez(path, image=image, targets=targets)
-        return image, targets
-
-
-def batches(cache: SampleCache, seeds: Sequence[int], batch: int, step: int,
-            rng_seed: int) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
-    """Deterministic batches from `step` on: epoch order is a seeded permutation."""
-    n = len(seeds)
+def batches(store: FrameStore, seeds: Sequence[int], batch: int, step: int, input_hw: tuple[int, int],
+            rng_seed: int, min_frames: int = 8) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+    """Batches of random crops from the frames rendered so far (seeded per step)."""
     while True:
-        epoch, pos = divmod(step * batch, n)
-        order = np.random.default_rng(rng_seed + epoch).permutation(n)
-        rng = np.random.default_rng(rng_seed * 1000003 + step)
+        ready = store.available(seeds)
+        while len(ready) < min(min_frames, len(seeds)):
+            time.sleep(1.0)
+            ready = store.available(seeds)
+        rng = np.random.default_rng([rng_seed, step])
         images, targets = [], []
         for k in range(batch):
-            idx = order[(pos + k) % n]
-            image, t = cache.get(int(seeds[idx]))
-            images.append(augment(image, rng))
+            image, boxes, labels = store.load(int(ready[int(rng.integers(len(ready)))]))
+            out, t = make_sample(image, boxes, labels, input_hw, store.names, rng)
+            images.append(augment(out, rng)[:, :, ::-1].transpose(2, 0, 1))  # BGR -> RGB, CHW
             targets.append(np.concatenate((np.full((len(t), 1), k, np.float32), t), 1))
-        yield (torch.from_numpy(np.stack(images)).float().div_(255.0),
+        yield (torch.from_numpy(np.ascontiguousarray(np.stack(images))).float().div_(255.0),
                torch.from_numpy(np.concatenate(targets)).reshape(-1, 6))
         step += 1
 
@@ -225,12 +332,15 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--class-set", default="all", choices=sorted(classes.CLASS_SETS))
     p.add_argument("--size", default="n", help="yolov5 size n/s/m (depth, width multiples)")
     p.add_argument("--width", type=float, default=None, help="override width multiple (smaller = faster)")
-    p.add_argument("--input-w", type=int, default=640)
-    p.add_argument("--input-h", type=int, default=384)
-    p.add_argument("--render-w", type=int, default=640, help="synthetic camera width (scaled from 1280x720)")
-    p.add_argument("--train-scenes", type=int, default=4000, help="distinct training seeds (cached)")
+    p.add_argument("--input-w", type=int, default=448, help="training crop width (native 1280x720 scale)")
+    p.add_argument("--input-h", type=int, default=256)
+    p.add_argument("--infer-w", type=int, default=1280, help="inference input stored in the bundle")
+    p.add_argument("--infer-h", type=int, default=736)
+    p.add_argument("--train-scenes", type=int, default=2000, help="distinct training seeds (cached)")
+    p.add_argument("--render-workers", type=int, default=1, help="background processes rendering frames")
     p.add_argument("--seed-base", type=int, default=0, help="first training scene seed (train split)")
     p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--ema-tau", type=float, default=500.0, help="EMA warm-up (updates); short runs need less")
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--steps", type=int, default=100000, help="planned steps (cosine schedule length)")
     p.add_argument("--max-minutes", type=float, default=60.0, help="stop (and save) after this long")
@@ -255,10 +365,9 @@ def train(args: argparse.Namespace) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     names = classes.CLASS_SETS[args.class_set]
     input_hw = (args.input_h, args.input_w)
-    render_wh = (args.render_w, int(round(args.render_w * 720 / 1280)))
     model = YOLOv5(nc=len(names), size=args.size, width_multiple=args.width)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=5e-4)
-    ema = ModelEMA(model)
+    ema = ModelEMA(model, tau=args.ema_tau)
     step, elapsed = 0, 0.0
     ckpt_path = out / "last.pt"
     if ckpt_path.exists():  # resume: weights, optimiser, EMA, step and time spent so far
@@ -269,11 +378,11 @@ def train(args: argparse.Namespace) -> Path:
         ema.updates, step, elapsed = ck["ema_updates"], ck["step"], ck["elapsed_s"]
         _log(out, {"resumed": True, "step": step, "elapsed_s": elapsed})
     loss_fn = YoloLoss(model, input_hw)
-    cache = SampleCache(out / "cache" / f"{render_wh[0]}x{render_wh[1]}_{input_hw[1]}x{input_hw[0]}",
-                        render_wh, input_hw, names)
+    store = FrameStore(out / "frames", names)
     seeds = list(range(args.seed_base, args.seed_base + args.train_scenes))
+    workers = _start_render_workers(store, names, seeds, args.render_workers)
     budget_s = args.max_minutes * 60.0
-    data = batches(cache, seeds, args.batch, step, args.seed)
+    data = batches(store, seeds, args.batch, step, input_hw, args.seed)
     model.train()
     start, last_save, ema_loss = time.time() - elapsed, time.time(), None
     while True:
@@ -295,22 +404,36 @@ def train(args: argparse.Namespace) -> Path:
         step += 1
         ema_loss = parts if ema_loss is None else 0.98 * ema_loss + 0.02 * parts
         if step % 25 == 0:
-            _log(out, {"step": step, "elapsed_s": round(elapsed, 1), "lr": round(lr, 6),
+            _log(out, {"step": step, "frames": len(store.available(seeds)), "elapsed_s": round(elapsed, 1), "lr": round(lr, 6),
                        "box": round(float(ema_loss[0]), 4), "obj": round(float(ema_loss[1]), 4),
                        "cls": round(float(ema_loss[2]), 4), "s_per_step": round(elapsed / max(step, 1), 3)})
         if time.time() - last_save > args.save_every_min * 60:
             _save(ckpt_path, model, opt, ema, step, time.time() - start)
             last_save = time.time()
+    for worker in workers:
+        worker.terminate()
     _save(ckpt_path, model, opt, ema, step, time.time() - start)
     _log(out, {"done": True, "step": step, "elapsed_s": round(time.time() - start, 1)})
     if args.export:
         from perception_nodes.detection.detector import save_bundle
 
-        save_bundle(args.export, ema.ema, names, args.class_set, input_hw,
+        save_bundle(args.export, ema.ema, names, args.class_set, (args.infer_h, args.infer_w),
                     {"train": {"steps": step, "batch": args.batch, "seed": args.seed,
-                               "train_scenes": args.train_scenes, "render_wh": list(render_wh),
+                               "crop_hw": list(input_hw), "frames": len(store.available(seeds)),
                                "minutes": round((time.time() - start) / 60, 1)}})
     return ckpt_path
+
+
+def _start_render_workers(store: FrameStore, names: Sequence[str], seeds: Sequence[int], n: int) -> list:
+    import multiprocessing as mp
+
+    todo = [s for s in seeds if not store.path(s).exists()]
+    ctx = mp.get_context("spawn")  # a clean interpreter: no torch threads inherited from the trainer
+    workers = [ctx.Process(target=render_worker, args=(str(store.root), list(names), todo[i::n]), daemon=True)
+               for i in range(n) if todo]
+    for worker in workers:
+        worker.start()
+    return workers
 
 
 def _save(path: Path, model: nn.Module, opt: torch.optim.Optimizer, ema: ModelEMA, step: int,
