@@ -68,21 +68,26 @@ def _text(img: np.ndarray, text: str, org: tuple[int, int], scale: float, colour
 
 
 def _blend(img: np.ndarray, mask: np.ndarray, colour, alpha: float) -> None:
-    if mask.any():
-        img[mask] = (img[mask] * (1 - alpha) + np.array(colour, np.float32) * alpha).astype(np.uint8)
+    """img = (1 - alpha) img + alpha colour where mask (uint8 / bool); on the mask's bounding box (speed)."""
+    mask = mask.view(np.uint8) if mask.dtype == bool else mask
+    x, y, w, h = cv2.boundingRect(mask)
+    if w == 0 or h == 0:
+        return
+    part = img[y:y + h, x:x + w]
+    tinted = cv2.addWeighted(part, 1.0 - alpha, np.full_like(part, colour), alpha, 0.0)
+    cv2.copyTo(tinted, mask[y:y + h, x:x + w], part)
 
 
 def draw_sidewalks(img: np.ndarray, seg: HudSegmentation, alpha: float) -> None:
     h, w = img.shape[:2]
     if seg.class_ids is not None and seg.class_ids.size:
         ids = cv2.resize(np.ascontiguousarray(seg.class_ids), (w, h), interpolation=cv2.INTER_NEAREST)
-        mask = ids == SIDEWALK
+        mask = (ids == SIDEWALK).view(np.uint8)
     else:
-        layer = np.zeros((h, w), np.uint8)
+        mask = np.zeros((h, w), np.uint8)
         for poly in seg.sidewalk_polygons:
             if len(poly) >= 3:
-                cv2.fillPoly(layer, [np.round(poly).astype(np.int32)], 1)
-        mask = layer.astype(bool)
+                cv2.fillPoly(mask, [np.round(poly).astype(np.int32)], 1)
     _blend(img, mask, SIDEWALK_TINT, alpha)
 
 
@@ -91,7 +96,7 @@ def draw_lanes(img: np.ndarray, lanes: HudLanes, alpha: float) -> None:
     if len(lanes.ego_polygon) >= 3:
         layer = np.zeros(img.shape[:2], np.uint8)
         cv2.fillPoly(layer, [np.round(lanes.ego_polygon).astype(np.int32)], 1)
-        _blend(img, layer.astype(bool), EGO_FILL, alpha)
+        _blend(img, layer, EGO_FILL, alpha)
     for points, position in lanes.lines:
         if len(points) < 2:
             continue
