@@ -66,7 +66,7 @@ def test_training_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     from perception_nodes.training import train_pinet
 
     args = ["--out", str(tmp_path), "--n-blocks", "1", "--width", "16", "--input-h", "128", "--input-w", "128",
-            "--render-w", "160", "--render-h", "90", "--batch", "2", "--pool-init", "2", "--ckpt-every", "2"]
+            "--render-w", "160", "--render-h", "90", "--render-per-step", "1", "--batch", "2", "--pool-init", "2", "--ckpt-every", "2"]
     assert train_pinet.main(args + ["--max-steps", "2"]) == 0
     first = torch.load(tmp_path / "last.pt", weights_only=False)
     assert first["step"] == 2 and first["next_seed"] == 4

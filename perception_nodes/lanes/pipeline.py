@@ -46,13 +46,20 @@ class LaneResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
-def preprocess(bgr: np.ndarray, input_hw: tuple[int, int]) -> torch.Tensor:
-    """HxWx3 uint8 BGR -> 1x3xhxw float BGR / 255 (cv2 bilinear resize, no normalisation: as the original)."""
+RESIZE = {"linear": cv2.INTER_LINEAR, "area": cv2.INTER_AREA}
+
+
+def preprocess(bgr: np.ndarray, input_hw: tuple[int, int], resize: str = "linear") -> torch.Tensor:
+    """HxWx3 uint8 BGR -> 1x3xhxw float BGR / 255, no normalisation (as the original).
+
+    resize "linear" is the original's cv2 default (published checkpoints); our weights are
+    trained with "area" (anti-aliased, so the input does not depend on the source resolution).
+    """
     if bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
         raise ValueError(f"expected an HxWx3 uint8 BGR image, got shape {bgr.shape} dtype {bgr.dtype}")
     if min(bgr.shape[:2]) < 8:
         raise ValueError(f"image of {bgr.shape[1]}x{bgr.shape[0]} is too small for lane detection")
-    resized = cv2.resize(bgr, (input_hw[1], input_hw[0]), interpolation=cv2.INTER_LINEAR)
+    resized = cv2.resize(bgr, (input_hw[1], input_hw[0]), interpolation=RESIZE[resize])
     return torch.from_numpy(np.ascontiguousarray(resized.transpose(2, 0, 1))).float().div_(255.0)[None]
 
 
@@ -87,15 +94,19 @@ def lanes_from_outputs(confidence: np.ndarray, offset: np.ndarray, instance: np.
 class LaneDetector:
     """PINet + post-processing for full frames; one instance per node / eval."""
 
-    def __init__(self, model: PINet, input_hw: tuple[int, int], cfg: LaneConfig | None = None) -> None:
+    def __init__(self, model: PINet, input_hw: tuple[int, int], cfg: LaneConfig | None = None,
+                 resize: str = "linear") -> None:
+        if resize not in RESIZE:
+            raise ValueError(f"resize must be one of {sorted(RESIZE)}, got '{resize}'")
         self.model = model.eval()
         self.input_hw = input_hw
         self.cfg = cfg or LaneConfig()
+        self.resize = resize
 
     @classmethod
     def from_weights(cls, path: str, n_blocks: int | None = None, cfg: LaneConfig | None = None) -> "LaneDetector":
         model, config = build_from_checkpoint(path, n_blocks)
-        return cls(model, tuple(config.get("input_hw", INPUT_HW)), cfg)
+        return cls(model, tuple(config.get("input_hw", INPUT_HW)), cfg, config.get("resize", "linear"))
 
     @torch.inference_mode()
     def infer(self, tensor: torch.Tensor) -> list[torch.Tensor]:
@@ -104,7 +115,7 @@ class LaneDetector:
 
     def detect(self, bgr: np.ndarray, class_ids: np.ndarray | None = None) -> LaneResult:
         t0 = time.perf_counter()
-        tensor = preprocess(bgr, self.input_hw)
+        tensor = preprocess(bgr, self.input_hw, self.resize)
         t1 = time.perf_counter()
         confidence, offset, instance = (t[0].float().numpy() for t in self.infer(tensor))
         t2 = time.perf_counter()

@@ -48,7 +48,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--pool", type=int, default=1500, help="frames kept in the in-memory pool")
     p.add_argument("--pool-init", type=int, default=48, help="frames rendered before the first step")
-    p.add_argument("--render-per-step", type=float, default=1.0, help="new scenes rendered per step")
+    p.add_argument("--render-per-step", type=float, default=0.5, help="new scenes rendered per step")
     p.add_argument("--w-exist", type=float, default=1.0)
     p.add_argument("--w-nonexist", type=float, default=1.0)
     p.add_argument("--w-offset", type=float, default=1.0)
@@ -129,7 +129,8 @@ class ScenePool:
         frame = render_scene(seed, camera=self.camera)
         self.next_seed += 1
         a = self.args
-        image = cv2.resize(frame.image, (a.input_w, a.input_h), interpolation=cv2.INTER_LINEAR)
+        # INTER_AREA (anti-aliased): the same input whatever the source resolution (inference does the same)
+        image = cv2.resize(frame.image, (a.input_w, a.input_h), interpolation=cv2.INTER_AREA)
         scale = np.array([a.input_w / a.render_w, a.input_h / a.render_h])
         lanes = [np.asarray(l.points_px, np.float64) * scale for l in frame.lanes if len(l.points_px) >= 2]
         ok, jpg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 95])
@@ -163,7 +164,7 @@ class ScenePool:
 # ---------------------------------------------------------------- loop
 
 def model_config(args: argparse.Namespace) -> dict:
-    return {"n_blocks": args.n_blocks, "width": args.width, "input_hw": [args.input_h, args.input_w]}
+    return {"n_blocks": args.n_blocks, "width": args.width, "input_hw": [args.input_h, args.input_w], "resize": "area"}
 
 
 def save_checkpoint(path: Path, model: PINet, opt: torch.optim.Optimizer, state: dict) -> None:
