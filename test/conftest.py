@@ -24,6 +24,9 @@ ros_graph       factory: ros_graph(graph) -> a started core.launcher.Launcher, g
                     launcher.status()["camera"].restarts; launcher.logs("camera")
 shared_dir      pathlib.Path of ../shared; skips the test with a clear reason when absent.
 
+Counting every frame: a RELIABLE KEEP_LAST publisher overwrites samples a busy reader has not
+acknowledged yet (measured here: 2-5 % of 960x540 frames lost at 50-100 Hz under load), so a
+test that needs every message uses KEEP_ALL on the sender (camera_node `qos_depth: 0`).
 Start the probe's subscriptions BEFORE the graph (or let the node wait, e.g. camera_node's
 `wait_for_subscribers`), since VOLATILE topics drop what is sent before discovery.
 Always pass timeouts: there is no per-test timeout plugin.
