@@ -364,3 +364,33 @@ def test_two_model_pipeline_and_light_classifier(tmp_path: Path) -> None:
     assert (out.light_states[~lights] == classes.LIGHT_UNKNOWN).all()
     assert (out.sign_types[np.isin(out.labels, classes.SIGN_CLASSES)] > 0).all()
     assert set(out.timings_ms) == {"pre", "net", "post", "lights"}
+
+
+def test_eval_ignores_tiny_gt_and_scores_attributes() -> None:
+    from perception_nodes import classes
+    from perception_nodes.detection.detector import Detections
+    from perception_nodes.detection.evaluate import frame_records
+    from perception_nodes.metrics import detection_scores
+    from perception_nodes.synth import ObjectGT
+
+    gt = [ObjectGT((100, 100, 140, 180), classes.CATEGORY_TRAFFIC_LIGHT, "traffic_light", "traffic_light",
+                   light_state=classes.LIGHT_RED),
+          ObjectGT((300, 300, 340, 340), classes.CATEGORY_TRAFFIC_SIGN, "stop", "sign", sign_type=1),
+          ObjectGT((500, 300, 504, 305), classes.CATEGORY_TRAFFIC_SIGN, "no_entry", "sign", sign_type=6),
+          ObjectGT((600, 300, 700, 380), classes.CATEGORY_VEHICLE, "vehicle", "car", occlusion=0.9)]
+    dets = Detections(np.array([[100, 100, 140, 180], [300, 300, 340, 340], [500, 300, 504, 305],
+                                [600, 300, 700, 380]], np.float32),
+                      np.array([0.9, 0.8, 0.7, 0.6], np.float32),
+                      ["traffic_light", "give_way", "no_entry", "vehicle"], np.zeros(4, np.int64))
+    dets.light_states[0] = classes.LIGHT_GREEN  # wrong colour
+    row_gt, row_pred, cls_gt, cls_pred = frame_records(dets, gt, min_height=12, max_occlusion=0.5)
+    assert [g.label for g in row_gt] == ["traffic_light", "sign"]  # tiny sign, occluded car ignored
+    assert [p.label for p in row_pred] == ["traffic_light", "sign"]  # predictions on them dropped
+    scores = detection_scores([(row_gt, row_pred)])
+    assert (scores["traffic_light"]["tp"], scores["traffic_light"]["fp"], scores["traffic_light"]["fn"]) == (0, 1, 1)
+    assert (scores["sign"]["tp"], scores["sign"]["fp"], scores["sign"]["fn"]) == (0, 1, 1)  # wrong type
+    dets.light_states[0] = classes.LIGHT_RED
+    dets.labels[1] = "stop"
+    row_gt, row_pred, _, _ = frame_records(dets, gt, min_height=0, max_occlusion=1.0)
+    scores = detection_scores([(row_gt, row_pred)])
+    assert scores["all"]["tp"] == 4 and scores["all"]["fp"] == 0 and scores["all"]["fn"] == 0

@@ -16,6 +16,10 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     ev.add_argument("--seed", type=int, default=None, help="first scene seed (default: the test split's)")
     ev.add_argument("--frames", type=int, default=DEFAULT_FRAMES)
     ev.add_argument("--json", default=None, help="also write the figures here")
+    ev.add_argument("--min-height", type=float, default=None,
+                    help="GT boxes shorter than this [px] are ignored (don't care); default 12, 0 = score all")
+    ev.add_argument("--max-occlusion", type=float, default=None,
+                    help="GT boxes more hidden than this are ignored; default 0.5, 1 = score all")
     _add_pipeline_args(ev)
     ev.set_defaults(func=cmd_eval)
 
@@ -126,16 +130,21 @@ def _specs(p: dict) -> list:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from perception_nodes import report
-    from perception_nodes.detection.evaluate import evaluate_detection, table_rows
+    from perception_nodes.detection.evaluate import (
+        DEFAULT_MAX_OCCLUSION, DEFAULT_MIN_HEIGHT, evaluate_detection, table_rows)
 
     pipeline, p = build_from_args(args)
-    figures = evaluate_detection(pipeline, args.seed, args.frames, progress=True)
+    min_h = DEFAULT_MIN_HEIGHT if args.min_height is None else args.min_height
+    max_occ = DEFAULT_MAX_OCCLUSION if args.max_occlusion is None else args.max_occlusion
+    figures = evaluate_detection(pipeline, args.seed, args.frames, progress=True, min_height=min_h,
+                                 max_occlusion=max_occ)
     figures["config"] = {k: p[k] for k in ("mode", "weights", "class_set", "objects_weights", "signs_weights",
                                            "conf_objects", "iou_objects", "conf_signs", "iou_signs",
                                            "input_width", "input_height", "light_classifier")}
     columns, rows = table_rows(figures)
     report.print_table(f"detection on synthetic scenes {figures['seed']}..{figures['seed'] + args.frames - 1} "
-                       f"(IoU 0.5; lights colour-correct, signs type-correct)", columns, rows)
+                       f"(IoU 0.5; lights colour-correct, signs type-correct; GT under {min_h:g} px tall or "
+                       f"over {max_occ:g} occluded ignored)", columns, rows)
     print(f"mAP50 = {figures['map50']:.3f}", flush=True)
     report.write_json(args.json, figures)
     return 0

@@ -1,55 +1,124 @@
 """`perception eval detection`: run the pipeline on synthetic test scenes and score it.
 
-Rows as the paper: vehicles, pedestrians, traffic lights (colour-correct), signs (type-correct);
-precision, recall, F1, accuracy = TP / (TP + FP + FN) at IoU 0.5, plus mAP50 over the
-detector classes. Scoring itself is perception_nodes.metrics (shared with the other modules).
+Rows as the paper: vehicles, pedestrians, traffic lights (correct only with the right colour),
+signs (pooled over the 15 types, correct only with the right type); precision, recall, F1,
+accuracy = TP / (TP + FP + FN) at IoU 0.5 (perception_nodes.metrics), plus mAP50 over the
+detector classes.
+
+Evaluable ground truth: the world labels everything with >= 4 visible pixels, down to 2-px
+lights 200 m away. As in KITTI / COCO "don't care" regions, a GT box shorter than `min_height`
+px or more than `max_occlusion` hidden is ignored: it is no FN, and a prediction on it (IoU >= 0.5,
+same category) is no FP. `min_height=0, max_occlusion=1` scores every labelled object.
 """
 from __future__ import annotations
 
 import sys
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from perception_nodes import classes
 
-
-def frame_predictions(dets: Any) -> list[dict]:
-    """Detections -> plain records (label, box, score, sign_type, light_state) for the metrics."""
-    return [{"label": label, "box": tuple(float(v) for v in box), "score": float(score),
-             "category": classes.category_of_class(label), "sign_type": classes.sign_type_of_class(label),
-             "light_state": int(light)}
-            for box, label, score, light in zip(dets.boxes, dets.labels, dets.scores, dets.light_states)]
+ROWS = {"vehicle": "vehicles", "pedestrian": "pedestrians", "traffic_light": "lights", "sign": "signs"}
+DEFAULT_MIN_HEIGHT = 12.0
+DEFAULT_MAX_OCCLUSION = 0.5
 
 
-def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int = 200,
-                       progress: bool = False) -> dict:
+def _row_label(label: str) -> str:
+    return "sign" if label in classes.SIGN_CLASSES else label
+
+
+def _iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    if not len(a) or not len(b):
+        return np.zeros((len(a), len(b)))
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = np.clip(rb - lt, 0, None).prod(-1)
+    area = lambda x: (x[:, 2] - x[:, 0]) * (x[:, 3] - x[:, 1])  # noqa: E731
+    return inter / np.maximum(area(a)[:, None] + area(b)[None, :] - inter, 1e-9)
+
+
+def split_ignored(objects: Sequence[Any], min_height: float, max_occlusion: float) -> tuple[list, list]:
+    """(evaluable, ignored) ground-truth objects."""
+    keep, ignore = [], []
+    for obj in objects:
+        small = obj.box[3] - obj.box[1] < min_height
+        (ignore if small or obj.occlusion > max_occlusion else keep).append(obj)
+    return keep, ignore
+
+
+def drop_on_ignored(dets: Any, keep: Sequence[Any], ignore: Sequence[Any]) -> np.ndarray:
+    """Mask of predictions to score: those on an ignored GT (and on no evaluable one) are dropped."""
+    n = len(dets)
+    mask = np.ones(n, bool)
+    if not n or not ignore:
+        return mask
+    cats = dets.categories
+    for cat in set(int(c) for c in cats):
+        sel = np.flatnonzero(cats == cat)
+        ign = np.array([o.box for o in ignore if o.category == cat], np.float64).reshape(-1, 4)
+        kept = np.array([o.box for o in keep if o.category == cat], np.float64).reshape(-1, 4)
+        on_ignored = _iou_matrix(dets.boxes[sel].astype(np.float64), ign).max(1, initial=0) >= 0.5
+        on_kept = _iou_matrix(dets.boxes[sel].astype(np.float64), kept).max(1, initial=0) >= 0.5
+        mask[sel[on_ignored & ~on_kept]] = False
+    return mask
+
+
+def frame_records(dets: Any, objects: Sequence[Any], min_height: float, max_occlusion: float):
+    """(row GT, row preds, class GT, class preds) as metrics.GTBox / PredBox lists."""
+    from perception_nodes.metrics import GTBox, PredBox
+
+    keep, ignore = split_ignored(objects, min_height, max_occlusion)
+    mask = drop_on_ignored(dets, keep, ignore)
+    row_gt = [GTBox(tuple(o.box), _row_label(o.label), _attr(o.label, o.sign_type, o.light_state)) for o in keep]
+    cls_gt = [GTBox(tuple(o.box), o.label, 0) for o in keep]
+    row_pred, cls_pred = [], []
+    for i in np.flatnonzero(mask):
+        label, box, score = dets.labels[i], tuple(float(v) for v in dets.boxes[i]), float(dets.scores[i])
+        attr = _attr(label, classes.sign_type_of_class(label), int(dets.light_states[i]))
+        row_pred.append(PredBox(box, _row_label(label), score, attr))
+        cls_pred.append(PredBox(box, label, score, 0))
+    return row_gt, row_pred, cls_gt, cls_pred
+
+
+def _attr(label: str, sign_type: int, light_state: int) -> int:
+    if label == "traffic_light":
+        return int(light_state)
+    return int(sign_type) if label in classes.SIGN_CLASSES else 0
+
+
+def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int = 200, progress: bool = False,
+                       min_height: float = DEFAULT_MIN_HEIGHT, max_occlusion: float = DEFAULT_MAX_OCCLUSION) -> dict:
     """Render scenes seed..seed+frames-1 at 1280x720, detect, and score with the paper's metrics."""
     from perception_nodes import metrics
     from perception_nodes.synth import DEFAULT_TEST_SEED, CameraModel, render_scene
 
     seed = DEFAULT_TEST_SEED if seed is None else seed
-    preds, gts, times = [], [], []
+    rows, per_class, times = [], [], []
     camera = CameraModel()
     for k in range(frames):
         frame = render_scene(seed + k, camera=camera)
         t0 = time.perf_counter()
         dets = pipeline(frame.image)
         times.append((time.perf_counter() - t0) * 1e3)
-        preds.append(frame_predictions(dets))
-        gts.append(frame.objects)
+        row_gt, row_pred, cls_gt, cls_pred = frame_records(dets, frame.objects, min_height, max_occlusion)
+        rows.append((row_gt, row_pred))
+        per_class.append((cls_gt, cls_pred))
         if progress and (k + 1) % 25 == 0:
             print(f"  {k + 1}/{frames} frames", file=sys.stderr, flush=True)
-    figures = metrics.detection_metrics(preds, gts)
-    figures.update({"seed": seed, "frames": frames, "median_ms": float(np.median(times)) if times else 0.0})
-    return figures
+    scores = metrics.detection_scores(rows)
+    empty = {"tp": 0, "fp": 0, "fn": 0, "precision": float("nan"), "recall": float("nan"),
+             "f1": float("nan"), "accuracy": float("nan")}
+    table = {name: scores.get(key, empty) for key, name in ROWS.items()}
+    aps = metrics.map50(per_class)
+    return {"seed": seed, "frames": frames, "per_class": table, "all": scores.get("all", empty),
+            "map50": aps.pop("mAP"), "ap50": aps, "median_ms": float(np.median(times)) if times else 0.0,
+            "min_height": min_height, "max_occlusion": max_occlusion}
 
 
 def table_rows(figures: dict) -> tuple[list[str], list[list[Any]]]:
     columns = ["class", "TP", "FP", "FN", "precision", "recall", "F1", "accuracy"]
-    rows = []
-    for name, row in figures["per_class"].items():
-        rows.append([name, row["tp"], row["fp"], row["fn"], row["precision"], row["recall"], row["f1"],
-                     row["accuracy"]])
+    rows = [[name, r["tp"], r["fp"], r["fn"], r["precision"], r["recall"], r["f1"], r["accuracy"]]
+            for name, r in figures["per_class"].items()]
     return columns, rows
