@@ -10,6 +10,7 @@ bag_player:
     restamp: false                 # false: keep the recorded header stamps; true: stamp with the current time
     loop: false
     start_offset_s: 0.0            # skip this much of the bag's start
+    max_frames: 0                  # play at most this many frames per pass (0 = all)
     publish_clock: false           # publish rosgraph_msgs/Clock on /clock (the sent frame's stamp) for use_sim_time
     min_subscribers: 0             # wait until the output topic has this many subscribers before the first frame
     startup_timeout_s: 30.0        # longest wait for subscribers / wait_for publishers before starting anyway

@@ -135,11 +135,11 @@ def test_offset_rate_clock_restamp_and_done(ros_graph, probe, tmp_path: Path) ->
     frames_in = probe.subscribe("/cam0/image", Image, transform=lambda m: stamp_to_ns(m.header.stamp))
     clock = probe.subscribe("/clock", Clock, transform=lambda m: stamp_to_ns(m.clock))
     done = probe.subscribe("/bag_player/done", Empty, qos=LATCHED)
-    launcher = ros_graph({"nodes": [player(source, rate=2.0, start_offset_s=0.5, publish_clock=True,
+    launcher = ros_graph({"nodes": [player(source, rate=2.0, start_offset_s=0.5, max_frames=8, publish_clock=True,
                                            output_topic="/cam0/image", min_subscribers=1)]})
     assert launcher.wait_for_state("player", "exited", timeout=60), launcher.logs("player")
     done.wait_for(1, timeout=5)
-    expected = [stamp_ns(i) for i in range(10, N_FRAMES)]  # 0.5 s into a 20 fps bag
+    expected = [stamp_ns(i) for i in range(10, 18)]  # 0.5 s into a 20 fps bag, 8 frames
     assert frames_in.wait_for(len(expected), timeout=5) == expected
     assert clock.wait_for(len(expected), timeout=5) == expected
     span = frames_in.arrivals[-1] - frames_in.arrivals[2]  # (the first ones may wait for discovery)

@@ -43,6 +43,7 @@ PARAMS = [
     Param("restamp", "stamp frames with the current time instead of keeping the recorded stamps"),
     Param("loop", "play the bag again and again"),
     Param("start_offset_s", "skip this many seconds from the start of the bag", 0.0, 1e7),
+    Param("max_frames", "play at most this many frames per pass; 0 = all", 0, 100000000),
     Param("publish_clock", "publish rosgraph_msgs/Clock on /clock (each frame's stamp) for use_sim_time"),
     Param("min_subscribers", "wait for this many subscribers on the output topic before starting", 0, 100),
     Param("startup_timeout_s", "longest wait for subscribers / wait_for publishers before starting [s]",
@@ -182,8 +183,9 @@ class BagPlayer(Node):
 
     def _play_once(self) -> None:
         first_bag_ns = first_wall = None
+        sent_before = self.sent
         for message in self.bag.messages([self.topic.name], start_ns=self.start_ns):
-            if self._stop.is_set():
+            if self._stop.is_set() or (self.p["max_frames"] and self.sent - sent_before >= self.p["max_frames"]):
                 return
             converted = self._convert(message)  # before pacing: decoding must not push frames late
             if converted is None:
