@@ -214,3 +214,31 @@ def test_perception_launch_dry_run_prints_the_commands() -> None:
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert "[camera] " in result.stdout and "camera_node --ros-args -r __node:=camera" in result.stdout
+
+
+def test_graph_env_reaches_every_node_and_node_env_wins() -> None:
+    show = "import os; print('env', os.environ['ROS_DOMAIN_ID'], os.environ['ROADSENSE_X'], flush=True)"
+    graph = {"env": {"ROS_DOMAIN_ID": 42, "ROADSENSE_X": "graph"},
+             "nodes": [program(show, "a"), program(show, "b", env={"ROADSENSE_X": "node"})]}
+    launcher = Launcher(graph, output=io.StringIO()).start()
+    assert launcher.wait(timeout=20) == 0
+    assert launcher.logs("a") == ["env 42 graph"] and launcher.logs("b") == ["env 42 node"]
+
+
+def test_a_node_that_ran_stably_starts_its_restart_count_afresh() -> None:
+    flaky = program("import time; time.sleep(0.3); raise SystemExit(5)", "flaky",
+                    max_restarts=1, backoff_s=0.01, stable_s=0.2)
+    launcher = Launcher({"nodes": [flaky]}, output=io.StringIO()).start()
+    try:
+        # with max_restarts 1 it would be given up after one restart if runs did not count as stable
+        assert launcher.wait_for_state("flaky", RUNNING, timeout=20, min_restarts=3)
+        assert launcher.status()["flaky"].state != FAILED
+    finally:
+        launcher.stop()
+
+
+def test_core_modules_do_not_import_rclpy() -> None:
+    code = ("import sys, perception_nodes.core.launcher, perception_nodes.core.frame_sources; "
+            "assert 'rclpy' not in sys.modules, 'rclpy imported'")
+    result = subprocess.run([PY, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
