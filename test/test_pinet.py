@@ -233,3 +233,26 @@ def test_preprocess_is_bgr_over_255_and_rejects_bad_images():
         preprocess(np.zeros((1, 1, 3), np.uint8), (256, 512))
     with pytest.raises(ValueError, match="HxWx3"):
         preprocess(np.zeros((10, 10), np.uint8), (256, 512))
+
+
+# ---------------------------------------------------------------- CLI
+
+def test_weights_check_cli_runs_the_network_and_saves_last_block(tmp_path, capsys):
+    from perception_nodes.cli import main
+
+    model = PINet(n_blocks=2, width=16)
+    ckpt, inp, out = tmp_path / "1_tensor(0.5)_lane_detection_network.pkl", tmp_path / "x.pt", tmp_path / "o.pt"
+    torch.save(model.state_dict(), ckpt)
+    x = torch.rand(1, 3, 128, 256)
+    torch.save(x, inp)
+    assert main(["weights", "check", "pinet", str(ckpt), "--input", str(inp), "--save-outputs", str(out)]) == 0
+    assert "loads strictly" in capsys.readouterr().out
+    saved = torch.load(out, weights_only=True)
+    with torch.no_grad():
+        expected = model.eval()(x)[0][-1]
+    for name, tensor in zip(("confidence", "offset", "instance"), expected):
+        assert torch.allclose(saved[name], tensor, atol=1e-6)
+    bad = {k: v for k, v in model.state_dict().items() if "re3" not in k}
+    torch.save(bad, ckpt)
+    assert main(["weights", "check", "pinet", str(ckpt)]) == 1
+    assert "missing key(s) (layer1.re3.weight" in capsys.readouterr().out
