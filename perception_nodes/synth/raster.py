@@ -125,6 +125,10 @@ class Canvas:
             z = np.divide(d, denom, out=denom)
         if not safe:
             z[~(z > NEAR_Z)] = np.inf
+        # rasterised edge pixels can lie just outside the polygon, where the plane extrapolates
+        # wildly at grazing angles: the depth over a convex polygon stays within its vertices' range
+        zs = poly[:, 2]
+        np.clip(z, np.float32(zs.min()), np.float32(zs.max()), out=z)
         return z
 
     # -- drawing -------------------------------------------------------------------------

@@ -247,8 +247,7 @@ def vehicle_poses(ctx: Ctx) -> list[tuple[Vehicle, float]]:
             near = dmin + (dmax - dmin) * abs(1 - 2 * u)
         else:
             near = (v.ds0 + v.v_rel * t + 40.0) % 200.0 - 40.0
-        rear = near - v.length if v.oncoming else near
-        poses.append((v, rear, near))
+        poses.append((v, near, near))   # near end of the body (front of oncoming vehicles)
     poses.sort(key=lambda p: abs(p[2]))
     kept: list[tuple[Vehicle, float]] = []
     for v, rear, near in poses:
@@ -259,12 +258,13 @@ def vehicle_poses(ctx: Ctx) -> list[tuple[Vehicle, float]]:
 
 
 def draw_vehicle(ctx: Ctx, v: Vehicle, rear: float) -> None:
-    near_ds = rear + v.length if v.oncoming else rear
+    near_ds = rear
     if near_ds > VIEW_FAR or rear + v.length < -5:
         return
     yaw = ctx.road.yaw(rear + v.length / 2) + (math.pi if v.oncoming else 0.0)
     origin = ctx.road.point(rear + v.length if v.oncoming else rear, v.lat, 0.0)[0]
-    near_face = ctx.to_cam(_local_to_world(origin, yaw, np.array([[0.0, v.height / 2, 0.0]])))[0]
+    face_z = v.length if v.oncoming else 0.0   # local z of the face nearest to the ego
+    near_face = ctx.to_cam(_local_to_world(origin, yaw, np.array([[0.0, v.height / 2, face_z]])))[0]
     inst = ctx.add_object(category=C.CATEGORY_VEHICLE, label="vehicle", kind=v.kind, track_id=v.track_id,
                           distance=float(near_face[2]))
     lights_on = ctx.dark or (v.braking and not v.oncoming)

@@ -1,0 +1,180 @@
+"""Ground-truth consistency of the synthetic world (depth, class ids, boxes, lanes, determinism)."""
+import numpy as np
+import pytest
+
+from perception_nodes import classes as C
+from perception_nodes.synth import DEFAULT_TEST_SEED, SPLITS, CameraModel, Drive, render_scene
+from perception_nodes.synth.camera_source import SyntheticFrameSource
+from perception_nodes.synth.dataset import SynthDataset, export
+from perception_nodes.synth.world import World
+
+CAM = CameraModel().scaled(640, 360)
+SEEDS = range(DEFAULT_TEST_SEED, DEFAULT_TEST_SEED + 12)
+VEHICLE_IDS = {"car": C.CAR, "bus": C.BUS, "truck": C.TRUCK}
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return [render_scene(s, CAM) for s in SEEDS]
+
+
+def test_api_shapes_and_types(frames):
+    f = frames[0]
+    assert f.image.shape == (360, 640, 3) and f.image.dtype == np.uint8
+    assert f.depth.shape == (360, 640) and f.depth.dtype == np.float32
+    assert f.class_ids.shape == (360, 640) and f.class_ids.dtype == np.uint8
+    assert f.camera == CAM and CAM.fx == pytest.approx(500.0) and CAM.cx == pytest.approx(320.0)
+    assert SPLITS["test"].start == DEFAULT_TEST_SEED
+    for f in frames:
+        sky = f.class_ids == C.SKY
+        assert np.isinf(f.depth[sky]).all() and np.isfinite(f.depth[~sky]).all()
+        assert (f.depth[~sky] > 0).all()
+        assert f.ego_lane_polygon.ndim == 2 and f.ego_lane_polygon.shape[1] == 2
+        for o in f.objects:
+            x0, y0, x1, y1 = o.box
+            assert 0 <= x0 < x1 <= 640 and 0 <= y0 < y1 <= 360
+            assert 0.0 <= o.occlusion <= 1.0 and o.distance_m > 0
+            assert o.label in C.ALL_CLASSES and C.category_of_class(o.label) == o.category
+            assert (o.sign_type != 0) == (o.kind == "sign") and (o.light_state != 0) == (o.kind == "traffic_light")
+
+
+def test_same_seed_same_bytes():
+    a, b = render_scene(DEFAULT_TEST_SEED + 3, CAM), render_scene(DEFAULT_TEST_SEED + 3, CAM)
+    assert a.image.tobytes() == b.image.tobytes()
+    assert a.depth.tobytes() == b.depth.tobytes() and a.class_ids.tobytes() == b.class_ids.tobytes()
+    assert [o.box for o in a.objects] == [o.box for o in b.objects]
+    c = render_scene(DEFAULT_TEST_SEED + 4, CAM)
+    assert a.image.tobytes() != c.image.tobytes()
+
+
+def test_drive_frames_independent_of_order():
+    d1, d2 = Drive(5, CAM), Drive(5, CAM)
+    seq = [f.image for f in d1.frames(3)]
+    assert d2.frame(2).image.tobytes() == seq[2].tobytes()
+    assert seq[0].tobytes() != seq[2].tobytes()   # ego moves
+
+
+def test_vehicle_depth_matches_distance(frames):
+    checked = 0
+    for f in frames:
+        for o in f.objects:
+            if o.category != C.CATEGORY_VEHICLE or o.occlusion > 0.2 or o.box[3] - o.box[1] < 15:
+                continue
+            if o.box[0] <= 0 or o.box[2] >= CAM.width:   # truncated: its near face may be off-image
+                continue
+            x0, y0, x1, y1 = (int(v) for v in o.box)
+            region = f.class_ids[y0:y1, x0:x1] == VEHICLE_IDS[o.kind]
+            d = f.depth[y0:y1, x0:x1][region]
+            near = np.percentile(d, 5)
+            assert abs(near - o.distance_m) < 0.05 * o.distance_m + 0.15, (o, near)
+            checked += 1
+    assert checked >= 3
+
+
+def test_class_pixels_agree_with_boxes(frames):
+    kinds = {C.CAR: "vehicle", C.BUS: "vehicle", C.TRUCK: "vehicle", C.PERSON: "pedestrian",
+             C.TRAFFIC_LIGHT_ID: "traffic_light", C.TRAFFIC_SIGN_ID: "sign"}
+    for f in frames:
+        for cid, cat in kinds.items():
+            pix = f.class_ids == cid
+            if pix.sum() < 50:
+                continue
+            inside = np.zeros_like(pix)
+            for o in f.objects:
+                if (cat == "sign" and o.kind == "sign") or o.label == cat:
+                    x0, y0, x1, y1 = (int(v) for v in o.box)
+                    inside[y0:y1, x0:x1] = True
+            # objects under 4 visible px / 2 px high are not listed: allow a few stray pixels
+            assert (pix & ~inside).sum() <= max(0.02 * pix.sum(), 12), (f.meta["seed"], cid)
+        for o in f.objects:   # each visible object's box holds pixels of its class
+            if o.occlusion > 0.5:
+                continue
+            want = VEHICLE_IDS.get(o.kind) or {"person": C.PERSON, "traffic_light": C.TRAFFIC_LIGHT_ID,
+                                                "sign": C.TRAFFIC_SIGN_ID}[o.kind]
+            x0, y0, x1, y1 = (int(v) for v in o.box)
+            share = (f.class_ids[y0:y1, x0:x1] == want).mean()
+            assert share > 0.15, (o, share)
+
+
+def test_lane_polylines_on_painted_markings():
+    cam = CameraModel().scaled(960, 540)
+    checked_solid = 0
+    for seed in range(DEFAULT_TEST_SEED, DEFAULT_TEST_SEED + 25):
+        if World(seed).cfg.unmarked:
+            continue
+        f = render_scene(seed, cam)
+        grey = f.image.astype(np.float32).mean(axis=2)
+        for lane in f.lanes:
+            bright = []
+            for x, y in lane.points_px:
+                u, v = int(round(x)), int(round(y))
+                z = f.depth[v, u]
+                width_px = 0.15 * cam.fx / z
+                if width_px < 5 or not (3 <= u < cam.width - 3) or f.class_ids[v, u] != C.ROAD:
+                    continue
+                row = slice(max(u - 80, 0), u + 80)
+                road = grey[v, row][f.class_ids[v, row] == C.ROAD]
+                if len(road) < 20:
+                    continue
+                # asphalt = dark end of the row's road pixels (crosswalk stripes are bright too)
+                bright.append(grey[v, u] > np.percentile(road, 20) + 20)
+            if len(bright) < 4:
+                continue
+            if lane.marking == "solid":
+                assert np.mean(bright) > 0.9, (seed, lane.position, np.mean(bright))
+                checked_solid += 1
+            else:
+                assert np.mean(bright) > 0.15, (seed, lane.position, np.mean(bright))
+    assert checked_solid >= 5
+
+
+def test_unmarked_share_and_variety():
+    cfgs = [World(s).cfg for s in range(1000)]
+    unmarked = np.mean([c.unmarked for c in cfgs])
+    assert unmarked >= 0.15
+    assert {c.n_lanes for c in cfgs} == {1, 2, 3, 4}
+    assert {c.time_of_day for c in cfgs} == {"day", "dusk", "night"}
+    f = next(render_scene(s, CAM.scaled(320, 180)) for s in range(100) if World(s).cfg.unmarked)
+    assert f.meta["unmarked"] and f.lanes == [] and f.ego_lane_polygon.shape == (0, 2)
+
+
+def test_drive_lead_vehicle_approaches():
+    cam = CameraModel().scaled(320, 180)
+    for seed in range(50):
+        d = Drive(seed, cam, fps=5.0)
+        lead = next((v for v in d.world.vehicles if v.lead), None)
+        if lead is None:
+            continue
+        dists = []
+        for f in d.frames(12):
+            o = next((o for o in f.objects if o.track_id == lead.track_id), None)
+            dists.append(np.nan if o is None else o.distance_m)
+        dists = np.array(dists)
+        ok = np.isfinite(dists)
+        if ok.sum() >= 6 and np.all(np.diff(dists[ok]) < 0):
+            return
+    pytest.fail("no drive with a lead vehicle closing in")
+
+
+def test_export_and_load_roundtrip(tmp_path):
+    cam = CameraModel().scaled(160, 90)
+    frames = [render_scene(s, cam) for s in (7, 8)]
+    export(tmp_path, iter(frames), {"split": "train", "seed": 7, "drive": False}, cam)
+    ds = SynthDataset(tmp_path)
+    assert len(ds) == 2 and ds.camera == cam
+    g = ds[1]
+    assert np.array_equal(g.image, frames[1].image) and np.array_equal(g.class_ids, frames[1].class_ids)
+    fin = np.isfinite(frames[1].depth)
+    assert np.array_equal(np.isfinite(g.depth), fin)
+    assert np.abs(g.depth[fin] - frames[1].depth[fin]).max() <= 0.0051
+    assert [o.box for o in g.objects] == [o.box for o in frames[1].objects]
+    assert len(g.lanes) == len(frames[1].lanes)
+
+
+def test_synthetic_frame_source_reads_drive_in_order():
+    src = SyntheticFrameSource(3, 160, 90, 10.0)
+    a, b = src.read(), src.read()
+    assert a.shape == (90, 160, 3) and a.dtype == np.uint8
+    assert b.tobytes() == Drive(3, CameraModel().scaled(160, 90), 10.0).frame(1).image.tobytes()
+    src.close()
+    assert src.read() is None
