@@ -185,3 +185,6 @@ def test_synthetic_source_publishes_at_the_requested_size(probe, ros_graph) -> N
         import perception_nodes.synth.camera_source  # noqa: F401
     except ImportError:  # until the synthetic world provides it: the test pattern, with a warning
         assert any("using the test pattern" in line for line in launcher.logs("camera"))
+    else:  # the synthetic camera's own intrinsics (fx = 1000 at 1280 px), not the FOV estimate
+        assert info.k[0] == pytest.approx(250.0) and info.k[4] == pytest.approx(250.0)
+        assert any("synthetic drive seed 0 320x180" in line for line in launcher.logs("camera"))

@@ -7,4 +7,4 @@ nodes:
     executable: camera_node
     parameters:
       source: synthetic   # a video file, an image folder, /dev/videoN, synthetic or test_pattern
-      rate: 15.0
+      rate: 10.0          # the synthetic drive renders 1280x720 in ~120 ms on one core here
