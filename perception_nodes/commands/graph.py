@@ -1,5 +1,10 @@
-"""Whole-graph commands: `perception synth demo-bag` (the bundled demo drive) and `perception run`
-(replay a bag through the full graph; write the HUD video, a results MCAP and a summary)."""
+"""Whole-graph commands.
+
+`perception synth demo-bag`  the bundled demo drive (bag + ground truth)
+`perception run [BAG]`       replay a bag through the full graph: HUD video, results MCAP, summary
+`perception eval graph`      the same over a drive with ground truth: the paper's accuracy tables
+`perception bench graph`     graph FPS / latency against a sequential single-process baseline
+"""
 from __future__ import annotations
 
 import argparse
@@ -80,6 +85,7 @@ class Progress:
         self.node.create_subscription(Scene, "/perception/scene", self._on_scene, RESULTS)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self._running = True
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
 
@@ -89,12 +95,15 @@ class Progress:
         self.latest_ms = fusion[0] if fusion else float("nan")
 
     def _spin(self) -> None:
-        while self.context.ok():
+        while self._running and self.context.ok():
             self.executor.spin_once(timeout_sec=0.1)
 
     def close(self) -> None:
-        self.context.try_shutdown()
+        self._running = False
         self.thread.join(timeout=2.0)
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
 
 
 def _clear_previous(out: Path) -> None:
@@ -135,47 +144,212 @@ def _video_frames(path: Path) -> int:
     return count
 
 
-def run_graph(args: argparse.Namespace) -> int:
+def replay(bag: str | Path, out: Path, topic: str = "", graph_name: str = "full.yaml", frames: int = 0,
+           timeout_s: float = 1800.0, label: str = "perception run") -> dict[str, Any]:
+    """Replay `bag` through the graph; results bag, HUD video, graph.log in `out`; the run's summary.
+
+    summary["problem"] is empty when the run went through (else why not).
+    """
     from perception_nodes.bag import BagReader
-    from perception_nodes.bag.results import SUMMARY_COLUMNS, summarize_results, summary_rows
+    from perception_nodes.bag.results import summarize_results
     from perception_nodes.commands.launch import resolve_graph_path
     from perception_nodes.core.launcher import Launcher
-    from perception_nodes.report import print_table, write_json
 
-    bag_path = Path(args.bag).expanduser().resolve()
-    with BagReader(bag_path) as bag:  # fail here, clearly, before starting eight processes
-        topic = bag.image_topic(args.topic)
-    out = Path(args.out).expanduser().resolve()
+    bag_path = Path(bag).expanduser().resolve()
+    with BagReader(bag_path) as reader:  # fail here, clearly, before starting the processes
+        info = reader.image_topic(topic)
+    frames_in = min(frames, info.count) if frames else info.count
     out.mkdir(parents=True, exist_ok=True)
     _clear_previous(out)
     domain, _lease = lease_domain()
-    graph = build_graph(resolve_graph_path(args.graph), bag_path, topic.name, out)
-    print(f"perception run: {topic.count} frames of {topic.name} from {bag_path} through {len(graph.nodes)} "
-          f"nodes (ROS_DOMAIN_ID {domain}); node logs in {out / 'graph.log'}", flush=True)
+    graph = build_graph(resolve_graph_path(graph_name), bag_path, info.name, out)
+    graph.nodes = [_with(n, max_frames=frames) if n.name == "bag_player" else n for n in graph.nodes]
+    print(f"{label}: {frames_in} frames of {info.name} from {bag_path} through {len(graph.nodes)} nodes "
+          f"(ROS_DOMAIN_ID {domain}); node logs in {out / 'graph.log'}", flush=True)
     with open(out / "graph.log", "w") as log:
         launcher = Launcher(graph, env={"ROS_DOMAIN_ID": domain}, output=log)
         progress = Progress(domain)
         try:
             launcher.start()
-            problem = _wait_for_player(launcher, progress, topic.count, args.timeout)
+            problem = _wait_for_player(launcher, progress, frames_in, timeout_s)
             time.sleep(1.0)  # the last frame's results are still on their way to the recorder / gui
         finally:
             print(flush=True)
             launcher.stop()
             progress.close()
         player_log = launcher.logs("bag_player")
-    summary = summarize_results(out / "results", topic.count)
-    summary.update(bag=str(bag_path), topic=topic.name, hud_video=str(out / "hud.mp4"),
+    summary = summarize_results(out / "results", frames_in) if (out / "results" / "metadata.yaml").exists() \
+        else {"frames_in": frames_in, "nodes": {}, "stage_latency_ms": {}, "graph_fps": float("nan"), "scenes": 0}
+    summary.update(bag=str(bag_path), topic=info.name, hud_video=str(out / "hud.mp4"),
                    hud_video_frames=_video_frames(out / "hud.mp4"), results_bag=str(out / "results"),
                    player=[line for line in player_log if "done:" in line][-1:], problem=problem)
-    print_table(f"perception run: {bag_path.name}", SUMMARY_COLUMNS, summary_rows(summary))
-    print(f"frames in {summary['frames_in']}, scenes out {summary['scenes']} ({summary['partial_scenes']} partial), "
-          f"HUD video frames {summary['hud_video_frames']}, whole graph {summary['graph_fps']:.2f} FPS", flush=True)
+    return summary
+
+
+def _with(spec: Any, **parameters: Any) -> Any:
+    from dataclasses import replace
+
+    return replace(spec, parameters={**spec.parameters, **parameters})
+
+
+def _print_run(summary: dict[str, Any], title: str) -> None:
+    from perception_nodes.bag.results import SUMMARY_COLUMNS, summary_rows
+    from perception_nodes.report import print_table
+
+    print_table(title, SUMMARY_COLUMNS, summary_rows(summary))
+    print(f"frames in {summary['frames_in']}, scenes out {summary['scenes']} "
+          f"({summary.get('partial_scenes', 0)} partial), HUD video frames {summary['hud_video_frames']}, "
+          f"whole graph {summary['graph_fps']:.2f} FPS", flush=True)
+
+
+def run_graph(args: argparse.Namespace) -> int:
+    from perception_nodes.report import write_json
+
+    out = Path(args.out).expanduser().resolve()
+    summary = replay(args.bag, out, args.topic, args.graph, args.frames, args.timeout)
+    _print_run(summary, f"perception run: {Path(args.bag).name}")
     write_json(out / "summary.json", summary)
-    if problem:
-        print(f"perception run: {problem}; see {out / 'graph.log'}", file=sys.stderr)
+    if summary["problem"]:
+        print(f"perception run: {summary['problem']}; see {out / 'graph.log'}", file=sys.stderr)
         return 1
     return 0
+
+
+# -- perception eval graph -------------------------------------------------------------------
+def realtime_rows(summary: dict[str, Any]) -> list[list[Any]]:
+    """Each module's FPS from its own compute time (p50), and the whole graph's measured FPS."""
+    rows = [[node, f["processing_ms"]["p50"], 1000.0 / f["processing_ms"]["p50"] if f["processing_ms"]["p50"] else
+             float("nan")] for node, f in summary["nodes"].items()]
+    return rows + [["whole graph (measured)", float("nan"), summary["graph_fps"]]]
+
+
+def eval_graph(args: argparse.Namespace) -> int:
+    from perception_nodes.bag.demo import ground_truth_path, load_ground_truth
+    from perception_nodes.bag.evaluation import accuracy_tables, evaluate_results
+    from perception_nodes.report import print_table, write_json
+
+    gt_file = ground_truth_path(Path(args.bag).expanduser().resolve())
+    if not gt_file.exists():
+        raise FileNotFoundError(f"bag {args.bag} has no ground truth beside it ({gt_file}); "
+                                "make one with `perception synth demo-bag`")
+    ground_truth = load_ground_truth(gt_file)
+    out = Path(args.out).expanduser().resolve()
+    summary = replay(args.bag, out, args.topic, args.graph, args.frames, args.timeout, "perception eval graph")
+    if summary["problem"]:
+        print(f"perception eval graph: {summary['problem']}; see {out / 'graph.log'}", file=sys.stderr)
+        return 1
+    figures = evaluate_results(out / "results", ground_truth)
+    for title, columns, rows in accuracy_tables(figures):
+        print_table(title, columns, rows)
+    print_table("real time", ["module", "compute p50 ms", "FPS"], realtime_rows(summary))
+    print(f"{figures['frames_with_results']} of {figures['frames_gt']} ground-truth frames have results", flush=True)
+    write_json(args.json, {"accuracy": {k: v for k, v in figures.items() if k != "detection_per_label"},
+                           "detection_per_label": figures["detection_per_label"], "run": summary})
+    return 0
+
+
+# -- perception bench graph ------------------------------------------------------------------
+class SequentialBaseline:
+    """The same models called one after another per frame in one process, as the original script did."""
+
+    def __init__(self, threads: int) -> None:
+        import torch
+
+        from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, PipelineConfig
+        from perception_nodes.detection.detector import build_pipeline
+        from perception_nodes.fusion.engine import FusionEngine
+        from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS
+        from perception_nodes.lanes.pipeline import LaneConfig, LaneDetector
+        from perception_nodes.nodes.common import load_defaults
+        from perception_nodes.nodes.detection_node import model_specs
+        from perception_nodes.nodes.distance_node import fusion_config
+
+        torch.set_num_threads(threads)
+        depth_p, det_p = load_defaults("sgdepth_node"), load_defaults("detection_node")
+        self.depth = DepthSegPipeline.from_weights(
+            Path(depth_p["weights"]) if depth_p["weights"] else DEFAULT_WEIGHTS,
+            PipelineConfig(input_size=(int(depth_p["input_width"]), int(depth_p["input_height"])),
+                           scale_method=str(depth_p["scale_method"]), fixed_factor=float(depth_p["fixed_factor"]),
+                           camera_height_m=float(depth_p["camera_height_m"]), hfov_deg=float(depth_p["hfov_deg"])))
+        self.lanes = LaneDetector.from_weights(str(BUNDLED_WEIGHTS), None, LaneConfig())
+        self.detection, _ = build_pipeline(model_specs(det_p), (det_p["input_height"], det_p["input_width"]),
+                                           det_p["max_det"], lights=det_p["light_classifier"],
+                                           light_weights=det_p["light_weights"] or None)
+        self.fusion = FusionEngine(fusion_config(load_defaults("distance_node")))
+
+    def __call__(self, t: float, bgr: Any) -> None:
+        from perception_nodes.fusion.scene import FusedObject, LaneInfo
+
+        depth = self.depth(bgr)
+        lanes = self.lanes.detect(bgr, depth.class_ids)
+        dets = self.detection(bgr)
+        objects = [FusedObject(box=tuple(float(v) for v in box), category=int(cat), label=label, score=float(score),
+                               light_state=int(light), light_confidence=float(conf), sign_type=int(sign))
+                   for box, cat, label, score, light, conf, sign in zip(
+                       dets.boxes, dets.categories, dets.labels, dets.scores, dets.light_states,
+                       dets.light_confidences, dets.sign_types)]
+        self.fusion.process(t, objects, (bgr.shape[1], bgr.shape[0]), depth.depth, depth.class_ids,
+                            LaneInfo(ego_polygon=lanes.ego.polygon, ego_offset=float(lanes.ego.offset)))
+
+
+def run_baseline(bag: str | Path, topic: str, frames: int, threads: int) -> dict[str, Any]:
+    """Sequential baseline over the first `frames` frames of the bag: FPS and per-frame latency."""
+    import numpy as np
+
+    from perception_nodes.bag import BagReader
+    from perception_nodes.bag.results import percentiles
+    from perception_nodes.core.image_codec import compressed_to_bgr, image_to_bgr
+
+    baseline = SequentialBaseline(threads)
+    latencies: list[float] = []
+    with BagReader(bag) as reader:
+        info = reader.image_topic(topic)
+        started = time.perf_counter()
+        for index, message in enumerate(reader.messages([info.name])):
+            if frames and index >= frames:
+                break
+            t0 = time.perf_counter()
+            obj = reader.deserialize(message)  # decoding counts, as the graph's player decodes too
+            bgr = compressed_to_bgr(obj) if info.msgtype.endswith("CompressedImage") else image_to_bgr(obj)
+            baseline(message.timestamp_ns * 1e-9, bgr)
+            latencies.append((time.perf_counter() - t0) * 1e3)
+            print(f"\r  baseline {index + 1} frames, {1000.0 / np.mean(latencies):.2f} FPS   ", end="", flush=True)
+        elapsed = time.perf_counter() - started
+    print(flush=True)
+    return {"frames": len(latencies), "fps": len(latencies) / elapsed if elapsed > 0 else float("nan"),
+            "latency_ms": percentiles(latencies), "threads": threads}
+
+
+def bench_graph(args: argparse.Namespace) -> int:
+    from perception_nodes.report import print_table, write_json
+
+    out = Path(args.out).expanduser().resolve()
+    graph = replay(args.bag, out, args.topic, args.graph, args.frames, args.timeout, "perception bench graph")
+    if graph["problem"]:
+        print(f"perception bench graph: {graph['problem']}; see {out / 'graph.log'}", file=sys.stderr)
+        return 1
+    baseline = run_baseline(args.bag, args.topic, args.frames, args.threads)
+    e2e = graph["stage_latency_ms"].get("fusion", {"p50": float("nan"), "p95": float("nan")})
+    rows = [["graph (one process per node, lockstep)", graph["scenes"], graph["graph_fps"], e2e["p50"], e2e["p95"]],
+            [f"sequential baseline ({args.threads} threads)", baseline["frames"], baseline["fps"],
+             baseline["latency_ms"]["p50"], baseline["latency_ms"]["p95"]]]
+    print_table("whole system", ["system", "frames", "FPS", "latency p50 ms", "latency p95 ms"], rows)
+    ratio = graph["graph_fps"] / baseline["fps"] if baseline["fps"] else float("nan")
+    print(f"graph FPS / baseline FPS = {ratio:.2f} (target >= 0.9)", flush=True)
+    write_json(args.json, {"graph": graph, "baseline": baseline, "fps_ratio": ratio})
+    return 0
+
+
+def _replay_arguments(parser: argparse.ArgumentParser, default_out: str) -> None:
+    from perception_nodes.paths import bags_dir
+
+    parser.add_argument("bag", nargs="?", default=str(bags_dir() / "demo_drive"),
+                        help="rosbag2 bag (default: the bundled demo drive)")
+    parser.add_argument("--out", type=Path, default=Path(default_out), help=f"output folder (default ./{default_out})")
+    parser.add_argument("--topic", default="", help="image topic (default: the bag's only image topic)")
+    parser.add_argument("--graph", default="full.yaml", help="graph file (default config/graphs/full.yaml)")
+    parser.add_argument("--frames", type=int, default=0, help="replay only the first N frames (default: all)")
+    parser.add_argument("--timeout", type=float, default=1800.0, help="give up after this many seconds")
 
 
 def register(groups: dict[str, argparse._SubParsersAction]) -> None:
@@ -200,10 +374,25 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
         description="Launch the full graph (config/graphs/full.yaml), replay BAG's image topic in lockstep "
                     "(as fast as the slowest node, no frame dropped) and write to --out: hud.mp4, "
                     "results/ (rosbag2 MCAP of every perception topic), summary.json.")
-    run.add_argument("bag", nargs="?", default=str(bags_dir() / "demo_drive"),
-                     help="rosbag2 bag (default: the bundled demo drive)")
-    run.add_argument("--out", type=Path, default=Path("run_output"), help="output folder (default ./run_output)")
-    run.add_argument("--topic", default="", help="image topic (default: the bag's only image topic)")
-    run.add_argument("--graph", default="full.yaml", help="graph file (default config/graphs/full.yaml)")
-    run.add_argument("--timeout", type=float, default=1800.0, help="give up after this many seconds")
+    _replay_arguments(run, "run_output")
     run.set_defaults(func=run_graph)
+
+    evaluate = groups["eval"].add_parser(
+        "graph", help="the whole graph over a drive with ground truth: the paper's tables",
+        description="Replay a bag that has <bag>_gt.json beside it (default: the bundled demo drive, "
+                    "synthetic test-split drives) through the full graph and print segmentation (lane, "
+                    "sidewalk), detection per class, distance and real-time tables.")
+    _replay_arguments(evaluate, "eval_graph_output")
+    evaluate.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
+    evaluate.set_defaults(func=eval_graph)
+
+    bench = groups["bench"].add_parser(
+        "graph", help="whole-graph FPS and latency vs. a sequential single-process baseline",
+        description="On the same frames: the full graph (one process per node, lockstep replay) and the "
+                    "same models called one after another in this process; prints FPS of both, their "
+                    "ratio, and end-to-end latency p50 / p95.")
+    _replay_arguments(bench, "bench_graph_output")
+    bench.set_defaults(frames=100)
+    bench.add_argument("--threads", type=int, default=2, help="torch threads of the baseline (default 2)")
+    bench.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
+    bench.set_defaults(func=bench_graph)
