@@ -96,6 +96,7 @@ class GuiNode(Node):
         self.counts = {"rendered": 0, "partial": 0, "no_image": 0, "skipped": 0}
         self.video_path, self.video_fps = str(p["video_path"]), float(p["video_fps"])
         self.writer: cv2.VideoWriter | None = None
+        self._video_size: tuple[int, int] | None = None
         self.live: LiveServer | None = None
         if int(p["live_port"]):
             self.live = LiveServer(int(p["live_port"]), str(p["live_host"]), int(p["live_max_clients"]),
