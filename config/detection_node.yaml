@@ -10,8 +10,8 @@ detection_node:
     iou_objects: 0.45         # NMS IoU of the objects (or the single) model
     conf_signs: 0.4           # score threshold of the sign classes
     iou_signs: 0.45           # NMS IoU of the signs model (two_models mode)
-    input_width: 640          # letterbox target [px]; height is padded to a multiple of 32
-    input_height: 384
+    input_width: 0            # letterbox target [px]; 0 = the size stored in the weights (bundled: 1280x736)
+    input_height: 0           # padded to a multiple of 32
     max_det: 300
     threads: 2                # torch CPU threads
     light_classifier: true    # colour of traffic lights by the RegNetY classifier

@@ -141,6 +141,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     figures["config"] = {k: p[k] for k in ("mode", "weights", "class_set", "objects_weights", "signs_weights",
                                            "conf_objects", "iou_objects", "conf_signs", "iou_signs",
                                            "input_width", "input_height", "light_classifier")}
+    figures["config"]["network_input"] = _sizes(pipeline)
     columns, rows = table_rows(figures)
     report.print_table(f"detection on synthetic scenes {figures['seed']}..{figures['seed'] + args.frames - 1} "
                        f"(IoU 0.5; lights colour-correct, signs type-correct; GT under {min_h:g} px tall or "
@@ -148,6 +149,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     print(f"mAP50 = {figures['map50']:.3f}", flush=True)
     report.write_json(args.json, figures)
     return 0
+
+
+def _sizes(pipeline) -> str:
+    return ", ".join(f"{d.input_hw[1]}x{d.input_hw[0]}" for d in pipeline.detectors)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -178,7 +183,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             parts[key].append(dets.timings_ms.get(key, 0.0))
     ms = float(np.median(totals))
     figures = {"frames": args.frames, "input": f"{images[0].shape[1]}x{images[0].shape[0]}",
-               "network_input": f"{p['input_width']}x{p['input_height']}", "threads": args.threads,
+               "network_input": _sizes(pipeline), "threads": args.threads,
                "median_ms": ms, "fps": 1000.0 / ms, **{f"{k}_ms": float(np.median(v)) for k, v in parts.items()},
                "light_classifier": pipeline.light_classifier is not None}
     rows = [[k, figures[f"{k}_ms"]] for k in parts] + [["total", ms], ["FPS", figures["fps"]]]

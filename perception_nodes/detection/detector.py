@@ -21,6 +21,7 @@ from perception_nodes.detection.nms import non_max_suppression
 from perception_nodes.models.yolov5 import SIZES, YOLOv5
 
 BUNDLE_FORMAT = "roadsense-yolov5"
+DEFAULT_INPUT_HW = (640, 640)  # detect.py's --imgsz when the weights do not say
 DEPTH_BY_BOTTLENECKS = {1: 0.33, 2: 0.67, 3: 1.0}  # model.2 has round(3 * gd) bottlenecks
 
 
@@ -76,7 +77,8 @@ def _infer_architecture(sd: dict[str, torch.Tensor]) -> tuple[int, float, float]
     """(nc, depth_multiple, width_multiple) from an official-layout state dict's shapes."""
     try:
         head = sd["model.24.m.0.weight"].shape[0]
-        width = sd["model.0.conv.weight"].shape[0] / 64
+        # the widest layer is exact: stem channels are rounded up to a multiple of 8
+        width = sd["model.24.m.2.weight"].shape[1] / 1024
     except KeyError as error:
         raise WeightsError(f"not a YOLOv5 state dict: key {error} is missing") from None
     n_bottlenecks = len({k.split(".")[3] for k in sd if k.startswith("model.2.m.")})
@@ -200,6 +202,8 @@ def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 30
         raise ValueError(f"unknown class set '{spec.class_set}' (known: {', '.join(classes.CLASS_SETS)})")
     names = classes.CLASS_SETS[spec.class_set]
     model, info = load_yolov5(spec.weights, expected_names=names)
+    if not input_hw or min(input_hw) <= 0:  # 0: the input size the weights were made for
+        input_hw = tuple(info["meta"].get("input_hw", DEFAULT_INPUT_HW))
     conf = [spec.sign_conf if (spec.sign_conf is not None and n in classes.SIGN_CLASSES) else spec.conf
             for n in names]
     return YoloDetector(model, names, input_hw, conf, spec.iou, max_det, auto)

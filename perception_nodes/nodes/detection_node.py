@@ -37,8 +37,10 @@ PARAMS = [
     Param("iou_objects", "NMS IoU threshold of the objects model (or of the single model)", 0.0, 1.0),
     Param("conf_signs", "score threshold of the traffic-sign classes", 0.0, 1.0),
     Param("iou_signs", "NMS IoU threshold of the signs model (two_models mode)", 0.0, 1.0),
-    Param("input_width", "network input width [px] (letterbox target)", 64, 4096, read_only=True),
-    Param("input_height", "network input height [px]; padded to a multiple of 32", 64, 4096, read_only=True),
+    Param("input_width", "network input width [px] (letterbox target); 0 = the size stored in the weights",
+          0, 4096, read_only=True),
+    Param("input_height", "network input height [px], padded to a multiple of 32; 0 = from the weights",
+          0, 4096, read_only=True),
     Param("max_det", "most detections per model and frame", 1, 10000, read_only=True),
     Param("threads", "torch CPU threads", 1, 64, read_only=True),
     Param("light_classifier", "classify the colour of traffic lights (RegNetY); off: LIGHT_UNKNOWN",
@@ -90,8 +92,8 @@ class DetectionNode(Node):
         self.debug_pub = self.create_publisher(Image, "/perception/detections/debug", RESULTS)
         self.sub = self.create_subscription(Image, "/camera/image_raw", self._on_image, LATEST_ONLY)
         self.frames = 0
-        self.get_logger().info(f"detecting with {self.model_name} at input "
-                               f"{self.p['input_width']}x{self.p['input_height']}")
+        sizes = ", ".join(f"{d.input_hw[1]}x{d.input_hw[0]}" for d in self.pipeline.detectors)
+        self.get_logger().info(f"detecting with {self.model_name} at input {sizes}")
 
     @guarded("/camera/image_raw")
     def _on_image(self, msg: Image) -> None:
