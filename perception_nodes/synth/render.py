@@ -137,14 +137,21 @@ def draw_markings(ctx: Ctx) -> None:
             _fill(cv.image, _ground_poly(ctx, ds_solid, lat - MARK_W / 2, lat + MARK_W / 2, 0.0), col)
             continue
         period = cfg.dash_len + cfg.dash_gap
-        k0 = math.floor((ctx.s_ego - 3.0) / period)
-        k1 = math.ceil((ctx.s_ego + 160.0) / period)
-        for k in range(k0, k1):  # one polygon per dash (tens per line)
-            a = k * period - ctx.s_ego
-            ds = np.linspace(max(a, -2.0), a + cfg.dash_len, 3)
-            if ds[-1] <= ds[0]:
-                continue
-            _fill(cv.image, _ground_poly(ctx, ds, lat - MARK_W / 2, lat + MARK_W / 2, 0.0), col)
+        k = np.arange(math.floor((ctx.s_ego + 1.0) / period), math.ceil((ctx.s_ego + 160.0) / period))
+        a = np.maximum(k * period - ctx.s_ego, 1.0)
+        b = k * period - ctx.s_ego + cfg.dash_len
+        keep = b > a
+        if not keep.any():
+            continue
+        a, b = a[keep], b[keep]
+        # all dashes of the line in one transform: 3 samples along each edge, left then right
+        ds = a[:, None] + (b - a)[:, None] * np.array([0.0, 0.5, 1.0])[None, :]
+        ds6 = np.concatenate([ds, ds[:, ::-1]], axis=1)
+        lat6 = np.array([-1, -1, -1, 1, 1, 1], np.float64) * (MARK_W / 2) + lat
+        pts = ctx.to_cam(ctx.road.point(ds6.ravel(), np.tile(lat6, len(a)), 0.0))
+        uv = ctx.cam.project(pts).reshape(len(a), 6, 2)
+        polys = np.clip(np.round(uv * 8), -(1 << 26), 1 << 26).astype(np.int32)
+        cv2.fillPoly(cv.image, list(polys), col, cv2.LINE_8, shift=3)
 
 
 def draw_crosswalks(ctx: Ctx) -> None:
@@ -196,31 +203,73 @@ def _corners(b: M.Box) -> np.ndarray:
     return np.array([[x, y, z] for z in (b.z0, b.z1) for y in (b.y0, b.y1) for x in (b.x0, b.x1)], np.float64)
 
 
+def _box_geometry(b: M.Box) -> tuple[np.ndarray, dict]:
+    """Local points of a box (8 corners, then every layer's 4 corners) and, per face, the index
+    range of its layers in that array; cached on the box (its shape never changes)."""
+    geo = getattr(b, "_geo", None)
+    if geo is not None:
+        return geo
+    corners = _corners(b)
+    pts = [corners]
+    ranges = {}
+    n = 8
+    for name, (idx, _) in FACE_DEF.items():
+        q = corners[list(idx)]
+        layers = b.layers.get(name, ())
+        for (s0, t0, s1, t1), _, _ in layers:
+            pts.append(np.array([q[0] + u * (q[1] - q[0]) + v * (q[3] - q[0])
+                                 for u, v in ((s0, t0), (s1, t0), (s1, t1), (s0, t1))]))
+        ranges[name] = (n, n + 4 * len(layers))
+        n += 4 * len(layers)
+    geo = (np.concatenate(pts), ranges)
+    b._geo = geo
+    return geo
+
+
 def draw_box(ctx: Ctx, b: M.Box, origin: np.ndarray, yaw: float, cls: int, inst: int,
-             textures: dict | None = None, emissive_on: bool = False) -> None:
-    """Draw the camera-facing faces of a box placed at origin (world) with heading yaw."""
-    corners = _local_to_world(origin, yaw, _corners(b))
-    cam_pos = np.array([0.0, ctx.cam.height_m, 0.0])
+             textures: dict | None = None, emissive_on: bool = False, detail: bool = True) -> None:
+    """Draw the camera-facing faces of a box placed at origin (world) with heading yaw.
+
+    detail=False drops the painted layers (far, small objects)."""
+    local, ranges = _box_geometry(b)
+    if not detail:
+        local = local[:8]
+    world = _local_to_world(origin, yaw, local)
+    cam_pts = ctx.to_cam(world)
+    cz = cam_pts[:8, 2]
+    if cz.max() < 0.3:
+        return
+    if cz.min() > 0.3:  # whole box in front: cull off-screen and sub-pixel boxes cheaply
+        uv = ctx.cam.project(cam_pts[:8])
+        lo, hi = uv.min(axis=0), uv.max(axis=0)
+        if hi[0] < 0 or hi[1] < 0 or lo[0] > ctx.cam.width or lo[1] > ctx.cam.height:
+            return
+        if max(hi[0] - lo[0], hi[1] - lo[1]) < 0.7:
+            return
+    cam_pos = (0.0, ctx.cam.height_m, 0.0)
     c, s = math.cos(yaw), math.sin(yaw)
+    corners = world[:8]
     for name, (idx, nrm) in FACE_DEF.items():
         if name == "top" and (not b.top or corners[2, 1] >= ctx.cam.height_m):
             continue
-        n_w = np.array([nrm[0] * c + nrm[2] * s, nrm[1], -nrm[0] * s + nrm[2] * c])
-        quad = corners[list(idx)]  # order: (s0,t0) (s1,t0) (s1,t1) (s0,t1)
-        if n_w @ (cam_pos - quad.mean(axis=0)) <= 0:
+        n_w = (nrm[0] * c + nrm[2] * s, nrm[1], -nrm[0] * s + nrm[2] * c)
+        p0 = corners[idx[0]]
+        p2 = corners[idx[2]]
+        mid = (p0 + p2) * 0.5
+        if n_w[0] * (cam_pos[0] - mid[0]) + n_w[1] * (cam_pos[1] - mid[1]) + n_w[2] * (cam_pos[2] - mid[2]) <= 0:
             continue
-        cam_quad = ctx.to_cam(quad)
+        cam_quad = cam_pts[list(idx)]
         tex = textures.get(name) if textures else None
         layers = []
-        for (s0, t0, s1, t1), col, emissive in b.layers.get(name, ()):
-            p = [quad[0] + u * (quad[1] - quad[0]) + v * (quad[3] - quad[0]) for u, v in ((s0, t0), (s1, t0), (s1, t1), (s0, t1))]
-            lit_lamp = emissive and emissive_on
-            lcol = _emit(col) if lit_lamp else ctx.lit(col, SHADE[name])
-            cam_poly = ctx.to_cam(np.array(p))
-            layers.append((cam_poly, lcol))
-            if lit_lamp and ctx.dark:
-                size = float(np.linalg.norm(cam_poly[1] - cam_poly[0]))
-                ctx.points_glow.append((cam_poly.mean(axis=0), max(0.12, size), _emit(col)))
+        if detail:
+            r0, _ = ranges[name]
+            for k, (_, col, emissive) in enumerate(b.layers.get(name, ())):
+                cam_poly = cam_pts[r0 + 4 * k:r0 + 4 * k + 4]
+                lit_lamp = emissive and emissive_on
+                layers.append((cam_poly, _emit(col) if lit_lamp else ctx.lit(col, SHADE[name])))
+                if lit_lamp and ctx.dark:
+                    size = float(np.linalg.norm(cam_poly[1] - cam_poly[0]))
+                    ctx.points_glow.append((cam_poly.mean(axis=0), max(0.12, size), _emit(col)))
         if tex is not None:  # texture corners: top-left, top-right, bottom-right, bottom-left
             cam_quad = cam_quad[[3, 2, 1, 0]]
         ctx.canvas.draw(Face(cam_quad, ctx.lit(b.color, SHADE[name]), cls, inst, layers, tex, opaque_texture=True))
@@ -268,8 +317,11 @@ def draw_vehicle(ctx: Ctx, v: Vehicle, rear: float) -> None:
     inst = ctx.add_object(category=C.CATEGORY_VEHICLE, label="vehicle", kind=v.kind, track_id=v.track_id,
                           distance=float(near_face[2]))
     lights_on = ctx.dark or (v.braking and not v.oncoming)
+    px = ctx.cam.fx * 2.0 / max(near_face[2], 0.3)   # on-screen width of the vehicle [px]
     for b in v.boxes:
-        draw_box(ctx, b, origin, yaw, VEHICLE_CLS[v.kind], inst, emissive_on=lights_on)
+        if px < 12 and b.color == M.TYRE:   # level of detail: no separate axles when tiny
+            continue
+        draw_box(ctx, b, origin, yaw, VEHICLE_CLS[v.kind], inst, emissive_on=lights_on, detail=px >= 8)
 
 
 def visible_props(ctx: Ctx, kinds: tuple[str, ...]) -> list[Prop]:
@@ -284,7 +336,7 @@ def visible_props(ctx: Ctx, kinds: tuple[str, ...]) -> list[Prop]:
 def draw_building(ctx: Ctx, p: Prop) -> None:
     ds0 = p.s - ctx.s_ego
     length, side = p.params["length"], p.params["side"]
-    lo, hi = max(ds0, 1.0), min(ds0 + length, VIEW_FAR)
+    lo, hi = max(ds0, 1.0), min(ds0 + length, 200.0)
     if hi - lo < 1.0:
         return
     yaw = ctx.road.yaw((lo + hi) / 2)
@@ -336,11 +388,33 @@ def _billboard(ctx: Ctx, ds: float, lat: float, pts2d: list[tuple[np.ndarray, tu
     """Vertical plane across the road at ds; pts2d are (x right, y up) polygons in metres."""
     origin = ctx.road.point(ds, lat, y0)[0]
     yaw = ctx.road.yaw(ds)
-    def lift(p2: np.ndarray) -> np.ndarray:
-        return ctx.to_cam(_local_to_world(origin, yaw, np.stack([p2[:, 0], p2[:, 1], np.zeros(len(p2))], 1)))
-    outline = lift(np.array([[-width / 2, 0], [width / 2, 0], [width / 2, height], [-width / 2, height]]))
-    layers = [(lift(p), col) for p, col in pts2d]
-    ctx.canvas.draw(Face(outline, (0, 0, 0), cls, inst, layers, mask_layers=True))
+    flat = np.concatenate([p for p, _ in pts2d])
+    (x0, y0b), (x1, y1b) = flat.min(axis=0), flat.max(axis=0)   # outline: bounding rectangle of the layers
+    outline2 = np.array([[x0, y0b], [x1, y0b], [x1, y1b], [x0, y1b]])
+    flat = np.concatenate([outline2, flat])
+    local = np.zeros((len(flat), 3))
+    local[:, :2] = flat
+    cam_pts = ctx.to_cam(_local_to_world(origin, yaw, local))
+    layers, k = [], 4
+    for p, col in pts2d:  # split the one transformed array back into polygons
+        layers.append((cam_pts[k:k + len(p)], col))
+        k += len(p)
+    ctx.canvas.draw(Face(cam_pts[:4], (0, 0, 0), cls, inst, layers, mask_layers=True))
+
+
+def _tree_shape(p: Prop) -> list[tuple[np.ndarray, float]]:
+    """Trunk and crown blobs of a tree in its billboard plane (cached: fixed per tree)."""
+    shape = p.params.get("_shape")
+    if shape is None:
+        h, r = p.params["height"], p.params["crown"]
+        rng = np.random.default_rng(p.params["seed"])
+        trunk = np.array([[-0.13, 0.0], [0.13, 0.0], [0.1, h - r], [-0.1, h - r]])
+        shape = [(trunk, -1.0), (_blob(0, h - r, r, rng), 1.0)]
+        for _ in range(3):
+            shape.append((_blob(rng.uniform(-r / 2, r / 2), h - r + rng.uniform(-r / 2, r / 2), r * 0.45, rng, 10),
+                          float(rng.uniform(0.65, 1.25))))
+        p.params["_shape"] = shape
+    return shape
 
 
 def draw_tree(ctx: Ctx, p: Prop) -> None:
@@ -348,33 +422,34 @@ def draw_tree(ctx: Ctx, p: Prop) -> None:
     if ds < 1.5 or ds > 200:
         return
     h, r = p.params["height"], p.params["crown"]
-    rng = np.random.default_rng(p.params["seed"])
     greens = [(40, 110, 60), (30, 90, 45), (50, 130, 80), (35, 100, 90)]
     g = greens[p.params["shade"]]
-    trunk = np.array([[-0.13, 0.0], [0.13, 0.0], [0.1, h - r], [-0.1, h - r]])
-    layers = [(trunk, ctx.lit((40, 60, 80))), (_blob(0, h - r, r, rng), ctx.lit(g))]
-    for _ in range(3):
-        layers.append((_blob(rng.uniform(-r / 2, r / 2), h - r + rng.uniform(-r / 2, r / 2), r * 0.45, rng, 10),
-                       ctx.lit(g, rng.uniform(0.65, 1.25))))
+    shape = _tree_shape(p)
+    if ctx.cam.fx * r / ds < 4:   # far: trunk and one crown blob
+        shape = shape[:2]
+    layers = [(poly, ctx.lit((40, 60, 80)) if shade < 0 else ctx.lit(g, shade)) for poly, shade in shape]
     _billboard(ctx, ds, p.lat, layers, 2 * r + 1, h + r, C.VEGETATION, -1, SIDE_Y)
 
 
+def _rect(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], np.float64)
+
+
 def draw_lamp(ctx: Ctx, p: Prop) -> None:
+    """Street lamp: pole, arm over the road and lamp head, all in one plane across the road."""
     ds = p.s - ctx.s_ego
     if ds < 1.5 or ds > VIEW_FAR:
         return
     h, side = p.params["height"], p.params["side"]
-    origin = ctx.road.point(ds, p.lat, SIDE_Y)[0]
-    yaw = ctx.road.yaw(ds)
-    col = (110, 110, 115)
-    draw_box(ctx, M.Box(-0.09, 0.09, 0.0, h, -0.09, 0.09, col), origin, yaw, C.POLE, -1)
-    arm = M.Box(-1.8, 0.0, h - 0.15, h, -0.06, 0.06, col) if side > 0 else M.Box(0.0, 1.8, h - 0.15, h, -0.06, 0.06, col)
-    draw_box(ctx, arm, origin, yaw, C.POLE, -1)
+    col = ctx.lit((110, 110, 115))
+    arm = _rect(-1.8, h - 0.15, 0.0, h) if side > 0 else _rect(0.0, h - 0.15, 1.8, h)
     hx = -1.8 if side > 0 else 1.4
-    head = M.Box(hx, hx + 0.4, h - 0.3, h - 0.1, -0.15, 0.15, (90, 90, 95))
+    lamp_col = _emit((150, 220, 255)) if ctx.dark else ctx.lit((90, 90, 95))
+    layers = [(_rect(-0.09, 0.0, 0.09, h), col), (arm, col), (_rect(hx, h - 0.32, hx + 0.4, h - 0.1), lamp_col)]
+    _billboard(ctx, ds, p.lat, layers, 0, 0, C.POLE, -1, SIDE_Y)
     if ctx.dark:
-        head.layers = {k: [((0, 0, 1, 1), (150, 220, 255), True)] for k in ("rear", "front", "left", "right")}
-    draw_box(ctx, head, origin, yaw, C.POLE, -1, emissive_on=ctx.dark)
+        centre = ctx.to_cam(ctx.road.point(ds, p.lat + hx + 0.2, SIDE_Y + h - 0.22))[0]
+        ctx.points_glow.append((centre, 0.45, (120, 190, 230)))
 
 
 def light_state(p: Prop, t: float) -> int:
@@ -394,13 +469,14 @@ def draw_light(ctx: Ctx, p: Prop) -> None:
     overhead = p.params["overhead"]
     pole_h = 6.0 if overhead else p.params["height"] + 1.0
     grey = (70, 72, 70)
-    draw_box(ctx, M.Box(-0.08, 0.08, 0.0, pole_h, -0.08, 0.08, grey), origin, yaw, C.POLE, -1)
+    parts = [(_rect(-0.08, 0.0, 0.08, pole_h), ctx.lit(grey))]
     if overhead:
         reach = max(2.0, p.lat - ctx.world.lane_centre(ctx.cfg.ego_lane))
-        draw_box(ctx, M.Box(-reach, 0.0, pole_h - 0.2, pole_h - 0.05, -0.06, 0.06, grey), origin, yaw, C.POLE, -1)
+        parts.append((_rect(-reach, pole_h - 0.2, 0.0, pole_h - 0.05), ctx.lit(grey)))
         hx, hy = -reach + 0.3, pole_h - 1.25
     else:
         hx, hy = (-0.2 if side > 0 else 0.2), p.params["height"]
+    _billboard(ctx, ds + 0.05, p.lat, parts, 0, 0, C.POLE, -1, SIDE_Y)
     state = light_state(p, ctx.t)
     centre = ctx.to_cam(_local_to_world(origin, yaw, np.array([[hx, hy + 0.5, -0.1]])))[0]
     inst = ctx.add_object(category=C.CATEGORY_TRAFFIC_LIGHT, label="traffic_light", kind="traffic_light",
@@ -422,7 +498,8 @@ def draw_sign(ctx: Ctx, p: Prop) -> None:
     size, h = p.params["size"], p.params["height"]
     origin = ctx.road.point(ds, p.lat, SIDE_Y)[0]
     yaw = ctx.road.yaw(ds) + p.params["yaw"]
-    draw_box(ctx, M.Box(-0.04, 0.04, 0.0, h + size * 0.5, 0.02, 0.1, (140, 140, 145)), origin, yaw, C.POLE, -1)
+    _billboard(ctx, ds + 0.03, p.lat, [(_rect(-0.04, 0.0, 0.04, h + size * 0.5), ctx.lit((140, 140, 145)))], 0, 0,
+               C.POLE, -1, SIDE_Y)
     sq = np.array([[-size / 2, h + size, 0], [size / 2, h + size, 0], [size / 2, h, 0], [-size / 2, h, 0]])
     centre = ctx.to_cam(_local_to_world(origin, yaw, np.array([[0.0, h + size / 2, 0.0]])))[0]
     st = p.params["type"]
