@@ -5,6 +5,7 @@ distance_node:
     use_mask: false             # the original code left the segmentation mask off (see `perception eval distance`)
     mask_classes: [13, 14, 15]  # car, truck, bus (Cityscapes train ids); pedestrians use person / rider
     mask_fallback: true         # mask leaves < min_valid_pixels (segmentation missed the object): measure unmasked
+    exclude_occluders: false    # beyond the paper: blank overlapping boxes in front (see `perception eval distance`)
     min_valid_pixels: 1         # fewer valid depth pixels in a box -> DISTANCE_NO_PIXELS
     image_width: 1280           # source image size until /camera/camera_info says otherwise
     image_height: 720

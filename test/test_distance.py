@@ -10,7 +10,7 @@ from perception_nodes.classes import CAR, ROAD, SKY, TRUCK
 from perception_nodes.fusion.distance import (
     DistanceConfig, average_pool, box_depth, crop_depth, gaussian_inliers, grouped_average_pool,
     hierarchical_distance, hierarchical_from_crop, invalid_to_nan, mask_by_classes, median_distance,
-    min_pool, nan_free_mean, scale_box)
+    exclude_boxes, min_pool, nan_free_mean, occluders, scale_box)
 
 NAN = np.nan
 
@@ -198,7 +198,7 @@ def test_evaluate_distance_table_on_a_hand_made_frame() -> None:
                SimpleNamespace(box=(0, 0, 400, 400), category=CATEGORY_PEDESTRIAN, distance_m=40.0)]  # not a vehicle
     frame = SimpleNamespace(image=np.zeros((800, 800, 3), np.uint8), objects=objects, depth=big, class_ids=ids)
     table = evaluate_distance([frame], {"gt": ground_truth_source})["gt"]
-    assert set(table) == {name for name, _, _ in variants()}
+    assert set(table) == {v[0] for v in variants()} and len(table) == 8
     masked = table["hierarchical mask on"]
     assert masked["count"] == 2 and masked["share_correct"] == 0.5
     assert masked["mean_ra"] == pytest.approx((1.0 + 0.5) / 2, abs=1e-4)
@@ -214,5 +214,33 @@ def test_eval_distance_cli_prints_the_table(tmp_path, capsys) -> None:
     text = capsys.readouterr().out
     assert "hierarchical" in text and "median" in text and "share RA>0.8" in text
     figures = json.loads(out.read_text())
-    assert set(figures["results"]["gt"]) == {"hierarchical mask off", "hierarchical mask on",
-                                              "median mask off", "median mask on"}
+    assert {"hierarchical mask off", "hierarchical mask on", "median mask off", "median mask on",
+            "hierarchical mask on excl. occluders"} <= set(figures["results"]["gt"])
+
+
+def test_occluders_are_overlapping_boxes_reaching_lower() -> None:
+    target = (100, 100, 200, 180)
+    front = (150, 120, 260, 220)      # overlaps, bottom lower: nearer
+    behind = (120, 90, 180, 150)      # overlaps, bottom higher: farther
+    apart = (300, 100, 400, 300)      # lower but no overlap
+    assert occluders(target, [target, front, behind, apart]) == [front]
+
+
+def test_exclude_boxes_blanks_occluder_pixels_in_depth_resolution() -> None:
+    crop = np.ones((10, 10), np.float32)  # depth pixels 10..20 of a 40x40 map = image px 20..40 of 80x80
+    out = exclude_boxes(crop, (10, 10, 20, 20), [(30, 30, 80, 80)], (80, 80), (40, 40))
+    assert np.isnan(out[5:, 5:]).all() and np.isfinite(out[:5, :]).all() and np.isfinite(out[:, :5]).all()
+
+
+def test_excluding_an_occluder_recovers_the_far_vehicle() -> None:
+    depth = np.full((100, 100), 50.0, np.float32)
+    classes = np.full((100, 100), ROAD, np.uint8)
+    depth[20:60, 20:60], classes[20:60, 20:60] = 30.0, CAR    # far car
+    depth[40:80, 40:80], classes[40:80, 40:80] = 10.0, CAR    # near car in front, covering a quarter
+    far, near = (20, 20, 60, 60), (40, 40, 80, 80)
+    cfg = DistanceConfig(use_mask=True)
+    assert hierarchical_distance(depth, far, (100, 100), classes, cfg) < 25.0   # pulled to the occluder
+    fixed = hierarchical_distance(depth, far, (100, 100), classes, cfg, occluders(far, [far, near]))
+    assert fixed == pytest.approx(30.0, abs=1e-4)
+    # excluding everything would leave nothing: keep the unexcluded crop
+    assert math.isfinite(hierarchical_distance(depth, far, (100, 100), classes, cfg, [(0, 0, 100, 100)]))

@@ -73,13 +73,13 @@ def eval_distance(args: argparse.Namespace) -> int:
     wanted = [s for s in ("gt", "sgdepth") if args.depth in (s, "both")]
     rows = []
     for src in wanted:
-        for name, method, mask in variants():
+        for name, method, mask, ex in variants():
             fig = results.get(src, {}).get(name, {"mean_ra": math.nan, "share_correct": math.nan, "count": 0,
                                                   "invalid": 0})
-            rows.append([src, method, "on" if mask else "off", fig["mean_ra"], fig["share_correct"], fig["count"],
-                         fig["invalid"]])
+            rows.append([src, method, "on" if mask else "off", "yes" if ex else "no", fig["mean_ra"],
+                         fig["share_correct"], fig["count"], fig["invalid"]])
     print_table(f"distance, seeds {seed}..{seed + args.frames - 1}, vehicles with box >= {args.min_area:.0f} px^2 "
-                f"at 1280x720", ["depth", "method", "mask", "mean RA", "share RA>0.8", "count", "invalid"], rows)
+                f"at 1280x720", ["depth", "method", "mask", "excl. occluders", "mean RA", "share RA>0.8", "count", "invalid"], rows)
     write_json(args.json, {"seed": seed, "frames": args.frames, "min_area": args.min_area, "sources": notes,
                            "results": results})
     return 0

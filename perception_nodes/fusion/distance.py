@@ -2,7 +2,7 @@
 
 Each step is its own function so it can be tested on hand-made arrays:
 
-  crop_depth(box scaled to the depth resolution) -> [mask_by_classes] -> invalid_to_nan
+  crop_depth(box scaled to the depth resolution) -> invalid_to_nan -> [mask_by_classes] -> [exclude_boxes]
   -> min_pool (3x3, NaN-aware, borders padded with NaN) -> gaussian_inliers (mean +- 2 sigma)
   -> grouped_average_pool (kernels 2, 3, 5; flattened and concatenated) -> NaN removal -> mean
 
@@ -10,6 +10,8 @@ Why these steps: the min-pool pulls each pixel towards the nearest surface (a ve
 front of the background seen through and around it); the inlier test drops what is left of the
 background and of holes; pooling at several scales weights large coherent regions over single pixels.
 Every function returns NaN (never raises) when nothing valid is left, so callers see "invalid".
+Beyond the paper (optional): exclude_boxes blanks the pixels of overlapping objects that stand in front
+(occluders()), which the min-pool would otherwise pick up.
 """
 from __future__ import annotations
 
@@ -144,6 +146,31 @@ def nan_free_mean(values: np.ndarray) -> float:
     return float(finite.mean()) if finite.size else float("nan")
 
 
+def occluders(box: Box, others: Iterable[Box], margin_px: float = 2.0) -> list[Box]:
+    """Boxes that overlap `box` and reach lower in the image (nearer on a flat road): likely in front of it."""
+    out = []
+    for other in others:
+        if other is box:
+            continue
+        overlap_x = min(box[2], other[2]) - max(box[0], other[0])
+        overlap_y = min(box[3], other[3]) - max(box[1], other[1])
+        if overlap_x > 0 and overlap_y > 0 and other[3] > box[3] + margin_px:
+            out.append(other)
+    return out
+
+
+def exclude_boxes(crop: np.ndarray, bounds: tuple[int, int, int, int], boxes: Sequence[Box],
+                  image_size: tuple[int, int], depth_shape: tuple[int, int]) -> np.ndarray:
+    """NaN inside each of `boxes` (image px, scaled to the depth like the crop): drops an occluder's pixels."""
+    out = crop.copy()
+    x0, y0 = bounds[0], bounds[1]
+    for other in boxes:
+        b = scale_box(other, image_size, depth_shape)
+        if b is not None:
+            out[max(0, b[1] - y0):max(0, b[3] - y0), max(0, b[0] - x0):max(0, b[2] - x0)] = np.nan
+    return out
+
+
 @dataclass
 class BoxDepth:
     """The depth pixels of one box, after crop, optional mask and invalid -> NaN."""
@@ -156,21 +183,28 @@ class BoxDepth:
 
 
 def box_depth(depth: np.ndarray, box: Box, image_size: tuple[int, int],
-              class_ids: np.ndarray | None = None, config: DistanceConfig = DistanceConfig()) -> BoxDepth:
+              class_ids: np.ndarray | None = None, config: DistanceConfig = DistanceConfig(),
+              exclude: Sequence[Box] = ()) -> BoxDepth:
     """Steps 1-3: crop by the box scaled to the depth resolution, invalid -> NaN, mask (if on).
 
     With mask_fallback, a mask that leaves fewer than min_valid_pixels is ignored: a detected object the
-    segmentation missed still gets a (background-biased) distance instead of none.
+    segmentation missed still gets a (background-biased) distance instead of none. `exclude` (boxes of
+    objects in front, see occluders()) blanks their pixels, unless that would leave too few.
     """
     bounds = scale_box(box, image_size, depth.shape[:2])
     crop = invalid_to_nan(crop_depth(depth, bounds))
+    enough = max(1, config.min_valid_pixels)
     if config.use_mask and class_ids is not None and crop.size:
         if class_ids.shape[:2] != depth.shape[:2]:
             raise ValueError(f"class ids {class_ids.shape} and depth {depth.shape} differ in size")
         x0, y0, x1, y1 = bounds
         masked = BoxDepth(mask_by_classes(crop, class_ids[y0:y1, x0:x1], config.mask_classes))
-        if masked.valid_pixels >= max(1, config.min_valid_pixels) or not config.mask_fallback:
-            return masked
+        if masked.valid_pixels >= enough or not config.mask_fallback:
+            crop = masked.crop
+    if exclude and crop.size:
+        kept = BoxDepth(exclude_boxes(crop, bounds, exclude, image_size, depth.shape[:2]))
+        if kept.valid_pixels >= enough:
+            return kept
     return BoxDepth(crop)
 
 
@@ -184,22 +218,22 @@ def hierarchical_from_crop(crop: np.ndarray, config: DistanceConfig = DistanceCo
 
 
 def hierarchical_distance(depth: np.ndarray, box: Box, image_size: tuple[int, int],
-                          class_ids: np.ndarray | None = None,
-                          config: DistanceConfig = DistanceConfig()) -> float:
+                          class_ids: np.ndarray | None = None, config: DistanceConfig = DistanceConfig(),
+                          exclude: Sequence[Box] = ()) -> float:
     """Distance [m] to the object in `box` (source-image px of an image of image_size = (w, h)).
 
     NaN when the box is empty / outside or holds fewer than config.min_valid_pixels valid depths.
     """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        return hierarchical_from_crop(box_depth(depth, box, image_size, class_ids, config).crop, config)
+        return hierarchical_from_crop(box_depth(depth, box, image_size, class_ids, config, exclude).crop, config)
 
 
 def median_distance(depth: np.ndarray, box: Box, image_size: tuple[int, int],
-                    class_ids: np.ndarray | None = None,
-                    config: DistanceConfig = DistanceConfig()) -> float:
-    """Baseline: median of the valid depths in the box (same crop / mask / invalid handling)."""
-    crop = box_depth(depth, box, image_size, class_ids, config).crop
+                    class_ids: np.ndarray | None = None, config: DistanceConfig = DistanceConfig(),
+                    exclude: Sequence[Box] = ()) -> float:
+    """Baseline: median of the valid depths in the box (same crop / mask / exclusion / invalid handling)."""
+    crop = box_depth(depth, box, image_size, class_ids, config, exclude).crop
     finite = crop[np.isfinite(crop)]
     if finite.size < max(1, config.min_valid_pixels):
         return float("nan")

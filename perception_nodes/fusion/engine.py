@@ -13,7 +13,7 @@ from typing import Sequence
 import numpy as np
 
 from perception_nodes.classes import CATEGORY_PEDESTRIAN, CATEGORY_VEHICLE, PERSON
-from perception_nodes.fusion.distance import METHODS, DistanceConfig
+from perception_nodes.fusion.distance import METHODS, DistanceConfig, occluders
 from perception_nodes.fusion.scene import FusedObject, LaneInfo, SceneConfig, SceneSummary, summarise
 from perception_nodes.fusion.tracking import Tracker, TrackerConfig
 
@@ -30,6 +30,7 @@ class FusionConfig:
     scene: SceneConfig = SceneConfig()
     method: str = "hierarchical"                       # or "median" (the baseline)
     measured_categories: tuple[int, ...] = (CATEGORY_VEHICLE, CATEGORY_PEDESTRIAN)
+    exclude_occluders: bool = False   # beyond the paper: blank overlapping objects in front (measured in eval)
 
 
 class FusionEngine:
@@ -45,8 +46,8 @@ class FusionEngine:
         self._pedestrian_config = dataclasses.replace(config.distance, mask_classes=PEDESTRIAN_TRAIN_IDS)
 
     def measure(self, obj: FusedObject, depth: np.ndarray | None, class_ids: np.ndarray | None,
-                image_size: tuple[int, int]) -> None:
-        """Fill distance_m / distance_status of one object."""
+                image_size: tuple[int, int], exclude: Sequence[tuple[float, float, float, float]] = ()) -> None:
+        """Fill distance_m / distance_status of one object (`exclude`: boxes of objects in front of it)."""
         if obj.category not in self.config.measured_categories:
             obj.distance_m, obj.distance_status = float("nan"), DISTANCE_NOT_MEASURED
             return
@@ -54,15 +55,17 @@ class FusionEngine:
             obj.distance_m, obj.distance_status = float("nan"), DISTANCE_NO_DEPTH
             return
         cfg = self._pedestrian_config if obj.category == CATEGORY_PEDESTRIAN else self.config.distance
-        obj.distance_m = self._measure(depth, obj.box, image_size, class_ids, cfg)
+        obj.distance_m = self._measure(depth, obj.box, image_size, class_ids, cfg, exclude)
         obj.distance_status = DISTANCE_VALID if math.isfinite(obj.distance_m) else DISTANCE_NO_PIXELS
 
     def process(self, t: float, objects: Sequence[FusedObject], image_size: tuple[int, int],
                 depth: np.ndarray | None, class_ids: np.ndarray | None = None,
                 lanes: LaneInfo | None = None, missing: Sequence[str] = ()) -> SceneSummary:
         """Fill distances, tracks and in_ego_lane of `objects` (time t [s]) and return the scene."""
+        solid = [o.box for o in objects if o.category in (CATEGORY_VEHICLE, CATEGORY_PEDESTRIAN)]
         for obj in objects:
-            self.measure(obj, depth, class_ids, image_size)
+            exclude = occluders(obj.box, solid) if self.config.exclude_occluders else ()
+            self.measure(obj, depth, class_ids, image_size, exclude)
         tracks = self.tracker.update(t, [o.box for o in objects], [o.category for o in objects],
                                      [o.distance_m for o in objects])
         for obj, track in zip(objects, tracks):

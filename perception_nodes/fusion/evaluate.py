@@ -12,8 +12,8 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from perception_nodes.classes import CATEGORY_VEHICLE
-from perception_nodes.fusion.distance import METHODS, DistanceConfig
+from perception_nodes.classes import CATEGORY_PEDESTRIAN, CATEGORY_VEHICLE
+from perception_nodes.fusion.distance import METHODS, DistanceConfig, occluders
 from perception_nodes.metrics import distance_stats
 
 DepthSource = Callable[[object], tuple[np.ndarray, np.ndarray | None]]
@@ -39,9 +39,12 @@ class Scores:
                 "invalid": int(np.isnan(np.asarray(self.pred_m, np.float64)).sum())}
 
 
-def variants() -> list[tuple[str, str, bool]]:
-    """(row name, method, mask) in table order."""
-    return [(f"{m} mask {'on' if mask else 'off'}", m, mask) for m in METHODS for mask in (False, True)]
+def variants() -> list[tuple[str, str, bool, bool]]:
+    """(row name, method, mask, occluders excluded) in table order; the paper's variants first."""
+    def name(m: str, mask: bool, ex: bool) -> str:
+        return f"{m} mask {'on' if mask else 'off'}" + (" excl. occluders" if ex else "")
+
+    return [(name(m, mask, ex), m, mask, ex) for ex in (False, True) for m in METHODS for mask in (False, True)]
 
 
 def eligible_vehicles(frame, min_area: float = PAPER_AREA) -> list:
@@ -59,16 +62,18 @@ def score_frame(frame, depth: np.ndarray, class_ids: np.ndarray | None, scores: 
                 base: DistanceConfig = DistanceConfig(), min_area: float = PAPER_AREA) -> None:
     size = (frame.image.shape[1], frame.image.shape[0])
     vehicles = eligible_vehicles(frame, min_area)
-    for name, method, mask in variants():
+    solid = [tuple(o.box) for o in frame.objects if o.category in (CATEGORY_VEHICLE, CATEGORY_PEDESTRIAN)]
+    for name, method, mask, ex in variants():
         cfg = dataclasses.replace(base, use_mask=mask)
         for obj in vehicles:
-            scores[name].add(obj.distance_m, METHODS[method](depth, obj.box, size, class_ids, cfg))
+            exclude = occluders(tuple(obj.box), solid) if ex else ()
+            scores[name].add(obj.distance_m, METHODS[method](depth, obj.box, size, class_ids, cfg, exclude))
 
 
 def evaluate_distance(frames: Iterable, sources: dict[str, DepthSource], min_area: float = PAPER_AREA,
                       base: DistanceConfig = DistanceConfig()) -> dict[str, dict[str, dict[str, float]]]:
     """{source: {variant: {mean_ra, share_correct, count}}} over the frames."""
-    scores = {src: {name: Scores() for name, _, _ in variants()} for src in sources}
+    scores = {src: {v[0]: Scores() for v in variants()} for src in sources}
     for frame in frames:
         for src, source in sources.items():
             depth, class_ids = source(frame)

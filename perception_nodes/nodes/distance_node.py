@@ -39,6 +39,7 @@ PARAMS = [
     Param("use_mask", "keep only depth pixels segmented as the object's classes (original code: off)"),
     Param("mask_classes", "Cityscapes train ids kept for vehicles when use_mask (car 13, truck 14, bus 15)"),
     Param("mask_fallback", "when the mask leaves too few pixels (segmentation missed it), measure unmasked"),
+    Param("exclude_occluders", "beyond the paper: blank overlapping boxes that stand in front (lower bottom edge)"),
     Param("min_valid_pixels", "fewer valid depth pixels in a box -> DISTANCE_NO_PIXELS", 1, 100000),
     Param("image_width", "source image width [px] until a CameraInfo arrives", 1, 100000),
     Param("image_height", "source image height [px] until a CameraInfo arrives", 1, 100000),
@@ -83,7 +84,8 @@ def fusion_config(p: dict[str, Any]) -> FusionConfig:
                         pedestrian_warn_m=float(p["pedestrian_warn_m"]),
                         light_min_score=float(p["light_min_score"]), sign_min_score=float(p["sign_min_score"]),
                         ego_overlap=float(p["ego_overlap"]))
-    return FusionConfig(distance=distance, tracker=tracker, scene=scene, method=str(p["method"]))
+    return FusionConfig(distance=distance, tracker=tracker, scene=scene, method=str(p["method"]),
+                        exclude_occluders=bool(p["exclude_occluders"]))
 
 
 def to_fused(d: Detection) -> FusedObject:
@@ -139,7 +141,8 @@ class DistanceNode(Node):
         self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, LATEST_ONLY)
         self.create_timer(0.02, self.on_timer)
         self.get_logger().info(
-            f"fusing with the {p['method']} method, mask {'on' if p['use_mask'] else 'off'}, lanes "
+            f"fusing with the {p['method']} method, mask {'on' if p['use_mask'] else 'off'}, occluders "
+            f"{'excluded' if p['exclude_occluders'] else 'kept'}, lanes "
             f"{'on' if p['use_lanes'] else 'off'}, sync timeout {p['sync_timeout_s']} s")
 
     def _stage(self, stage: str, msg: Any) -> StageLatency:
