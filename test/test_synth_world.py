@@ -100,13 +100,23 @@ def test_lane_polylines_on_painted_markings():
     cam = CameraModel().scaled(960, 540)
     checked_solid = 0
     for seed in range(DEFAULT_TEST_SEED, DEFAULT_TEST_SEED + 25):
-        if World(seed).cfg.unmarked:
+        world = World(seed)
+        if world.cfg.unmarked:
             continue
-        f = render_scene(seed, cam)
+        # geometry check: daylight, fresh paint, little noise (the scene layout is unchanged)
+        world.cfg.time_of_day, world.cfg.ambient, world.cfg.wear = "day", 1.0, 0.0
+        world.cfg.noise, world.cfg.blur, world.cfg.fog_dist = 1.0, 0.0, 1e6
+        f = world.render(0.0, cam)
         grey = f.image.astype(np.float32).mean(axis=2)
+        asphalt = np.median(grey[f.class_ids == C.ROAD])
         for lane in f.lanes:
             bright = []
-            for x, y in lane.points_px:
+            period = world.cfg.dash_len + world.cfg.dash_gap
+            for (x, y), (_, z_m) in zip(lane.points_px, lane.points_ground_m):
+                if lane.marking == "dashed":   # only points well inside a painted dash
+                    phase = (z_m + 0.0) % period
+                    if not 0.3 < phase < world.cfg.dash_len - 0.3:
+                        continue
                 u, v = int(round(x)), int(round(y))
                 z = f.depth[v, u]
                 width_px = 0.15 * cam.fx / z
@@ -116,15 +126,15 @@ def test_lane_polylines_on_painted_markings():
                 road = grey[v, row][f.class_ids[v, row] == C.ROAD]
                 if len(road) < 20:
                     continue
-                # asphalt = dark end of the row's road pixels (crosswalk stripes are bright too)
-                bright.append(grey[v, u] > np.percentile(road, 20) + 20)
-            if len(bright) < 4:
+                # asphalt = dark end of the row's road pixels; rows inside a zebra crossing are skipped
+                ref = np.percentile(road, 20)
+                if ref > asphalt + 20:
+                    continue
+                bright.append(grey[v, u] > ref + 20)
+            if len(bright) < (4 if lane.marking == "solid" else 2):
                 continue
-            if lane.marking == "solid":
-                assert np.mean(bright) > 0.9, (seed, lane.position, np.mean(bright))
-                checked_solid += 1
-            else:
-                assert np.mean(bright) > 0.15, (seed, lane.position, np.mean(bright))
+            assert np.mean(bright) > 0.9, (seed, lane.marking, lane.position, np.mean(bright))
+            checked_solid += lane.marking == "solid"
     assert checked_solid >= 5
 
 
@@ -166,7 +176,9 @@ def test_export_and_load_roundtrip(tmp_path):
     assert np.array_equal(g.image, frames[1].image) and np.array_equal(g.class_ids, frames[1].class_ids)
     fin = np.isfinite(frames[1].depth)
     assert np.array_equal(np.isfinite(g.depth), fin)
-    assert np.abs(g.depth[fin] - frames[1].depth[fin]).max() <= 0.0051
+    near = fin & (frames[1].depth < 655.0)
+    assert np.abs(g.depth[near] - frames[1].depth[near]).max() <= 0.0051
+    assert np.allclose(g.depth[fin & ~near], 655.34)
     assert [o.box for o in g.objects] == [o.box for o in frames[1].objects]
     assert len(g.lanes) == len(frames[1].lanes)
 

@@ -7,7 +7,8 @@ Layout of an exported directory (``perception synth export --out DIR --frames N 
     DIR/frames/<stem>.png      image, 8-bit BGR (as cv2.imread returns it)
     DIR/frames/<stem>_cls.png  class ids, 8-bit single channel, Cityscapes train ids (255 unlabelled)
     DIR/frames/<stem>_depth.png  z-depth, 16-bit single channel, centimetres
-                               (value / 100 = metres; 65535 = sky / beyond 655.34 m -> inf)
+                               (value / 100 = metres; 65535 = sky -> inf; finite depths beyond
+                               655.34 m, i.e. ground at the horizon, are stored as 655.34 m)
     DIR/frames/<stem>.json     labels: "seed", "meta", "objects" (ObjectGT fields; box as
                                [x_min, y_min, x_max, y_max] px), "lanes" (points_px, points_ground_m,
                                marking, position), "ego_lane_polygon" [[x, y], ...]
@@ -36,8 +37,9 @@ DEPTH_INF = 65535
 
 def encode_depth(depth: np.ndarray) -> np.ndarray:
     """float32 metres (inf = sky) -> uint16 centimetres (65535 = inf)."""
-    cm = np.where(np.isfinite(depth), np.round(depth * DEPTH_SCALE), DEPTH_INF)
-    return np.clip(cm, 0, DEPTH_INF).astype(np.uint16)
+    cm = np.clip(np.round(np.nan_to_num(depth, posinf=0.0) * DEPTH_SCALE), 0, DEPTH_INF - 1)
+    cm[~np.isfinite(depth)] = DEPTH_INF
+    return cm.astype(np.uint16)
 
 
 def decode_depth(raw: np.ndarray) -> np.ndarray:

@@ -30,13 +30,22 @@ class Ctx:
         self.road = RoadFrame(cfg, self.s_ego, lateral)
         self.canvas = Canvas(cam)
         self.amb = cfg.ambient
+        self.gain = tuple(cfg.ambient * g for g in cfg.tint)
+        self.fog_col = np.array(SKY[cfg.time_of_day][1], np.float32) * (0.9 if cfg.time_of_day == "day" else 0.8)
+        self.fog = 0.0            # haze share of the object being drawn (set per object)
         self.night = cfg.time_of_day == "night"
         self.dark = cfg.time_of_day != "day"
         self.objects: list[dict] = []
 
     def lit(self, color: tuple, shade: float = 1.0) -> tuple[int, int, int]:
-        f = self.amb * shade
-        return (int(min(255, color[0] * f)), int(min(255, color[1] * f)), int(min(255, color[2] * f)))
+        """Colour under the scene's light (ambient, white balance) and haze of the current object."""
+        g, k, fc = self.gain, 1.0 - self.fog, self.fog_col
+        return (int(min(255, color[0] * g[0] * shade * k + fc[0] * self.fog)),
+                int(min(255, color[1] * g[1] * shade * k + fc[1] * self.fog)),
+                int(min(255, color[2] * g[2] * shade * k + fc[2] * self.fog)))
+
+    def set_fog(self, distance: float) -> None:
+        self.fog = 1.0 - math.exp(-max(distance, 0.0) / self.cfg.fog_dist)
 
     def to_cam(self, pts: np.ndarray) -> np.ndarray:
         return self.cam.world_to_cam(pts)
@@ -111,9 +120,17 @@ def draw_ground(ctx: Ctx) -> None:
     road = _ground_poly(ctx, ds, rl, rr, 0.0)
     _fill(cv.image, road, ctx.lit(cfg.road_color))
     _fill(cv.label, road, C.ROAD)
+    if cfg.tracks:   # worn, darker wheel paths in every lane
+        ds_t = np.geomspace(1.0, 200.0, 30)
+        dark = ctx.lit(cfg.road_color, 0.94)
+        for lane in range(cfg.n_lanes):
+            c = world.lane_centre(lane)
+            for off in (-0.85, 0.85):
+                _fill(cv.image, _ground_poly(ctx, ds_t, c + off - 0.3, c + off + 0.3, 0.0), dark)
     draw_markings(ctx)
     draw_crosswalks(ctx)
     draw_shadows(ctx)
+    _ground_haze(ctx, first)
     if ctx.night:  # the ego's low beams light the road ahead
         cv2.multiply(cv.image, _headlight_gain(cam), dst=cv.image, scale=1 / 64.0)
     d0, d1 = _ground_depth(cam)
@@ -123,16 +140,34 @@ def draw_ground(ctx: Ctx) -> None:
         np.copyto(cv.depth[rows], d0[rows], where=cv.label[rows] == C.ROAD)
 
 
+def _ground_haze(ctx: Ctx, first: int) -> None:
+    """Blend the ground towards the haze colour by its per-row distance (rows near the horizon)."""
+    cam = ctx.cam
+    if first >= cam.height:
+        return
+    d = cam.ground_depth_rows(0.0)[first:].astype(np.float64)
+    f = 1.0 - np.exp(-d / ctx.cfg.fog_dist)
+    rows = np.flatnonzero(f > 0.02)
+    if len(rows) == 0:
+        return
+    r1 = first + rows[-1] + 1
+    band = ctx.canvas.image[first:r1]
+    fb = f[:r1 - first, None, None].astype(np.float32)
+    band[:] = (band * (1.0 - fb) + ctx.fog_col * fb).astype(np.uint8)
+
+
 def draw_markings(ctx: Ctx) -> None:
     cfg, world, cv = ctx.cfg, ctx.world, ctx.canvas
-    mark_col = ctx.lit(cfg.marking_color, 1.0 / max(ctx.amb, 0.5) * 0.95) if False else ctx.lit(cfg.marking_color)
+    worn = tuple(m * (1 - cfg.wear) + r * cfg.wear for m, r in zip(cfg.marking_color, cfg.road_color))
+    mark_col = ctx.lit(worn)
     ds_solid = np.geomspace(1.0, 250.0, 40)
     for j, kind in enumerate(cfg.markings):
         if kind == "none":
             continue
         lat = world.lane_boundary(j)
         centre = cfg.bidirectional and j == cfg.n_lanes // 2
-        col = ctx.lit(cfg.centre_color) if centre else mark_col
+        col = ctx.lit(tuple(m * (1 - cfg.wear) + r * cfg.wear for m, r in zip(cfg.centre_color, cfg.road_color))) \
+            if centre else mark_col
         if kind == "solid":
             _fill(cv.image, _ground_poly(ctx, ds_solid, lat - MARK_W / 2, lat + MARK_W / 2, 0.0), col)
             continue
@@ -318,10 +353,24 @@ def draw_vehicle(ctx: Ctx, v: Vehicle, rear: float) -> None:
                           distance=float(near_face[2]))
     lights_on = ctx.dark or (v.braking and not v.oncoming)
     px = ctx.cam.fx * 2.0 / max(near_face[2], 0.3)   # on-screen width of the vehicle [px]
+    if px < 16:   # level of detail: one box of the full silhouette with its lamps
+        draw_box(ctx, _lod_box(v), origin, yaw, VEHICLE_CLS[v.kind], inst, emissive_on=lights_on, detail=px >= 6)
+        return
     for b in v.boxes:
         if px < 12 and b.color == M.TYRE:   # level of detail: no separate axles when tiny
             continue
         draw_box(ctx, b, origin, yaw, VEHICLE_CLS[v.kind], inst, emissive_on=lights_on, detail=px >= 8)
+
+
+def _lod_box(v: Vehicle) -> M.Box:
+    """Single box standing in for a far vehicle (cached on the vehicle)."""
+    box = getattr(v, "_lod", None)
+    if box is None:
+        body = v.boxes[0]
+        lamps = {k: [l for l in body.layers.get(k, ()) if l[2]] for k in ("rear", "front")}
+        box = M.Box(body.x0, body.x1, 0.15, v.height * 0.92, 0.0, v.length, body.color, lamps)
+        v._lod = box
+    return box
 
 
 def visible_props(ctx: Ctx, kinds: tuple[str, ...]) -> list[Prop]:
@@ -518,28 +567,44 @@ def _lit_texture(sign_type: int, amb_q: int) -> np.ndarray:
     return (bgr.astype(np.float32) * (amb_q / 20.0)).clip(0, 255).astype(np.uint8)
 
 
+_HEAD = np.stack([0.09 * np.cos(np.linspace(0, 2 * np.pi, 12, endpoint=False)),
+                  0.115 * np.sin(np.linspace(0, 2 * np.pi, 12, endpoint=False))], 1)
+
+
+def _limb(x: float, y: float, length: float, w0: float, w1: float, ang: float) -> np.ndarray:
+    """Tapered quad hanging from (x, y), rotated by ang (0 = straight down)."""
+    d = np.array([math.sin(ang), -math.cos(ang)])
+    n = np.array([-d[1], d[0]])
+    a = np.array([x, y])
+    b = a + d * length
+    return np.array([a + n * w0 / 2, b + n * w1 / 2, b - n * w1 / 2, a - n * w0 / 2])
+
+
 def person_layers(ctx: Ctx, p: Prop, walking_phase: float, profile: bool) -> list:
-    h = p.params["height"]
-    sh, pa, sk = ctx.lit(p.params["shirt"]), ctx.lit(p.params["pants"]), ctx.lit(p.params["skin"])
-    hip, shoulder = 0.52 * h, 0.82 * h
-    swing = 0.0 if p.params["standing"] else 0.35 * math.sin(walking_phase)
-    def limb(x, y, length, width, ang):
-        d = np.array([math.sin(ang), -math.cos(ang)])
-        n = np.array([d[1], -d[0]]) * width / 2
-        a = np.array([x, y])
-        b = a + d * length
-        return np.array([a + n, b + n, b - n, a - n])
-    tw = 0.2 if profile else 0.38
-    out = [
-        (limb(-0.05 if not profile else 0, hip, hip, 0.13, swing), pa),
-        (limb(0.05 if not profile else 0, hip, hip, 0.13, -swing), pa),
-        (np.array([[-tw / 2, hip - 0.05], [tw / 2, hip - 0.05], [tw / 2 + 0.02, shoulder], [-tw / 2 - 0.02, shoulder]]), sh),
-        (limb(-tw / 2 - 0.04 if not profile else 0, shoulder, 0.58 * (shoulder - hip) + 0.3, 0.09, -swing * 0.8), sh),
-        (limb(tw / 2 + 0.04 if not profile else 0, shoulder, 0.58 * (shoulder - hip) + 0.3, 0.09, swing * 0.8), sh),
-        (_blob(0.0, h - 0.11, 0.105, np.random.default_rng(1), 10), sk),
-        (np.array([[-0.04, shoulder - 0.02], [0.04, shoulder - 0.02], [0.04, h - 0.2], [-0.04, h - 0.2]]), sk),
-    ]
-    return out
+    """Silhouette polygons (metres, x right / y up) of a person seen from the side (crossing)
+    or from the front / back (walking along the sidewalk)."""
+    prm = p.params
+    h = prm["height"]
+    sh, pa, sk = ctx.lit(prm["shirt"]), ctx.lit(prm["pants"]), ctx.lit(prm["skin"])
+    hair = ctx.lit((30, 35, 45) if prm["phase"] % 3 > 1 else (40, 70, 110))
+    hip, shoulder, neck = 0.53 * h, 0.81 * h, 0.86 * h
+    walk = 0.0 if prm["standing"] else math.sin(walking_phase)
+    leg, arm = hip - 0.02, 0.36 * h
+    if profile:
+        torso = np.array([[-0.11, hip - 0.04], [0.11, hip - 0.04], [0.1, shoulder], [-0.1, shoulder]])
+        limbs = [(_limb(0, hip, leg, 0.16, 0.1, 0.4 * walk), pa), (_limb(0, hip, leg, 0.16, 0.1, -0.4 * walk), pa),
+                 (torso, sh), (_limb(0, shoulder - 0.02, arm, 0.1, 0.07, -0.45 * walk), sh)]
+    else:
+        stretch = 1.0 - 0.04 * abs(walk)   # legs alternate, seen end-on: barely change
+        torso = np.array([[-0.16, hip - 0.04], [0.16, hip - 0.04], [0.21, shoulder], [-0.21, shoulder]])
+        limbs = [(_limb(-0.08, hip, leg * stretch, 0.15, 0.11, 0.0), pa), (_limb(0.08, hip, leg, 0.15, 0.11, 0.0), pa),
+                 (torso, sh), (_limb(-0.23, shoulder - 0.02, arm, 0.1, 0.07, 0.1), sh),
+                 (_limb(0.23, shoulder - 0.02, arm, 0.1, 0.07, -0.1), sh)]
+    head = _HEAD + (0.0, h - 0.115)
+    return limbs + [(np.array([[-0.045, shoulder - 0.02], [0.045, shoulder - 0.02], [0.045, neck + 0.03],
+                               [-0.045, neck + 0.03]]), sk), (head, sk),
+                    (np.concatenate([head[:7], head[[6, 0]] * (1.0, 0.2) + (0, (h - 0.115) * 0.8)]) * (1.06, 1.0)
+                     + (0, 0.01), hair)]
 
 
 def draw_person(ctx: Ctx, p: Prop) -> None:
@@ -558,7 +623,7 @@ def draw_person(ctx: Ctx, p: Prop) -> None:
         ds = p.s + speed * ctx.t - ctx.s_ego
         lat = p.lat
         walked = prm["phase"] + abs(speed) * ctx.t
-        profile = True
+        profile = False
     if ds < 1.5 or ds > 150:
         return
     y0 = SIDE_Y if (lat < ctx.world.road_left or lat > ctx.world.road_right) else 0.0
@@ -716,12 +781,15 @@ def render_world(world: World, t: float, cam: CameraModel, frame_index: int = 0)
     items = [(max(p.s - ctx.s_ego, 0.0), 0, i, p) for i, p in enumerate(visible_props(ctx, tuple(drawers)))]
     items += [(max(rear, 0.0), 1, i, (v, rear)) for i, (v, rear) in enumerate(ctx.vehicle_poses)]
     items.sort(key=lambda it: (it[0], it[1], it[2]))
-    for _, is_vehicle, _, item in items:
+    for ds, is_vehicle, _, item in items:
+        ctx.set_fog(ds)
         if is_vehicle:
             draw_vehicle(ctx, *item)
         else:
             drawers[item.kind](ctx, item)
+    ctx.set_fog(900.0)
     draw_background(ctx)
+    ctx.fog = 0.0
     rng = np.random.default_rng([world.seed, 4, frame_index])
     sensor_effects(ctx, rng)
     lanes, ego_poly = lane_gt(ctx)

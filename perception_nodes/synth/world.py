@@ -59,10 +59,18 @@ class RoadConfig:
     drift_amp: float
     drift_phase: float
     crosswalks: bool = True
+    fog_dist: float = 2000.0          # e-folding distance of haze [m]
+    tint: tuple[float, float, float] = (1.0, 1.0, 1.0)   # white-balance gains (B, G, R)
+    wear: float = 0.0                 # 0 fresh paint .. 0.5 faded markings
+    tracks: bool = False              # darker tyre tracks in each lane
 
 
 def _col(rng: np.random.Generator, base: tuple, jitter: float) -> tuple[int, int, int]:
     return tuple(int(np.clip(b + rng.normal(0, jitter), 0, 255)) for b in base)
+
+
+def _grey(rng: np.random.Generator, level: float, tint: float) -> tuple[int, int, int]:
+    return tuple(int(np.clip(level + rng.normal(0, tint), 0, 255)) for _ in range(3))
 
 
 def make_config(rng: np.random.Generator) -> RoadConfig:
@@ -97,12 +105,16 @@ def make_config(rng: np.random.Generator) -> RoadConfig:
         k_period=float(rng.uniform(150, 500)), k_phase=float(rng.uniform(0, 2 * math.pi)),
         time_of_day=tod, ambient=float(rng.uniform(*TOD_AMBIENT[tod])),
         road_color=_col(rng, (grey, grey, grey * 0.97), 4),
-        sidewalk_color=_col(rng, (150, 150, 145), 15),
+        sidewalk_color=_grey(rng, float(rng.uniform(120, 175)), 6),
         terrain_color=_col(rng, (60, 110, 85), 12),
         noise=float(rng.uniform(1.0, 4.0) * (2.0 if tod == "night" else 1.0)),
         blur=float(rng.choice([0.0, rng.uniform(0.4, 1.1)])),
         ego_speed=float(rng.uniform(7, 16)), drift_amp=float(rng.uniform(0, 0.35)),
         drift_phase=float(rng.uniform(0, 2 * math.pi)),
+        fog_dist=float(rng.uniform(120, 300) if rng.random() < 0.1 else rng.uniform(500, 2500)),
+        tint=tuple(float(v) for v in 1.0 + rng.normal(0, 0.04, 3)),
+        wear=float(rng.uniform(0, 0.5) if rng.random() < 0.4 else 0.0),
+        tracks=bool(rng.random() < 0.5),
     )
 
 
@@ -309,6 +321,7 @@ def _person_params(rng: np.random.Generator, crossing: bool) -> dict:
     return {
         "height": float(rng.uniform(1.5, 1.95)), "speed": float(rng.uniform(0.8, 1.7)) * (1 if rng.random() < 0.5 else -1),
         "phase": float(rng.uniform(0, 100)), "shirt": _col(rng, M.CAR_PAINTS[int(rng.integers(len(M.CAR_PAINTS)))], 30),
-        "pants": _col(rng, (60, 50, 45), 25), "skin": _col(rng, (110, 140, 185), 35),
+        "pants": _col(rng, (60, 50, 45), 25),
+        "skin": _col(rng, [(150, 175, 225), (110, 140, 190), (70, 95, 140), (45, 60, 95)][int(rng.integers(4))], 6),
         "standing": bool(rng.random() < 0.25), "crossing": crossing,
     }
