@@ -16,4 +16,6 @@ detection_node:
     threads: 2                # torch CPU threads
     light_classifier: true    # colour of traffic lights by the RegNetY classifier
     light_weights: ""         # "" = bundled perception_nodes/weights/regnety_lights.pt
+    sign_classifier: true     # second stage: sign type from the full-resolution crop
+    sign_weights: ""          # "" = bundled perception_nodes/weights/yolov5_synth_signs_cls.pt
     hysteresis_frames: 3      # frames a new light colour must persist before it is reported; 1 = off

@@ -363,7 +363,7 @@ def test_two_model_pipeline_and_light_classifier(tmp_path: Path) -> None:
     assert (out.light_states[lights] == classes.LIGHT_GREEN).all()
     assert (out.light_states[~lights] == classes.LIGHT_UNKNOWN).all()
     assert (out.sign_types[np.isin(out.labels, classes.SIGN_CLASSES)] > 0).all()
-    assert set(out.timings_ms) == {"pre", "net", "post", "lights"}
+    assert set(out.timings_ms) == {"pre", "net", "post", "signs", "lights"}
 
 
 def test_eval_ignores_tiny_gt_and_scores_attributes() -> None:
@@ -394,3 +394,32 @@ def test_eval_ignores_tiny_gt_and_scores_attributes() -> None:
     row_gt, row_pred, _, _ = frame_records(dets, gt, min_height=0, max_occlusion=1.0)
     scores = detection_scores([(row_gt, row_pred)])
     assert scores["all"]["tp"] == 4 and scores["all"]["fp"] == 0 and scores["all"]["fn"] == 0
+
+
+def test_sign_retyping_and_type_agnostic_dedup(tmp_path: Path) -> None:
+    from perception_nodes import classes
+    from perception_nodes.detection.detector import DetectionPipeline, Detections
+    from perception_nodes.detection.signs import SignTypeClassifier, SignTypeNet, save_sign_classifier
+
+    boxes = np.array([[10, 10, 30, 30], [11, 10, 31, 30], [100, 100, 150, 150]], np.float32)
+
+    class FakeDetector:
+        input_hw, names = (64, 64), list(classes.ALL_CLASSES)
+
+        def __call__(self, image):
+            return Detections(boxes.copy(), np.array([0.9, 0.8, 0.7], np.float32),
+                              ["speed_limit_30", "speed_limit_80", "vehicle"], np.array([11, 16, 0]))
+
+    class FakeSigns:
+        def classify(self, image, b):
+            return np.full(len(b), classes.SIGN_NAMES.index("stop")), np.ones(len(b), np.float32)
+
+    out = DetectionPipeline([FakeDetector()], sign_classifier=FakeSigns())(np.zeros((200, 200, 3), np.uint8))
+    assert out.labels == ["stop", "vehicle"]  # the duplicate sign box is gone
+    assert out.class_ids.tolist() == [classes.ALL_CLASSES.index("stop"), 0]
+    path = tmp_path / "signs.pt"
+    save_sign_classifier(path, SignTypeNet(width=8), 8)
+    types, conf = SignTypeClassifier(path).classify(np.zeros((200, 200, 3), np.uint8), boxes)
+    assert types.shape == (3,) and ((types >= 1) & (types <= 15)).all() and ((conf > 0) & (conf <= 1)).all()
+    with pytest.raises(FileNotFoundError, match="missing.pt"):
+        SignTypeClassifier(tmp_path / "missing.pt")

@@ -55,6 +55,8 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
     p.add_argument("--input-height", type=int, default=None)
     p.add_argument("--no-lights", action="store_true", help="skip the colour classifier")
     p.add_argument("--light-weights", default="")
+    p.add_argument("--no-sign-classifier", action="store_true", help="keep the detector's own sign types")
+    p.add_argument("--sign-weights", default="")
     p.add_argument("--threads", type=int, default=threads)
 
 
@@ -90,11 +92,12 @@ def pipeline_params(args: argparse.Namespace) -> dict:
 
     p = load_defaults("detection_node")
     for key in ("mode", "weights", "class_set", "objects_weights", "signs_weights", "conf_objects",
-                "iou_objects", "conf_signs", "iou_signs", "input_width", "input_height", "light_weights"):
+                "iou_objects", "conf_signs", "iou_signs", "input_width", "input_height", "light_weights", "sign_weights"):
         value = getattr(args, key, None)
         if value not in (None, ""):
             p[key] = value
     p["light_classifier"] = p["light_classifier"] and not args.no_lights
+    p["sign_classifier"] = p["sign_classifier"] and not args.no_sign_classifier
     return p
 
 
@@ -110,7 +113,8 @@ def build_from_args(args: argparse.Namespace):
         p["weights"] = str(WEIGHTS_DIR / "yolov5_synth.pt")
     specs = _specs(p)
     pipeline, warnings = build_pipeline(specs, (p["input_height"], p["input_width"]), p["max_det"],
-                                        lights=p["light_classifier"], light_weights=p["light_weights"] or None)
+                                        lights=p["light_classifier"], light_weights=p["light_weights"] or None,
+                                        signs=p["sign_classifier"], sign_weights=p["sign_weights"] or None)
     for warning in warnings:
         print(f"warning: {warning}", flush=True)
     return pipeline, p
@@ -140,7 +144,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
                                  max_occlusion=max_occ)
     figures["config"] = {k: p[k] for k in ("mode", "weights", "class_set", "objects_weights", "signs_weights",
                                            "conf_objects", "iou_objects", "conf_signs", "iou_signs",
-                                           "input_width", "input_height", "light_classifier")}
+                                           "input_width", "input_height", "light_classifier", "sign_classifier")}
     figures["config"]["network_input"] = _sizes(pipeline)
     columns, rows = table_rows(figures)
     report.print_table(f"detection on synthetic scenes {figures['seed']}..{figures['seed'] + args.frames - 1} "
@@ -174,7 +178,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     images = [render_scene(seed + k, camera=CameraModel()).image for k in range(min(args.frames, 10))]
     for image in images[:2]:  # warm-up
         pipeline(image)
-    totals, parts = [], {"pre": [], "net": [], "post": [], "lights": []}
+    totals, parts = [], {"pre": [], "net": [], "post": [], "signs": [], "lights": []}
     for k in range(args.frames):
         t0 = time.perf_counter()
         dets = pipeline(images[k % len(images)])
@@ -185,7 +189,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     figures = {"frames": args.frames, "input": f"{images[0].shape[1]}x{images[0].shape[0]}",
                "network_input": _sizes(pipeline), "threads": args.threads,
                "median_ms": ms, "fps": 1000.0 / ms, **{f"{k}_ms": float(np.median(v)) for k, v in parts.items()},
-               "light_classifier": pipeline.light_classifier is not None}
+               "light_classifier": pipeline.light_classifier is not None,
+               "sign_classifier": pipeline.sign_classifier is not None}
     rows = [[k, figures[f"{k}_ms"]] for k in parts] + [["total", ms], ["FPS", figures["fps"]]]
     report.print_table(f"detection module at {figures['input']} ({figures['network_input']} network input, "
                        f"{args.threads} threads)", ["stage", "median ms"], rows)

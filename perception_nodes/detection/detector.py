@@ -17,11 +17,12 @@ import torch
 from perception_nodes import classes
 from perception_nodes.detection.converter import convert_official, is_official_checkpoint
 from perception_nodes.detection.letterbox import boxes_to_original, letterbox, to_tensor
-from perception_nodes.detection.nms import non_max_suppression
+from perception_nodes.detection.nms import nms, non_max_suppression
 from perception_nodes.models.yolov5 import SIZES, YOLOv5
 
 BUNDLE_FORMAT = "roadsense-yolov5"
-DEFAULT_INPUT_HW = (640, 640)  # detect.py's --imgsz when the weights do not say
+DEFAULT_INPUT_HW = (640, 640)
+SIGN_CLASSIFIER_FILE = "yolov5_synth_signs_cls.pt"  # detect.py's --imgsz when the weights do not say
 DEPTH_BY_BOTTLENECKS = {1: 0.33, 2: 0.67, 3: 1.0}  # model.2 has round(3 * gd) bottlenecks
 
 
@@ -210,16 +211,23 @@ def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 30
 
 
 class DetectionPipeline:
-    """All detectors on one image, then the light classifier on traffic-light boxes."""
+    """All detectors on one image, then the sign-type and light-colour classifiers on their boxes."""
 
-    def __init__(self, detectors: Sequence[YoloDetector], light_classifier: Any = None) -> None:
+    def __init__(self, detectors: Sequence[YoloDetector], light_classifier: Any = None,
+                 sign_classifier: Any = None, sign_iou: float = 0.45) -> None:
         self.detectors = list(detectors)
         self.light_classifier = light_classifier
+        self.sign_classifier = sign_classifier
+        self.sign_iou = sign_iou
 
     def __call__(self, image_bgr: np.ndarray) -> Detections:
         parts = [d(image_bgr) for d in self.detectors]
         out = Detections.concat(parts)
         timings = {k: sum(p.timings_ms.get(k, 0.0) for p in parts) for k in ("pre", "net", "post")}
+        t0 = time.perf_counter()
+        if self.sign_classifier is not None:
+            out = self._retype_signs(image_bgr, out)
+        timings["signs"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         is_light = np.array([n == "traffic_light" for n in out.labels], dtype=bool)
         if self.light_classifier is not None and is_light.any():
@@ -229,6 +237,23 @@ class DetectionPipeline:
         timings["lights"] = (time.perf_counter() - t0) * 1e3
         out.timings_ms = timings
         return out
+
+    def _retype_signs(self, image_bgr: np.ndarray, dets: Detections) -> Detections:
+        """Sign type from the full-resolution crop; then one box per sign (type-agnostic NMS)."""
+        is_sign = np.array([n in classes.SIGN_CLASSES for n in dets.labels], dtype=bool)
+        if not is_sign.any():
+            return dets
+        idx = np.flatnonzero(is_sign)
+        types, _ = self.sign_classifier.classify(image_bgr, dets.boxes[idx])
+        for i, new_type in zip(idx, types):
+            old_type = classes.sign_type_of_class(dets.labels[i])
+            dets.labels[i] = classes.SIGN_NAMES[int(new_type)]
+            dets.class_ids[i] += int(new_type) - old_type  # sign classes are contiguous in every class set
+        keep_signs = idx[nms(torch.from_numpy(dets.boxes[idx]), torch.from_numpy(dets.scores[idx]),
+                             self.sign_iou).numpy()]
+        keep = np.sort(np.concatenate((np.flatnonzero(~is_sign), keep_signs)))
+        return Detections(dets.boxes[keep], dets.scores[keep], [dets.labels[i] for i in keep],
+                          dets.class_ids[keep], dets.light_states[keep], dets.light_confidences[keep])
 
 
 def save_bundle(path: str | Path, model: YOLOv5, names: Sequence[str], class_set: str,
@@ -254,15 +279,29 @@ def load_light_classifier(weights: str | Path | None = None) -> tuple[Any, str |
         return None, f"traffic-light colour classifier not loaded ({error}); lights are reported as unknown"
 
 
+def load_sign_classifier(weights: str | Path | None = None) -> tuple[Any, str | None]:
+    """(classifier or None, warning or None): without it the detector's own sign classes are kept."""
+    from perception_nodes.detection.signs import SignTypeClassifier
+    from perception_nodes.paths import WEIGHTS_DIR
+
+    try:
+        return SignTypeClassifier(weights or WEIGHTS_DIR / SIGN_CLASSIFIER_FILE), None
+    except (FileNotFoundError, KeyError, RuntimeError) as error:
+        return None, f"sign-type classifier not loaded ({error}); sign types come from the detector"
+
+
 def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_det: int = 300,
-                   lights: bool = True, light_weights: str | Path | None = None
+                   lights: bool = True, light_weights: str | Path | None = None,
+                   signs: bool = True, sign_weights: str | Path | None = None
                    ) -> tuple[DetectionPipeline, list[str]]:
-    """Pipeline of the given models (+ light classifier when wanted); returns warnings to log."""
+    """Pipeline of the given models (+ the classifiers when wanted); returns warnings to log."""
     detectors = [build_detector(spec, input_hw, max_det) for spec in specs]
     warnings: list[str] = []
-    classifier = None
+    light_classifier = sign_classifier = None
     if lights:
-        classifier, warning = load_light_classifier(light_weights)
-        if warning:
-            warnings.append(warning)
-    return DetectionPipeline(detectors, classifier), warnings
+        light_classifier, warning = load_light_classifier(light_weights)
+        warnings += [warning] if warning else []
+    if signs and any(set(d.names) & set(classes.SIGN_CLASSES) for d in detectors):
+        sign_classifier, warning = load_sign_classifier(sign_weights)
+        warnings += [warning] if warning else []
+    return DetectionPipeline(detectors, light_classifier, sign_classifier), warnings

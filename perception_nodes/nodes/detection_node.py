@@ -46,6 +46,9 @@ PARAMS = [
     Param("light_classifier", "classify the colour of traffic lights (RegNetY); off: LIGHT_UNKNOWN",
           read_only=True),
     Param("light_weights", "weights of the light classifier; '' = bundled", read_only=True),
+    Param("sign_classifier", "re-read each sign's type from the full-resolution crop (second stage)",
+          read_only=True),
+    Param("sign_weights", "weights of the sign-type classifier; '' = bundled", read_only=True),
     Param("hysteresis_frames", "frames a new light colour must persist before it is reported; 1 = off",
           1, 100, read_only=True),
 ]
@@ -79,7 +82,8 @@ class DetectionNode(Node):
         specs = model_specs(self.p)
         self.pipeline, warnings = build_pipeline(
             specs, (self.p["input_height"], self.p["input_width"]), self.p["max_det"],
-            lights=self.p["light_classifier"], light_weights=self.p["light_weights"] or None)
+            lights=self.p["light_classifier"], light_weights=self.p["light_weights"] or None,
+            signs=self.p["sign_classifier"], sign_weights=self.p["sign_weights"] or None)
         for warning in warnings:
             self.get_logger().warning(warning)
         self.hysteresis = None

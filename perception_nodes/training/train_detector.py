@@ -348,6 +348,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--save-every-min", type=float, default=3.0)
     p.add_argument("--export", default=None, help="write the EMA weights bundle (fp16) here at the end")
+    p.add_argument("--task", choices=("detector", "sign-classifier"), default="detector")
+    p.add_argument("--frames-dir", default="runs/detector_all/frames",
+                   help="sign-classifier: cached full-resolution frames (the detector run's)")
+    p.add_argument("--sign-width", type=int, default=16, help="sign-classifier base width")
     return p.parse_args(argv)
 
 
@@ -424,6 +428,116 @@ def train(args: argparse.Namespace) -> Path:
     return ckpt_path
 
 
+# ----------------------------------------------------------------------------- sign-type classifier
+def sign_crops_from_frames(store: FrameStore, seeds: Sequence[int]) -> list[tuple[np.ndarray, np.ndarray, int]]:
+    """(frame image, sign box, SIGN_* type) for every sign in the cached frames."""
+    items = []
+    for seed in seeds:
+        image, boxes, labels = store.load(seed)
+        for box, label in zip(boxes, labels):
+            name = store.names[int(label)]
+            if name in classes.SIGN_CLASSES:
+                items.append((image, box, classes.SIGN_NAMES.index(name)))
+    return items
+
+
+def synthetic_sign_crop(background: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, int]:
+    """A renderer sign texture at a random world size and light level, on a patch of a frame."""
+    from perception_nodes.detection.signs import crop_sign
+    from perception_nodes.synth import textures
+
+    sign_type = int(rng.integers(1, classes.NUM_SIGN_TYPES + 1))
+    tex, alpha = textures.sign_texture(sign_type)
+    size = float(np.exp(rng.uniform(np.log(5), np.log(48))))
+    tw, th = max(int(round(size * rng.uniform(0.8, 1.0))), 3), max(int(round(size)), 3)
+    side = int(3 * max(tw, th))
+    h, w = background.shape[:2]
+    y, x = int(rng.integers(0, h - side)), int(rng.integers(0, w - side))
+    patch = background[y:y + side, x:x + side].astype(np.float32).copy()
+    px, py = (side - tw) // 2, (side - th) // 2
+    face = cv2.resize(tex, (tw, th), interpolation=cv2.INTER_AREA).astype(np.float32) * rng.uniform(0.2, 1.1)
+    a = cv2.resize(alpha, (tw, th), interpolation=cv2.INTER_AREA).astype(np.float32)[..., None] / 255.0
+    region = patch[py:py + th, px:px + tw]
+    patch[py:py + th, px:px + tw] = region * (1 - a) + face * a
+    patch = (patch + rng.normal(0, rng.uniform(0, 6), patch.shape)).clip(0, 255).astype(np.uint8)
+    box = _jitter_box(np.array([px, py, px + tw, py + th], np.float32), rng)
+    return crop_sign(patch, box), sign_type
+
+
+def _jitter_box(box: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Detector-like box noise: centre shift up to 12 %, size change up to 15 %."""
+    w, h = box[2] - box[0], box[3] - box[1]
+    cx, cy = (box[0] + box[2]) / 2 + rng.uniform(-0.12, 0.12) * w, (box[1] + box[3]) / 2 + rng.uniform(-0.12, 0.12) * h
+    w, h = w * rng.uniform(0.85, 1.15), h * rng.uniform(0.85, 1.15)
+    return np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], np.float32)
+
+
+def train_sign_classifier(args: argparse.Namespace) -> Path:
+    """Train detection.signs.SignTypeNet on rendered sign crops + renderer-texture crops."""
+    from perception_nodes.detection.signs import SignTypeNet, crop_sign, crops_to_tensor, save_sign_classifier
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    store = FrameStore(Path(args.frames_dir), classes.ALL_CLASSES)
+    seeds = store.available(range(args.seed_base, args.seed_base + args.train_scenes))
+    n_val = max(len(seeds) // 10, 1)
+    train_items = sign_crops_from_frames(store, seeds[n_val:])
+    val_items = sign_crops_from_frames(store, seeds[:n_val])
+    backgrounds = [store.load(s)[0] for s in seeds[n_val:n_val + 40]]
+    _log(out, {"sign_crops_train": len(train_items), "sign_crops_val": len(val_items)})
+    model = SignTypeNet(width=args.sign_width)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=5e-4)
+    start = time.time()
+    budget = args.max_minutes * 60
+    step = 0
+    while step < args.steps and time.time() - start < budget:
+        progress = max(step / args.steps, (time.time() - start) / budget)
+        for group in opt.param_groups:
+            group["lr"] = args.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * progress)))
+        crops, types = [], []
+        for _ in range(args.batch):
+            if train_items and rng.random() < 0.5:
+                image, box, sign_type = train_items[int(rng.integers(len(train_items)))]
+                crop = crop_sign(image, _jitter_box(box, rng))
+            else:
+                crop, sign_type = synthetic_sign_crop(backgrounds[int(rng.integers(len(backgrounds)))], rng)
+            crops.append(augment(crop, rng))
+            types.append(sign_type - 1)
+        logits = model.train()(crops_to_tensor(np.stack(crops)))
+        loss = nn.functional.cross_entropy(logits, torch.tensor(types), label_smoothing=0.05)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        if step % 100 == 0:
+            _log(out, {"step": step, "loss": round(loss.item(), 4), "elapsed_s": round(time.time() - start, 1),
+                       **_sign_val(model, val_items)})
+    figures = {"step": step, "minutes": round((time.time() - start) / 60, 1), **_sign_val(model, val_items)}
+    _log(out, {"done": True, **figures})
+    save_sign_classifier(args.export or out / "sign_classifier.pt", model, args.sign_width,
+                         {"train": {"seed": args.seed, "batch": args.batch, **figures}})
+    return out
+
+
+@torch.no_grad()
+def _sign_val(model: nn.Module, items: list) -> dict:
+    """Accuracy on rendered val crops (exact GT boxes), overall and for boxes >= 12 px tall."""
+    from perception_nodes.detection.signs import crop_sign, crops_to_tensor
+
+    if not items:
+        return {}
+    crops = np.stack([crop_sign(image, box) for image, box, _ in items])
+    pred = model.eval()(crops_to_tensor(crops)).argmax(1).numpy() + 1
+    truth = np.array([t for _, _, t in items])
+    tall = np.array([box[3] - box[1] >= 12 for _, box, _ in items])
+    return {"val_acc": round(float((pred == truth).mean()), 4),
+            "val_acc_12px": round(float((pred[tall] == truth[tall]).mean()), 4) if tall.any() else None,
+            "val_n": len(items), "val_n_12px": int(tall.sum())}
+
+
 def _start_render_workers(store: FrameStore, names: Sequence[str], seeds: Sequence[int], n: int) -> list:
     import multiprocessing as mp
 
@@ -445,7 +559,8 @@ def _save(path: Path, model: nn.Module, opt: torch.optim.Optimizer, ema: ModelEM
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    train(parse_args(argv))
+    args = parse_args(argv)
+    (train_sign_classifier if args.task == "sign-classifier" else train)(args)
     return 0
 
 
