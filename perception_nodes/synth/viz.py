@@ -91,7 +91,7 @@ def contact_sheet(start_seed: int, rows: int = 8, cell_width: int = 480) -> np.n
         cv2.putText(img, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
         lines.append(np.hstack([img, colour_depth(f.depth), draw_gt(colour_classes(f.class_ids), f)]))
     header = np.zeros((28, lines[0].shape[1], 3), np.uint8)
-    for i, title in enumerate(("image (BGR, with noise / blur)", "z-depth (inverse, sky black)",
+    for i, title in enumerate(("image (BGR, with noise / blur)", "z-depth (log scale 2-80 m, sky black)",
                                "class ids (Cityscapes) + boxes + lanes + ego lane")):
         cv2.putText(header, title, (i * cell_width + 8, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
                     cv2.LINE_AA)
