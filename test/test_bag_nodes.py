@@ -142,8 +142,8 @@ def test_offset_rate_clock_restamp_and_done(ros_graph, probe, tmp_path: Path) ->
     expected = [stamp_ns(i) for i in range(10, 18)]  # 0.5 s into a 20 fps bag, 8 frames
     assert frames_in.wait_for(len(expected), timeout=5) == expected
     assert clock.wait_for(len(expected), timeout=5) == expected
-    span = frames_in.arrivals[-1] - frames_in.arrivals[2]  # (the first ones may wait for discovery)
-    assert span >= 0.9 * (len(expected) - 3) * PERIOD_NS / 1e9 / 2.0  # never faster than 2x recorded
+    span = frames_in.arrivals[-1] - frames_in.arrivals[0]
+    assert span >= 0.6 * (len(expected) - 1) * PERIOD_NS / 1e9 / 2.0  # paced at 2x (unpaced: ~0.01 s)
 
     restamped = probe.subscribe("/cam1/image", Image, transform=lambda m: stamp_to_ns(m.header.stamp))
     refs = probe.subscribe("/bag_player/time_reference", TimeReference,
@@ -155,7 +155,10 @@ def test_offset_rate_clock_restamp_and_done(ros_graph, probe, tmp_path: Path) ->
     assert all(s >= before for s in stamps) and stamps == sorted(stamps)
     launcher2.stop()
     pairs = dict(refs.wait_for(2 * N_FRAMES, timeout=5))  # sent stamp -> recorded stamp
-    assert [pairs[s] for s in stamps[:2 * N_FRAMES]] == [stamp_ns(i % N_FRAMES) for i in range(2 * N_FRAMES)]
+    # (either subscription may miss the first frames while discovery completes, not later ones)
+    recorded = [(pairs[s] - START_NS) // PERIOD_NS for s in stamps if s in pairs]
+    assert len(recorded) >= 2 * N_FRAMES - 5
+    assert recorded == [(recorded[0] + k) % N_FRAMES for k in range(len(recorded))]  # the bag, again and again
 
 
 def test_lockstep_gives_up_on_a_silent_consumer(ros_graph, tmp_path: Path) -> None:

@@ -55,7 +55,7 @@ OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=R
                         durability=DurabilityPolicy.VOLATILE)
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-SETTLE_S = 0.5
+SETTLE_S = 1.0
 TIME_REFERENCE_TOPIC = "/bag_player/time_reference"
 STAMPS_KEPT = 256  # per wait_for topic; a consumer answers recent frames only
 
@@ -158,7 +158,7 @@ class BagPlayer(Node):
             waits_ok = all(t in self._wait_subs and self.count_publishers(t) > 0 for t in self.wait_topics)
             if subs_ok and waits_ok:
                 if self.wait_topics or self.p["min_subscribers"]:
-                    # the publisher sees a reader before that reader has matched us (up to ~0.5 s
+                    # the publisher sees a reader before that reader has matched us (up to ~1 s
                     # on a loaded machine); frames sent in between arrive late or not at all
                     self._stop.wait(SETTLE_S)
                 return
