@@ -64,9 +64,13 @@ def test_vehicle_depth_matches_distance(frames):
                 continue
             x0, y0, x1, y1 = (int(v) for v in o.box)
             region = f.class_ids[y0:y1, x0:x1] == VEHICLE_IDS[o.kind]
-            d = f.depth[y0:y1, x0:x1][region]
-            near = np.percentile(d, 5)
-            assert abs(near - o.distance_m) < 0.05 * o.distance_m + 0.15, (o, near)
+            d = f.depth[y0:y1, x0:x1]
+            # the near face (at distance_m) fills a large part of the box ...
+            on_face = region & (np.abs(d - o.distance_m) < 0.05 * o.distance_m + 0.15)
+            assert on_face.mean() > 0.2, (o, on_face.mean())
+            # ... and the unoccluded vehicle has no surface of its class much nearer than it
+            if o.occlusion < 0.01:
+                assert np.percentile(d[region], 2) > 0.95 * o.distance_m - 0.15, o
             checked += 1
     assert checked >= 3
 

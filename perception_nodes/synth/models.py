@@ -36,7 +36,7 @@ def _shade(color: tuple, f: float) -> tuple[int, int, int]:
     return tuple(int(min(255, c * f)) for c in color)
 
 
-def car(w: float, length: float, h: float, paint: tuple, rng: np.random.Generator) -> list[Box]:
+def car(w: float, length: float, h: float, paint: tuple, rng) -> list[Box]:
     body_top = 0.52 * h + 0.15
     tail = (40, 40, 170)
     boxes = [
@@ -63,7 +63,7 @@ def _wheels(w: float, length: float, r: float, at: tuple[float, ...]) -> list[Bo
     return [Box(-w / 2 + 0.02, w / 2 - 0.02, 0.0, 2 * r, zf * length - r, zf * length + r, TYRE, top=False) for zf in at]
 
 
-def bus(w: float, length: float, h: float, paint: tuple, rng: np.random.Generator) -> list[Box]:
+def bus(w: float, length: float, h: float, paint: tuple, rng) -> list[Box]:
     side_windows = [((0.04 + i * 0.12, 0.5, 0.14 + i * 0.12, 0.86), GLASS, False) for i in range(8)]
     boxes = [Box(-w / 2, w / 2, 0.32, h, 0.0, length, paint, {
         "rear": [((0.1, 0.6, 0.9, 0.9), GLASS, False), ((0.05, 0.1, 0.16, 0.28), (40, 40, 180), True),
@@ -75,7 +75,7 @@ def bus(w: float, length: float, h: float, paint: tuple, rng: np.random.Generato
     return boxes + _wheels(w, length, 0.48, (0.2, 0.78))
 
 
-def truck(w: float, length: float, h: float, paint: tuple, rng: np.random.Generator) -> list[Box]:
+def truck(w: float, length: float, h: float, paint: tuple, rng) -> list[Box]:
     cab_len = 2.3
     cargo = tuple(int(v) for v in rng.choice([(200, 200, 200), (180, 180, 185), (60, 90, 150), (50, 110, 60)]))
     boxes = [

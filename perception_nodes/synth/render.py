@@ -11,10 +11,12 @@ from .. import classes as C
 from . import models as M
 from . import textures as T
 from .camera import CameraModel
+from .dice import Dice
 from .raster import Canvas, Face, clip_polygon
 from .types import LaneGT, ObjectGT, SynthFrame
 from .world import CHUNK, GROUND_FAR, SIDE_Y, TERRAIN, VIEW_FAR, Prop, RoadFrame, Vehicle, World
 
+PROP_FAR = 200.0          # roadside props beyond this arc length are not drawn
 LANE_FAR = 120.0          # lane ground truth is sampled up to this arc length
 MARK_W = 0.15
 
@@ -374,8 +376,9 @@ def _lod_box(v: Vehicle) -> M.Box:
 
 
 def visible_props(ctx: Ctx, kinds: tuple[str, ...]) -> list[Prop]:
-    c0 = int(math.floor((ctx.s_ego - 120.0) / CHUNK))
-    c1 = int(math.floor((ctx.s_ego + VIEW_FAR) / CHUNK))
+    # walkers drift up to ~2 m/s from the chunk they were generated in; buildings reach 40 m back
+    c0 = int(math.floor((ctx.s_ego - 50.0 - 2.0 * ctx.t) / CHUNK))
+    c1 = int(math.floor((ctx.s_ego + PROP_FAR) / CHUNK))
     out = []
     for idx in range(c0, c1 + 1):
         out.extend(p for p in ctx.world.chunk(idx) if p.kind in kinds)
@@ -426,7 +429,7 @@ def facade_texture(style: int, floors: int, bays: int, night: bool, amb_q: int) 
     return img, np.full((h, w), 255, np.uint8)
 
 
-def _blob(cx: float, cy: float, r: float, rng: np.random.Generator, n: int = 14) -> np.ndarray:
+def _blob(cx: float, cy: float, r: float, rng, n: int = 14) -> np.ndarray:
     a = np.linspace(0, 2 * math.pi, n, endpoint=False)
     rr = r * rng.uniform(0.75, 1.1, n)
     return np.stack([cx + rr * np.cos(a), cy + rr * np.sin(a) * 0.9], 1)
@@ -456,7 +459,7 @@ def _tree_shape(p: Prop) -> list[tuple[np.ndarray, float]]:
     shape = p.params.get("_shape")
     if shape is None:
         h, r = p.params["height"], p.params["crown"]
-        rng = np.random.default_rng(p.params["seed"])
+        rng = Dice(p.params["seed"])
         trunk = np.array([[-0.13, 0.0], [0.13, 0.0], [0.1, h - r], [-0.1, h - r]])
         shape = [(trunk, -1.0), (_blob(0, h - r, r, rng), 1.0)]
         for _ in range(3):
@@ -487,7 +490,7 @@ def _rect(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
 def draw_lamp(ctx: Ctx, p: Prop) -> None:
     """Street lamp: pole, arm over the road and lamp head, all in one plane across the road."""
     ds = p.s - ctx.s_ego
-    if ds < 1.5 or ds > VIEW_FAR:
+    if ds < 1.5 or ds > PROP_FAR:
         return
     h, side = p.params["height"], p.params["side"]
     col = ctx.lit((110, 110, 115))
@@ -510,7 +513,7 @@ def light_state(p: Prop, t: float) -> int:
 
 def draw_light(ctx: Ctx, p: Prop) -> None:
     ds = p.s - ctx.s_ego
-    if ds < 2.0 or ds > VIEW_FAR:
+    if ds < 2.0 or ds > PROP_FAR:
         return
     side = p.params["side"]
     origin = ctx.road.point(ds, p.lat, SIDE_Y)[0]
@@ -542,7 +545,7 @@ def draw_light(ctx: Ctx, p: Prop) -> None:
 
 def draw_sign(ctx: Ctx, p: Prop) -> None:
     ds = p.s - ctx.s_ego
-    if ds < 2.0 or ds > VIEW_FAR:
+    if ds < 2.0 or ds > 160.0:
         return
     size, h = p.params["size"], p.params["height"]
     origin = ctx.road.point(ds, p.lat, SIDE_Y)[0]
@@ -697,12 +700,12 @@ def _glow_sprite(r: int, col: tuple) -> np.ndarray:
 NOISE_LEVELS = (1.5, 3.0, 5.0, 8.0)
 
 
-@lru_cache(maxsize=8)
-def _noise_bank(h: int, w: int, level: int) -> tuple[np.ndarray, np.ndarray]:
-    """Fixed Gaussian noise split into positive / negative uint8 parts (saturating add / subtract)."""
-    rng = np.random.default_rng(12345 + level)
-    n = rng.standard_normal((h + 32, w + 32, 3), np.float32) * NOISE_LEVELS[level]
-    return np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8)
+@lru_cache(maxsize=4)
+def _noise_banks(h: int, w: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Fixed Gaussian noise at each level, split into positive / negative uint8 parts
+    (saturating add then subtract); one normal draw serves every level."""
+    n = np.random.default_rng(12345).standard_normal((h + 32, w + 32, 3), np.float32)
+    return [(np.clip(n * s, 0, 255).astype(np.uint8), np.clip(-n * s, 0, 255).astype(np.uint8)) for s in NOISE_LEVELS]
 
 
 def sensor_effects(ctx: Ctx, rng: np.random.Generator) -> None:
@@ -714,7 +717,7 @@ def sensor_effects(ctx: Ctx, rng: np.random.Generator) -> None:
             k = 3 if sigma < 0.8 else 5
             cv2.GaussianBlur(cv.image, (k, k), sigma, dst=cv.image)
     level = int(np.argmin([abs(cfg.noise - v) for v in NOISE_LEVELS]))
-    pos, neg = _noise_bank(cam.height, cam.width, level)
+    pos, neg = _noise_banks(cam.height, cam.width)[level]
     oy, ox = int(rng.integers(0, 32)), int(rng.integers(0, 32))
     cv2.add(cv.image, pos[oy:oy + cam.height, ox:ox + cam.width], dst=cv.image)
     oy, ox = int(rng.integers(0, 32)), int(rng.integers(0, 32))

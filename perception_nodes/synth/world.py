@@ -16,6 +16,7 @@ from .. import classes as C
 from . import models as M
 from . import textures as T
 from .camera import CameraModel
+from .dice import Dice
 from .raster import Canvas, Face, clip_polygon
 from .types import LaneGT, ObjectGT, SynthFrame
 
@@ -65,15 +66,15 @@ class RoadConfig:
     tracks: bool = False              # darker tyre tracks in each lane
 
 
-def _col(rng: np.random.Generator, base: tuple, jitter: float) -> tuple[int, int, int]:
+def _col(rng: Dice, base: tuple, jitter: float) -> tuple[int, int, int]:
     return tuple(int(np.clip(b + rng.normal(0, jitter), 0, 255)) for b in base)
 
 
-def _grey(rng: np.random.Generator, level: float, tint: float) -> tuple[int, int, int]:
+def _grey(rng: Dice, level: float, tint: float) -> tuple[int, int, int]:
     return tuple(int(np.clip(level + rng.normal(0, tint), 0, 255)) for _ in range(3))
 
 
-def make_config(rng: np.random.Generator) -> RoadConfig:
+def make_config(rng: Dice) -> RoadConfig:
     n = int(rng.choice([1, 2, 2, 3, 3, 4]))
     unmarked = bool(rng.random() < 0.2)
     bidir = n >= 2 and rng.random() < 0.5
@@ -112,7 +113,7 @@ def make_config(rng: np.random.Generator) -> RoadConfig:
         ego_speed=float(rng.uniform(7, 16)), drift_amp=float(rng.uniform(0, 0.35)),
         drift_phase=float(rng.uniform(0, 2 * math.pi)),
         fog_dist=float(rng.uniform(120, 300) if rng.random() < 0.1 else rng.uniform(500, 2500)),
-        tint=tuple(float(v) for v in 1.0 + rng.normal(0, 0.04, 3)),
+        tint=tuple(1.0 + rng.normal(0, 0.04) for _ in range(3)),
         wear=float(rng.uniform(0, 0.5) if rng.random() < 0.4 else 0.0),
         tracks=bool(rng.random() < 0.5),
     )
@@ -182,7 +183,7 @@ class Prop:
 class World:
     def __init__(self, seed: int) -> None:
         self.seed = int(seed)
-        rng = np.random.default_rng([self.seed, 1])
+        rng = Dice([self.seed, 1])
         self.cfg = make_config(rng)
         self.vehicles = self._make_vehicles(rng)
         self._chunks: dict[int, list[Prop]] = {}
@@ -206,7 +207,7 @@ class World:
     def oncoming_lane(self, lane: int) -> bool:
         return self.cfg.bidirectional and lane < self.cfg.n_lanes // 2
 
-    def _make_vehicles(self, rng: np.random.Generator) -> list[Vehicle]:
+    def _make_vehicles(self, rng: Dice) -> list[Vehicle]:
         cfg = self.cfg
         out: list[Vehicle] = []
         tid = 1
@@ -256,7 +257,7 @@ class World:
 def generate_chunk(world: World, idx: int) -> list[Prop]:
     """Roadside props of absolute arc range [idx*CHUNK, (idx+1)*CHUNK), deterministic per (seed, idx)."""
     cfg = world.cfg
-    rng = np.random.default_rng([world.seed, 2, idx + 100_000])
+    rng = Dice([world.seed, 2, idx + 100_000])
     s0 = idx * CHUNK
     props: list[Prop] = []
     tid = 1000 + (idx + 100_000) * 100
@@ -276,7 +277,7 @@ def generate_chunk(world: World, idx: int) -> list[Prop]:
             lat = edge + side * rng.uniform(-0.6 if cfg.urban else 0.5, 0.2 if cfg.urban else 9)
             props.append(Prop("tree", s0 + rng.uniform(0, CHUNK), float(lat), {
                 "height": float(rng.uniform(4, 11)), "crown": float(rng.uniform(1.5, 3.5)),
-                "shade": int(rng.integers(0, 4)), "seed": int(rng.integers(1 << 30))}))
+                "shade": int(rng.integers(0, 4)), "seed": rng.seed_int()}))
     if rng.random() < 0.6:
         side = 1 if rng.random() < 0.7 else -1
         props.append(Prop("lamp", s0 + rng.uniform(0, CHUNK), side_edges[side] * 0 + (world.road_right + 0.4 if side > 0 else world.road_left - 0.4),
@@ -317,7 +318,7 @@ def generate_chunk(world: World, idx: int) -> list[Prop]:
     return props
 
 
-def _person_params(rng: np.random.Generator, crossing: bool) -> dict:
+def _person_params(rng: Dice, crossing: bool) -> dict:
     return {
         "height": float(rng.uniform(1.5, 1.95)), "speed": float(rng.uniform(0.8, 1.7)) * (1 if rng.random() < 0.5 else -1),
         "phase": float(rng.uniform(0, 100)), "shirt": _col(rng, M.CAR_PAINTS[int(rng.integers(len(M.CAR_PAINTS)))], 30),
