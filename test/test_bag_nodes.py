@@ -71,7 +71,7 @@ def player(bag: Path, **parameters) -> dict:
     return node("bag_player", "player", parameters={"bag": str(bag), **parameters}, restart="never")
 
 
-@pytest.mark.parametrize("storage,compressed,rate", [("sqlite3", False, 0.0), ("mcap", True, 4.0)])
+@pytest.mark.parametrize("storage,compressed,rate", [("sqlite3", False, 8.0), ("mcap", True, 4.0)])
 def test_round_trip_through_player_and_recorder(ros_graph, tmp_path: Path, storage: str, compressed: bool,
                                                 rate: float) -> None:
     source = tmp_path / "source"
@@ -149,7 +149,8 @@ def test_offset_rate_clock_restamp_and_done(ros_graph, probe, tmp_path: Path) ->
     refs = probe.subscribe("/bag_player/time_reference", TimeReference,
                            transform=lambda m: (stamp_to_ns(m.header.stamp), stamp_to_ns(m.time_ref)))
     before = time.time_ns()
-    launcher2 = ros_graph({"nodes": [player(source, rate=0.0, restamp=True, loop=True,
+    # paced: an unpaced writer outruns a busy reader (keep-last 10), which is what lockstep is for
+    launcher2 = ros_graph({"nodes": [player(source, rate=2.0, restamp=True, loop=True,
                                             output_topic="/cam1/image", min_subscribers=1)]})
     stamps = restamped.wait_for(2 * N_FRAMES + 1, timeout=20)  # looping: more frames than the bag has
     assert all(s >= before for s in stamps) and stamps == sorted(stamps)
