@@ -234,3 +234,10 @@ def test_results_summary(tmp_path: Path) -> None:
     assert summary["stage_latency_ms"]["fusion"]["p50"] == pytest.approx(51.5)
     assert summary["scenes"] == 4 and summary["partial_scenes"] == 1
     assert summary["graph_fps"] == pytest.approx(4 / 0.35)  # first stamp 1.0 s, last scene received 1.35 s
+
+
+@pytest.mark.parametrize("name,file", [("talker_sqlite3", "talker.db3"), ("talker_mcap", "talker.mcap")])
+def test_bare_storage_file_reads_too(official: Path, name: str, file: str) -> None:
+    with BagReader(official / name / file) as bag:  # no metadata.yaml: topics come from the file itself
+        assert {(t.name, t.count) for t in bag.topics} >= {("/topic", 10), ("/rosout", 10)}
+        assert [bag.to_ros(m).data for m in bag.messages(["/topic"])][-1] == "Hello, world! 9"
