@@ -143,19 +143,35 @@ def draw_ground(ctx: Ctx) -> None:
 
 
 def _ground_haze(ctx: Ctx, first: int) -> None:
-    """Blend the ground towards the haze colour by its per-row distance (rows near the horizon)."""
+    """Blend the ground towards the haze colour by its per-row distance (rows near the horizon).
+
+    Rows are grouped by their haze share quantised to 1/32, one OpenCV blend per group."""
     cam = ctx.cam
     if first >= cam.height:
         return
     d = cam.ground_depth_rows(0.0)[first:].astype(np.float64)
-    f = 1.0 - np.exp(-d / ctx.cfg.fog_dist)
-    rows = np.flatnonzero(f > 0.02)
+    q = np.round((1.0 - np.exp(-d / ctx.cfg.fog_dist)) * 32).astype(int)
+    rows = np.flatnonzero(q > 0)
     if len(rows) == 0:
         return
-    r1 = first + rows[-1] + 1
-    band = ctx.canvas.image[first:r1]
-    fb = f[:r1 - first, None, None].astype(np.float32)
-    band[:] = (band * (1.0 - fb) + ctx.fog_col * fb).astype(np.uint8)
+    fog = _fog_image(cam, tuple(int(c) for c in ctx.fog_col))
+    img = ctx.canvas.image
+    edges = np.flatnonzero(np.diff(q[:rows[-1] + 1])) + 1   # q falls monotonically away from the horizon
+    starts = np.concatenate([[0], edges])
+    ends = np.concatenate([edges, [rows[-1] + 1]])
+    for a, b in zip(starts, ends):
+        k = q[a] / 32.0
+        if k <= 0:
+            continue
+        r0, r1 = first + a, first + b
+        cv2.addWeighted(img[r0:r1], 1.0 - k, fog[r0:r1], k, 0.0, dst=img[r0:r1])
+
+
+@lru_cache(maxsize=16)
+def _fog_image(cam: CameraModel, color: tuple[int, int, int]) -> np.ndarray:
+    img = np.empty((cam.height, cam.width, 3), np.uint8)
+    img[:] = color
+    return img
 
 
 def draw_markings(ctx: Ctx) -> None:
@@ -407,26 +423,28 @@ STYLE_COLORS = [(170, 180, 190), (120, 130, 150), (90, 100, 140), (200, 200, 205
                 (160, 170, 200), (110, 110, 115), (180, 160, 140), (70, 80, 90), (150, 120, 100), (190, 200, 215)]
 
 
-@lru_cache(maxsize=512)
+@lru_cache(maxsize=1024)
 def facade_texture(style: int, floors: int, bays: int, night: bool, amb_q: int) -> tuple[np.ndarray, np.ndarray]:
-    """Facade with a window grid (lit windows at night), 16 px per window cell."""
+    """Facade with a window grid (some windows lit at night), 16 px per window cell."""
     amb = amb_q / 20.0
     cell = 16
-    h, w = floors * cell, bays * cell
-    base = np.array(STYLE_COLORS[style], np.float32) * amb
-    img = np.empty((h, w, 3), np.uint8)
-    img[:] = base.clip(0, 255).astype(np.uint8)
-    rng = np.random.default_rng([style, floors, bays])
-    glass = np.array((70, 60, 50), np.float32) * amb * (1.3 if style % 3 == 0 else 1.0)
+    base = (np.array(STYLE_COLORS[style], np.float32) * amb).clip(0, 255)
+    glass = (np.array((70, 60, 50), np.float32) * amb * (1.3 if style % 3 == 0 else 1.0)).clip(0, 255)
     lit = np.array((110, 190, 235), np.float32)
-    for fl in range(floors):
-        for bay in range(bays):
-            col = lit if night and rng.random() < 0.3 else glass
-            y0, x0 = fl * cell + 4, bay * cell + 3
-            img[y0:y0 + 8, x0:x0 + 10] = col.clip(0, 255).astype(np.uint8)
-    if floors >= 1:   # ground floor: darker shop band
-        img[h - cell + 3:h, :] = (base * 0.55).clip(0, 255).astype(np.uint8)
-    return img, np.full((h, w), 255, np.uint8)
+    cell_img = np.empty((cell, cell, 3), np.float32)
+    cell_img[:] = base
+    window = np.zeros((cell, cell), bool)
+    window[4:12, 3:13] = True
+    img = np.tile(cell_img, (floors, bays, 1))
+    win = np.tile(window, (floors, bays))
+    img[win] = glass
+    if night:   # a deterministic ~30 % of windows lit
+        on = np.random.default_rng([style, floors, bays]).random((floors, bays)) < 0.3
+        lit_px = np.kron(on, np.ones((cell, cell), bool)) & win
+        img[lit_px] = lit
+    img[(floors - 1) * cell + 3:, :] = base * 0.55   # ground floor: darker shop band
+    h, w = floors * cell, bays * cell
+    return img.astype(np.uint8), np.full((h, w), 255, np.uint8)
 
 
 def _blob(cx: float, cy: float, r: float, rng, n: int = 14) -> np.ndarray:
