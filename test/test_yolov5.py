@@ -423,3 +423,26 @@ def test_sign_retyping_and_type_agnostic_dedup(tmp_path: Path) -> None:
     assert types.shape == (3,) and ((types >= 1) & (types <= 15)).all() and ((conf > 0) & (conf <= 1)).all()
     with pytest.raises(FileNotFoundError, match="missing.pt"):
         SignTypeClassifier(tmp_path / "missing.pt")
+
+
+def test_weights_check_cli_saves_pred(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from perception_nodes.cli import main
+
+    ckpt = tmp_path / "official.pt"
+    reference = _save_official_like(ckpt, nc=80)
+    x = torch.rand(1, 3, 64, 96)
+    torch.save(x, tmp_path / "x.pt")
+    assert main(["weights", "check", "yolov5", str(ckpt), "--input", str(tmp_path / "x.pt"),
+                 "--save-outputs", str(tmp_path / "o.pt")]) == 0
+    assert "loads strictly" in capsys.readouterr().out
+    pred = torch.load(tmp_path / "o.pt", weights_only=True)["pred"]
+    model = Y.YOLOv5(nc=80).eval()
+    model.load_state_dict({k: v.half().float() if v.is_floating_point() else v for k, v in reference.items()})
+    with torch.no_grad():
+        assert torch.allclose(pred, model(x)[0], atol=1e-4)
+    bad = tmp_path / "bad.pt"
+    sd = model.state_dict()
+    sd.pop("model.24.anchors")
+    torch.save(sd, bad)
+    assert main(["weights", "check", "yolov5", str(bad)]) == 1
+    assert "missing from the checkpoint: model.24.anchors" in capsys.readouterr().out
