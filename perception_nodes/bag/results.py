@@ -24,6 +24,7 @@ NODE_TOPICS = {
     "distance_node": "/perception/objects",
 }
 SCENE_TOPIC = "/perception/scene"
+TIME_REFERENCE_TOPIC = "/bag_player/time_reference"  # one per frame the player sent
 WARN_PARTIAL = 32
 
 
@@ -38,10 +39,24 @@ def _stamp(obj: Any) -> int:
     return int(obj.header.stamp.sec) * 1_000_000_000 + int(obj.header.stamp.nanosec)
 
 
+def latency_trend(latencies: list[float]) -> dict[str, float]:
+    """p50 of the first and the last third of a run: a queue building up shows as last >> first."""
+    third = len(latencies) // 3
+    if third == 0:
+        return {"first_third_p50": float("nan"), "last_third_p50": float("nan")}
+    return {"first_third_p50": float(np.median(latencies[:third])),
+            "last_third_p50": float(np.median(latencies[-third:]))}
+
+
 def summarize_results(path: str | Path, frames_in: int) -> dict[str, Any]:
-    """Summary dict of the results bag at `path` for a run that sent `frames_in` frames."""
+    """Summary dict of the results bag at `path` for a run that sent `frames_in` frames.
+
+    When the bag holds the player's time references, frames_in is their count (what was sent).
+    """
     with BagReader(path) as bag:
         present = {t.name for t in bag.topics}
+        if TIME_REFERENCE_TOPIC in present:
+            frames_in = next(t.count for t in bag.topics if t.name == TIME_REFERENCE_TOPIC)
         nodes = {}
         for node, topic in NODE_TOPICS.items():
             stamps, processing = set(), []
@@ -51,7 +66,7 @@ def summarize_results(path: str | Path, frames_in: int) -> dict[str, Any]:
                 processing.append(float(obj.processing_ms))
             nodes[node] = {"topic": topic, "processed": len(stamps), "skipped": max(0, frames_in - len(stamps)),
                            "processing_ms": percentiles(processing)}
-        stages: dict[str, list[float]] = defaultdict(list)
+        stages: dict[str, list[float]] = defaultdict(list)  # in scene (= frame) order
         first_stamp = last_receive = None
         scenes = partial = 0
         for message in bag.messages([SCENE_TOPIC]) if SCENE_TOPIC in present else []:
@@ -67,6 +82,7 @@ def summarize_results(path: str | Path, frames_in: int) -> dict[str, Any]:
         "frames_in": frames_in, "scenes": scenes, "partial_scenes": partial,
         "scenes_skipped": max(0, frames_in - scenes), "nodes": nodes,
         "stage_latency_ms": {name: percentiles(values) for name, values in sorted(stages.items())},
+        "end_to_end_trend_ms": latency_trend(stages.get("fusion", [])),
         "elapsed_s": elapsed_s, "graph_fps": scenes / elapsed_s if scenes and elapsed_s > 0 else float("nan"),
     }
 

@@ -82,6 +82,7 @@ class Progress:
         rclpy.init(context=self.context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("perception_run_progress", context=self.context)
         self.scenes, self.latest_ms = 0, float("nan")
+        self.started, self.first_scene_s = time.monotonic(), 0.0
         self.node.create_subscription(Scene, "/perception/scene", self._on_scene, RESULTS)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -90,6 +91,8 @@ class Progress:
         self.thread.start()
 
     def _on_scene(self, scene: Any) -> None:
+        if not self.scenes:  # the networks have loaded: a timed replay counts from here
+            self.first_scene_s = time.monotonic() - self.started
         self.scenes += 1
         fusion = [s.latency_ms for s in scene.latency if s.stage == "fusion"]
         self.latest_ms = fusion[0] if fusion else float("nan")
@@ -115,11 +118,15 @@ def _clear_previous(out: Path) -> None:
         (out / name).unlink(missing_ok=True)
 
 
-def _wait_for_player(launcher: Any, progress: Progress, frames: int, timeout_s: float) -> str:
+def _wait_for_player(launcher: Any, progress: Progress, frames: int, timeout_s: float,
+                     duration_s: float = 0.0) -> str:
+    """Until the player is done (or `duration_s` of a looping replay has passed); '' or what went wrong."""
     from perception_nodes.core.launcher import FINAL_STATES
 
     started = time.monotonic()
     while time.monotonic() - started < timeout_s:
+        if duration_s and progress.scenes and time.monotonic() - started >= duration_s + progress.first_scene_s:
+            return ""
         state = launcher.status()["bag_player"].state
         failed = [n for n, s in launcher.status().items() if s.state == "failed"]
         elapsed = time.monotonic() - started
@@ -145,10 +152,14 @@ def _video_frames(path: Path) -> int:
 
 
 def replay(bag: str | Path, out: Path, topic: str = "", graph_name: str = "full.yaml", frames: int = 0,
-           timeout_s: float = 1800.0, label: str = "perception run") -> dict[str, Any]:
+           timeout_s: float = 1800.0, label: str = "perception run", rate: float = 0.0,
+           duration_s: float = 0.0) -> dict[str, Any]:
     """Replay `bag` through the graph; results bag, HUD video, graph.log in `out`; the run's summary.
 
-    summary["problem"] is empty when the run went through (else why not).
+    rate 0: the graph file's mode (full.yaml: lockstep, no frame dropped); rate > 0: that many
+    times the recorded rate, latest-only nodes skip what they cannot take; with duration_s the bag
+    loops for that long (e.g. 60 s to see whether latency stays flat). summary["problem"] is
+    empty when the run went through (else why not).
     """
     from perception_nodes.bag import BagReader
     from perception_nodes.bag.results import summarize_results
@@ -163,7 +174,10 @@ def replay(bag: str | Path, out: Path, topic: str = "", graph_name: str = "full.
     _clear_previous(out)
     domain, _lease = lease_domain()
     graph = build_graph(resolve_graph_path(graph_name), bag_path, info.name, out)
-    graph.nodes = [_with(n, max_frames=frames) if n.name == "bag_player" else n for n in graph.nodes]
+    player = {"max_frames": frames}
+    if rate > 0:
+        player.update(rate=rate, wait_for=[""], loop=duration_s > 0)
+    graph.nodes = [_with(n, **player) if n.name == "bag_player" else n for n in graph.nodes]
     print(f"{label}: {frames_in} frames of {info.name} from {bag_path} through {len(graph.nodes)} nodes "
           f"(ROS_DOMAIN_ID {domain}); node logs in {out / 'graph.log'}", flush=True)
     with open(out / "graph.log", "w") as log:
@@ -171,7 +185,7 @@ def replay(bag: str | Path, out: Path, topic: str = "", graph_name: str = "full.
         progress = Progress(domain)
         try:
             launcher.start()
-            problem = _wait_for_player(launcher, progress, frames_in, timeout_s)
+            problem = _wait_for_player(launcher, progress, frames_in, timeout_s, duration_s)
             time.sleep(1.0)  # the last frame's results are still on their way to the recorder / gui
         finally:
             print(flush=True)
@@ -200,13 +214,18 @@ def _print_run(summary: dict[str, Any], title: str) -> None:
     print(f"frames in {summary['frames_in']}, scenes out {summary['scenes']} "
           f"({summary.get('partial_scenes', 0)} partial), HUD video frames {summary['hud_video_frames']}, "
           f"whole graph {summary['graph_fps']:.2f} FPS", flush=True)
+    trend = summary.get("end_to_end_trend_ms", {})
+    if trend:
+        print(f"end-to-end latency p50: first third {trend['first_third_p50']:.0f} ms, "
+              f"last third {trend['last_third_p50']:.0f} ms", flush=True)
 
 
 def run_graph(args: argparse.Namespace) -> int:
     from perception_nodes.report import write_json
 
     out = Path(args.out).expanduser().resolve()
-    summary = replay(args.bag, out, args.topic, args.graph, args.frames, args.timeout)
+    summary = replay(args.bag, out, args.topic, args.graph, args.frames, args.timeout, rate=args.rate,
+                     duration_s=args.duration)
     _print_run(summary, f"perception run: {Path(args.bag).name}")
     write_json(out / "summary.json", summary)
     if summary["problem"]:
@@ -234,7 +253,8 @@ def eval_graph(args: argparse.Namespace) -> int:
                                 "make one with `perception synth demo-bag`")
     ground_truth = load_ground_truth(gt_file)
     out = Path(args.out).expanduser().resolve()
-    summary = replay(args.bag, out, args.topic, args.graph, args.frames, args.timeout, "perception eval graph")
+    summary = replay(args.bag, out, args.topic, args.graph, args.frames, args.timeout, "perception eval graph",
+                     rate=args.rate, duration_s=args.duration)
     if summary["problem"]:
         print(f"perception eval graph: {summary['problem']}; see {out / 'graph.log'}", file=sys.stderr)
         return 1
@@ -324,7 +344,8 @@ def bench_graph(args: argparse.Namespace) -> int:
     from perception_nodes.report import print_table, write_json
 
     out = Path(args.out).expanduser().resolve()
-    graph = replay(args.bag, out, args.topic, args.graph, args.frames, args.timeout, "perception bench graph")
+    graph = replay(args.bag, out, args.topic, args.graph, args.frames, args.timeout, "perception bench graph",
+                   rate=args.rate, duration_s=args.duration)
     if graph["problem"]:
         print(f"perception bench graph: {graph['problem']}; see {out / 'graph.log'}", file=sys.stderr)
         return 1
@@ -350,6 +371,11 @@ def _replay_arguments(parser: argparse.ArgumentParser, default_out: str) -> None
     parser.add_argument("--graph", default="full.yaml", help="graph file (default config/graphs/full.yaml)")
     parser.add_argument("--frames", type=int, default=0, help="replay only the first N frames (default: all)")
     parser.add_argument("--timeout", type=float, default=1800.0, help="give up after this many seconds")
+    parser.add_argument("--rate", type=float, default=0.0,
+                        help="replay at this factor of the recorded rate, nodes skipping what they cannot "
+                             "take (default 0: lockstep, as fast as the slowest node, nothing skipped)")
+    parser.add_argument("--duration", type=float, default=0.0,
+                        help="with --rate: loop the bag for this many seconds (e.g. 60: is latency flat?)")
 
 
 def register(groups: dict[str, argparse._SubParsersAction]) -> None:
