@@ -36,8 +36,16 @@ def _shade(color: tuple, f: float) -> tuple[int, int, int]:
     return tuple(int(min(255, c * f)) for c in color)
 
 
+CAR_STYLES = {   # name -> (height factor, cabin start / end as share of length, body-top share of height)
+    "sedan": (1.0, 0.18, 0.78, 0.52), "hatch": (1.02, 0.05, 0.75, 0.55), "suv": (1.15, 0.06, 0.8, 0.58),
+    "van": (1.3, 0.02, 0.82, 0.5),
+}
+
+
 def car(w: float, length: float, h: float, paint: tuple, rng) -> list[Box]:
-    body_top = 0.52 * h + 0.15
+    style = CAR_STYLES[rng.choice(["sedan", "sedan", "hatch", "hatch", "suv", "van"])]
+    h *= style[0]
+    body_top = style[3] * h + 0.1
     tail = (40, 40, 170)
     boxes = [
         Box(-w / 2, w / 2, 0.28, body_top, 0.0, length, paint, {
@@ -48,7 +56,7 @@ def car(w: float, length: float, h: float, paint: tuple, rng) -> list[Box]:
             "left": [((0.05, 0.05, 0.95, 0.25), _shade(paint, 0.6), False)],
             "right": [((0.05, 0.05, 0.95, 0.25), _shade(paint, 0.6), False)],
         }),
-        Box(-w / 2 + 0.12, w / 2 - 0.12, body_top, h, 0.18 * length, 0.78 * length, paint, {
+        Box(-w / 2 + 0.1, w / 2 - 0.1, body_top, h, style[1] * length, style[2] * length, paint, {
             "rear": [((0.07, 0.1, 0.93, 0.88), GLASS, False)],
             "front": [((0.05, 0.08, 0.95, 0.9), GLASS, False)],
             "left": [((0.05, 0.12, 0.47, 0.88), GLASS, False), ((0.53, 0.12, 0.95, 0.88), GLASS, False)],

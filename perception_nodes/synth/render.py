@@ -322,7 +322,7 @@ def draw_box(ctx: Ctx, b: M.Box, origin: np.ndarray, yaw: float, cls: int, inst:
                 layers.append((cam_poly, _emit(col) if lit_lamp else ctx.lit(col, SHADE[name])))
                 if lit_lamp and ctx.dark:
                     size = float(np.linalg.norm(cam_poly[1] - cam_poly[0]))
-                    ctx.points_glow.append((cam_poly.mean(axis=0), max(0.12, size), _emit(col)))
+                    ctx.points_glow.append((cam_poly.mean(axis=0), max(0.08, 0.6 * size), _emit(col)))
         if tex is not None:  # texture corners: top-left, top-right, bottom-right, bottom-left
             cam_quad = cam_quad[[3, 2, 1, 0]]
         ctx.canvas.draw(Face(cam_quad, ctx.lit(b.color, SHADE[name]), cls, inst, layers, tex, opaque_texture=True))

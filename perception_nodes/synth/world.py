@@ -239,7 +239,7 @@ class World:
         paint = _col(rng, paints[int(rng.integers(len(paints)))], 8)
         boxes = M.BUILDERS[kind](w, length, h, paint, rng)
         lat = self.lane_centre(lane) + float(rng.normal(0, 0.2))
-        return Vehicle(tid, kind, lat, ds0, v_rel, self.oncoming_lane(lane), boxes, length, h,
+        return Vehicle(tid, kind, lat, ds0, v_rel, self.oncoming_lane(lane), boxes, length, max(b.y1 for b in boxes),
                        braking=bool(rng.random() < 0.3))
 
     def chunk(self, idx: int) -> list[Prop]:
