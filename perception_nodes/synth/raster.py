@@ -94,41 +94,42 @@ class Canvas:
         return out
 
     def _roi(self, uv: np.ndarray) -> tuple[int, int, int, int] | None:
-        lo = uv.min(axis=0)
-        hi = uv.max(axis=0)
-        x0 = max(int(math.floor(lo[0])), 0)
-        x1 = min(int(math.ceil(hi[0])) + 1, self.cam.width)
-        y0 = max(int(math.floor(lo[1])), 0)
-        y1 = min(int(math.ceil(hi[1])) + 1, self.cam.height)
+        lx, ly = uv.min(axis=0).tolist()
+        hx, hy = uv.max(axis=0).tolist()
+        x0 = max(math.floor(lx), 0)
+        x1 = min(math.ceil(hx) + 1, self.cam.width)
+        y0 = max(math.floor(ly), 0)
+        y1 = min(math.ceil(hy) + 1, self.cam.height)
         if x1 <= x0 or y1 <= y0:
             return None
         return x0, y0, x1, y1
 
     @staticmethod
     def _fill(canvas: np.ndarray, uv: np.ndarray, x0: int, y0: int, value) -> None:
-        pts = np.round((uv - (x0, y0)) * SCALE)
-        if np.abs(pts).max() > (1 << 26):  # keep far-off-screen vertices in int range
-            pts = np.clip(pts, -(1 << 26), 1 << 26)
-        cv2.fillPoly(canvas, [pts.astype(np.int32)], value, lineType=cv2.LINE_8, shift=SHIFT)
+        # vertices are in front of the near plane, so |uv| stays far inside int32 after the shift
+        pts = np.rint(uv * SCALE - (x0 * SCALE, y0 * SCALE)).astype(np.int32)
+        cv2.fillPoly(canvas, [pts], value, lineType=cv2.LINE_8, shift=SHIFT)
 
     def _plane_depth(self, poly: np.ndarray, roi: tuple[int, int, int, int]) -> np.ndarray | None:
         n = _normal(poly)
         if n is None:
             return None
-        d = np.float32(n[0] * poly[0, 0] + n[1] * poly[0, 1] + n[2] * poly[0, 2])
+        n0, n1, n2 = n.tolist()
+        p0 = poly[0].tolist()
+        d = n0 * p0[0] + n1 * p0[1] + n2 * p0[2]
         x0, y0, x1, y1 = roi
-        denom = np.add.outer(np.float32(n[1]) * self.yn[y0:y1] + np.float32(n[2]), np.float32(n[0]) * self.xn[x0:x1])
+        denom = np.add.outer(np.float32(n1) * self.yn[y0:y1] + np.float32(n2), np.float32(n0) * self.xn[x0:x1])
         # denom is linear in (xn, yn): its sign over the ROI is known from the corners
-        corners = (denom[0, 0], denom[0, -1], denom[-1, 0], denom[-1, -1])
-        safe = all(c * d > 0 for c in corners)
+        safe = all(c * d > 0 for c in (float(denom[0, 0]), float(denom[0, -1]), float(denom[-1, 0]), float(denom[-1, -1])))
+        d = np.float32(d)
         with np.errstate(divide="ignore", invalid="ignore"):
             z = np.divide(d, denom, out=denom)
         if not safe:
             z[~(z > NEAR_Z)] = np.inf
         # rasterised edge pixels can lie just outside the polygon, where the plane extrapolates
         # wildly at grazing angles: the depth over a convex polygon stays within its vertices' range
-        zs = poly[:, 2]
-        np.clip(z, np.float32(zs.min()), np.float32(zs.max()), out=z)
+        zs = poly[:, 2].tolist()
+        np.clip(z, np.float32(min(zs)), np.float32(max(zs)), out=z)
         return z
 
     # -- drawing -------------------------------------------------------------------------
@@ -244,9 +245,11 @@ class Canvas:
 def _normal(poly: np.ndarray) -> np.ndarray | None:
     """Unit normal of a planar polygon: cross product of the diagonals for quads, Newell otherwise."""
     if len(poly) == 4:
-        a = poly[2] - poly[0]
-        b = poly[3] - poly[1]
-        n = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+        ax, ay, az = (poly[2] - poly[0]).tolist()
+        bx, by, bz = (poly[3] - poly[1]).tolist()
+        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+        return np.array((nx / norm, ny / norm, nz / norm)) if norm > 1e-12 else None
     else:
         x, y, z = poly[:, 0], poly[:, 1], poly[:, 2]
         nxt = np.r_[1:len(poly), 0]
