@@ -123,21 +123,37 @@ def _wait_for_player(launcher: Any, progress: Progress, frames: int, timeout_s: 
     """Until the player is done (or `duration_s` of a looping replay has passed); '' or what went wrong."""
     from perception_nodes.core.launcher import FINAL_STATES
 
-    started = time.monotonic()
+    started = last_line = time.monotonic()
+    tty = sys.stdout.isatty()
     while time.monotonic() - started < timeout_s:
-        if duration_s and progress.scenes and time.monotonic() - started >= duration_s + progress.first_scene_s:
+        now = time.monotonic()
+        if duration_s and progress.scenes and now - started >= duration_s + progress.first_scene_s:
             return ""
-        state = launcher.status()["bag_player"].state
-        failed = [n for n, s in launcher.status().items() if s.state == "failed"]
-        elapsed = time.monotonic() - started
-        print(f"\r  {progress.scenes}/{frames} frames through the graph, {elapsed:.0f} s, "
-              f"latest end-to-end latency {progress.latest_ms:.0f} ms   ", end="", flush=True)
+        text = (f"  {progress.scenes}/{frames} frames through the graph, {now - started:.0f} s, "
+                f"latest end-to-end latency {progress.latest_ms:.0f} ms")
+        if tty:  # one updating line on a terminal, a line every 10 s in a log
+            print(f"\r{text}   ", end="", flush=True)
+        elif now - last_line >= 10.0:
+            print(text, flush=True)
+            last_line = now
+        status = launcher.status()
+        failed = [name for name, s in status.items() if s.state == "failed"]
         if failed:
-            return f"node(s) failed: {', '.join(failed)}"
-        if state in FINAL_STATES:
-            return "" if launcher.status()["bag_player"].exit_codes[-1:] == (0,) else "bag_player failed"
+            return f"node(s) failed: {', '.join(failed)}" + _last_words(launcher, failed)
+        if status["bag_player"].state in FINAL_STATES:
+            return "" if status["bag_player"].exit_codes[-1:] == (0,) else \
+                "bag_player failed" + _last_words(launcher, ["bag_player"])
         time.sleep(0.5)
     return f"timed out after {timeout_s:.0f} s"
+
+
+def _last_words(launcher: Any, names: list[str]) -> str:
+    """The fatal / error line each of `names` printed last, to say why without opening the log."""
+    lines = []
+    for name in names:
+        said = [line for line in launcher.logs(name) if "fatal" in line or "ERROR" in line] or launcher.logs(name)[-1:]
+        lines += [f"\n  [{name}] {said[-1].strip()}"] if said else []
+    return "".join(lines)
 
 
 def _video_frames(path: Path) -> int:
