@@ -398,6 +398,7 @@ def visible_props(ctx: Ctx, kinds: tuple[str, ...]) -> list[Prop]:
     out = []
     for idx in range(c0, c1 + 1):
         out.extend(p for p in ctx.world.chunk(idx) if p.kind in kinds)
+    ctx.world.forget_chunks_before(c0 - 2)   # long drives: keep memory bounded
     return out
 
 
@@ -424,13 +425,11 @@ STYLE_COLORS = [(170, 180, 190), (120, 130, 150), (90, 100, 140), (200, 200, 205
 
 
 @lru_cache(maxsize=1024)
-def facade_texture(style: int, floors: int, bays: int, night: bool, amb_q: int) -> tuple[np.ndarray, np.ndarray]:
-    """Facade with a window grid (some windows lit at night), 16 px per window cell."""
-    amb = amb_q / 20.0
+def _facade_albedo(style: int, floors: int, bays: int, night: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Unlit facade with a window grid, 16 px per window cell, and the mask of lit windows."""
     cell = 16
-    base = (np.array(STYLE_COLORS[style], np.float32) * amb).clip(0, 255)
-    glass = (np.array((70, 60, 50), np.float32) * amb * (1.3 if style % 3 == 0 else 1.0)).clip(0, 255)
-    lit = np.array((110, 190, 235), np.float32)
+    base = np.array(STYLE_COLORS[style], np.float32)
+    glass = np.array((70, 60, 50), np.float32) * (1.3 if style % 3 == 0 else 1.0)
     cell_img = np.empty((cell, cell, 3), np.float32)
     cell_img[:] = base
     window = np.zeros((cell, cell), bool)
@@ -438,18 +437,31 @@ def facade_texture(style: int, floors: int, bays: int, night: bool, amb_q: int) 
     img = np.tile(cell_img, (floors, bays, 1))
     win = np.tile(window, (floors, bays))
     img[win] = glass
+    img[(floors - 1) * cell + 3:, :] = base * 0.55   # ground floor: darker shop band
+    lit = np.zeros(win.shape, bool)
     if night:   # a deterministic ~30 % of windows lit
         on = np.random.default_rng([style, floors, bays]).random((floors, bays)) < 0.3
-        lit_px = np.kron(on, np.ones((cell, cell), bool)) & win
-        img[lit_px] = lit
-    img[(floors - 1) * cell + 3:, :] = base * 0.55   # ground floor: darker shop band
-    h, w = floors * cell, bays * cell
-    return img.astype(np.uint8), np.full((h, w), 255, np.uint8)
+        lit = np.kron(on, np.ones((cell, cell), bool)) & win
+    return img.clip(0, 255).astype(np.uint8), lit
+
+
+@lru_cache(maxsize=2048)
+def facade_texture(style: int, floors: int, bays: int, night: bool, amb_q: int) -> tuple[np.ndarray, np.ndarray]:
+    """Facade under ambient light amb_q / 20 (lit windows stay bright)."""
+    albedo, lit = _facade_albedo(style, floors, bays, night)
+    img = cv2.convertScaleAbs(albedo, alpha=amb_q / 20.0)
+    img[lit] = (110, 190, 235)
+    return img, np.full(lit.shape, 255, np.uint8)
+
+
+_BLOB_TABLE = np.random.default_rng(777).uniform(0.75, 1.1, (128, 14))
+_BLOB_ANGLES = {n: np.linspace(0, 2 * math.pi, n, endpoint=False) for n in (10, 14)}
 
 
 def _blob(cx: float, cy: float, r: float, rng, n: int = 14) -> np.ndarray:
-    a = np.linspace(0, 2 * math.pi, n, endpoint=False)
-    rr = r * rng.uniform(0.75, 1.1, n)
+    """Irregular round polygon (a tree crown part): radii from a fixed table row chosen by rng."""
+    a = _BLOB_ANGLES[n]
+    rr = r * _BLOB_TABLE[rng.integers(len(_BLOB_TABLE)), :n]
     return np.stack([cx + rr * np.cos(a), cy + rr * np.sin(a) * 0.9], 1)
 
 

@@ -67,11 +67,11 @@ class RoadConfig:
 
 
 def _col(rng: Dice, base: tuple, jitter: float) -> tuple[int, int, int]:
-    return tuple(int(np.clip(b + rng.normal(0, jitter), 0, 255)) for b in base)
+    return tuple(int(min(max(b + rng.normal(0, jitter), 0), 255)) for b in base)
 
 
 def _grey(rng: Dice, level: float, tint: float) -> tuple[int, int, int]:
-    return tuple(int(np.clip(level + rng.normal(0, tint), 0, 255)) for _ in range(3))
+    return tuple(int(min(max(level + rng.normal(0, tint), 0), 255)) for _ in range(3))
 
 
 def make_config(rng: Dice) -> RoadConfig:
@@ -248,6 +248,11 @@ class World:
             props = generate_chunk(self, idx)
             self._chunks[idx] = props
         return props
+
+    def forget_chunks_before(self, idx: int) -> None:
+        """Drop cached chunks behind the ego (they regenerate identically if ever needed)."""
+        for k in [k for k in self._chunks if k < idx]:
+            del self._chunks[k]
 
     def render(self, t: float, cam: CameraModel, frame_index: int = 0) -> SynthFrame:
         from .render import render_world  # local import: render depends on this module
