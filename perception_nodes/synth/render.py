@@ -64,18 +64,33 @@ SKY = {"day": ((235, 185, 130), (240, 225, 210)), "dusk": ((110, 70, 80), (90, 1
        "night": ((28, 14, 8), (55, 42, 38))}
 
 
-@lru_cache(maxsize=32)
-def _sky_image(cam: CameraModel, tod: str, jitter: int) -> np.ndarray:
+@lru_cache(maxsize=48)
+def _sky_image(cam: CameraModel, tod: str, variant: int) -> np.ndarray:
+    """Sky gradient with soft clouds; 7 cached variants per camera and time of day."""
     top, hor = (np.array(c, np.float32) for c in SKY[tod])
     hv = cam.horizon_v()
     f = np.clip((np.arange(cam.height) - (hv - cam.height * 0.6)) / (cam.height * 0.6), 0, 1)[:, None]
-    grad = (top * (1 - f) + hor * f + jitter * 4.0).clip(0, 255).astype(np.uint8)
-    return cv2.resize(grad[:, None, :], (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
+    grad = (top * (1 - f) + hor * f + (variant - 3) * 4.0).clip(0, 255).astype(np.uint8)
+    sky = cv2.resize(grad[:, None, :], (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
+    rng = np.random.default_rng([variant, len(tod)])
+    cover = variant / 6.0   # 0 clear .. 1 cloudy
+    if cover > 0.1:
+        small = np.zeros((max(cam.height // 8, 8), max(cam.width // 8, 8)), np.float32)
+        sh, sw = small.shape
+        for _ in range(int(4 + 30 * cover)):
+            cx, cy = rng.uniform(0, sw), rng.uniform(0, max(hv / 8, 2))
+            ax, ay = rng.uniform(sw * 0.04, sw * 0.18), rng.uniform(sh * 0.02, sh * 0.06)
+            cv2.ellipse(small, (int(cx), int(cy)), (int(ax), int(ay)), 0, 0, 360, float(rng.uniform(0.4, 1.0)), -1)
+        small = cv2.GaussianBlur(small, (0, 0), max(sw / 60, 1.0))
+        alpha = cv2.resize(np.clip(small * cover, 0, 0.85), (cam.width, cam.height))[..., None]
+        cloud = np.array({"day": (245, 245, 245), "dusk": (140, 150, 190), "night": (50, 45, 45)}[tod], np.float32)
+        sky = (sky * (1 - alpha) + cloud * alpha).astype(np.uint8)
+    return sky
 
 
 def draw_sky(ctx: Ctx) -> None:
     cv = ctx.canvas
-    np.copyto(cv.image, _sky_image(ctx.cam, ctx.cfg.time_of_day, ctx.world.seed % 7 - 3))
+    np.copyto(cv.image, _sky_image(ctx.cam, ctx.cfg.time_of_day, ctx.world.seed % 7))
     cv.label.fill(C.SKY)
 
 
