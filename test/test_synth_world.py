@@ -194,3 +194,29 @@ def test_synthetic_frame_source_reads_drive_in_order():
     assert b.tobytes() == Drive(3, CameraModel().scaled(160, 90), 10.0).frame(1).image.tobytes()
     src.close()
     assert src.read() is None
+
+
+def test_lights_cycle_and_drive_reports_state():
+    from perception_nodes.synth.render import light_state
+    from perception_nodes.synth.world import Prop
+
+    p = Prop("light", 0.0, 0.0, {"off": False, "phase": 0.0})
+    states = [light_state(p, t) for t in np.arange(0.0, 20.0, 0.5)]
+    assert states[0] == C.LIGHT_GREEN and C.LIGHT_YELLOW in states and C.LIGHT_RED in states
+    assert light_state(p, 3.0) == light_state(p, 23.0)   # periodic
+    assert light_state(Prop("light", 0.0, 0.0, {"off": True, "phase": 0.0}), 5.0) == C.LIGHT_OFF
+    cam = CameraModel().scaled(320, 180)
+    for seed in range(40):   # a drive frame reports the light's state at that instant
+        d = Drive(seed, cam, fps=2.0)
+        lights = {p.track_id: p for idx in range(0, 6) for p in d.world.chunk(idx) if p.kind == "light"}
+        if not lights:
+            continue
+        checked = 0
+        for i in (0, 3):
+            for o in d.frame(i).objects:
+                if o.kind == "traffic_light":
+                    assert o.light_state == light_state(lights[o.track_id], i / 2.0)
+                    checked += 1
+        if checked:
+            return
+    pytest.fail("no drive with a traffic light")
