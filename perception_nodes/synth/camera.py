@@ -52,8 +52,10 @@ class CameraModel:
         """(N,3) camera points (z > 0) -> (N,2) pixel u, v."""
         cam_pts = np.asarray(cam_pts, np.float64)
         z = cam_pts[..., 2]
-        return np.stack([self.cx + self.fx * cam_pts[..., 0] / z,
-                         self.cy + self.fy * cam_pts[..., 1] / z], axis=-1)
+        out = np.empty(cam_pts.shape[:-1] + (2,))
+        out[..., 0] = self.cx + self.fx * cam_pts[..., 0] / z
+        out[..., 1] = self.cy + self.fy * cam_pts[..., 1] / z
+        return out
 
     def project_world(self, pts: np.ndarray) -> np.ndarray:
         return self.project(self.world_to_cam(pts))

@@ -66,26 +66,25 @@ SKY = {"day": ((235, 185, 130), (240, 225, 210)), "dusk": ((110, 70, 80), (90, 1
 
 @lru_cache(maxsize=48)
 def _sky_image(cam: CameraModel, tod: str, variant: int) -> np.ndarray:
-    """Sky gradient with soft clouds; 7 cached variants per camera and time of day."""
+    """Sky gradient with soft clouds (7 cached variants per camera and time of day), composed at
+    1/8 resolution and upscaled: the sky is smooth, so this costs a few ms once."""
     top, hor = (np.array(c, np.float32) for c in SKY[tod])
-    hv = cam.horizon_v()
-    f = np.clip((np.arange(cam.height) - (hv - cam.height * 0.6)) / (cam.height * 0.6), 0, 1)[:, None]
-    grad = (top * (1 - f) + hor * f + (variant - 3) * 4.0).clip(0, 255).astype(np.uint8)
-    sky = cv2.resize(grad[:, None, :], (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
+    sh, sw = max(cam.height // 8, 8), max(cam.width // 8, 8)
+    hv = cam.horizon_v() * sh / cam.height
+    f = np.clip((np.arange(sh) - (hv - sh * 0.6)) / (sh * 0.6), 0, 1)[:, None, None]
+    sky = np.broadcast_to(top * (1 - f) + hor * f + (variant - 3) * 4.0, (sh, sw, 3)).copy()
     rng = np.random.default_rng([variant, len(tod)])
     cover = variant / 6.0   # 0 clear .. 1 cloudy
     if cover > 0.1:
-        small = np.zeros((max(cam.height // 8, 8), max(cam.width // 8, 8)), np.float32)
-        sh, sw = small.shape
+        alpha = np.zeros((sh, sw), np.float32)
         for _ in range(int(4 + 30 * cover)):
-            cx, cy = rng.uniform(0, sw), rng.uniform(0, max(hv / 8, 2))
+            cx, cy = rng.uniform(0, sw), rng.uniform(0, max(hv, 2))
             ax, ay = rng.uniform(sw * 0.04, sw * 0.18), rng.uniform(sh * 0.02, sh * 0.06)
-            cv2.ellipse(small, (int(cx), int(cy)), (int(ax), int(ay)), 0, 0, 360, float(rng.uniform(0.4, 1.0)), -1)
-        small = cv2.GaussianBlur(small, (0, 0), max(sw / 60, 1.0))
-        alpha = cv2.resize(np.clip(small * cover, 0, 0.85), (cam.width, cam.height))[..., None]
+            cv2.ellipse(alpha, (int(cx), int(cy)), (int(ax), int(ay)), 0, 0, 360, float(rng.uniform(0.4, 1.0)), -1)
+        alpha = np.clip(cv2.GaussianBlur(alpha, (0, 0), max(sw / 60, 1.0)) * cover, 0, 0.85)[..., None]
         cloud = np.array({"day": (245, 245, 245), "dusk": (140, 150, 190), "night": (50, 45, 45)}[tod], np.float32)
-        sky = (sky * (1 - alpha) + cloud * alpha).astype(np.uint8)
-    return sky
+        sky = sky * (1 - alpha) + cloud * alpha
+    return cv2.resize(sky.clip(0, 255).astype(np.uint8), (cam.width, cam.height), interpolation=cv2.INTER_LINEAR)
 
 
 def draw_sky(ctx: Ctx) -> None:
@@ -445,19 +444,18 @@ def _facade_albedo(style: int, floors: int, bays: int, night: bool) -> tuple[np.
     cell = 16
     base = np.array(STYLE_COLORS[style], np.float32)
     glass = np.array((70, 60, 50), np.float32) * (1.3 if style % 3 == 0 else 1.0)
-    cell_img = np.empty((cell, cell, 3), np.float32)
-    cell_img[:] = base
-    window = np.zeros((cell, cell), bool)
-    window[4:12, 3:13] = True
+    cell_img = np.empty((cell, cell, 3), np.uint8)
+    cell_img[:] = base.astype(np.uint8)
+    cell_img[4:12, 3:13] = glass.clip(0, 255).astype(np.uint8)
     img = np.tile(cell_img, (floors, bays, 1))
-    win = np.tile(window, (floors, bays))
-    img[win] = glass
-    img[(floors - 1) * cell + 3:, :] = base * 0.55   # ground floor: darker shop band
-    lit = np.zeros(win.shape, bool)
+    img[(floors - 1) * cell + 3:, :] = (base * 0.55).astype(np.uint8)   # ground floor: darker shop band
+    lit = np.zeros(img.shape[:2], bool)
     if night:   # a deterministic ~30 % of windows lit
+        window = np.zeros((cell, cell), bool)
+        window[4:12, 3:13] = True
         on = np.random.default_rng([style, floors, bays]).random((floors, bays)) < 0.3
-        lit = np.kron(on, np.ones((cell, cell), bool)) & win
-    return img.clip(0, 255).astype(np.uint8), lit
+        lit = np.kron(on, np.ones((cell, cell), bool)) & np.tile(window, (floors, bays))
+    return img, lit
 
 
 @lru_cache(maxsize=2048)

@@ -140,11 +140,13 @@ class RoadFrame:
     def point(self, ds, lat, y=0.0) -> np.ndarray:
         """World points of arc lengths ds, lateral offsets lat (right +) and heights y -> (N,3)."""
         ds = np.atleast_1d(np.asarray(ds, np.float64))
-        lat = np.broadcast_to(np.asarray(lat, np.float64), ds.shape)
+        lat = np.asarray(lat, np.float64)
         th = np.interp(ds, self.ds, self.heading)
-        x = np.interp(ds, self.ds, self.cx) + lat * np.cos(th)
-        z = np.interp(ds, self.ds, self.cz) - lat * np.sin(th)
-        return np.stack([x, np.broadcast_to(y, ds.shape), z], axis=-1)
+        out = np.empty(ds.shape + (3,))
+        out[..., 0] = np.interp(ds, self.ds, self.cx) + lat * np.cos(th)
+        out[..., 1] = y
+        out[..., 2] = np.interp(ds, self.ds, self.cz) - lat * np.sin(th)
+        return out
 
     def yaw(self, ds: float) -> float:
         return float(np.interp(ds, self.ds, self.heading))
