@@ -220,3 +220,22 @@ def test_lights_cycle_and_drive_reports_state():
         if checked:
             return
     pytest.fail("no drive with a traffic light")
+
+
+def test_ego_stops_at_red_lights_and_moves_on():
+    from perception_nodes.synth.render import light_state
+
+    stopped_at_red = False
+    for seed in range(10):
+        w = Drive(seed).world
+        speeds = []
+        for t in np.arange(0.0, 60.0, 0.5):
+            s, v, _ = w.ego_state(float(t))
+            speeds.append(v)
+            stop = w._next_stop(s)
+            if v < 0.05 and stop is not None and stop[0] < 5.0:
+                assert light_state(stop[1], float(t)) in (C.LIGHT_RED, C.LIGHT_YELLOW)
+                stopped_at_red = True
+        assert max(speeds) <= w.cfg.ego_speed + 1e-6 and min(speeds) >= 0.0
+        assert w.ego_state(59.0)[0] > w.ego_state(1.0)[0]   # the drive goes on
+    assert stopped_at_red

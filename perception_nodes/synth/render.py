@@ -27,7 +27,7 @@ class Ctx:
     def __init__(self, world: World, t: float, cam: CameraModel) -> None:
         cfg = world.cfg
         self.world, self.cfg, self.t, self.cam = world, cfg, t, cam
-        self.s_ego = cfg.ego_speed * t
+        self.s_ego, self.v_ego, self.tau = world.ego_state(t)
         lateral = cfg.drift_amp * math.sin(2 * math.pi * t / 9.0 + cfg.drift_phase)
         self.road = RoadFrame(cfg, self.s_ego, lateral)
         self.canvas = Canvas(cam)
@@ -353,16 +353,16 @@ VEHICLE_CLS = {"car": C.CAR, "bus": C.BUS, "truck": C.TRUCK}
 
 def vehicle_poses(ctx: Ctx) -> list[tuple[Vehicle, float]]:
     """(vehicle, arc length of its rear) at time t, dropping overlaps within a lane."""
-    t = ctx.t
+    t, cruise = ctx.t, ctx.cfg.ego_speed
     poses = []
     for v in ctx.world.vehicles:
-        if v.lead:
+        if v.lead:   # closes in and falls back while the ego rolls; waits with it at red lights
             dmin, dmax = 5.0, 80.0
             u0 = (1 - (v.ds0 - dmin) / (dmax - dmin)) / 2
-            u = (t / v.lead_period + u0) % 1.0
+            u = (ctx.tau / v.lead_period + u0) % 1.0
             near = dmin + (dmax - dmin) * abs(1 - 2 * u)
-        else:
-            near = (v.ds0 + v.v_rel * t + 40.0) % 200.0 - 40.0
+        else:        # own absolute speed (v_rel is relative to the ego's cruise speed)
+            near = (v.ds0 + (v.v_rel + cruise) * t - ctx.s_ego + 40.0) % 200.0 - 40.0
         poses.append((v, near, near))   # near end of the body (front of oncoming vehicles)
     poses.sort(key=lambda p: abs(p[2]))
     kept: list[tuple[Vehicle, float]] = []
@@ -845,5 +845,5 @@ def render_world(world: World, t: float, cam: CameraModel, frame_index: int = 0)
             "curvature": ctx.road.curvature, "ego_lane": cfg.ego_lane, "lane_width": cfg.lane_w,
             "bidirectional": cfg.bidirectional, "urban": cfg.urban, "sidewalk_left": cfg.sidewalk_l > 0,
             "sidewalk_right": cfg.sidewalk_r > 0, "t": float(t), "frame_index": int(frame_index),
-            "ego_speed": cfg.ego_speed}
+            "ego_speed": float(ctx.v_ego), "ego_s": float(ctx.s_ego)}
     return SynthFrame(ctx.canvas.image, ctx.canvas.depth, ctx.canvas.cls, lanes, ego_poly, objects, meta, cam)

@@ -21,6 +21,7 @@ from .raster import Canvas, Face, clip_polygon
 from .types import LaneGT, ObjectGT, SynthFrame
 
 CHUNK = 40.0            # roadside generation unit [m]
+TRACK_DT = 0.1          # ego motion integration step [s]
 VIEW_FAR = 300.0        # objects beyond this are not drawn
 GROUND_FAR = 1000.0
 SIDE_Y = 0.15           # kerb height: sidewalks and verges are raised
@@ -189,6 +190,47 @@ class World:
         self.cfg = make_config(rng)
         self.vehicles = self._make_vehicles(rng)
         self._chunks: dict[int, list[Prop]] = {}
+        self._track = [(0.0, 0.0, self.cfg.ego_speed, 0.0)]   # (t, s, v, moving time) every TRACK_DT
+
+    # -- ego motion: cruise at ego_speed, stop at red / yellow lights -------------------
+    def ego_state(self, t: float) -> tuple[float, float, float]:
+        """Ego arc length s, speed v and 'moving time' tau (time spent rolling) at time t.
+
+        Integrated from t = 0 in fixed steps, so the result never depends on query order."""
+        while self._track[-1][0] < t:
+            self._track.append(self._step(*self._track[-1]))
+        k = min(int(t / TRACK_DT), len(self._track) - 2) if t > 0 else 0
+        t0, s0, v0, m0 = self._track[k]
+        t1, s1, v1, m1 = self._track[k + 1] if len(self._track) > k + 1 else self._step(t0, s0, v0, m0)
+        a = (t - t0) / (t1 - t0)
+        return s0 + a * (s1 - s0), v0 + a * (v1 - v0), m0 + a * (m1 - m0)
+
+    def _step(self, t: float, s: float, v: float, moving: float) -> tuple[float, float, float, float]:
+        from .render import light_state  # the same cycle the renderer shows
+
+        cruise = self.cfg.ego_speed
+        accel = 1.5 if v < cruise else 0.0
+        stop = self._next_stop(s)
+        if stop is not None:
+            gap, light = stop
+            state = light_state(light, t)
+            need = v * v / (2.0 * max(gap, 0.05))
+            if state in (C.LIGHT_RED, C.LIGHT_YELLOW) and (need <= 4.0 or v < 0.5) and gap > -0.5:
+                accel = -need if gap > 0.3 else -v / TRACK_DT
+        v_next = min(max(v + accel * TRACK_DT, 0.0), cruise)
+        s_next = s + 0.5 * (v + v_next) * TRACK_DT
+        return t + TRACK_DT, s_next, v_next, moving + (TRACK_DT if v_next > 0.5 else 0.0)
+
+    def _next_stop(self, s: float) -> tuple[float, Prop] | None:
+        """Distance to the stop point of the next signalised crossing within 60 m, and its light."""
+        best = None
+        for idx in range(int(math.floor(s / CHUNK)), int(math.floor((s + 60.0) / CHUNK)) + 1):
+            for p in self.chunk(idx):
+                if p.kind == "light" and p.params["side"] > 0:
+                    gap = (p.s - 2.0) - 4.0 - s   # light 2 m past the crosswalk; stop 4 m before it
+                    if gap > -0.5 and (best is None or gap < best[0]):
+                        best = (gap, p)
+        return best
 
     # -- layout helpers ----------------------------------------------------------------
     def lane_boundary(self, j: int) -> float:
