@@ -234,7 +234,8 @@ def test_ego_stops_at_red_lights_and_moves_on():
             speeds.append(v)
             stop = w._next_stop(s)
             if v < 0.05 and stop is not None and stop[0] < 5.0:
-                assert light_state(stop[1], float(t)) in (C.LIGHT_RED, C.LIGHT_YELLOW)
+                # (a light that just turned green: the ego needs a moment to start)
+                assert light_state(stop[1], float(t) - 0.2) in (C.LIGHT_RED, C.LIGHT_YELLOW)
                 stopped_at_red = True
         assert max(speeds) <= w.cfg.ego_speed + 1e-6 and min(speeds) >= 0.0
         assert w.ego_state(59.0)[0] > w.ego_state(1.0)[0]   # the drive goes on
