@@ -260,8 +260,9 @@ class World:
             out[-1].lead = True
             out[-1].lead_period = float(rng.uniform(20, 40))
             tid += 1
-        for _ in range(int(rng.integers(0, 9))):
-            lane = int(rng.integers(0, cfg.n_lanes))
+        others = [lane for lane in range(cfg.n_lanes) if lane != cfg.ego_lane]  # the ego lane holds the lead only
+        for _ in range(int(rng.integers(0, 9)) if others else 0):
+            lane = others[rng.integers(len(others))]
             on = self.oncoming_lane(lane)
             v_rel = -(cfg.ego_speed + rng.uniform(6, 15)) if on else float(rng.normal(0, 3))
             out.append(self._vehicle(rng, tid, lane, float(rng.uniform(3, 120)), v_rel))
