@@ -8,8 +8,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
-
 Rect = tuple[float, float, float, float]          # s0, t0, s1, t1
 
 

@@ -1,24 +1,22 @@
 """Procedural road world: scene configuration, road geometry, actors and per-frame rendering.
 
 A World is a long road with lazily generated roadside chunks (buildings, trees, poles, signs,
-lights, pedestrians) plus moving vehicles. World.render(t) places the ego camera at arc length
-v_ego * t and renders every buffer. A single scene (render_scene) is a World seen at t = 0.
+lights, pedestrians) plus moving vehicles. World.render(t) places the ego camera where its
+motion (cruise, stops at red lights) has taken it by time t and renders every buffer (render.py).
+A single scene (render_scene) is a World seen at t = 0.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 from .. import classes as C
 from . import models as M
-from . import textures as T
 from .camera import CameraModel
 from .dice import Dice
-from .raster import Canvas, Face, clip_polygon
-from .types import LaneGT, ObjectGT, SynthFrame
+from .types import SynthFrame
 
 CHUNK = 40.0            # roadside generation unit [m]
 TRACK_DT = 0.1          # ego motion integration step [s]
