@@ -54,6 +54,21 @@ def polygon_mask(polygon: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return mask.astype(bool)
 
 
+def lane_area_mask(left: np.ndarray, right: np.ndarray, shape: tuple[int, int],
+                   roi_rows: tuple[int, int] | None = None) -> np.ndarray:
+    """Mask of the region between two lane polylines (N, 2) px, optionally limited to image rows
+    [r0, r1) (the paper's lane area inside the ROI). Missing line -> empty mask."""
+    left = np.asarray(left, np.float64).reshape(-1, 2)
+    right = np.asarray(right, np.float64).reshape(-1, 2)
+    if len(left) < 2 or len(right) < 2:
+        return np.zeros(shape[:2], bool)
+    mask = polygon_mask(np.concatenate([left, right[::-1]]), shape)
+    if roi_rows is not None:
+        mask[:max(roi_rows[0], 0)] = False
+        mask[max(roi_rows[1], 0):] = False
+    return mask
+
+
 def iou_stats(ious: Iterable[float], threshold: float = 0.5) -> dict[str, float]:
     """Mean IoU and share of frames with IoU > threshold ("confidence"); NaN entries are skipped."""
     arr = np.asarray([v for v in ious if not np.isnan(v)], np.float64)

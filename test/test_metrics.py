@@ -91,3 +91,11 @@ def test_depth_metrics():
     assert s["n"] == 2
     assert s["abs_rel"] == pytest.approx(0.3)
     assert s["delta1"] == pytest.approx(0.5)
+
+
+def test_lane_area_mask_between_lines_in_roi():
+    left = np.array([[2, 9], [2, 0]], np.float32)
+    right = np.array([[6, 9], [6, 0]], np.float32)
+    m = M.lane_area_mask(left, right, (10, 10), roi_rows=(5, 10))
+    assert m[5:, 2:7].all() and not m[:5].any() and not m[:, 7:].any() and not m[:, :2].any()
+    assert not M.lane_area_mask(left, right[:1], (10, 10)).any()
