@@ -5,6 +5,7 @@ bag_player:
     output_topic: /camera/image_raw
     rate: 1.0                      # 1 = recorded rate, 2 = twice as fast, 0 = no pacing
     wait_for: [""]                 # lockstep: topics that must answer each frame's stamp before the next ("" = none)
+    max_in_flight: 1               # lockstep: frames sent but unanswered at most (2: stages overlap, still no drop)
     wait_timeout_s: 10.0           # longest lockstep wait per frame
     max_consecutive_timeouts: 5    # lockstep: give up (exit 1) after this many unanswered frames in a row; 0 = never
     restamp: false                 # false: keep the recorded header stamps; true: stamp with the current time

@@ -12,6 +12,7 @@ nodes:
       bag: ""                      # perception run: the BAG argument (default: bags/demo_drive)
       rate: 0.0                    # lockstep: as fast as the slowest consumer, no frame dropped
       wait_for: [/perception/scene]
+      max_in_flight: 1             # 2 overlaps the stages but drops frames here (measured), so 1
       wait_timeout_s: 10.0
       restamp: true                # stamps = send time, so every stage's latency is real
       min_subscribers: 4           # sgdepth, lane, detection and gui subscribe to the camera
@@ -21,17 +22,19 @@ nodes:
     parameters: {threads: 1}
   - name: lane_node
     executable: lane_node
-    parameters: {threads: 1}
+    parameters: {threads: 1, roi_timeout_s: 5.0}   # a replay waits for every frame's road mask
   - name: detection_node
     executable: detection_node
     parameters: {threads: 1}       # 2 cores shared by three networks: one thread each
   - name: distance_node
     executable: distance_node
+    parameters: {sync_timeout_s: 5.0}  # a replay waits for every frame's depth and lanes (live: 0.3)
   - name: gui_node
     executable: gui_node
     parameters:
       video_path: ""               # perception run: <out>/hud.mp4
       video_fps: 10.0
+      sync_timeout_s: 5.0          # every frame drawn with all its results
   - name: recorder
     executable: recorder
     parameters:

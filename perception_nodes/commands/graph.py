@@ -20,6 +20,9 @@ from typing import Any, TextIO
 DEMO_SEED = 2_500_000  # test split, away from the eval drives that start at 2_000_000
 DOMAIN_LOCKS = Path("/tmp/roadsense-ros-domains")  # shared with test/harness.py: no two graphs meet
 DOMAINS = range(10, 102)
+# full.yaml waits long for every result of a lockstep replay; a replay at a rate uses the nodes' defaults
+REPLAY_ONLY_PARAMETERS = {"lane_node": ("roi_timeout_s",), "distance_node": ("sync_timeout_s",),
+                          "gui_node": ("sync_timeout_s",)}
 
 
 def run_demo_bag(args: argparse.Namespace) -> int:
@@ -191,8 +194,9 @@ def replay(bag: str | Path, out: Path, topic: str = "", graph_name: str = "full.
     domain, _lease = lease_domain()
     graph = build_graph(resolve_graph_path(graph_name), bag_path, info.name, out)
     player = {"max_frames": frames}
-    if rate > 0:
+    if rate > 0:  # live-like: nodes skip what they cannot take and use their live sync timeouts
         player.update(rate=rate, wait_for=[""], loop=duration_s > 0)
+        graph.nodes = [_without(n, *REPLAY_ONLY_PARAMETERS.get(n.name, ())) for n in graph.nodes]
     graph.nodes = [_with(n, **player) if n.name == "bag_player" else n for n in graph.nodes]
     print(f"{label}: {frames_in} frames of {info.name} from {bag_path} through {len(graph.nodes)} nodes "
           f"(ROS_DOMAIN_ID {domain}); node logs in {out / 'graph.log'}", flush=True)
@@ -220,6 +224,12 @@ def _with(spec: Any, **parameters: Any) -> Any:
     from dataclasses import replace
 
     return replace(spec, parameters={**spec.parameters, **parameters})
+
+
+def _without(spec: Any, *names: str) -> Any:
+    from dataclasses import replace
+
+    return replace(spec, parameters={k: v for k, v in spec.parameters.items() if k not in names})
 
 
 def _print_run(summary: dict[str, Any], title: str) -> None:

@@ -4,10 +4,13 @@ Publishes sensor_msgs/Image bgr8 (CompressedImage is decoded; rgb8 / mono8 conve
 the recorded header stamps unless `restamp`; each frame's sent and recorded stamps also go out as
 sensor_msgs/TimeReference on /bag_player/time_reference (header = sent, time_ref = recorded), so
 results of a restamped replay can be matched to the bag's ground truth. Pacing: `rate` x the recorded rate (0 = unpaced).
-Lockstep ("as fast as the slowest consumer"): with `wait_for` topics, after each frame the
-player waits until every one of them has published a message carrying that frame's stamp (or
-`wait_timeout_s`), so a latest-only consumer is idle when the next frame arrives: no frame is
-dropped. When the bag has played (and not `loop`), it publishes std_msgs/Empty on `done_topic`
+Lockstep ("as fast as the slowest consumer"): with `wait_for` topics, the player keeps at most
+`max_in_flight` frames unanswered: before sending another it waits until every wait_for topic has
+published a message carrying the stamp of the oldest frame in flight (or `wait_timeout_s`). With
+1, a latest-only consumer is idle when the next frame arrives. With 2 the stages overlap (one
+frame processing, one queued per node); nothing is dropped only while the answer comes from a
+later stage than every camera consumer (each has taken its queued frame before the answer
+arrives); a consumer that answers itself inside its callback can lose frames then. When the bag has played (and not `loop`), it publishes std_msgs/Empty on `done_topic`
 (transient local), logs "done: ..." and, with `exit_when_done`, exits with code 0. A bag that
 cannot be played (missing, truncated, no image topic) exits with code 1 and a message naming it.
 """
@@ -17,6 +20,7 @@ import struct
 import sys
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import rclpy
@@ -37,6 +41,9 @@ PARAMS = [
     Param("output_topic", "topic the frames are published on (sensor_msgs/Image bgr8)"),
     Param("rate", "playback speed: 1 recorded rate, 2 twice as fast, 0 no pacing", 0.0, 1000.0),
     Param("wait_for", "lockstep: topics that must publish each frame's stamp before the next frame; '' = none"),
+    Param("max_in_flight", "lockstep: frames sent but not yet answered, at most (2 lets the stages overlap; "
+          "drop-free only when the wait_for answer comes from a later stage than every camera consumer)",
+          1, 1000),
     Param("wait_timeout_s", "longest lockstep wait per frame [s]", 0.0, 3600.0),
     Param("max_consecutive_timeouts", "lockstep: fail (exit 1) after this many frames in a row got no answer; "
           "0 = never", 0, 1000000),
@@ -114,6 +121,7 @@ class BagPlayer(Node):
             raise BagError(f"bag {self.bag.path}: start_offset_s {self.p['start_offset_s']} is past its end "
                            f"({self.bag.duration_ns / 1e9:.1f} s)")
         self.wait_topics = [t for t in self.p["wait_for"] if t]
+        self.in_flight: deque[int] = deque()  # stamps sent, answers not yet seen (lockstep)
         self.board = StampBoard(self.wait_topics)
         self._wait_subs: dict[str, Any] = {}
         self.publisher = self.create_publisher(Image, self.p["output_topic"], OUTPUT_QOS)
@@ -174,6 +182,7 @@ class BagPlayer(Node):
                 self._play_once()
                 if not self.p["loop"]:
                     break
+            self._drain(0)
             if not self._stop.is_set():
                 self._finish(time.monotonic() - started)
         except BagError as error:
@@ -210,6 +219,9 @@ class BagPlayer(Node):
             return None
 
     def _send(self, image: Image, recorded_ns: int) -> None:
+        self._drain(self.p["max_in_flight"] - 1)
+        if self.p["restamp"]:  # stamped as it goes out, so latencies start at the send
+            image.header.stamp = self.get_clock().now().to_msg()
         stamp_ns = stamp_to_ns(image.header.stamp)
         self.board.forget(stamp_ns)
         if self.clock_pub is not None:
@@ -219,6 +231,12 @@ class BagPlayer(Node):
         self.publisher.publish(image)
         self.sent += 1
         if self.wait_topics:
+            self.in_flight.append(stamp_ns)
+
+    def _drain(self, keep: int) -> None:
+        """Lockstep: wait for answers to the oldest frames in flight until at most `keep` remain."""
+        while len(self.in_flight) > keep and not self._stop.is_set():
+            stamp_ns = self.in_flight.popleft()
             missing = self.board.wait(stamp_ns, self.p["wait_timeout_s"], self._stop)
             if missing and not self._stop.is_set():
                 self._timed_out(stamp_ns, missing)
@@ -236,13 +254,12 @@ class BagPlayer(Node):
                            f"{', '.join(missing)}; is the graph running? giving up")
 
     def _to_image(self, message: BagMessage) -> tuple[Image, int]:
-        """The frame as bgr8 Image with the stamp it goes out with, and its recorded stamp."""
+        """The frame as bgr8 Image with its recorded stamp (restamping happens at the send), and that stamp."""
         obj = self.bag.deserialize(message)
         bgr = compressed_to_bgr(obj) if message.msgtype.endswith("CompressedImage") else image_to_bgr(obj)
         # unstamped recordings: the receive time is the best source time there is
         recorded_ns = stamp_to_ns(obj.header.stamp) or message.timestamp_ns
-        stamp_ns = self.get_clock().now().nanoseconds if self.p["restamp"] else recorded_ns
-        header = Header(stamp=ns_to_stamp(stamp_ns), frame_id=obj.header.frame_id or "camera")
+        header = Header(stamp=ns_to_stamp(recorded_ns), frame_id=obj.header.frame_id or "camera")
         return numpy_to_image(bgr, "bgr8", header=header), recorded_ns
 
     def _finish(self, elapsed_s: float) -> None:
