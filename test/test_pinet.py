@@ -193,9 +193,9 @@ def test_ego_lane_positions_polygon_area_offset():
     assert ego.offset == pytest.approx((99.5 - 109) / 50)
     strict = ego_mod.ego_lane(lines[:2], roi, road_edge=False)
     assert strict.positions == [-2, -1] and strict.mask is None and np.isnan(strict.offset)
-    # an unmarked right edge: the right boundary is the ROI edge, capped at 1.15 x the left lane's width
+    # an unmarked right edge: the right boundary is the ROI edge, capped at the left lane's width
     capped = ego_mod.ego_lane(lines[:2], roi)
-    assert capped.polygon[:, 0].max() == pytest.approx(59 + 1.15 * 49, abs=1)
+    assert capped.polygon[:, 0].max() == pytest.approx(59 + 49, abs=1)
     edge_roi = static_trapezoid(w, h, top_y=0.0, top_left=0.0, top_right=0.8, bottom_right=0.8)
     to_edge = ego_mod.ego_lane([lines[1]], edge_roi)
     assert to_edge.polygon[:, 0].max() == pytest.approx(0.8 * (w - 1), abs=1)

@@ -70,11 +70,12 @@ def roi_edges(mask: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 
 def ego_lane(lines: list[np.ndarray], roi: Roi, step_px: float = 5.0, road_edge: bool = True,
-             width_factor: float = 1.15) -> EgoLane:
+             width_factor: float = 1.0) -> EgoLane:
     """Positions, and the region between the ego lines (over their common rows) inside the ROI.
 
     With road_edge, a missing ego line (an unmarked road edge) is replaced by the ROI edge on
-    that side, capped at width_factor x the neighbouring lane's width when an outer line on the
+    that side, capped at width_factor x the neighbouring lane's width (adjacent lanes have the same
+    pixel width on a row of a flat road) when an outer line on the
     other side gives one. Without any ego line the ego lane is unknown.
     """
     height, width = roi.mask.shape
