@@ -3,7 +3,7 @@ lane_node:
   ros__parameters:
     weights: ""                 # empty: the bundled perception_nodes/weights/pinet_synth.pt
     n_blocks: 0                 # 0: every hourglass block in the checkpoint
-    threshold_point: 0.96       # original PINet CULane constants
+    threshold_point: 0.0        # 0: the weights' own (published checkpoints: the original 0.96)
     threshold_instance: 0.08
     min_points: 6               # "more than 5"
     polyline_step_px: 10.0

@@ -36,6 +36,8 @@ def register(groups: dict) -> None:
     ev.add_argument("--roi", choices=("gt", "static"), default="gt",
                     help="ROI from the scene's true road mask (gt) or the static trapezoid")
     ev.add_argument("--n-blocks", type=int, default=None)
+    ev.add_argument("--threshold", type=float, default=None,
+                    help="key-point threshold (default: the weights' own; published: 0.96)")
     ev.add_argument("--threads", type=int, default=1)
     ev.add_argument("--json", type=Path, default=None)
     ev.set_defaults(func=_eval)
@@ -47,12 +49,14 @@ def _eval(args: argparse.Namespace) -> int:
     from perception_nodes.lanes.evaluate import evaluate_lanes
 
     figures = evaluate_lanes(args.seed, args.frames, str(args.weights) if args.weights else None, roi=args.roi,
-                             n_blocks=args.n_blocks, threads=args.threads, progress=True)
+                             n_blocks=args.n_blocks, threads=args.threads, threshold_point=args.threshold,
+                             progress=True)
     title = (f"lanes: synthetic scenes {args.seed}..{args.seed + args.frames - 1} at 1280x720, ROI {args.roi} "
              f"({figures['lane_unmarked_frames']} unmarked)")
     report.print_table(title, ["metric", "value"], [
         ["lane IoU (mean)", figures["lane_iou"]], ["share of frames IoU > 0.5", figures["lane_share_iou_gt_0_5"]],
-        ["frames", figures["lane_frames"]], ["module ms (mean)", figures["lane_ms_mean"]]])
+        ["frames", figures["lane_frames"]], ["key-point threshold", figures["lane_threshold_point"]],
+        ["module ms (mean)", figures["lane_ms_mean"]]])
     report.write_json(args.json, {k: v for k, v in figures.items() if k != "lane_ious"})
     return 0
 

@@ -2,7 +2,8 @@
 
     evaluate_lanes(seed: int, frames: int, weights: str | None = None, *, segmenter=None,
                    roi: str = "gt", n_blocks: int | None = None, threads: int = 1,
-                   width: int = 1280, height: int = 720, progress: bool = False) -> dict
+                   width: int = 1280, height: int = 720, threshold_point: float | None = None,
+                   progress: bool = False) -> dict
     -> {"lane_iou": mean IoU, "lane_share_iou_gt_0_5": share of frames with IoU > 0.5,
         "lane_frames": n, "lane_unmarked_frames": n unmarked, "lane_seed": seed, "lane_ms_mean": ...}
 
@@ -15,7 +16,8 @@ gives IoU 0.
 
 ROI source: `segmenter(bgr) -> class-id map` when given (e.g. SGDepth's segmentation); else
 roi="gt" uses the frame's true class ids (road id 0), roi="static" the fallback trapezoid.
-weights None -> the bundled perception_nodes/weights/pinet_synth.pt.
+weights None -> the bundled perception_nodes/weights/pinet_synth.pt; threshold_point None -> the
+key-point threshold stored with the weights (published checkpoints: the original 0.96).
 """
 from __future__ import annotations
 
@@ -56,7 +58,7 @@ def polygon_mask(polygon: np.ndarray, width: int, height: int) -> np.ndarray | N
 def evaluate_lanes(seed: int, frames: int, weights: str | None = None, *,
                    segmenter: Callable[[np.ndarray], np.ndarray] | None = None, roi: str = "gt",
                    n_blocks: int | None = None, threads: int = 1, width: int = 1280, height: int = 720,
-                   progress: bool = False) -> dict:
+                   threshold_point: float | None = None, progress: bool = False) -> dict:
     """Mean lane IoU, share of frames with IoU > 0.5 and the frame count over render_scene(seed .. seed+frames-1)."""
     from perception_nodes.lanes.pipeline import LaneDetector
     from perception_nodes.synth import CameraModel, render_scene
@@ -65,6 +67,8 @@ def evaluate_lanes(seed: int, frames: int, weights: str | None = None, *,
         raise ValueError(f"roi must be 'gt' or 'static', got '{roi}'")
     torch.set_num_threads(threads)
     detector = LaneDetector.from_weights(str(weights or BUNDLED_WEIGHTS), n_blocks)
+    if threshold_point is not None:  # else the weights' own (published: 0.96)
+        detector.cfg.threshold_point = threshold_point
     camera = CameraModel().scaled(width, height)
     ious, ms, unmarked = [], [], 0
     for i in range(frames):
@@ -89,5 +93,6 @@ def evaluate_lanes(seed: int, frames: int, weights: str | None = None, *,
         "lane_seed": int(seed),
         "lane_roi": "segmenter" if segmenter is not None else roi,
         "lane_ms_mean": float(np.mean(ms)) if ms else float("nan"),
+        "lane_threshold_point": detector.cfg.threshold_point,
         "lane_ious": [float(v) for v in arr],
     }

@@ -102,11 +102,17 @@ class LaneDetector:
         self.input_hw = input_hw
         self.cfg = cfg or LaneConfig()
         self.resize = resize
+        self.weights_threshold = self.cfg.threshold_point
 
     @classmethod
     def from_weights(cls, path: str, n_blocks: int | None = None, cfg: LaneConfig | None = None) -> "LaneDetector":
         model, config = build_from_checkpoint(path, n_blocks)
-        return cls(model, tuple(config.get("input_hw", INPUT_HW)), cfg, config.get("resize", "linear"))
+        cfg = cfg or LaneConfig()
+        # our weights may carry a calibrated key-point threshold (published ones: the original 0.96)
+        cfg.threshold_point = float(config.get("threshold_point", cfg.threshold_point))
+        detector = cls(model, tuple(config.get("input_hw", INPUT_HW)), cfg, config.get("resize", "linear"))
+        detector.weights_threshold = cfg.threshold_point
+        return detector
 
     @torch.inference_mode()
     def infer(self, tensor: torch.Tensor) -> list[torch.Tensor]:

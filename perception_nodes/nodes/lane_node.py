@@ -31,7 +31,8 @@ PARAMS = [
     Param("weights", "PINet weights (ours or a published CULane .pkl); empty = the bundled "
                      "perception_nodes/weights/pinet_synth.pt", read_only=True),
     Param("n_blocks", "hourglass blocks to run (cuts the network); 0 = all in the checkpoint", 0, 8, read_only=True),
-    Param("threshold_point", "key-point confidence threshold on the raw confidence (original: 0.96)", 0.0, 2.0),
+    Param("threshold_point", "key-point threshold on the raw confidence; 0 = the value stored with the "
+                             "weights (the published checkpoints: the original 0.96)", 0.0, 2.0),
     Param("threshold_instance", "instance clustering distance threshold (original: 0.08)", 0.0, 10.0),
     Param("min_points", "a lane needs at least this many key points (original: 6, i.e. more than 5)", 2, 100),
     Param("polyline_step_px", "row spacing of the output polylines [px]", 1.0, 100.0),
@@ -88,7 +89,8 @@ class LaneNode(Node):
 
     def _apply(self, p: dict) -> None:
         cfg = self.detector.cfg
-        cfg.threshold_point, cfg.threshold_instance = float(p["threshold_point"]), float(p["threshold_instance"])
+        cfg.threshold_point = float(p["threshold_point"]) or self.detector.weights_threshold
+        cfg.threshold_instance = float(p["threshold_instance"])
         cfg.min_points, cfg.polyline_step_px = int(p["min_points"]), float(p["polyline_step_px"])
         cfg.polyline_degree = int(p["polyline_degree"])
         cfg.roi_dilate_px, cfg.roi_erode_px = int(p["roi_dilate_px"]), int(p["roi_erode_px"])
