@@ -54,6 +54,7 @@ class Face:
     texture: tuple[np.ndarray, np.ndarray] | None = None   # (bgr, alpha) mapped onto the outline's 4 corners
     mask_layers: bool = False      # coverage = union of the layers (billboards: people, tree crowns)
     opaque_texture: bool = False   # texture alpha is all 255: coverage = outline, warp only visible part
+    batches: list[tuple[np.ndarray, tuple[int, int, int]]] = field(default_factory=list)  # (K,4,3) quads, colour
 
 
 class Canvas:
@@ -109,6 +110,16 @@ class Canvas:
         # vertices are in front of the near plane, so |uv| stays far inside int32 after the shift
         pts = np.rint(uv * SCALE - (x0 * SCALE, y0 * SCALE)).astype(np.int32)
         cv2.fillPoly(canvas, [pts], value, lineType=cv2.LINE_8, shift=SHIFT)
+
+    def _fill_batch(self, canvas: np.ndarray, quads: np.ndarray, x0: int, y0: int, value) -> None:
+        quads = quads[quads[:, :, 2].min(axis=1) > NEAR_Z]
+        if len(quads) == 0:
+            return
+        cam = self.cam
+        u = cam.cx + cam.fx * quads[:, :, 0] / quads[:, :, 2]
+        v = cam.cy + cam.fy * quads[:, :, 1] / quads[:, :, 2]
+        pts = np.rint(np.stack([(u - x0) * SCALE, (v - y0) * SCALE], axis=-1)).astype(np.int32)
+        cv2.fillPoly(canvas, list(pts), value, lineType=cv2.LINE_8, shift=SHIFT)
 
     def _plane_depth(self, poly: np.ndarray, roi: tuple[int, int, int, int]) -> np.ndarray | None:
         n = _normal(poly)
@@ -188,6 +199,8 @@ class Canvas:
                 for luv, color in layer_uv:
                     if len(luv) >= 3:
                         self._fill(tex_rgb, luv, x0, y0, color)
+            for quads, color in face.batches:   # many small same-coloured quads in one OpenCV call
+                self._fill_batch(tex_rgb, quads, x0, y0, color)
         visb = vis.view(bool)
         if h * w < 4096:   # numpy is quicker on small regions, OpenCV on large ones
             np.copyto(depth_roi, z, where=visb)

@@ -294,7 +294,8 @@ def _box_geometry(b: M.Box) -> tuple[np.ndarray, dict]:
 
 
 def draw_box(ctx: Ctx, b: M.Box, origin: np.ndarray, yaw: float, cls: int, inst: int,
-             textures: dict | None = None, emissive_on: bool = False, detail: bool = True) -> None:
+             textures: dict | None = None, emissive_on: bool = False, detail: bool = True,
+             batches: dict | None = None, shop_band: tuple | None = None) -> None:
     """Draw the camera-facing faces of a box placed at origin (world) with heading yaw.
 
     detail=False drops the painted layers (far, small objects)."""
@@ -333,13 +334,20 @@ def draw_box(ctx: Ctx, b: M.Box, origin: np.ndarray, yaw: float, cls: int, inst:
             for k, (_, col, emissive) in enumerate(b.layers.get(name, ())):
                 cam_poly = cam_pts[r0 + 4 * k:r0 + 4 * k + 4]
                 lit_lamp = emissive and emissive_on
-                layers.append((cam_poly, _emit(col) if lit_lamp else ctx.lit(col, SHADE[name])))
+                lcol = shop_band if shop_band is not None else _emit(col) if lit_lamp else ctx.lit(col, SHADE[name])
+                layers.append((cam_poly, lcol))
                 if lit_lamp and ctx.dark:
                     size = float(np.linalg.norm(cam_poly[1] - cam_poly[0]))
                     ctx.points_glow.append((cam_poly.mean(axis=0), max(0.08, 0.6 * size), _emit(col)))
         if tex is not None:  # texture corners: top-left, top-right, bottom-right, bottom-left
             cam_quad = cam_quad[[3, 2, 1, 0]]
-        ctx.canvas.draw(Face(cam_quad, ctx.lit(b.color, SHADE[name]), cls, inst, layers, tex, opaque_texture=True))
+        face_batches = []
+        for quads, col in (batches or {}).get(name, ()):
+            if len(quads):
+                w = _local_to_world(origin, yaw, quads.reshape(-1, 3))
+                face_batches.append((ctx.to_cam(w).reshape(-1, 4, 3), col))
+        ctx.canvas.draw(Face(cam_quad, ctx.lit(b.color, SHADE[name]), cls, inst, layers, tex, opaque_texture=True,
+                             batches=face_batches))
 
 
 def _emit(col: tuple) -> tuple[int, int, int]:
@@ -424,47 +432,59 @@ def draw_building(ctx: Ctx, p: Prop) -> None:
         return
     yaw = ctx.road.yaw((lo + hi) / 2)
     origin = ctx.road.point(lo, p.lat, 0.0)[0]
-    depth = p.params["depth"]
+    depth, height, style = p.params["depth"], p.params["height"], p.params["style"]
     x0, x1 = (0.0, depth) if side > 0 else (-depth, 0.0)
-    b = M.Box(x0, x1, 0.0, p.params["height"], 0.0, hi - lo, STYLE_COLORS[p.params["style"]])
-    floors = max(1, int(p.params["height"] / 3.2))
-    bays = max(1, int((hi - lo) / 3.5))
-    tex = facade_texture(p.params["style"], floors, bays, ctx.night, int(ctx.amb * 20))
-    front_tex = facade_texture(p.params["style"], floors, max(1, int(depth / 3.5)), ctx.night, int(ctx.amb * 20))
-    draw_box(ctx, b, origin, yaw, C.BUILDING, -1, {"left" if side > 0 else "right": tex, "rear": front_tex})
+    b = M.Box(x0, x1, 0.0, height, 0.0, hi - lo, STYLE_COLORS[style], {
+        "left" if side > 0 else "right": [((0.0, 0.0, 1.0, 3.0 / height), STYLE_COLORS[style], False)]})
+    fy_px = ctx.cam.fy * 3.2 / max(lo, 1.0)   # on-screen height of a floor at the near end
+    batches = {}
+    if fy_px > 2.5:   # window grid anchored to the building's real start (no swimming when cut)
+        face_x = x0 if side > 0 else x1
+        batches["left" if side > 0 else "right"] = _window_batches(ctx, p, ds0 - lo, hi - lo, face_x, "side")
+        if ds0 >= 1.0:
+            batches["rear"] = _window_batches(ctx, p, 0.0, depth, x0, "front")
+    draw_box(ctx, b, origin, yaw, C.BUILDING, -1, batches=batches, shop_band=ctx.lit(STYLE_COLORS[style], 0.55))
+
+
+def _window_batches(ctx: Ctx, p: Prop, start: float, extent: float, fixed: float, kind: str
+                    ) -> list[tuple[np.ndarray, tuple[int, int, int]]]:
+    """Window quads (local box coordinates) of a facade: 'side' runs along z from `start` (the
+    building's true start, may be < 0 when cut), 'front' along x over [fixed, fixed + extent]."""
+    height, style = p.params["height"], p.params["style"]
+    floors = max(1, int(height / 3.2))
+    total = p.params["length"] if kind == "side" else p.params["depth"]
+    bays = max(1, int(total / 3.5))
+    bw, fh = total / bays, height / floors
+    k = np.arange(bays)
+    a = (start if kind == "side" else fixed) + k * bw + 0.2 * bw
+    keep = (a >= 0.0) & (a + 0.6 * bw <= extent + (0.0 if kind == "side" else fixed) + 1e-6) if kind == "side" \
+        else np.ones(bays, bool)
+    a = a[keep]
+    f = np.arange(1, floors)   # the ground floor is a shop band
+    if len(a) == 0 or len(f) == 0:
+        return []
+    A, F = np.meshgrid(a, f)
+    A, F = A.ravel(), F.ravel()
+    y0, y1 = F * fh + 0.25 * fh, F * fh + 0.75 * fh
+    s0, s1 = A, A + 0.6 * bw
+    quads = np.empty((len(A), 4, 3))
+    if kind == "side":
+        quads[:, :, 0] = fixed
+        quads[:, :, 2] = np.stack([s0, s1, s1, s0], 1)
+    else:
+        quads[:, :, 2] = 0.0
+        quads[:, :, 0] = np.stack([s0, s1, s1, s0], 1)
+    quads[:, :, 1] = np.stack([y0, y0, y1, y1], 1)
+    glass = ctx.lit((70, 60, 50), 1.3 if style % 3 == 0 else 1.0)
+    if not ctx.night:
+        return [(quads, glass)]
+    ids = (np.arange(len(A)) * 2654435761 + int(p.s * 10) * 97 + style) % 10   # deterministic lit windows
+    lit = ids < 3
+    return [(quads[~lit], glass), (quads[lit], (110, 190, 235))]
 
 
 STYLE_COLORS = [(170, 180, 190), (120, 130, 150), (90, 100, 140), (200, 200, 205), (140, 150, 150), (80, 90, 110),
                 (160, 170, 200), (110, 110, 115), (180, 160, 140), (70, 80, 90), (150, 120, 100), (190, 200, 215)]
-
-
-@lru_cache(maxsize=1024)
-def _facade_albedo(style: int, floors: int, bays: int, night: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Unlit facade with a window grid, 16 px per window cell, and the mask of lit windows."""
-    cell = 16
-    base = np.array(STYLE_COLORS[style], np.float32)
-    glass = np.array((70, 60, 50), np.float32) * (1.3 if style % 3 == 0 else 1.0)
-    cell_img = np.empty((cell, cell, 3), np.uint8)
-    cell_img[:] = base.astype(np.uint8)
-    cell_img[4:12, 3:13] = glass.clip(0, 255).astype(np.uint8)
-    img = np.tile(cell_img, (floors, bays, 1))
-    img[(floors - 1) * cell + 3:, :] = (base * 0.55).astype(np.uint8)   # ground floor: darker shop band
-    lit = np.zeros(img.shape[:2], bool)
-    if night:   # a deterministic ~30 % of windows lit
-        window = np.zeros((cell, cell), bool)
-        window[4:12, 3:13] = True
-        on = np.random.default_rng([style, floors, bays]).random((floors, bays)) < 0.3
-        lit = np.kron(on, np.ones((cell, cell), bool)) & np.tile(window, (floors, bays))
-    return img, lit
-
-
-@lru_cache(maxsize=2048)
-def facade_texture(style: int, floors: int, bays: int, night: bool, amb_q: int) -> tuple[np.ndarray, np.ndarray]:
-    """Facade under ambient light amb_q / 20 (lit windows stay bright)."""
-    albedo, lit = _facade_albedo(style, floors, bays, night)
-    img = cv2.convertScaleAbs(albedo, alpha=amb_q / 20.0)
-    img[lit] = (110, 190, 235)
-    return img, np.full(lit.shape, 255, np.uint8)
 
 
 _BLOB_TABLE = np.random.default_rng(777).uniform(0.75, 1.1, (128, 14))
