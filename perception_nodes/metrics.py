@@ -2,7 +2,8 @@
 
 Masks (lane area, sidewalk)
     mask_iou(pred, gt) per frame; iou_stats(ious) -> mean IoU and "confidence", the share of
-    frames with IoU > 0.5.
+    frames with IoU > 0.5. lane_area_mask(left, right, shape, roi_rows) builds the lane area
+    (region between two lines inside the ROI); polygon_mask(ego_lane_polygon, shape) the GT one.
 Detection (vehicles, pedestrians, lights, signs)
     A detection is correct (TP) when it overlaps an unmatched ground-truth box of the same class
     with IoU >= 0.5 *and* its attribute matches (traffic-light colour; a sign's type is its class

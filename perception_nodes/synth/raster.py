@@ -17,6 +17,7 @@ import numpy as np
 from .camera import CameraModel
 
 NEAR_Z = 0.3
+SPLIT_AREA = 120_000            # faces with a bigger ROI are drawn in column strips
 SHIFT = 3                      # fillPoly sub-pixel bits
 SCALE = float(1 << SHIFT)
 
@@ -152,6 +153,27 @@ class Canvas:
         roi = self._roi(uv)
         if roi is None:
             return
+        x0, y0, x1, y1 = roi
+        strips = 1
+        if face.texture is None and (x1 - x0) * (y1 - y0) > SPLIT_AREA:
+            strips = min(4, 1 + (x1 - x0) * (y1 - y0) // SPLIT_AREA)
+        if strips == 1:
+            self._draw_region(face, outline, uv, roi)
+            return
+        # big slanted faces (facades, near vehicles): column strips with tight ROIs waste fewer pixels
+        edges = np.linspace(x0, x1, strips + 1).round().astype(int).tolist()
+        for a, b in zip(edges[:-1], edges[1:]):
+            part = clip_polygon(clip_polygon(uv, 0, a - 0.5, True), 0, b - 0.5, False)
+            if len(part) < 3:
+                continue
+            sub = self._roi(part)
+            if sub is not None:
+                sub = (max(sub[0], a), sub[1], min(sub[2], b), sub[3])
+                if sub[2] > sub[0]:
+                    self._draw_region(face, outline, part, sub)
+
+    def _draw_region(self, face: Face, outline: np.ndarray, uv: np.ndarray, roi: tuple[int, int, int, int]) -> None:
+        """Rasterise the face inside one ROI: coverage, plane depth, depth test, then writes."""
         x0, y0, x1, y1 = roi
         h, w = y1 - y0, x1 - x0
         tex_rgb = None
