@@ -571,7 +571,7 @@ def light_state(p: Prop, t: float) -> int:
     if p.params["off"]:
         return C.LIGHT_OFF
     phase = (t + p.params["phase"]) % 20.0
-    return C.LIGHT_GREEN if phase < 8.0 else C.LIGHT_YELLOW if phase < 11.0 else C.LIGHT_RED
+    return C.LIGHT_GREEN if phase < 8.0 else C.LIGHT_YELLOW if phase < 12.0 else C.LIGHT_RED
 
 
 def draw_light(ctx: Ctx, p: Prop) -> None:

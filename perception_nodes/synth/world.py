@@ -330,10 +330,11 @@ def generate_chunk(world: World, idx: int) -> list[Prop]:
         side = 1 if rng.random() < 0.7 else -1
         props.append(Prop("lamp", s0 + rng.uniform(0, CHUNK), side_edges[side] * 0 + (world.road_right + 0.4 if side > 0 else world.road_left - 0.4),
                           {"side": side, "height": float(rng.uniform(7, 9))}))
-    if rng.random() < 0.55:
+    n_signs = rng.choice([0, 1, 1, 2, 2, 3])   # signs are frequent: every sign class needs examples
+    for k in range(n_signs):
         side = 1 if rng.random() < 0.8 else -1
         lat = world.road_right + rng.uniform(0.3, 1.2) if side > 0 else world.road_left - rng.uniform(0.3, 1.2)
-        props.append(Prop("sign", s0 + rng.uniform(0, CHUNK), float(lat), {
+        props.append(Prop("sign", s0 + (k + rng.uniform(0.1, 0.9)) * CHUNK / max(n_signs, 1), float(lat), {
             "type": int(rng.integers(1, C.NUM_SIGN_TYPES + 1)), "size": float(rng.uniform(0.6, 0.9)),
             "yaw": float(rng.normal(0, 0.12)), "height": float(rng.uniform(1.9, 2.6))}, track_id=tid))
         tid += 1
