@@ -96,3 +96,29 @@ def evaluate_lanes(seed: int, frames: int, weights: str | None = None, *,
         "lane_threshold_point": detector.cfg.threshold_point,
         "lane_ious": [float(v) for v in arr],
     }
+
+
+def sweep_thresholds(seed: int, frames: int, weights: str, thresholds: list[float], *, threads: int = 1,
+                     width: int = 1280, height: int = 720) -> dict[float, float]:
+    """Mean lane IoU per key-point threshold, each scene rendered and run through the network once.
+
+    For calibrating the threshold of our weights on the VAL split (never on the test split).
+    """
+    from perception_nodes.lanes.pipeline import LaneDetector, lanes_from_outputs, make_roi, preprocess
+    from perception_nodes.synth import CameraModel, render_scene
+
+    torch.set_num_threads(threads)
+    detector = LaneDetector.from_weights(weights)
+    camera = CameraModel().scaled(width, height)
+    ious: dict[float, list[float]] = {t: [] for t in thresholds}
+    for i in range(frames):
+        frame = render_scene(seed + i, camera=camera)
+        outputs = [t[0].float().numpy() for t in detector.infer(preprocess(frame.image, detector.input_hw,
+                                                                             detector.resize))]
+        roi = make_roi(frame.class_ids, (width, height), detector.cfg)
+        truth = polygon_mask(frame.ego_lane_polygon, width, height)
+        for t in thresholds:
+            detector.cfg.threshold_point = t
+            _, ego = lanes_from_outputs(*outputs, roi, detector.cfg)
+            ious[t].append(mask_iou(ego.mask, truth))
+    return {t: float(np.mean(v)) for t, v in ious.items()}

@@ -60,6 +60,10 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--ckpt-every", type=int, default=100)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--export", default=None, help="also write bundled weights (fp16) here at the end")
+    p.add_argument("--export-only", action="store_true", help="no training: export out/last.pt to --export")
+    p.add_argument("--export-threshold", type=float, default=0.96,
+                   help="key-point threshold stored with the exported weights (calibrated on the val split)")
+    p.add_argument("--export-fp32", action="store_true", help="export float32 instead of float16")
     return p
 
 
@@ -173,18 +177,30 @@ def save_checkpoint(path: Path, model: PINet, opt: torch.optim.Optimizer, state:
     tmp.replace(path)  # atomic: a kill mid-save never corrupts last.pt
 
 
-def export_weights(run_ckpt: Path, out: Path, fp16: bool = True, meta: dict | None = None) -> None:
-    """Bundled weights: {'state_dict' (fp16 floats), 'config', 'meta'}; BN counters stay int64."""
+def export_weights(run_ckpt: Path, out: Path, fp16: bool = True, threshold_point: float = 0.96) -> None:
+    """Bundled weights: {'state_dict' (fp16 floats), 'config' (+ threshold_point), 'meta'}; BN counters int64.
+
+    Only plain tensors / numbers / strings are written, so it loads with weights_only=True.
+    """
     ckpt = torch.load(run_ckpt, map_location="cpu", weights_only=False)
     state = {k: (v.half() if fp16 and v.is_floating_point() else v) for k, v in ckpt["state_dict"].items()}
+    meta = {"step": int(ckpt["step"]), "trained_minutes": round(float(ckpt["trained_s"]) / 60, 1),
+            "scenes_rendered": int(ckpt["meta"]["scenes_rendered"]), "seed": int(ckpt["meta"]["seed"]),
+            "fp16": fp16}
     out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"state_dict": state, "config": ckpt["config"], "meta": {**ckpt.get("meta", {}), **(meta or {})}},
-               out)
+    torch.save({"state_dict": state, "config": {**ckpt["config"], "threshold_point": float(threshold_point)},
+                "meta": meta}, out)
 
 
 def train(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     out = Path(args.out)
+    if args.export_only:
+        if not args.export:
+            raise ValueError("--export-only needs --export PATH")
+        export_weights(out / "last.pt", Path(args.export), not args.export_fp32, args.export_threshold)
+        print(f"exported {out / 'last.pt'} to {args.export}", flush=True)
+        return 0
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
@@ -246,7 +262,7 @@ def train(args: argparse.Namespace) -> int:
     print(f"done: step {step}, {trained_s / 60:.1f} min, {pool.next_seed - args.seed * 1000} scenes rendered "
           f"(render {pool.render_s:.0f} s this run); checkpoint {last}", flush=True)
     if args.export:
-        export_weights(last, Path(args.export))
+        export_weights(last, Path(args.export), not args.export_fp32, args.export_threshold)
         print(f"exported {args.export}", flush=True)
     return 0
 
