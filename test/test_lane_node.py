@@ -201,3 +201,19 @@ def test_bundled_weights_find_the_ego_lane(probe, ros_graph) -> None:
     stamp_ns, _, roi_source, _, _, n_lanes, area, offset = results.wait_for(1, timeout=60)[0]
     assert stamp_ns == T0 and roi_source == LaneArray.ROI_DYNAMIC
     assert n_lanes >= 2 and area > 0 and math.isfinite(offset) and abs(offset) < 1
+
+
+def test_debug_image_only_while_subscribed(probe, ros_graph, tiny_weights: Path) -> None:
+    launcher, results, images, segs = start(probe, ros_graph, tiny_weights)
+    debug = probe.subscribe("/perception/lanes/debug", Image,
+                            transform=lambda m: (stamp_to_ns(m.header.stamp), m.width, m.height, m.encoding))
+    deadline = time.monotonic() + 10
+    k = 100
+    while debug.count == 0 and time.monotonic() < deadline:  # discovery of the new reader takes a moment
+        images.publish(synthetic_frame(T0 + k))
+        segs.publish(depth_seg(T0 + k))
+        k += 1
+        time.sleep(0.5)
+    first = debug.wait_for(1, timeout=10)[0]
+    assert first[1:] == (W, H, "bgr8") and first[0] >= T0 + 100
+    assert launcher.status()["lane"].exit_codes == ()
