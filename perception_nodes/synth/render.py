@@ -428,7 +428,7 @@ def draw_building(ctx: Ctx, p: Prop) -> None:
     ds0 = p.s - ctx.s_ego
     length, side = p.params["length"], p.params["side"]
     lo, hi = max(ds0, 1.0), min(ds0 + length, 200.0)
-    if hi - lo < 1.0:
+    if hi - lo < 1.0 or ctx.cam.fy * p.params["height"] / lo < 1.0:
         return
     yaw = ctx.road.yaw((lo + hi) / 2)
     origin = ctx.road.point(lo, p.lat, 0.0)[0]
@@ -534,7 +534,7 @@ def _tree_shape(p: Prop) -> list[tuple[np.ndarray, float]]:
 
 def draw_tree(ctx: Ctx, p: Prop) -> None:
     ds = p.s - ctx.s_ego
-    if ds < 1.5 or ds > 200:
+    if ds < 1.5 or ds > 200 or ctx.cam.fx * p.params["crown"] / ds < 0.5:   # sub-pixel: skip
         return
     h, r = p.params["height"], p.params["crown"]
     greens = [(40, 110, 60), (30, 90, 45), (50, 130, 80), (35, 100, 90)]
@@ -608,7 +608,7 @@ def draw_light(ctx: Ctx, p: Prop) -> None:
 
 def draw_sign(ctx: Ctx, p: Prop) -> None:
     ds = p.s - ctx.s_ego
-    if ds < 2.0 or ds > 160.0:
+    if ds < 2.0 or ds > 160.0 or ctx.cam.fx * p.params["size"] / ds < 1.0:
         return
     size, h = p.params["size"], p.params["height"]
     origin = ctx.road.point(ds, p.lat, SIDE_Y)[0]
@@ -690,7 +690,7 @@ def draw_person(ctx: Ctx, p: Prop) -> None:
         lat = p.lat
         walked = prm["phase"] + abs(speed) * ctx.t
         profile = False
-    if ds < 1.5 or ds > 150:
+    if ds < 1.5 or ds > 150 or ctx.cam.fy * prm["height"] / ds < 2.0:
         return
     y0 = SIDE_Y if (lat < ctx.world.road_left or lat > ctx.world.road_right) else 0.0
     centre = ctx.to_cam(ctx.road.point(ds, lat, y0 + prm["height"] / 2))[0]
