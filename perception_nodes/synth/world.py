@@ -304,14 +304,31 @@ class World:
 
 def generate_chunk(world: World, idx: int) -> list[Prop]:
     """Roadside props of absolute arc range [idx*CHUNK, (idx+1)*CHUNK), deterministic per (seed, idx)."""
-    cfg = world.cfg
     rng = Dice([world.seed, 2, idx + 100_000])
     s0 = idx * CHUNK
     props: list[Prop] = []
-    tid = 1000 + (idx + 100_000) * 100
-    side_edges = {-1: world.road_left - cfg.sidewalk_l, 1: world.road_right + cfg.sidewalk_r}
-    for side in (-1, 1):
-        edge = side_edges[side]
+    tid = [1000 + (idx + 100_000) * 100]   # track ids unique per chunk
+
+    def next_id() -> int:
+        tid[0] += 1
+        return tid[0] - 1
+
+    _chunk_buildings_trees(world, rng, s0, props)
+    _chunk_lamp_signs(world, rng, s0, props, next_id)
+    _chunk_crossing(world, rng, s0, props, next_id)
+    _chunk_walkers(world, rng, s0, props, next_id)
+    return props
+
+
+def _side_edges(world: World) -> dict[int, float]:
+    """Lateral offset of the outer edge of the sidewalk (or road) on each side."""
+    cfg = world.cfg
+    return {-1: world.road_left - cfg.sidewalk_l, 1: world.road_right + cfg.sidewalk_r}
+
+
+def _chunk_buildings_trees(world: World, rng: Dice, s0: float, props: list[Prop]) -> None:
+    cfg = world.cfg
+    for side, edge in _side_edges(world).items():
         if cfg.urban and rng.random() < 0.85:
             s = s0 + rng.uniform(0, 8)
             while s < s0 + CHUNK:
@@ -320,40 +337,48 @@ def generate_chunk(world: World, idx: int) -> list[Prop]:
                     "side": side, "length": min(length, s0 + CHUNK - s + 10), "height": float(rng.uniform(6, 24)),
                     "depth": float(rng.uniform(8, 15)), "style": int(rng.integers(0, 12))}))
                 s += length + rng.uniform(0, 6)
-        n_trees = int(rng.integers(0, 3 if cfg.urban else 7))
-        for _ in range(n_trees):
+        for _ in range(int(rng.integers(0, 3 if cfg.urban else 7))):
             lat = edge + side * rng.uniform(-0.6 if cfg.urban else 0.5, 0.2 if cfg.urban else 9)
             props.append(Prop("tree", s0 + rng.uniform(0, CHUNK), float(lat), {
                 "height": float(rng.uniform(4, 11)), "crown": float(rng.uniform(1.5, 3.5)),
                 "shade": int(rng.integers(0, 4)), "seed": rng.seed_int()}))
+
+
+def _chunk_lamp_signs(world: World, rng: Dice, s0: float, props: list[Prop], next_id) -> None:
     if rng.random() < 0.6:
         side = 1 if rng.random() < 0.7 else -1
-        props.append(Prop("lamp", s0 + rng.uniform(0, CHUNK), side_edges[side] * 0 + (world.road_right + 0.4 if side > 0 else world.road_left - 0.4),
-                          {"side": side, "height": float(rng.uniform(7, 9))}))
+        lat = world.road_right + 0.4 if side > 0 else world.road_left - 0.4
+        props.append(Prop("lamp", s0 + rng.uniform(0, CHUNK), lat, {"side": side, "height": float(rng.uniform(7, 9))}))
     n_signs = rng.choice([0, 1, 1, 2, 2, 3])   # signs are frequent: every sign class needs examples
     for k in range(n_signs):
         side = 1 if rng.random() < 0.8 else -1
         lat = world.road_right + rng.uniform(0.3, 1.2) if side > 0 else world.road_left - rng.uniform(0.3, 1.2)
         props.append(Prop("sign", s0 + (k + rng.uniform(0.1, 0.9)) * CHUNK / max(n_signs, 1), float(lat), {
             "type": int(rng.integers(1, C.NUM_SIGN_TYPES + 1)), "size": float(rng.uniform(0.6, 0.9)),
-            "yaw": float(rng.normal(0, 0.12)), "height": float(rng.uniform(1.9, 2.6))}, track_id=tid))
-        tid += 1
-    if rng.random() < 0.3:   # signalised crossing: stop line, zebra, lights
-        s_stop = s0 + rng.uniform(5, CHUNK - 10)
-        state_off = rng.random() < 0.12
-        phase = float(rng.uniform(0, 20))
-        overhead = bool(rng.random() < 0.4)
-        for side in (1, -1) if rng.random() < 0.6 else (1,):
-            lat = world.road_right + 0.5 if side > 0 else world.road_left - 0.5
-            props.append(Prop("light", s_stop + 2.0, float(lat), {
-                "side": side, "off": state_off, "phase": phase, "height": float(rng.uniform(2.6, 3.4)),
-                "overhead": overhead and side > 0}, track_id=tid))
-            tid += 1
-        props.append(Prop("crosswalk", s_stop, 0.0, {"width": 4.0}))
-        for _ in range(int(rng.integers(0, 4))):
-            props.append(Prop("crossing_person", s_stop + rng.uniform(0.5, 3.5), 0.0, _person_params(rng, crossing=True),
-                              track_id=tid))
-            tid += 1
+            "yaw": float(rng.normal(0, 0.12)), "height": float(rng.uniform(1.9, 2.6))}, track_id=next_id()))
+
+
+def _chunk_crossing(world: World, rng: Dice, s0: float, props: list[Prop], next_id) -> None:
+    """Signalised crossing (30 % of chunks): lights (one or both sides), zebra, crossing people."""
+    if rng.random() >= 0.3:
+        return
+    s_stop = s0 + rng.uniform(5, CHUNK - 10)
+    state_off = rng.random() < 0.12
+    phase = float(rng.uniform(0, 20))
+    overhead = bool(rng.random() < 0.4)
+    for side in (1, -1) if rng.random() < 0.6 else (1,):
+        lat = world.road_right + 0.5 if side > 0 else world.road_left - 0.5
+        props.append(Prop("light", s_stop + 2.0, float(lat), {
+            "side": side, "off": state_off, "phase": phase, "height": float(rng.uniform(2.6, 3.4)),
+            "overhead": overhead and side > 0}, track_id=next_id()))
+    props.append(Prop("crosswalk", s_stop, 0.0, {"width": 4.0}))
+    for _ in range(int(rng.integers(0, 4))):
+        props.append(Prop("crossing_person", s_stop + rng.uniform(0.5, 3.5), 0.0, _person_params(rng, crossing=True),
+                          track_id=next_id()))
+
+
+def _chunk_walkers(world: World, rng: Dice, s0: float, props: list[Prop], next_id) -> None:
+    cfg = world.cfg
     for side in (-1, 1):
         width = cfg.sidewalk_l if side < 0 else cfg.sidewalk_r
         if width <= 0:
@@ -362,9 +387,7 @@ def generate_chunk(world: World, idx: int) -> list[Prop]:
             inner = world.road_left if side < 0 else world.road_right
             lat = inner + side * rng.uniform(0.4, max(width - 0.3, 0.5))
             props.append(Prop("person", s0 + rng.uniform(0, CHUNK), float(lat), _person_params(rng, crossing=False),
-                              track_id=tid))
-            tid += 1
-    return props
+                              track_id=next_id()))
 
 
 def _person_params(rng: Dice, crossing: bool) -> dict:
