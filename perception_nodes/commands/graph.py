@@ -295,10 +295,20 @@ def eval_graph(args: argparse.Namespace) -> int:
 
 
 # -- perception bench graph ------------------------------------------------------------------
-class SequentialBaseline:
-    """The same models called one after another per frame in one process, as the original script did."""
+def node_parameters(graph_file: Path, node: str) -> dict[str, Any]:
+    """A node's parameters in the graph: its config/ defaults with the graph's overrides."""
+    from perception_nodes.core.launcher import load_graph
+    from perception_nodes.nodes.common import load_defaults
 
-    def __init__(self, threads: int) -> None:
+    specs = [n for n in load_graph(graph_file).nodes if n.executable == node or n.name == node]
+    return {**load_defaults(node), **(specs[0].parameters if specs else {})}
+
+
+class SequentialBaseline:
+    """The same models (weights, input sizes, thresholds as in the graph) called one after another
+    per frame in one process, as the original script did."""
+
+    def __init__(self, graph_file: Path, threads: int) -> None:
         import torch
 
         from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, PipelineConfig
@@ -306,22 +316,23 @@ class SequentialBaseline:
         from perception_nodes.fusion.engine import FusionEngine
         from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS
         from perception_nodes.lanes.pipeline import LaneConfig, LaneDetector
-        from perception_nodes.nodes.common import load_defaults
         from perception_nodes.nodes.detection_node import model_specs
         from perception_nodes.nodes.distance_node import fusion_config
 
         torch.set_num_threads(threads)
-        depth_p, det_p = load_defaults("sgdepth_node"), load_defaults("detection_node")
+        depth_p, det_p = node_parameters(graph_file, "sgdepth_node"), node_parameters(graph_file, "detection_node")
+        lane_p = node_parameters(graph_file, "lane_node")
         self.depth = DepthSegPipeline.from_weights(
             Path(depth_p["weights"]) if depth_p["weights"] else DEFAULT_WEIGHTS,
             PipelineConfig(input_size=(int(depth_p["input_width"]), int(depth_p["input_height"])),
                            scale_method=str(depth_p["scale_method"]), fixed_factor=float(depth_p["fixed_factor"]),
                            camera_height_m=float(depth_p["camera_height_m"]), hfov_deg=float(depth_p["hfov_deg"])))
-        self.lanes = LaneDetector.from_weights(str(BUNDLED_WEIGHTS), None, LaneConfig())
+        self.lanes = LaneDetector.from_weights(str(lane_p["weights"] or BUNDLED_WEIGHTS), int(lane_p["n_blocks"]) or None,
+                                               LaneConfig())
         self.detection, _ = build_pipeline(model_specs(det_p), (det_p["input_height"], det_p["input_width"]),
                                            det_p["max_det"], lights=det_p["light_classifier"],
                                            light_weights=det_p["light_weights"] or None)
-        self.fusion = FusionEngine(fusion_config(load_defaults("distance_node")))
+        self.fusion = FusionEngine(fusion_config(node_parameters(graph_file, "distance_node")))
 
     def __call__(self, t: float, bgr: Any) -> None:
         from perception_nodes.fusion.scene import FusedObject, LaneInfo
@@ -338,7 +349,7 @@ class SequentialBaseline:
                             LaneInfo(ego_polygon=lanes.ego.polygon, ego_offset=float(lanes.ego.offset)))
 
 
-def run_baseline(bag: str | Path, topic: str, frames: int, threads: int) -> dict[str, Any]:
+def run_baseline(bag: str | Path, topic: str, frames: int, threads: int, graph_file: Path) -> dict[str, Any]:
     """Sequential baseline over the first `frames` frames of the bag: FPS and per-frame latency."""
     import numpy as np
 
@@ -346,7 +357,7 @@ def run_baseline(bag: str | Path, topic: str, frames: int, threads: int) -> dict
     from perception_nodes.bag.results import percentiles
     from perception_nodes.core.image_codec import compressed_to_bgr, image_to_bgr
 
-    baseline = SequentialBaseline(threads)
+    baseline = SequentialBaseline(graph_file, threads)
     latencies: list[float] = []
     with BagReader(bag) as reader:
         info = reader.image_topic(topic)
@@ -375,7 +386,9 @@ def bench_graph(args: argparse.Namespace) -> int:
     if graph["problem"]:
         print(f"perception bench graph: {graph['problem']}; see {out / 'graph.log'}", file=sys.stderr)
         return 1
-    baseline = run_baseline(args.bag, args.topic, args.frames, args.threads)
+    from perception_nodes.commands.launch import resolve_graph_path
+
+    baseline = run_baseline(args.bag, args.topic, args.frames, args.threads, resolve_graph_path(args.graph))
     e2e = graph["stage_latency_ms"].get("fusion", {"p50": float("nan"), "p95": float("nan")})
     rows = [["graph (one process per node, lockstep)", graph["scenes"], graph["graph_fps"], e2e["p50"], e2e["p95"]],
             [f"sequential baseline ({args.threads} threads)", baseline["frames"], baseline["fps"],
@@ -445,6 +458,8 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
                     "ratio, and end-to-end latency p50 / p95.")
     _replay_arguments(bench, "bench_graph_output")
     bench.set_defaults(frames=100)
-    bench.add_argument("--threads", type=int, default=2, help="torch threads of the baseline (default 2)")
+    bench.add_argument("--threads", type=int, default=1,
+                       help="torch threads of the baseline (default 1, like each node in full.yaml; more threads "
+                            "than free cores makes torch spin: 10x slower on this shared 2-core machine)")
     bench.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
     bench.set_defaults(func=bench_graph)
