@@ -679,7 +679,8 @@ def draw_person(ctx: Ctx, p: Prop) -> None:
         w = ctx.world
         span = w.road_right - w.road_left + 4.0
         speed = prm["speed"]
-        x = (prm["phase"] + abs(speed) * ctx.t) % span
+        x = (prm["phase"] + abs(speed) * ctx.t) % (2 * span)   # walks across, then back (no pop)
+        x = x if x < span else 2 * span - x
         lat = w.road_left - 2.0 + (x if speed > 0 else span - x)
         ds = p.s - ctx.s_ego
         walked = prm["phase"] + abs(speed) * ctx.t
