@@ -38,6 +38,7 @@ class Ctx:
         self.night = cfg.time_of_day == "night"
         self.dark = cfg.time_of_day != "day"
         self.objects: list[dict] = []
+        self.braking: dict[int, bool] = {}   # per-frame brake-light state of vehicles that have one
 
     def lit(self, color: tuple, shade: float = 1.0) -> tuple[int, int, int]:
         """Colour under the scene's light (ambient, white balance) and haze of the current object."""
@@ -369,6 +370,8 @@ def vehicle_poses(ctx: Ctx) -> list[tuple[Vehicle, float]]:
             u0 = (1 - (v.ds0 - dmin) / (dmax - dmin)) / 2
             u = (ctx.tau / v.lead_period + u0) % 1.0
             near = dmin + (dmax - dmin) * abs(1 - 2 * u)
+            # brake lights while it slows down (the ego closes in), and while waiting at a red light
+            ctx.braking[v.track_id] = u < 0.25 or ctx.v_ego < 0.5
         else:        # own absolute speed (v_rel is relative to the ego's cruise speed)
             near = (v.ds0 + (v.v_rel + cruise) * t - ctx.s_ego + 40.0) % 200.0 - 40.0
         poses.append((v, near, near))   # near end of the body (front of oncoming vehicles)
@@ -391,7 +394,8 @@ def draw_vehicle(ctx: Ctx, v: Vehicle, rear: float) -> None:
     near_face = ctx.to_cam(_local_to_world(origin, yaw, np.array([[0.0, v.height / 2, face_z]])))[0]
     inst = ctx.add_object(category=C.CATEGORY_VEHICLE, label="vehicle", kind=v.kind, track_id=v.track_id,
                           distance=float(near_face[2]))
-    lights_on = ctx.dark or (v.braking and not v.oncoming)
+    braking = ctx.braking.get(v.track_id, v.braking) and not v.oncoming
+    lights_on = ctx.dark or braking
     px = ctx.cam.fx * 2.0 / max(near_face[2], 0.3)   # on-screen width of the vehicle [px]
     if px < 16:   # level of detail: one box of the full silhouette with its lamps
         draw_box(ctx, _lod_box(v), origin, yaw, VEHICLE_CLS[v.kind], inst, emissive_on=lights_on, detail=px >= 6)

@@ -283,7 +283,7 @@ class World:
         boxes = M.BUILDERS[kind](w, length, h, paint, rng)
         lat = self.lane_centre(lane) + float(rng.normal(0, 0.2))
         return Vehicle(tid, kind, lat, ds0, v_rel, self.oncoming_lane(lane), boxes, length, max(b.y1 for b in boxes),
-                       braking=bool(rng.random() < 0.3))
+                       braking=bool(rng.random() < 0.15))
 
     def chunk(self, idx: int) -> list[Prop]:
         props = self._chunks.get(idx)
