@@ -235,3 +235,19 @@ def test_photometric_warp_with_identity_pose_returns_the_source():
     assert float(photometric_error(image.roll(3, dims=3), image).mean()) > 0.05
     moved = pose_matrix(torch.zeros(1, 3), torch.tensor([[0.5, 0.0, 0.0]]), invert=True)
     assert torch.allclose(moved[0, :3, 3], torch.tensor([-0.5, 0.0, 0.0]))
+
+
+def test_joined_sidewalk_strips_keep_their_contour_instead_of_a_hull_over_the_road():
+    ids = np.full((90, 160), ROAD, np.uint8)
+    # a "V": left and right strips meeting at the top, like sidewalks at the vanishing point
+    left = np.array([[0, 89], [12, 89], [80, 30], [76, 30]], np.int32)
+    right = np.array([[148, 89], [159, 89], [84, 30], [80, 30]], np.int32)
+    sw = np.zeros_like(ids)
+    cv2.fillPoly(sw, [left, right], 1)
+    ids[sw > 0] = SIDEWALK
+    res = postprocess_class_ids(ids, (160, 90))
+    assert len(res.sidewalk_polygons) == 1
+    assert not res.sidewalk_mask[80, 80]  # the road between the strips is not sidewalk
+    truth = ids == SIDEWALK
+    iou = (res.sidewalk_mask & truth).sum() / (res.sidewalk_mask | truth).sum()
+    assert iou > 0.85

@@ -2,7 +2,9 @@
 
 Sidewalks: the sidewalk mask is closed (fills holes from poles / pedestrians), its outer contours
 are sorted by area, those under `min_area_frac` of the image are dropped, and each survivor becomes
-its convex hull. Road: opened (removes specks) then closed, the largest connected region kept; the
+its convex hull. Departure: a region whose hull it fills poorly (solidity < `min_solidity`: a curved
+strip, or the left and right sidewalks joined at the vanishing point) keeps its simplified contour
+instead, since its hull would cover the road between them. Road: opened (removes specks) then closed, the largest connected region kept; the
 road polygon is its convex hull. Polygons are returned in source-image pixels.
 """
 from __future__ import annotations
@@ -20,6 +22,7 @@ class SegPostConfig:
     kernel_frac: float = 0.02       # morphology kernel size as a share of the mask width
     min_area_frac: float = 0.002    # contours smaller than this share of the image are dropped
     max_sidewalks: int = 4
+    min_solidity: float = 0.75      # contour area / hull area below which the contour is kept
 
 
 @dataclass
@@ -61,10 +64,16 @@ def clean_road_mask(road: np.ndarray, cfg: SegPostConfig = SegPostConfig()) -> n
 
 
 def sidewalk_hulls(sidewalk: np.ndarray, cfg: SegPostConfig = SegPostConfig()) -> list[np.ndarray]:
-    """Closed sidewalk mask -> convex hulls (mask px, int32 (M,1,2)), largest first, small ones dropped."""
+    """Closed sidewalk mask -> polygons (mask px, int32 (M,1,2)), largest first, small ones dropped:
+    the convex hull, or the simplified contour where the hull would be mostly not sidewalk."""
     closed = cv2.morphologyEx(sidewalk.astype(np.uint8), cv2.MORPH_CLOSE, _kernel(sidewalk.shape[1], cfg.kernel_frac))
     min_area = cfg.min_area_frac * sidewalk.size
-    return [cv2.convexHull(c) for c in _contours_by_area(closed, min_area)[: cfg.max_sidewalks]]
+    polygons = []
+    for contour in _contours_by_area(closed, min_area)[: cfg.max_sidewalks]:
+        hull = cv2.convexHull(contour)
+        solid = cv2.contourArea(contour) >= cfg.min_solidity * cv2.contourArea(hull)
+        polygons.append(hull if solid else cv2.approxPolyDP(contour, 0.5, True))
+    return polygons
 
 
 def postprocess_segmentation(road: np.ndarray, sidewalk: np.ndarray, source_size: tuple[int, int],
