@@ -111,5 +111,22 @@ def test_unmatched_stamps_give_no_results(tmp_path: Path) -> None:
     for frame in gt["frames"]:
         frame["stamp_ns"] += 1  # not what the player recorded
     figures = evaluate_results(tmp_path / "results", gt)
-    assert figures["frames_with_results"] == 0 and figures["lane"]["n"] == 0
+    assert figures["frames_scored"] == 0  # the player never sent these frames: not scored
+    gt_no_refs = _ground_truth()
+    _strip_time_references(tmp_path / "results", tmp_path / "plain")
+    for frame in gt_no_refs["frames"]:
+        frame["stamp_ns"] += 1
+    figures = evaluate_results(tmp_path / "plain", gt_no_refs)  # no time references: every frame scored
+    assert figures["frames_scored"] == 3 and figures["frames_with_results"] == 0 and figures["lane"]["n"] == 0
     assert figures["detection"]["vehicle"]["fn"] == 3
+
+
+def _strip_time_references(source: Path, target: Path) -> None:
+    from perception_nodes.bag import BagReader
+
+    with BagReader(source) as bag, BagWriter(target) as writer:
+        for topic in bag.topics:
+            if topic.name != "/bag_player/time_reference":
+                writer.add_topic(topic.name, topic.msgtype)
+        for message in bag.messages([t.name for t in bag.topics if t.name != "/bag_player/time_reference"]):
+            writer.write(message.topic, message.timestamp_ns, message.raw)

@@ -2,7 +2,8 @@
 
 Results are matched to ground-truth frames by the recorded stamp: /bag_player/time_reference
 (recorded with the results) maps each sent stamp to the stamp in the source bag; without it the
-result stamps are taken as recorded stamps. Metrics are perception_nodes.metrics (DESIGN 7):
+result stamps are taken as recorded stamps. Only frames the player sent are scored (all of them
+when the bag has no time references); a sent frame without results counts its objects as missed. Metrics are perception_nodes.metrics (DESIGN 7):
 - lane: IoU of the ego-lane polygon (LaneArray.ego_lane_polygon) with the true one, over frames
   whose ground truth has an ego lane; sidewalk: IoU of the filled sidewalk polygons, over frames
   with a true sidewalk. "confidence" = share of frames with IoU > 0.5.
@@ -35,8 +36,9 @@ def _stamp(obj: Any) -> int:
     return int(obj.header.stamp.sec) * 1_000_000_000 + int(obj.header.stamp.nanosec)
 
 
-def load_results(path: str | Path) -> dict[int, dict[str, Any]]:
-    """recorded stamp -> {"detections": msg, "lanes": msg, "depth_seg": msg, "objects": msg} (rosbags objects)."""
+def load_results(path: str | Path) -> tuple[dict[int, dict[str, Any]], set[int] | None]:
+    """(recorded stamp -> {"detections": msg, "lanes": msg, "depth_seg": msg, "objects": msg} as rosbags
+    objects, recorded stamps of the frames the player sent or None when the bag does not say)."""
     with BagReader(path) as bag:
         present = {t.name for t in bag.topics}
         sent_to_recorded: dict[int, int] = {}
@@ -49,7 +51,7 @@ def load_results(path: str | Path) -> dict[int, dict[str, Any]]:
             for message in bag.messages([topic]) if topic in present else []:
                 obj = bag.deserialize(message)
                 frames[sent_to_recorded.get(_stamp(obj), _stamp(obj))][key] = obj
-    return dict(frames)
+    return dict(frames), (set(sent_to_recorded.values()) if sent_to_recorded else None)
 
 
 def _points(points: Any) -> np.ndarray:
@@ -119,11 +121,13 @@ def _distance_pairs(objects: Any, gt_objects: list[dict]) -> list[tuple[float, f
 def evaluate_results(path: str | Path, ground_truth: dict[str, Any]) -> dict[str, Any]:
     """Accuracy figures of the results bag at `path` against a demo ground truth (load_ground_truth)."""
     shape = (int(ground_truth["camera"]["height"]), int(ground_truth["camera"]["width"]))
-    results = load_results(path)
+    results, sent = load_results(path)
     lane_ious, sidewalk_ious, det_frames, distances = [], [], [], []
     categories: dict[str, int] = {}
     matched = 0
-    for gt in ground_truth["frames"]:
+    # frames never sent (a --frames N replay) are not scored; sent frames without results count as misses
+    scored_frames = [gt for gt in ground_truth["frames"] if sent is None or gt["stamp_ns"] in sent]
+    for gt in scored_frames:
         result = results.get(gt["stamp_ns"], {})
         matched += bool(result)
         if "lanes" in result and len(gt["ego_lane_polygon"]) >= 3:
@@ -142,7 +146,7 @@ def evaluate_results(path: str | Path, ground_truth: dict[str, Any]) -> dict[str
     per_label = metrics.detection_scores(det_frames)
     d_true, d_pred = (np.array(v) for v in zip(*distances)) if distances else (np.zeros(0), np.zeros(0))
     return {
-        "frames_gt": len(ground_truth["frames"]), "frames_with_results": matched,
+        "frames_gt": len(ground_truth["frames"]), "frames_scored": len(scored_frames), "frames_with_results": matched,
         "lane": metrics.iou_stats(lane_ious), "sidewalk": metrics.iou_stats(sidewalk_ious),
         "detection": _paper_rows(per_label, categories), "detection_per_label": per_label,
         "distance": metrics.distance_stats(d_true, d_pred),

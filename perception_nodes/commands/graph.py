@@ -288,7 +288,8 @@ def eval_graph(args: argparse.Namespace) -> int:
     for title, columns, rows in accuracy_tables(figures):
         print_table(title, columns, rows)
     print_table("real time", ["module", "compute p50 ms", "FPS"], realtime_rows(summary))
-    print(f"{figures['frames_with_results']} of {figures['frames_gt']} ground-truth frames have results", flush=True)
+    print(f"{figures['frames_with_results']} of {figures['frames_scored']} frames sent have results "
+          f"({figures['frames_gt']} in the ground truth)", flush=True)
     write_json(args.json, {"accuracy": {k: v for k, v in figures.items() if k != "detection_per_label"},
                            "detection_per_label": figures["detection_per_label"], "run": summary})
     return 0
