@@ -453,38 +453,51 @@ def draw_building(ctx: Ctx, p: Prop) -> None:
 def _window_batches(ctx: Ctx, p: Prop, start: float, extent: float, fixed: float, kind: str
                     ) -> list[tuple[np.ndarray, tuple[int, int, int]]]:
     """Window quads (local box coordinates) of a facade: 'side' runs along z from `start` (the
-    building's true start, may be < 0 when cut), 'front' along x over [fixed, fixed + extent]."""
-    height, style = p.params["height"], p.params["style"]
+    building's true start, may be < 0 when cut) and keeps windows inside [0, extent]; 'front' is
+    the face across the road at z = 0, x from `fixed`."""
+    grid = _window_grid(p, kind)
+    if grid is None:
+        return []
+    quads, lit = grid
+    if kind == "side":
+        quads = quads + (fixed, 0.0, start)
+        z = quads[:, :, 2]
+        keep = (z.min(axis=1) >= 0.0) & (z.max(axis=1) <= extent + 1e-6)
+        quads, lit = quads[keep], lit[keep]
+    else:
+        quads = quads + (fixed, 0.0, 0.0)
+    style = p.params["style"]
+    glass = ctx.lit((70, 60, 50), 1.3 if style % 3 == 0 else 1.0)
+    if not ctx.night:
+        return [(quads, glass)]
+    return [(quads[~lit], glass), (quads[lit], (110, 190, 235))]
+
+
+def _window_grid(p: Prop, kind: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """Window quads of a facade relative to its start / edge, and which are lit at night
+    (cached per building: the grid never changes)."""
+    key = "_win_" + kind
+    if key in p.params:
+        return p.params[key]
+    height = p.params["height"]
     floors = max(1, int(height / 3.2))
     total = p.params["length"] if kind == "side" else p.params["depth"]
     bays = max(1, int(total / 3.5))
     bw, fh = total / bays, height / floors
-    k = np.arange(bays)
-    a = (start if kind == "side" else fixed) + k * bw + 0.2 * bw
-    keep = (a >= 0.0) & (a + 0.6 * bw <= extent + (0.0 if kind == "side" else fixed) + 1e-6) if kind == "side" \
-        else np.ones(bays, bool)
-    a = a[keep]
-    f = np.arange(1, floors)   # the ground floor is a shop band
-    if len(a) == 0 or len(f) == 0:
-        return []
-    A, F = np.meshgrid(a, f)
+    if floors < 2:
+        p.params[key] = None
+        return None
+    A, F = np.meshgrid(np.arange(bays) * bw + 0.2 * bw, np.arange(1, floors))   # ground floor: shop band
     A, F = A.ravel(), F.ravel()
     y0, y1 = F * fh + 0.25 * fh, F * fh + 0.75 * fh
     s0, s1 = A, A + 0.6 * bw
-    quads = np.empty((len(A), 4, 3))
-    if kind == "side":
-        quads[:, :, 0] = fixed
-        quads[:, :, 2] = np.stack([s0, s1, s1, s0], 1)
-    else:
-        quads[:, :, 2] = 0.0
-        quads[:, :, 0] = np.stack([s0, s1, s1, s0], 1)
+    quads = np.zeros((len(A), 4, 3))
+    along = 2 if kind == "side" else 0
+    quads[:, :, along] = np.stack([s0, s1, s1, s0], 1)
     quads[:, :, 1] = np.stack([y0, y0, y1, y1], 1)
-    glass = ctx.lit((70, 60, 50), 1.3 if style % 3 == 0 else 1.0)
-    if not ctx.night:
-        return [(quads, glass)]
-    ids = (np.arange(len(A)) * 2654435761 + int(p.s * 10) * 97 + style) % 10   # deterministic lit windows
-    lit = ids < 3
-    return [(quads[~lit], glass), (quads[lit], (110, 190, 235))]
+    lit = (np.arange(len(A)) * 2654435761 + int(p.s * 10) * 97 + p.params["style"]) % 10 < 3
+    p.params[key] = (quads, lit)
+    return p.params[key]
 
 
 STYLE_COLORS = [(170, 180, 190), (120, 130, 150), (90, 100, 140), (200, 200, 205), (140, 150, 150), (80, 90, 110),
