@@ -172,6 +172,41 @@ def test_lockstep_gives_up_on_a_silent_consumer(ros_graph, tmp_path: Path) -> No
     assert any("3 frames in a row got no answer from /nobody" in line for line in launcher.logs("player"))
 
 
+def test_recorder_keeps_every_message_on_sigterm(probe, tmp_path: Path) -> None:
+    import signal
+
+    from perception_msgs.msg import Scene
+
+    exe = Path(sys.executable).with_name("recorder")
+    out = tmp_path / "rec"
+    pub = probe.publisher("/perception/scene", Scene)
+    recorder = subprocess.Popen([str(exe), "--ros-args", "-p", f"output:={out}", "-p", "topics:=['/perception/scene']"],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        probe.wait_for_subscribers(pub, timeout=30)
+        for i in range(30):
+            pub.publish(Scene(header=Header(stamp=ns_to_time(stamp_ns(i)), frame_id="cam"), warnings=i,
+                              warning_texts=[f"w{i}"], nearest_distance_m=float(i)))
+            time.sleep(0.01)
+        time.sleep(0.5)
+        recorder.send_signal(signal.SIGTERM)
+        log, _ = recorder.communicate(timeout=20)
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+    assert recorder.returncode == 0, log
+    with BagReader(out) as bag:
+        scenes = [bag.to_ros(m) for m in bag.messages(["/perception/scene"])]
+    assert [s.warnings for s in scenes] == list(range(30)) and scenes[-1].warning_texts == ["w29"]
+    assert type(scenes[0]).__module__.startswith("perception_msgs.msg")
+
+
+def ns_to_time(ns: int):
+    from builtin_interfaces.msg import Time
+
+    return Time(sec=ns // 10**9, nanosec=ns % 10**9)
+
+
 BAD_CASES = ["missing", "no_images", "truncated"]
 
 
