@@ -233,23 +233,28 @@ class Canvas:
         np.copyto(self.label[y0:y1, x0:x1], np.uint16(face.cls | ((face.inst + 1) << 8)), where=visb)
 
     def _warp_texture(self, face: Face, outline: np.ndarray, roi, sub) -> tuple:
-        """Warp the face's texture onto its projected quad, over the region `sub` of the image."""
+        """Warp the face's texture onto its projected quad, over the region `sub` of the image.
+
+        texture = (bgr, alpha) or (bgra, None): the 4-channel form needs one warp, not two."""
         if len(outline) != 4 or (outline[:, 2] <= NEAR_Z).any():
             return None, None
         sx0, sy0, sx1, sy1 = sub
         uv = self._project(outline)
-        bgr, alpha = face.texture
+        tex, alpha = face.texture
         size = max(uv[:, 0].max() - uv[:, 0].min(), uv[:, 1].max() - uv[:, 1].min())
-        bgr, alpha = _mip(bgr, alpha, size)
-        th, tw = alpha.shape
+        tex, alpha = _mip(tex, alpha, size)
+        th, tw = tex.shape[:2]
         src = np.array([[0, 0], [tw, 0], [tw, th], [0, th]], np.float64) - 0.5
         hmat = _homography(src, uv - (sx0, sy0))
         dsize = (sx1 - sx0, sy1 - sy0)
-        interp = cv2.INTER_NEAREST if face.opaque_texture else cv2.INTER_LINEAR  # facades: speed over finesse
-        rgb = cv2.warpPerspective(bgr, hmat, dsize, flags=interp, borderMode=cv2.BORDER_REPLICATE)
-        if face.opaque_texture:
-            return None, rgb
-        a = cv2.warpPerspective(alpha, hmat, dsize, flags=cv2.INTER_LINEAR, borderValue=0)
+        if face.opaque_texture:   # facades / lamp housings: speed over finesse
+            return None, cv2.warpPerspective(tex, hmat, dsize, flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        if alpha is None:
+            out = cv2.warpPerspective(tex, hmat, dsize, flags=cv2.INTER_LINEAR, borderValue=0)
+            rgb, a = np.ascontiguousarray(out[..., :3]), out[..., 3]
+        else:
+            rgb = cv2.warpPerspective(tex, hmat, dsize, flags=cv2.INTER_LINEAR, borderValue=0)
+            a = cv2.warpPerspective(alpha, hmat, dsize, flags=cv2.INTER_LINEAR, borderValue=0)
         mask = (a > 127).view(np.uint8)
         if not mask.any():
             return None, None
@@ -309,20 +314,20 @@ def _homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 _MIP_CACHE: dict[int, list] = {}
 
 
-def _mip(bgr: np.ndarray, alpha: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
+def _mip(tex: np.ndarray, alpha: np.ndarray | None, size: float) -> tuple[np.ndarray, np.ndarray | None]:
     """Pick a pre-shrunk copy of the texture near the projected size (avoids aliasing when tiny)."""
-    key = id(bgr)
+    key = id(tex)
     levels = _MIP_CACHE.get(key)
-    if levels is None or levels[0][0] is not bgr:
-        levels = [(bgr, alpha)]
-        b, a = bgr, alpha
-        while min(a.shape) > 8:
-            nh, nw = a.shape[0] // 2, a.shape[1] // 2
-            b = cv2.resize(b, (nw, nh), interpolation=cv2.INTER_AREA)
-            a = cv2.resize(a, (nw, nh), interpolation=cv2.INTER_AREA)
-            levels.append((b, a))
+    if levels is None or levels[0][0] is not tex:
+        levels = [(tex, alpha)]
+        t, a = tex, alpha
+        while min(t.shape[:2]) > 8:
+            nh, nw = t.shape[0] // 2, t.shape[1] // 2
+            t = cv2.resize(t, (nw, nh), interpolation=cv2.INTER_AREA)
+            a = None if a is None else cv2.resize(a, (nw, nh), interpolation=cv2.INTER_AREA)
+            levels.append((t, a))
         _MIP_CACHE[key] = levels
-    for b, a in levels[::-1]:
-        if max(a.shape) >= size * 1.5:
-            return b, a
+    for t, a in levels[::-1]:
+        if max(t.shape[:2]) >= size * 1.5:
+            return t, a
     return levels[0]

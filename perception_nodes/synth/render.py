@@ -296,10 +296,10 @@ def _box_geometry(b: M.Box) -> tuple[np.ndarray, dict]:
 
 def draw_box(ctx: Ctx, b: M.Box, origin: np.ndarray, yaw: float, cls: int, inst: int,
              textures: dict | None = None, emissive_on: bool = False, detail: bool = True,
-             batches: dict | None = None, shop_band: tuple | None = None) -> None:
+             batches: dict | None = None, shop_band: tuple | None = None, tops: bool = True) -> None:
     """Draw the camera-facing faces of a box placed at origin (world) with heading yaw.
 
-    detail=False drops the painted layers (far, small objects)."""
+    detail=False drops the painted layers, tops=False the top face (far, small objects: a sliver)."""
     local, ranges = _box_geometry(b)
     if not detail:
         local = local[:8]
@@ -319,7 +319,7 @@ def draw_box(ctx: Ctx, b: M.Box, origin: np.ndarray, yaw: float, cls: int, inst:
     c, s = math.cos(yaw), math.sin(yaw)
     corners = world[:8]
     for name, (idx, nrm) in FACE_DEF.items():
-        if name == "top" and (not b.top or corners[2, 1] >= ctx.cam.height_m):
+        if name == "top" and (not (b.top and tops) or corners[2, 1] >= ctx.cam.height_m):
             continue
         n_w = (nrm[0] * c + nrm[2] * s, nrm[1], -nrm[0] * s + nrm[2] * c)
         p0 = corners[idx[0]]
@@ -401,9 +401,10 @@ def draw_vehicle(ctx: Ctx, v: Vehicle, rear: float) -> None:
         draw_box(ctx, _lod_box(v), origin, yaw, VEHICLE_CLS[v.kind], inst, emissive_on=lights_on, detail=px >= 6)
         return
     for b in v.boxes:
-        if px < 12 and b.color == M.TYRE:   # level of detail: no separate axles when tiny
+        if px < 24 and b.color == M.TYRE:   # level of detail: no separate axles when small
             continue
-        draw_box(ctx, b, origin, yaw, VEHICLE_CLS[v.kind], inst, emissive_on=lights_on, detail=px >= 8)
+        draw_box(ctx, b, origin, yaw, VEHICLE_CLS[v.kind], inst, emissive_on=lights_on, detail=px >= 8,
+                 tops=px >= 40)
 
 
 def _lod_box(v: Vehicle) -> M.Box:
@@ -638,16 +639,16 @@ def draw_sign(ctx: Ctx, p: Prop) -> None:
     inst = ctx.add_object(category=C.CATEGORY_TRAFFIC_SIGN, label=C.SIGN_NAMES[st], kind="sign", track_id=p.track_id,
                           sign_type=st, distance=float(centre[2]))
     quad = ctx.to_cam(_local_to_world(origin, yaw, sq))
-    bgr, alpha = T.sign_texture(st)
     lit = _lit_texture(st, int(round(min(1.0, ctx.amb * (1.6 if ctx.dark else 1.0)) * 20)))
-    ctx.canvas.draw(Face(quad, (0, 0, 0), C.TRAFFIC_SIGN_ID, inst, texture=(lit, alpha)))
+    ctx.canvas.draw(Face(quad, (0, 0, 0), C.TRAFFIC_SIGN_ID, inst, texture=(lit, None)))
 
 
 @lru_cache(maxsize=None)
 def _lit_texture(sign_type: int, amb_q: int) -> np.ndarray:
-    """Sign texture under ambient light (retro-reflective signs stay brighter at night)."""
-    bgr, _ = T.sign_texture(sign_type)
-    return (bgr.astype(np.float32) * (amb_q / 20.0)).clip(0, 255).astype(np.uint8)
+    """BGRA sign texture under ambient light (retro-reflective signs stay brighter at night)."""
+    bgr, alpha = T.sign_texture(sign_type)
+    lit = (bgr.astype(np.float32) * (amb_q / 20.0)).clip(0, 255).astype(np.uint8)
+    return np.dstack([lit, alpha])
 
 
 _HEAD = np.stack([0.09 * np.cos(np.linspace(0, 2 * np.pi, 12, endpoint=False)),
