@@ -14,7 +14,7 @@ from harness import node
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosgraph_msgs.msg import Clock
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import Image, TimeReference
+from sensor_msgs.msg import CameraInfo, Image, TimeReference
 from std_msgs.msg import Empty, Header
 
 from perception_nodes.bag import BagReader, typestore
@@ -133,6 +133,8 @@ def test_offset_rate_clock_restamp_and_done(ros_graph, probe, tmp_path: Path) ->
     source = tmp_path / "source"
     write_source_bag(source, "sqlite3", compressed=False)
     frames_in = probe.subscribe("/cam0/image", Image, transform=lambda m: stamp_to_ns(m.header.stamp))
+    infos = probe.subscribe("/camera/camera_info", CameraInfo, transform=lambda m: (m.width, m.height,
+                                                                                   stamp_to_ns(m.header.stamp)))
     clock = probe.subscribe("/clock", Clock, transform=lambda m: stamp_to_ns(m.clock))
     done = probe.subscribe("/bag_player/done", Empty, qos=LATCHED)
     launcher = ros_graph({"nodes": [player(source, rate=2.0, start_offset_s=0.5, max_frames=8, publish_clock=True,
@@ -142,6 +144,7 @@ def test_offset_rate_clock_restamp_and_done(ros_graph, probe, tmp_path: Path) ->
     expected = [stamp_ns(i) for i in range(10, 18)]  # 0.5 s into a 20 fps bag, 8 frames
     assert frames_in.wait_for(len(expected), timeout=5) == expected
     assert clock.wait_for(len(expected), timeout=5) == expected
+    assert infos.wait_for(len(expected), timeout=5) == [(64, 48, s) for s in expected]  # no CameraInfo in the bag
     span = frames_in.arrivals[-1] - frames_in.arrivals[0]
     assert span >= 0.6 * (len(expected) - 1) * PERIOD_NS / 1e9 / 2.0  # paced at 2x (unpaced: ~0.01 s)
 

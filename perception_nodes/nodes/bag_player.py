@@ -3,7 +3,8 @@
 Publishes sensor_msgs/Image bgr8 (CompressedImage is decoded; rgb8 / mono8 converted), keeping
 the recorded header stamps unless `restamp`; each frame's sent and recorded stamps also go out as
 sensor_msgs/TimeReference on /bag_player/time_reference (header = sent, time_ref = recorded), so
-results of a restamped replay can be matched to the bag's ground truth. Pacing: `rate` x the recorded rate (0 = unpaced).
+results of a restamped replay can be matched to the bag's ground truth; and a CameraInfo on
+`camera_info_topic` (the bag's own CameraInfo of that stamp, else one with the frame size only). Pacing: `rate` x the recorded rate (0 = unpaced).
 Lockstep ("as fast as the slowest consumer"): with `wait_for` topics, the player keeps at most
 `max_in_flight` frames unanswered: before sending another it waits until every wait_for topic has
 published a message carrying the stamp of the oldest frame in flight (or `wait_timeout_s`). With
@@ -27,7 +28,7 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import Image, TimeReference
+from sensor_msgs.msg import CameraInfo, Image, TimeReference
 from std_msgs.msg import Empty, Header
 
 from perception_nodes.bag import BagError, BagMessage, BagReader, ros_class
@@ -39,6 +40,8 @@ PARAMS = [
     Param("bag", "rosbag2 bag directory (or a .mcap / .db3 file) to play", read_only=True),
     Param("topic", "image topic in the bag; empty: the bag's only Image / CompressedImage topic"),
     Param("output_topic", "topic the frames are published on (sensor_msgs/Image bgr8)"),
+    Param("camera_info_topic", "CameraInfo with each frame (the bag's own if it has one, else the frame size "
+          "only); '' = off"),
     Param("rate", "playback speed: 1 recorded rate, 2 twice as fast, 0 no pacing", 0.0, 1000.0),
     Param("wait_for", "lockstep: topics that must publish each frame's stamp before the next frame; '' = none"),
     Param("max_in_flight", "lockstep: frames sent but not yet answered, at most (2 lets the stages overlap; "
@@ -130,6 +133,9 @@ class BagPlayer(Node):
         # sent stamp -> recorded stamp of every frame, so results of a restamped replay can be
         # matched to the bag's ground truth (record it beside the results)
         self.time_ref_pub = self.create_publisher(TimeReference, TIME_REFERENCE_TOPIC, OUTPUT_QOS)
+        self.info_pub = (self.create_publisher(CameraInfo, self.p["camera_info_topic"], OUTPUT_QOS)
+                         if self.p["camera_info_topic"] else None)
+        self.infos = self._load_camera_infos() if self.info_pub is not None else {}
         self.sent = self.skipped = self.timeouts = self.timeouts_in_a_row = 0
         self.failed = False
         self._stop = threading.Event()
@@ -140,6 +146,21 @@ class BagPlayer(Node):
             + (f", lockstep on {', '.join(self.wait_topics)}" if self.wait_topics else ""))
         self._thread = threading.Thread(target=self._run, name="bag_player", daemon=True)
         self._thread.start()
+
+    def _load_camera_infos(self) -> dict[int, CameraInfo]:
+        """recorded stamp -> CameraInfo of the bag's (only) CameraInfo topic; {} when it has none."""
+        topics = [t for t in self.bag.topics if t.msgtype == "sensor_msgs/msg/CameraInfo"]
+        if len(topics) != 1:
+            return {}
+        infos = (self.bag.to_ros(m) for m in self.bag.messages([topics[0].name]))
+        return {stamp_to_ns(info.header.stamp): info for info in infos}
+
+    def _camera_info(self, image: Image, recorded_ns: int) -> CameraInfo:
+        info = self.infos.get(recorded_ns) or (next(reversed(self.infos.values())) if self.infos else None)
+        if info is None or (info.width, info.height) != (image.width, image.height):
+            info = CameraInfo(width=image.width, height=image.height)  # size only: intrinsics unknown
+        info.header = image.header
+        return info
 
     # -- lockstep: answers from the consumers ----------------------------------------------
     def _subscribe_wait_topics(self) -> None:
@@ -228,6 +249,8 @@ class BagPlayer(Node):
             self.clock_pub.publish(Clock(clock=image.header.stamp))
         self.time_ref_pub.publish(TimeReference(header=image.header, time_ref=ns_to_stamp(recorded_ns),
                                                 source=self.topic.name))
+        if self.info_pub is not None:  # before the image: consumers know the size when it lands
+            self.info_pub.publish(self._camera_info(image, recorded_ns))
         self.publisher.publish(image)
         self.sent += 1
         if self.wait_topics:
