@@ -26,7 +26,7 @@ from typing import Sequence
 
 import numpy as np
 
-from perception_nodes.classes import SIDEWALK, UNLABELLED
+from perception_nodes.classes import SIDEWALK, UNLABELLED, VEHICLE_TRAIN_IDS
 from perception_nodes.depth.scale import MAX_DEPTH, MIN_DEPTH, disp_to_depth
 
 # torch is imported inside the functions so that `perception --help` (which registers
@@ -56,6 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seeds the model init, sampling and the train-scene offset")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seg-weight", type=float, default=1.0)
+    p.add_argument("--vehicle-depth-weight", type=float, default=3.0, help="depth-loss weight of vehicle pixels")
     p.add_argument("--sidewalk-weight", type=float, default=2.0, help="cross-entropy weight of the sidewalk class")
     p.add_argument("--photometric-weight", type=float, default=0.0,
                    help="> 0 adds the original's self-supervised loss on Drive triplets")
@@ -127,16 +128,26 @@ def to_batch(images: np.ndarray, depth: np.ndarray, ids: np.ndarray,
 
 # ---------------------------------------------------------------- losses
 
-def depth_loss(outputs: dict[str, torch.Tensor], gt: torch.Tensor) -> torch.Tensor:
-    """Mean over scales of log-L1 to the metric depth; sky (inf) is pulled to max depth."""
+def depth_loss(outputs: dict[str, torch.Tensor], gt: torch.Tensor, ids: torch.Tensor | None = None,
+               vehicle_weight: float = 1.0) -> torch.Tensor:
+    """Mean over scales of log-L1 to the metric depth; sky (inf) is pulled to max depth.
+
+    Vehicle pixels can be weighted up: the distance to vehicles is read from this depth downstream.
+    """
+    import torch
     import torch.nn.functional as F
+
     target = gt.clamp(MIN_DEPTH, MAX_DEPTH)
     log_target = target.log()
+    weight = torch.ones_like(gt)
+    if ids is not None and vehicle_weight != 1.0:
+        weight = weight + (vehicle_weight - 1.0) * torch.isin(ids, torch.tensor(VEHICLE_TRAIN_IDS)).float()
+    weight = weight / weight.mean()
     total = 0.0
     for r in range(4):
         disp = F.interpolate(outputs[f"disp_{r}"], size=gt.shape[-2:], mode="bilinear", align_corners=False)
         _, pred = disp_to_depth(disp[:, 0])
-        total = total + (pred.log() - log_target).abs().mean()
+        total = total + ((pred.log() - log_target).abs() * weight).mean()
     return total / 4
 
 
@@ -366,7 +377,7 @@ def train(args: argparse.Namespace) -> int:
         for group in opt.param_groups:
             group["lr"] = lr
         outputs = model(x)
-        l_depth, l_seg = depth_loss(outputs, gt), seg_loss(outputs, ids, args.sidewalk_weight)
+        l_depth, l_seg = depth_loss(outputs, gt, ids, args.vehicle_depth_weight), seg_loss(outputs, ids, args.sidewalk_weight)
         loss = l_depth + args.seg_weight * l_seg
         if photometric is not None:
             loss = loss + args.photometric_weight * photometric(model, rng)
