@@ -144,6 +144,7 @@ def draw_ground(ctx: Ctx) -> None:
             c = world.lane_centre(lane)
             for off in (-0.85, 0.85):
                 _fill(cv.image, _ground_poly(ctx, ds_t, c + off - 0.3, c + off + 0.3, 0.0), dark)
+    draw_cross_streets(ctx)
     draw_markings(ctx)
     draw_crosswalks(ctx)
     draw_shadows(ctx)
@@ -391,10 +392,15 @@ def draw_vehicle(ctx: Ctx, v: Vehicle, rear: float) -> None:
     yaw = ctx.road.yaw(rear + v.length / 2) + (math.pi if v.oncoming else 0.0)
     origin = ctx.road.point(rear + v.length if v.oncoming else rear, v.lat, 0.0)[0]
     face_z = v.length if v.oncoming else 0.0   # local z of the face nearest to the ego
-    near_face = ctx.to_cam(_local_to_world(origin, yaw, np.array([[0.0, v.height / 2, face_z]])))[0]
+    braking = ctx.braking.get(v.track_id, v.braking) and not v.oncoming
+    _draw_vehicle_at(ctx, v, origin, yaw, (0.0, v.height / 2, face_z), braking)
+
+
+def _draw_vehicle_at(ctx: Ctx, v: Vehicle, origin: np.ndarray, yaw: float, near_local: tuple, braking: bool) -> None:
+    """Register the vehicle's ground truth (distance: camera z of near_local) and draw its boxes."""
+    near_face = ctx.to_cam(_local_to_world(origin, yaw, np.array([near_local], np.float64)))[0]
     inst = ctx.add_object(category=C.CATEGORY_VEHICLE, label="vehicle", kind=v.kind, track_id=v.track_id,
                           distance=float(near_face[2]))
-    braking = ctx.braking.get(v.track_id, v.braking) and not v.oncoming
     lights_on = ctx.dark or braking
     px = ctx.cam.fx * 2.0 / max(near_face[2], 0.3)   # on-screen width of the vehicle [px]
     if px < 16:   # level of detail: one box of the full silhouette with its lamps
@@ -405,6 +411,53 @@ def draw_vehicle(ctx: Ctx, v: Vehicle, rear: float) -> None:
             continue
         draw_box(ctx, b, origin, yaw, VEHICLE_CLS[v.kind], inst, emissive_on=lights_on, detail=px >= 8,
                  tops=px >= 40)
+
+
+def draw_cross_vehicle(ctx: Ctx, p: Prop) -> None:
+    """Cross traffic at a signalised junction: waits beside the road, crosses while the ego's light
+    is red (seen from the side)."""
+    ds = p.s - ctx.s_ego
+    if ds < 3.0 or ds > VIEW_FAR:
+        return
+    v, direction = p.params["vehicle"], p.params["dir"]
+    cycle = (ctx.t + p.params["phase"]) % 20.0
+    run = max(cycle - 12.0, 0.0)   # seconds into the ego's red phase
+    x = -38.0 + p.params["offset"] + 9.5 * run          # front position along the cross street
+    lat = x * direction
+    yaw = ctx.road.yaw(ds) + direction * math.pi / 2
+    origin = ctx.road.point(ds, lat - direction * v.length, 0.0)[0]   # rear of the vehicle
+    side = v.boxes[0].x1 if direction > 0 else v.boxes[0].x0          # its flank that faces the ego
+    _draw_vehicle_at(ctx, v, origin, yaw, (side, v.height / 2, v.length / 2), False)
+
+
+def draw_cross_streets(ctx: Ctx) -> None:
+    """Asphalt of the side streets at junctions (drawn under the main road's markings)."""
+    cv = ctx.canvas
+    col = ctx.lit(ctx.cfg.road_color)
+    for a, b in ctx.cross:
+        lo, hi = a - ctx.s_ego, b - ctx.s_ego
+        if hi < 1.0 or lo > 250.0:
+            continue
+        poly = _ground_poly(ctx, np.linspace(max(lo, 1.0), hi, 3), -60.0, 60.0, 0.0)
+        _fill(cv.image, poly, col)
+        _fill(cv.label, poly, C.ROAD)
+
+
+def _outside_cross(ctx: Ctx, a: float, b: float) -> list[tuple[float, float]]:
+    """Parts of the absolute arc interval [a, b] that do not overlap a side street."""
+    parts = [(a, b)]
+    for c0, c1 in ctx.cross:
+        nxt = []
+        for lo, hi in parts:
+            if hi <= c0 - 1.0 or lo >= c1 + 1.0:
+                nxt.append((lo, hi))
+                continue
+            if lo < c0 - 1.0:
+                nxt.append((lo, c0 - 1.0))
+            if hi > c1 + 1.0:
+                nxt.append((c1 + 1.0, hi))
+        parts = nxt
+    return parts
 
 
 def _lod_box(v: Vehicle) -> M.Box:
@@ -430,9 +483,16 @@ def visible_props(ctx: Ctx, kinds: tuple[str, ...]) -> list[Prop]:
 
 
 def draw_building(ctx: Ctx, p: Prop) -> None:
+    for a, b in _outside_cross(ctx, p.s, p.s + p.params["length"]):
+        _draw_building_part(ctx, p, a - ctx.s_ego, b - ctx.s_ego)
+
+
+def _draw_building_part(ctx: Ctx, p: Prop, lo_ds: float, hi_ds: float) -> None:
+    """The building's block between arc lengths lo_ds and hi_ds (relative), windows anchored to
+    the building's real start."""
     ds0 = p.s - ctx.s_ego
-    length, side = p.params["length"], p.params["side"]
-    lo, hi = max(ds0, 1.0), min(ds0 + length, 200.0)
+    side = p.params["side"]
+    lo, hi = max(lo_ds, 1.0), min(hi_ds, 200.0)
     if hi - lo < 1.0 or ctx.cam.fy * p.params["height"] / lo < 1.0:
         return
     yaw = ctx.road.yaw((lo + hi) / 2)
@@ -446,7 +506,7 @@ def draw_building(ctx: Ctx, p: Prop) -> None:
     if fy_px > 2.5:   # window grid anchored to the building's real start (no swimming when cut)
         face_x = x0 if side > 0 else x1
         batches["left" if side > 0 else "right"] = _window_batches(ctx, p, ds0 - lo, hi - lo, face_x, "side")
-        if ds0 >= 1.0:
+        if abs(lo - lo_ds) < 1e-6 and lo_ds == ds0:
             batches["rear"] = _window_batches(ctx, p, 0.0, depth, x0, "front")
     draw_box(ctx, b, origin, yaw, C.BUILDING, -1, batches=batches, shop_band=ctx.lit(STYLE_COLORS[style], 0.55))
 
@@ -553,6 +613,8 @@ def _tree_shape(p: Prop) -> list[tuple[np.ndarray, float]]:
 def draw_tree(ctx: Ctx, p: Prop) -> None:
     ds = p.s - ctx.s_ego
     if ds < 1.5 or ds > 200 or ctx.cam.fx * p.params["crown"] / ds < 0.5:   # sub-pixel: skip
+        return
+    if any(c0 - 1.0 < p.s < c1 + 1.0 for c0, c1 in ctx.cross):   # not in a side street
         return
     h, r = p.params["height"], p.params["crown"]
     greens = [(40, 110, 60), (30, 90, 45), (50, 130, 80), (35, 100, 90)]
@@ -858,10 +920,12 @@ def render_world(world: World, t: float, cam: CameraModel, frame_index: int = 0)
     ctx = Ctx(world, t, cam)
     ctx.points_glow = []
     ctx.vehicle_poses = vehicle_poses(ctx)
+    ctx.cross = [(p.s, p.s + p.params["width"]) for p in visible_props(ctx, ("cross_street",))]
     draw_sky(ctx)
     draw_ground(ctx)
     drawers = {"building": draw_building, "tree": draw_tree, "lamp": draw_lamp, "light": draw_light,
-               "sign": draw_sign, "person": draw_person, "crossing_person": draw_person}
+               "sign": draw_sign, "person": draw_person, "crossing_person": draw_person,
+               "cross_vehicle": draw_cross_vehicle}
     # near to far: hidden faces then fail the depth test early and skip texturing / copying
     items = [(max(p.s - ctx.s_ego, 0.0), 0, i, p) for i, p in enumerate(visible_props(ctx, tuple(drawers)))]
     items += [(max(rear, 0.0), 1, i, (v, rear)) for i, (v, rear) in enumerate(ctx.vehicle_poses)]

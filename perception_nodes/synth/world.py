@@ -372,6 +372,15 @@ def _chunk_crossing(world: World, rng: Dice, s0: float, props: list[Prop], next_
             "side": side, "off": state_off, "phase": phase, "height": float(rng.uniform(2.6, 3.4)),
             "overhead": overhead and side > 0}, track_id=next_id()))
     props.append(Prop("crosswalk", s_stop, 0.0, {"width": 4.0}))
+    if rng.random() < 0.7:   # a side street just past the light, with cross traffic on our red
+        c0, width = s_stop + 4.5, float(rng.uniform(7.0, 10.0))
+        props.append(Prop("cross_street", c0, 0.0, {"width": width}))
+        for k in range(rng.choice([0, 1, 1, 2])):
+            v = world._vehicle(rng, next_id(), 0, 0.0, 0.0)
+            direction = 1 if k == 0 else -1
+            props.append(Prop("cross_vehicle", c0 + width * (0.72 if direction > 0 else 0.28), 0.0,
+                              {"vehicle": v, "dir": direction, "phase": phase, "offset": float(rng.uniform(0, 6))},
+                              track_id=v.track_id))
     for _ in range(int(rng.integers(0, 4))):
         props.append(Prop("crossing_person", s_stop + rng.uniform(0.5, 3.5), 0.0, _person_params(rng, crossing=True),
                           track_id=next_id()))
