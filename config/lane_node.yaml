@@ -17,5 +17,7 @@ lane_node:
     static_roi_top_right: 0.60
     static_roi_bottom_left: 0.0
     static_roi_bottom_right: 1.0
+    lane_width_m: 3.3           # ego lane with one unmarked edge: width prior on a flat road
+    camera_height_m: 1.5
     max_pending: 30
     threads: 1

@@ -197,8 +197,11 @@ def test_ego_lane_positions_polygon_area_offset():
     capped = ego_mod.ego_lane(lines[:2], roi)
     assert capped.polygon[:, 0].max() == pytest.approx(59 + 49, abs=1)
     edge_roi = static_trapezoid(w, h, top_y=0.0, top_left=0.0, top_right=0.8, bottom_right=0.8)
-    to_edge = ego_mod.ego_lane([lines[1]], edge_roi)
+    to_edge = ego_mod.ego_lane([lines[1]], edge_roi, width_ratio=None)
     assert to_edge.polygon[:, 0].max() == pytest.approx(0.8 * (w - 1), abs=1)
+    # no neighbour: the flat-road prior width_ratio * (y - ROI top) = 1.0 * 99 px at the bottom row
+    prior = ego_mod.ego_lane([lines[1]], edge_roi, width_ratio=1.0)
+    assert prior.polygon[:, 0].max() == pytest.approx(59 + 99, abs=1)
     assert ego_mod.ego_lane([], roi).mask is None
 
 

@@ -70,13 +70,16 @@ def roi_edges(mask: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 
 def ego_lane(lines: list[np.ndarray], roi: Roi, step_px: float = 5.0, road_edge: bool = True,
-             width_factor: float = 1.0) -> EgoLane:
+             width_factor: float = 1.0, width_ratio: float | None = 2.2) -> EgoLane:
     """Positions, and the region between the ego lines (over their common rows) inside the ROI.
 
     With road_edge, a missing ego line (an unmarked road edge) is replaced by the ROI edge on
     that side, capped at width_factor x the neighbouring lane's width (adjacent lanes have the same
     pixel width on a row of a flat road) when an outer line on the
-    other side gives one. Without any ego line the ego lane is unknown.
+    other side gives one. Without a neighbour, the width prior of a flat road is used:
+    width_px(y) = width_ratio * (y - y_far), width_ratio = lane width / camera height (square
+    pixels; 3.3 m / 1.5 m = 2.2) and y_far the ROI's top row (the road's vanishing end); None
+    disables the prior (ROI edge only). Without any ego line the ego lane is unknown.
     """
     height, width = roi.mask.shape
     positions, left, right = line_positions(lines, width, height)
@@ -93,10 +96,17 @@ def ego_lane(lines: list[np.ndarray], roi: Roi, step_px: float = 5.0, road_edge:
     if left is None or right is None:
         edge_l, edge_r = roi_edges(roi.mask, ys)
         outer = _nearest_outer(lines, positions, POSITION_OUTER_RIGHT if left is None else POSITION_OUTER_LEFT, height)
-        if left is None:
-            xl = edge_l if outer is None else np.fmax(edge_l, xr - width_factor * (_line_x(lines, outer, ys) - xr))
+        if outer is not None:
+            span = width_factor * np.abs(_line_x(lines, outer, ys) - (xr if left is None else xl))
+        elif width_ratio is not None:
+            y_far = float(np.nonzero(roi.mask.any(axis=1))[0].min())
+            span = width_ratio * np.maximum(ys - y_far, 0.0)
         else:
-            xr = edge_r if outer is None else np.fmin(edge_r, xl + width_factor * (xl - _line_x(lines, outer, ys)))
+            span = np.full(len(ys), np.inf)
+        if left is None:
+            xl = np.fmax(edge_l, xr - span)
+        else:
+            xr = np.fmin(edge_r, xl + span)
     keep = np.isfinite(xl) & np.isfinite(xr) & (xr > xl)  # the lines meet towards the horizon: stop there
     if keep.sum() < 2:
         return result

@@ -29,6 +29,8 @@ class LaneConfig:
     roi_dilate_px: int = 15
     roi_erode_px: int = 5
     static_roi: tuple[float, float, float, float, float] = (0.55, 0.40, 0.60, 0.0, 1.0)  # top_y, tl, tr, bl, br
+    lane_width_m: float = 3.3      # width prior for an ego lane with one unmarked edge
+    camera_height_m: float = 1.5
 
 
 @dataclass
@@ -84,7 +86,7 @@ def lanes_from_outputs(confidence: np.ndarray, offset: np.ndarray, instance: np.
             continue
         smooth = fit_polyline(lane.points[inside], height, cfg.polyline_step_px, cfg.polyline_degree)
         lines.append(Line(smooth, float(lane.confidence[inside].mean())))
-    ego = ego_lane([line.points for line in lines], roi)
+    ego = ego_lane([line.points for line in lines], roi, width_ratio=cfg.lane_width_m / cfg.camera_height_m)
     for line, position in zip(lines, ego.positions):
         line.position = position
         line.points = line.points[roi.contains(line.points)]

@@ -47,6 +47,8 @@ PARAMS = [
     Param("static_roi_top_right", "static trapezoid: top-right x as a fraction of the width", 0.0, 1.0),
     Param("static_roi_bottom_left", "static trapezoid: bottom-left x as a fraction of the width", 0.0, 1.0),
     Param("static_roi_bottom_right", "static trapezoid: bottom-right x as a fraction of the width", 0.0, 1.0),
+    Param("lane_width_m", "lane width prior, used where one ego-lane edge is unmarked [m]", 1.0, 10.0),
+    Param("camera_height_m", "camera height above the road, for that prior [m]", 0.1, 10.0),
     Param("max_pending", "frames waiting for their segmentation at most", 1, 1000, read_only=True),
     Param("threads", "torch CPU threads", 1, 64, read_only=True),
 ]
@@ -94,6 +96,7 @@ class LaneNode(Node):
         cfg.min_points, cfg.polyline_step_px = int(p["min_points"]), float(p["polyline_step_px"])
         cfg.polyline_degree = int(p["polyline_degree"])
         cfg.roi_dilate_px, cfg.roi_erode_px = int(p["roi_dilate_px"]), int(p["roi_erode_px"])
+        cfg.lane_width_m, cfg.camera_height_m = float(p["lane_width_m"]), float(p["camera_height_m"])
         cfg.static_roi = tuple(float(p[f"static_roi_{k}"]) for k in
                                ("top_y", "top_left", "top_right", "bottom_left", "bottom_right"))
 
