@@ -48,15 +48,13 @@ def latency_trend(latencies: list[float]) -> dict[str, float]:
             "last_third_p50": float(np.median(latencies[-third:]))}
 
 
-def summarize_results(path: str | Path, frames_in: int) -> dict[str, Any]:
-    """Summary dict of the results bag at `path` for a run that sent `frames_in` frames.
-
-    When the bag holds the player's time references, frames_in is their count (what was sent).
-    """
+def summarize_results(path: str | Path, frames_in: int | None = None) -> dict[str, Any]:
+    """Summary dict of the results bag at `path` for a run that sent `frames_in` frames
+    (None: as many as the player's time references in the bag)."""
     with BagReader(path) as bag:
         present = {t.name for t in bag.topics}
-        if TIME_REFERENCE_TOPIC in present:
-            frames_in = next(t.count for t in bag.topics if t.name == TIME_REFERENCE_TOPIC)
+        if frames_in is None:
+            frames_in = next((t.count for t in bag.topics if t.name == TIME_REFERENCE_TOPIC), 0)
         nodes = {}
         for node, topic in NODE_TOPICS.items():
             stamps, processing = set(), []

@@ -212,12 +212,21 @@ def replay(bag: str | Path, out: Path, topic: str = "", graph_name: str = "full.
             launcher.stop()
             progress.close()
         player_log = launcher.logs("bag_player")
-    summary = summarize_results(out / "results", frames_in) if (out / "results" / "metadata.yaml").exists() \
-        else {"frames_in": frames_in, "nodes": {}, "stage_latency_ms": {}, "graph_fps": float("nan"), "scenes": 0}
+    sent = _frames_sent(player_log)  # what the player says it sent; else the time references recorded
+    summary = summarize_results(out / "results", sent) if (out / "results" / "metadata.yaml").exists() \
+        else {"frames_in": sent or 0, "nodes": {}, "stage_latency_ms": {}, "graph_fps": float("nan"), "scenes": 0}
     summary.update(bag=str(bag_path), topic=info.name, hud_video=str(out / "hud.mp4"),
                    hud_video_frames=_video_frames(out / "hud.mp4"), results_bag=str(out / "results"),
                    player=[line for line in player_log if "done:" in line][-1:], problem=problem)
     return summary
+
+
+def _frames_sent(player_log: list[str]) -> int | None:
+    import re
+
+    found = [re.search(r"done: (\d+) frames sent", line) for line in player_log]
+    counts = [int(m.group(1)) for m in found if m]
+    return counts[-1] if counts else None
 
 
 def _with(spec: Any, **parameters: Any) -> Any:

@@ -25,6 +25,7 @@ from collections import deque
 from typing import Any
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -66,6 +67,7 @@ OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=R
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SETTLE_S = 1.0
+ACK_TIMEOUT_S = 5.0
 TIME_REFERENCE_TOPIC = "/bag_player/time_reference"
 STAMPS_KEPT = 256  # per wait_for topic; a consumer answers recent frames only
 
@@ -287,6 +289,7 @@ class BagPlayer(Node):
 
     def _finish(self, elapsed_s: float) -> None:
         self.done_pub.publish(Empty())
+        self._wait_for_acks()
         fps = self.sent / elapsed_s if elapsed_s > 0 else 0.0
         self.get_logger().info(
             f"done: {self.sent} frames sent from {self.bag.path} in {elapsed_s:.1f} s ({fps:.1f} FPS); "
@@ -294,6 +297,13 @@ class BagPlayer(Node):
         if self.p["exit_when_done"]:
             self._stop.wait(0.5)  # let the done message and the last frame reach late readers
             rclpy.try_shutdown()
+
+    def _wait_for_acks(self) -> None:
+        """Until every reliable reader has acknowledged what we sent: a sample lost on a loaded
+        machine is repaired only at the next heartbeat (seconds), after our exit it never is."""
+        for pub in (self.time_ref_pub, self.info_pub, self.publisher, self.done_pub):
+            if pub is not None and not pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S)):
+                self.get_logger().warning(f"{pub.topic_name}: not every reader acknowledged the last messages")
 
     def close(self) -> None:
         self._stop.set()
