@@ -20,6 +20,7 @@ from typing import Any, TextIO
 DEMO_SEED = 2_500_000  # test split, away from the eval drives that start at 2_000_000
 DOMAIN_LOCKS = Path("/tmp/roadsense-ros-domains")  # shared with test/harness.py: no two graphs meet
 DOMAINS = range(10, 102)
+RESULTS_GRACE_S = 3.5
 # full.yaml waits long for every result of a lockstep replay; a replay at a rate uses the nodes' defaults
 REPLAY_ONLY_PARAMETERS = {"lane_node": ("roi_timeout_s",), "distance_node": ("sync_timeout_s",),
                           "gui_node": ("sync_timeout_s",)}
@@ -206,7 +207,9 @@ def replay(bag: str | Path, out: Path, topic: str = "", graph_name: str = "full.
         try:
             launcher.start()
             problem = _wait_for_player(launcher, progress, frames_in, timeout_s, duration_s)
-            time.sleep(1.0)  # the last frame's results are still on their way to the recorder / gui
+            # the last frame's results are on their way to the recorder / gui; a sample lost on a busy
+            # machine is repaired at the writer's next heartbeat (Fast DDS: every 3 s)
+            time.sleep(RESULTS_GRACE_S)
         finally:
             print(flush=True)
             launcher.stop()
