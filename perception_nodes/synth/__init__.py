@@ -1,4 +1,13 @@
-"""Synthetic driving world with exact ground truth (API: docs/SYNTH_API.md)."""
+"""Synthetic driving world with exact ground truth (API: docs/SYNTH_API.md).
+
+camera.py   CameraModel (pinhole over a flat ground plane, .scaled(w, h))
+world.py    scene configuration, road geometry, actors, roadside chunks, ego motion
+render.py   one instant of a World -> SynthFrame (ground pass, props, lighting, sensor, GT)
+raster.py   z-buffered rasteriser of planar polygons (image, depth, class and instance ids)
+models.py   box models of cars / buses / trucks; textures.py signs and traffic-light heads
+drive.py    render_scene, Drive, SPLITS; dataset.py export / SynthDataset; camera_source.py the
+            camera_node's synthetic source; viz.py colour maps and contact sheets; bench.py speed
+"""
 from __future__ import annotations
 
 from .camera import CameraModel
