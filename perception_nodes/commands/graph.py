@@ -134,7 +134,8 @@ def _wait_for_player(launcher: Any, progress: Progress, frames: int, timeout_s: 
         if duration_s and progress.scenes and now - started >= duration_s + progress.first_scene_s:
             return ""
         text = (f"  {progress.scenes}/{frames} frames through the graph, {now - started:.0f} s, "
-                f"latest end-to-end latency {progress.latest_ms:.0f} ms")
+                f"latest end-to-end latency {progress.latest_ms:.0f} ms" if progress.scenes else
+                f"  starting the nodes (loading the networks), {now - started:.0f} s")
         if tty:  # one updating line on a terminal, a line every 10 s in a log
             print(f"\r{text}   ", end="", flush=True)
         elif now - last_line >= 10.0:
