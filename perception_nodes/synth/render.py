@@ -16,6 +16,7 @@ from .raster import Canvas, Face, clip_polygon
 from .types import LaneGT, ObjectGT, SynthFrame
 from .world import CHUNK, GROUND_FAR, SIDE_Y, TERRAIN, VIEW_FAR, Prop, RoadFrame, Vehicle, World
 
+MAX_OBJECTS = 254          # instance ids live in the high byte of the label buffer
 PROP_FAR = 200.0          # roadside props beyond this arc length are not drawn
 LANE_FAR = 120.0          # lane ground truth is sampled up to this arc length
 MARK_W = 0.15
@@ -54,6 +55,9 @@ class Ctx:
         return self.cam.world_to_cam(pts)
 
     def add_object(self, **info) -> int:
+        """Register an object's ground truth; its instance id (-1 once the 8-bit id space is full)."""
+        if len(self.objects) >= MAX_OBJECTS:
+            return -1
         self.objects.append(info)
         return len(self.objects) - 1
 
