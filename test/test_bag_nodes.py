@@ -18,7 +18,6 @@ from sensor_msgs.msg import CameraInfo, Image, TimeReference
 from std_msgs.msg import Empty, Header
 
 from perception_nodes.bag import BagReader, typestore
-from perception_nodes.core.image_codec import image_to_numpy
 from perception_nodes.nodes.common import LATEST_ONLY, stamp_to_ns
 
 N_FRAMES = 20
