@@ -134,9 +134,11 @@ class Canvas:
         # denom is linear in (xn, yn): its sign over the ROI is known from the corners
         safe = all(c * d > 0 for c in (float(denom[0, 0]), float(denom[0, -1]), float(denom[-1, 0]), float(denom[-1, -1])))
         d = np.float32(d)
-        with np.errstate(divide="ignore", invalid="ignore"):
+        if safe:   # denominator has one sign over the ROI: no zero, no warnings to silence
             z = np.divide(d, denom, out=denom)
-        if not safe:
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                z = np.divide(d, denom, out=denom)
             z[~(z > NEAR_Z)] = np.inf
         # rasterised edge pixels can lie just outside the polygon, where the plane extrapolates
         # wildly at grazing angles: the depth over a convex polygon stays within its vertices' range
