@@ -5,7 +5,7 @@ lane_node:
     n_blocks: 0                 # 0: every hourglass block in the checkpoint
     threshold_point: 0.0        # 0: the weights' own (published checkpoints: the original 0.96)
     threshold_instance: 0.08
-    min_points: 6               # "more than 5"
+    min_points: 0               # 0: the weights' own (published checkpoints: the original 6, "more than 5")
     polyline_step_px: 10.0
     polyline_degree: 2
     dynamic_roi: true           # pair with /perception/depth_seg of the same stamp

@@ -56,6 +56,7 @@ def _eval(args: argparse.Namespace) -> int:
     report.print_table(title, ["metric", "value"], [
         ["lane IoU (mean)", figures["lane_iou"]], ["share of frames IoU > 0.5", figures["lane_share_iou_gt_0_5"]],
         ["frames", figures["lane_frames"]], ["key-point threshold", figures["lane_threshold_point"]],
+        ["min points per lane", figures["lane_min_points"]],
         ["module ms (mean)", figures["lane_ms_mean"]]])
     report.write_json(args.json, {k: v for k, v in figures.items() if k != "lane_ious"})
     return 0

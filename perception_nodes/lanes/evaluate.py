@@ -17,7 +17,8 @@ gives IoU 0.
 ROI source: `segmenter(bgr) -> class-id map` when given (e.g. SGDepth's segmentation); else
 roi="gt" uses the frame's true class ids (road id 0), roi="static" the fallback trapezoid.
 weights None -> the bundled perception_nodes/weights/pinet_synth.pt; threshold_point None -> the
-key-point threshold stored with the weights (published checkpoints: the original 0.96).
+key-point threshold stored with the weights (published checkpoints: the original 0.96); likewise
+the minimum points per lane (published: 6).
 """
 from __future__ import annotations
 
@@ -94,31 +95,35 @@ def evaluate_lanes(seed: int, frames: int, weights: str | None = None, *,
         "lane_roi": "segmenter" if segmenter is not None else roi,
         "lane_ms_mean": float(np.mean(ms)) if ms else float("nan"),
         "lane_threshold_point": detector.cfg.threshold_point,
+        "lane_min_points": detector.cfg.min_points,
         "lane_ious": [float(v) for v in arr],
     }
 
 
-def sweep_thresholds(seed: int, frames: int, weights: str, thresholds: list[float], *, threads: int = 1,
-                     width: int = 1280, height: int = 720) -> dict[float, float]:
-    """Mean lane IoU per key-point threshold, each scene rendered and run through the network once.
-
-    For calibrating the threshold of our weights on the VAL split (never on the test split).
+def sweep_postprocess(seed: int, frames: int, weights: str, variants: dict[str, dict], *, threads: int = 1,
+                      width: int = 1280, height: int = 720) -> dict[str, float]:
+    """Mean lane IoU per post-processing variant (LaneConfig field overrides), each scene rendered and
+    run through the network once. For calibrating our weights on the VAL split, never on the test split.
     """
+    import copy
+
     from perception_nodes.lanes.pipeline import LaneDetector, lanes_from_outputs, make_roi, preprocess
     from perception_nodes.synth import CameraModel, render_scene
 
     torch.set_num_threads(threads)
     detector = LaneDetector.from_weights(weights)
     camera = CameraModel().scaled(width, height)
-    ious: dict[float, list[float]] = {t: [] for t in thresholds}
+    ious: dict[str, list[float]] = {name: [] for name in variants}
     for i in range(frames):
         frame = render_scene(seed + i, camera=camera)
         outputs = [t[0].float().numpy() for t in detector.infer(preprocess(frame.image, detector.input_hw,
                                                                              detector.resize))]
         roi = make_roi(frame.class_ids, (width, height), detector.cfg)
         truth = polygon_mask(frame.ego_lane_polygon, width, height)
-        for t in thresholds:
-            detector.cfg.threshold_point = t
-            _, ego = lanes_from_outputs(*outputs, roi, detector.cfg)
-            ious[t].append(mask_iou(ego.mask, truth))
-    return {t: float(np.mean(v)) for t, v in ious.items()}
+        for name, overrides in variants.items():
+            cfg = copy.copy(detector.cfg)
+            for key, value in overrides.items():
+                setattr(cfg, key, value)
+            _, ego = lanes_from_outputs(*outputs, roi, cfg)
+            ious[name].append(mask_iou(ego.mask, truth))
+    return {name: float(np.mean(v)) for name, v in ious.items()}

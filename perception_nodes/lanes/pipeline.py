@@ -104,7 +104,7 @@ class LaneDetector:
         self.input_hw = input_hw
         self.cfg = cfg or LaneConfig()
         self.resize = resize
-        self.weights_threshold = self.cfg.threshold_point
+        self.weights_defaults = {"threshold_point": self.cfg.threshold_point, "min_points": self.cfg.min_points}
 
     @classmethod
     def from_weights(cls, path: str, n_blocks: int | None = None, cfg: LaneConfig | None = None) -> "LaneDetector":
@@ -112,9 +112,9 @@ class LaneDetector:
         cfg = cfg or LaneConfig()
         # our weights may carry a calibrated key-point threshold (published ones: the original 0.96)
         cfg.threshold_point = float(config.get("threshold_point", cfg.threshold_point))
-        detector = cls(model, tuple(config.get("input_hw", INPUT_HW)), cfg, config.get("resize", "linear"))
-        detector.weights_threshold = cfg.threshold_point
-        return detector
+        # and a minimum lane length for their grid (the original's 6 points are for 32 grid rows)
+        cfg.min_points = int(config.get("min_points", cfg.min_points))
+        return cls(model, tuple(config.get("input_hw", INPUT_HW)), cfg, config.get("resize", "linear"))
 
     @torch.inference_mode()
     def infer(self, tensor: torch.Tensor) -> list[torch.Tensor]:

@@ -34,7 +34,8 @@ PARAMS = [
     Param("threshold_point", "key-point threshold on the raw confidence; 0 = the value stored with the "
                              "weights (the published checkpoints: the original 0.96)", 0.0, 2.0),
     Param("threshold_instance", "instance clustering distance threshold (original: 0.08)", 0.0, 10.0),
-    Param("min_points", "a lane needs at least this many key points (original: 6, i.e. more than 5)", 2, 100),
+    Param("min_points", "a lane needs at least this many key points; 0 = the value stored with the weights "
+                        "(the published checkpoints: the original 6, i.e. more than 5)", 0, 100),
     Param("polyline_step_px", "row spacing of the output polylines [px]", 1.0, 100.0),
     Param("polyline_degree", "degree of the smooth x(y) fit per lane", 1, 3),
     Param("dynamic_roi", "pair frames with /perception/depth_seg and clip lanes to the road ROI", read_only=True),
@@ -91,9 +92,11 @@ class LaneNode(Node):
 
     def _apply(self, p: dict) -> None:
         cfg = self.detector.cfg
-        cfg.threshold_point = float(p["threshold_point"]) or self.detector.weights_threshold
+        own = self.detector.weights_defaults
+        cfg.threshold_point = float(p["threshold_point"]) or own["threshold_point"]
         cfg.threshold_instance = float(p["threshold_instance"])
-        cfg.min_points, cfg.polyline_step_px = int(p["min_points"]), float(p["polyline_step_px"])
+        cfg.min_points = int(p["min_points"]) or own["min_points"]
+        cfg.polyline_step_px = float(p["polyline_step_px"])
         cfg.polyline_degree = int(p["polyline_degree"])
         cfg.roi_dilate_px, cfg.roi_erode_px = int(p["roi_dilate_px"]), int(p["roi_erode_px"])
         cfg.lane_width_m, cfg.camera_height_m = float(p["lane_width_m"]), float(p["camera_height_m"])

@@ -63,6 +63,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--export-only", action="store_true", help="no training: export out/last.pt to --export")
     p.add_argument("--export-threshold", type=float, default=0.96,
                    help="key-point threshold stored with the exported weights (calibrated on the val split)")
+    p.add_argument("--export-min-points", type=int, default=6,
+                   help="minimum key points per lane stored with the exported weights (calibrated on val)")
     p.add_argument("--export-fp32", action="store_true", help="export float32 instead of float16")
     return p
 
@@ -177,8 +179,9 @@ def save_checkpoint(path: Path, model: PINet, opt: torch.optim.Optimizer, state:
     tmp.replace(path)  # atomic: a kill mid-save never corrupts last.pt
 
 
-def export_weights(run_ckpt: Path, out: Path, fp16: bool = True, threshold_point: float = 0.96) -> None:
-    """Bundled weights: {'state_dict' (fp16 floats), 'config' (+ threshold_point), 'meta'}; BN counters int64.
+def export_weights(run_ckpt: Path, out: Path, fp16: bool = True, threshold_point: float = 0.96,
+                   min_points: int = 6) -> None:
+    """Bundled weights: {'state_dict' (fp16 floats), 'config' (+ post-processing), 'meta'}; BN counters int64.
 
     Only plain tensors / numbers / strings are written, so it loads with weights_only=True.
     """
@@ -188,8 +191,8 @@ def export_weights(run_ckpt: Path, out: Path, fp16: bool = True, threshold_point
             "scenes_rendered": int(ckpt["meta"]["scenes_rendered"]), "seed": int(ckpt["meta"]["seed"]),
             "fp16": fp16}
     out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"state_dict": state, "config": {**ckpt["config"], "threshold_point": float(threshold_point)},
-                "meta": meta}, out)
+    post = {"threshold_point": float(threshold_point), "min_points": int(min_points)}
+    torch.save({"state_dict": state, "config": {**ckpt["config"], **post}, "meta": meta}, out)
 
 
 def train(args: argparse.Namespace) -> int:
@@ -198,7 +201,8 @@ def train(args: argparse.Namespace) -> int:
     if args.export_only:
         if not args.export:
             raise ValueError("--export-only needs --export PATH")
-        export_weights(out / "last.pt", Path(args.export), not args.export_fp32, args.export_threshold)
+        export_weights(out / "last.pt", Path(args.export), not args.export_fp32, args.export_threshold,
+                       args.export_min_points)
         print(f"exported {out / 'last.pt'} to {args.export}", flush=True)
         return 0
     out.mkdir(parents=True, exist_ok=True)
@@ -262,7 +266,7 @@ def train(args: argparse.Namespace) -> int:
     print(f"done: step {step}, {trained_s / 60:.1f} min, {pool.next_seed - args.seed * 1000} scenes rendered "
           f"(render {pool.render_s:.0f} s this run); checkpoint {last}", flush=True)
     if args.export:
-        export_weights(last, Path(args.export), not args.export_fp32, args.export_threshold)
+        export_weights(last, Path(args.export), not args.export_fp32, args.export_threshold, args.export_min_points)
         print(f"exported {args.export}", flush=True)
     return 0
 
