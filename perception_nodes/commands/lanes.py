@@ -58,7 +58,7 @@ def _eval(args: argparse.Namespace) -> int:
         ["frames", figures["lane_frames"]], ["key-point threshold", figures["lane_threshold_point"]],
         ["min points per lane", figures["lane_min_points"]],
         ["module ms (mean)", figures["lane_ms_mean"]]])
-    report.write_json(args.json, {k: v for k, v in figures.items() if k != "lane_ious"})
+    report.write_json(args.json, figures)  # with the per-frame IoUs ("lane_ious")
     return 0
 
 
