@@ -446,3 +446,12 @@ def test_weights_check_cli_saves_pred(tmp_path: Path, capsys: pytest.CaptureFixt
     torch.save(sd, bad)
     assert main(["weights", "check", "yolov5", str(bad)]) == 1
     assert "missing from the checkpoint: model.24.anchors" in capsys.readouterr().out
+
+
+def test_merge_sign_scores() -> None:
+    from perception_nodes.detection.detector import merge_sign_scores
+
+    pred = torch.tensor([[[1.0, 1.0, 2.0, 2.0, 0.9, 0.5, 0.2, 0.3, 0.1]]])  # 1 object class + 3 sign types
+    out = merge_sign_scores(pred, torch.tensor([1, 2, 3]))
+    assert out[0, 0, 5:].tolist() == pytest.approx([0.5, 0.0, 0.6, 0.0])
+    assert out[0, 0, :5].tolist() == pred[0, 0, :5].tolist()

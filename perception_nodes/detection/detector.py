@@ -161,6 +161,11 @@ class YoloDetector:
         self.model, self.names = model.eval(), list(names)
         self.input_hw, self.iou, self.max_det, self.auto = tuple(input_hw), iou, max_det, auto
         self.conf = torch.as_tensor(conf, dtype=torch.float32).expand(model.nc).clone()
+        # with a sign-type classifier downstream, a box's "sign" score is the summed probability
+        # of the 15 types (their split would otherwise hide a sure sign of an unsure type)
+        self.merge_signs = False
+        self._sign_cols = torch.tensor([i for i, n in enumerate(self.names) if n in classes.SIGN_CLASSES],
+                                       dtype=torch.long)
 
     def preprocess(self, image_bgr: np.ndarray):
         padded, info = letterbox(image_bgr, self.input_hw, auto=self.auto)
@@ -175,6 +180,8 @@ class YoloDetector:
         tensor, info = self.preprocess(image_bgr)
         t1 = time.perf_counter()
         pred = self.raw(tensor)
+        if self.merge_signs and len(self._sign_cols) > 1:
+            pred = merge_sign_scores(pred, self._sign_cols)
         t2 = time.perf_counter()
         det = non_max_suppression(pred, self.conf, self.iou, self.max_det)[0]
         boxes = boxes_to_original(det[:, :4], info)
@@ -184,6 +191,16 @@ class YoloDetector:
         t3 = time.perf_counter()
         out.timings_ms = {"pre": (t1 - t0) * 1e3, "net": (t2 - t1) * 1e3, "post": (t3 - t2) * 1e3}
         return out
+
+
+def merge_sign_scores(pred: torch.Tensor, sign_cols: torch.Tensor) -> torch.Tensor:
+    """Sign channels of [bs, N, 5+nc]: the most likely type keeps the summed sign probability, others 0."""
+    out = pred.clone()
+    probs = pred[..., 5 + sign_cols]
+    best = probs.argmax(-1, keepdim=True)
+    merged = torch.zeros_like(probs).scatter_(-1, best, probs.sum(-1, keepdim=True).clamp(max=1.0))
+    out[..., 5 + sign_cols] = merged
+    return out
 
 
 @dataclass
@@ -219,6 +236,9 @@ class DetectionPipeline:
         self.light_classifier = light_classifier
         self.sign_classifier = sign_classifier
         self.sign_iou = sign_iou
+        for detector in self.detectors:
+            if hasattr(detector, "merge_signs"):
+                detector.merge_signs = sign_classifier is not None
 
     def __call__(self, image_bgr: np.ndarray) -> Detections:
         parts = [d(image_bgr) for d in self.detectors]
