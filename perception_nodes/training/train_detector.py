@@ -218,7 +218,7 @@ def paste_objects(image: np.ndarray, boxes: np.ndarray, labels: np.ndarray, name
         if kind == "sign":
             sign_type = int(rng.integers(1, classes.NUM_SIGN_TYPES + 1))
             tex, alpha = textures.sign_texture(sign_type)
-            size = rng.uniform(6, 44)
+            size = float(np.exp(rng.uniform(np.log(6), np.log(110))))  # near signs are rare in the world
             tw, th = max(int(round(size * rng.uniform(0.85, 1.0))), 3), max(int(round(size)), 3)
             label = classes.SIGN_NAMES[sign_type]
         else:
