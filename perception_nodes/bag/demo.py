@@ -59,8 +59,8 @@ def _features(frames: list[Any]) -> set[str]:
         found.add("unmarked road")
     elif all(f.lanes for f in frames):
         found.add("marked lanes")
-    if frames[0].meta.get("time_of_day") == "dusk":
-        found.add("dusk")
+    if frames[0].meta.get("time_of_day") in ("dusk", "night"):
+        found.add("low light")
     if _lead_closing(frames):
         found.add("lead vehicle approaching")
     if any(d < TOO_CLOSE_M for f in frames for d in _central_vehicles(f).values()):
@@ -85,8 +85,8 @@ def _lead_closing(frames: list[Any]) -> bool:
 # candidate has them all (and the gap is reported in the ground truth's segment "missing")
 SEGMENT_WANTS = {
     "city": (["marked lanes", "lights changing", "pedestrians"], ["signs"]),
-    "approach": (["marked lanes", "lead vehicle approaching"], ["dusk", "signs"]),
-    "unmarked": (["unmarked road"], ["signs", "pedestrians"]),
+    "approach": (["marked lanes", "lead vehicle approaching"], ["low light", "signs"]),
+    "unmarked": (["unmarked road"], ["signs", "pedestrians", "low light"]),
 }
 
 

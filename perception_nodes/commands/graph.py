@@ -437,7 +437,7 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     demo = groups["synth"].add_parser(
         "demo-bag", help="render the bundled demo drive (rosbag2 MCAP of CompressedImage + ground truth)",
         description="Render a continuous synthetic drive of a few segments (city with changing lights, "
-                    "pedestrians and signs; a lead vehicle approached at dusk; an unmarked road) into a "
+                    "pedestrians and signs; a lead vehicle approached; an unmarked road; dusk or night where found) into a "
                     "rosbag2 MCAP bag of JPEG CompressedImage frames, with <out>_gt.json beside it.")
     demo.add_argument("--out", type=Path, default=bags_dir() / "demo_drive", help="bag directory to create")
     demo.add_argument("--seconds", type=float, default=24.0, help="length of the drive (default 24)")
