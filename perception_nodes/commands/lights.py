@@ -3,6 +3,7 @@
 perception eval lights [--npz FILE] [--split val|all] [--weights PT] [--json FILE]
 perception train lights [training options; see --help]
 perception weights check regnety CHECKPOINT [--input T.pt --save-outputs O.pt]
+perception bench lights [--max-crops 8] [--repeats 30] [--threads 1] [--json FILE]
 """
 from __future__ import annotations
 
@@ -19,6 +20,13 @@ def register(groups: dict) -> None:
     train.add_argument("train_args", nargs=argparse.REMAINDER)
     train.set_defaults(func=_train)
     _register_check(_check_subparsers(groups["weights"]))
+    bench = groups["bench"].add_parser("lights", help="latency of classify() for 1..N light boxes")
+    bench.add_argument("--max-crops", type=int, default=8)
+    bench.add_argument("--repeats", type=int, default=30)
+    bench.add_argument("--threads", type=int, default=1, help="torch threads")
+    bench.add_argument("--weights", type=Path, default=None)
+    bench.add_argument("--json", type=Path, default=None)
+    bench.set_defaults(func=_bench)
 
 
 def _register_eval(group: argparse._SubParsersAction) -> None:
@@ -147,4 +155,38 @@ def _run_raw(model, input_path: Path, save_path: Path | None) -> int:
         save_path.parent.mkdir(parents=True, exist_ok=True)
         torch.save({"logits": logits.clone()}, save_path)
         print(f"wrote {save_path}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+    import torch
+
+    from perception_nodes import report
+    from perception_nodes.detection.lights import TrafficLightClassifier
+
+    torch.set_num_threads(args.threads)
+    classifier = TrafficLightClassifier(args.weights)
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (720, 1280, 3), dtype=np.uint8)  # a 1280x720 camera frame
+    rows, figures = [], {}
+    for n in range(1, args.max_crops + 1):
+        x0 = rng.uniform(0, 1200, n)
+        y0 = rng.uniform(0, 600, n)
+        boxes = np.stack([x0, y0, x0 + rng.uniform(8, 40, n), y0 + rng.uniform(20, 100, n)], 1)
+        classifier.classify(image, boxes)  # warm-up
+        times = []
+        for _ in range(args.repeats):
+            start = time.perf_counter()
+            classifier.classify(image, boxes)
+            times.append((time.perf_counter() - start) * 1000)
+        median, p90 = float(np.median(times)), float(np.percentile(times, 90))
+        rows.append([n, median, p90, median / n])
+        figures[str(n)] = {"median_ms": median, "p90_ms": p90}
+    report.print_table(f"classify() latency, crop + resize + RegNetY 56x28 + softmax "
+                       f"({args.threads} thread(s), {args.repeats} runs)",
+                       ["crops", "median ms", "p90 ms", "ms / crop"], rows)
+    report.write_json(args.json, {"threads": args.threads, "repeats": args.repeats, "latency": figures})
     return 0

@@ -4,11 +4,13 @@ Data:
 - real: ../shared/realdata/traffic_light_crops_train.npz (`images_bgr` N x 32 x 32 x 3 uint8 BGR,
   `labels` strings "red" / "yellow" / "green" / "off"). A fixed stratified split (`split_indices`,
   seed 0, 20 % of each class) is held out for validation and never trained on.
-- synthetic: crops rendered here (`render_light_crop`): housing, three lamps, one lit (none when
-  off), day / dusk / night lighting with glow, blur and noise.
-Each batch is half real (class-balanced sampling) and half synthetic. Augmentation: scale /
-shift / aspect jitter, left-right flips, resolution loss, brightness / contrast / saturation /
-gamma jitter that keeps the hue (so a red stays red), blur and noise.
+- synthetic: lights cropped from perception_nodes.synth scenes (train seeds 0.., cropped like a
+  detector box; cached under the run directory), and crops rendered here (`render_light_crop`):
+  housing, three lamps, one lit (none when off), day / dusk / night lighting with glow, blur, noise.
+Each batch is 70 % real and 30 % synthetic (half scene crops, half rendered); in every source the
+classes follow the real training split's shares (--balance 1; 0.5 measured no better).
+Augmentation: scale / shift / aspect jitter, left-right flips, resolution loss, saturation /
+brightness / gamma jitter in HSV that keeps the hue (so a red stays red), blur and noise.
 
 Seeded, resumable (runs/lights/last.pt holds model, optimiser, step and RNG states) and
 time-boxed (--max-minutes); run it again with the same arguments to continue.
@@ -16,6 +18,7 @@ time-boxed (--max-minutes); run it again with the same arguments to continue.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import time
 from pathlib import Path
@@ -27,7 +30,7 @@ import torch
 import torch.nn.functional as F
 
 from perception_nodes import classes
-from perception_nodes.detection.lights import INPUT_HW, crops_to_tensor, resize_crop
+from perception_nodes.detection.lights import INPUT_HW, crop_box, crops_to_tensor, resize_crop
 from perception_nodes.models.regnety import RegNetY
 from perception_nodes.paths import REPO_DIR, WEIGHTS_DIR, shared_dir
 
@@ -36,6 +39,7 @@ CLASS_NAMES = tuple(classes.LIGHT_NAMES[s] for s in classes.CLASSIFIER_LIGHT_STA
 SPLIT_SEED = 0
 VAL_FRACTION = 0.2
 SYNTH_TEST_SEED = 2_000_000  # the synthetic test range (docs/SYNTH_API.md)
+SYNTH_TRAIN_SEED = 0
 
 
 def default_real_npz() -> Path:
@@ -145,6 +149,46 @@ def synthetic_set(n_per_class: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return images, targets
 
 
+SCENE_CROP_HW = (64, 32)
+
+
+def scene_light_crops(seeds: Sequence[int], min_height: float = 10.0, max_occlusion: float = 0.3,
+                      pad: float = 0.08) -> tuple[np.ndarray, np.ndarray]:
+    """Lights cropped from perception_nodes.synth scenes (1280x720) the way the classifier crops a
+    detector box, stored at 64x32. Empty arrays when the synthetic world is not in this checkout."""
+    try:
+        from perception_nodes.synth import render_scene
+    except ImportError:
+        return np.zeros((0, *SCENE_CROP_HW, 3), np.uint8), np.zeros(0, np.int64)
+    states = {state: i for i, state in enumerate(classes.CLASSIFIER_LIGHT_STATES)}
+    images, targets = [], []
+    for seed in seeds:
+        frame = render_scene(int(seed))
+        for obj in frame.objects:
+            if (obj.label != "traffic_light" or obj.light_state not in states
+                    or obj.box[3] - obj.box[1] < min_height or obj.occlusion > max_occlusion):
+                continue
+            crop = crop_box(frame.image, obj.box, pad)
+            if crop is not None:
+                images.append(resize_crop(crop, SCENE_CROP_HW))
+                targets.append(states[obj.light_state])
+    if not images:
+        return np.zeros((0, *SCENE_CROP_HW, 3), np.uint8), np.zeros(0, np.int64)
+    return np.stack(images), np.array(targets, np.int64)
+
+
+def cached_scene_crops(cache: Path, first_seed: int, n_scenes: int) -> tuple[np.ndarray, np.ndarray]:
+    """scene_light_crops for seeds first_seed .. first_seed + n_scenes - 1, cached in an .npz."""
+    if cache.is_file():
+        with np.load(cache) as data:
+            if int(data["first_seed"]) == first_seed and int(data["n_scenes"]) == n_scenes:
+                return data["images_bgr"], data["targets"]
+    images, targets = scene_light_crops(range(first_seed, first_seed + n_scenes))
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(cache, images_bgr=images, targets=targets, first_seed=first_seed, n_scenes=n_scenes)
+    return images, targets
+
+
 # ------------------------------------------------------------------------------- augmentation
 def augment(image_bgr: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """A random, hue-preserving view of a crop at the classifier's input size (uint8 BGR)."""
@@ -167,16 +211,15 @@ def augment(image_bgr: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def _colour_jitter(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Brightness, contrast, saturation and gamma: they scale / blend intensities, never rotate hue."""
-    x = image.astype(np.float32) / 255.0
-    x = x * rng.uniform(0.6, 1.4)
-    x = (x - x.mean()) * rng.uniform(0.7, 1.3) + x.mean()
-    grey = x.mean(axis=2, keepdims=True)
-    x = grey + (x - grey) * rng.uniform(0.7, 1.3)
-    x = np.clip(x, 0, 1) ** rng.uniform(0.75, 1.33)
+    """Saturation, brightness and gamma jitter on S and V only: the hue of every pixel is kept
+    exactly (RGB-space gains with clipping would turn a bright red orange)."""
+    hsv = cv2.cvtColor(image.astype(np.float32) / 255.0, cv2.COLOR_BGR2HSV)
+    hsv[..., 1] = np.clip(hsv[..., 1] * rng.uniform(0.7, 1.3), 0, 1)
+    hsv[..., 2] = np.clip(hsv[..., 2] * rng.uniform(0.6, 1.3), 0, 1) ** rng.uniform(0.75, 1.33)
+    x = cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)
     if rng.random() < 0.2:
         x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.0))
-    x = x + rng.normal(0, rng.uniform(0, 0.03), x.shape)
+    x = x + rng.normal(0, rng.uniform(0, 0.03), x.shape)  # sensor noise (zero-mean)
     return (np.clip(x, 0, 1) * 255).astype(np.uint8)
 
 
@@ -214,7 +257,13 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument("--batch", type=int, default=64, help="crops per step (half real, half synthetic)")
     parser.add_argument("--lr", type=float, default=2e-3)
     parser.add_argument("--weight-decay", type=float, default=0.05)
-    parser.add_argument("--synth-fraction", type=float, default=0.5, help="share of synthetic crops per batch")
+    parser.add_argument("--synth-fraction", type=float, default=0.3, help="share of synthetic crops per batch")
+    parser.add_argument("--scenes", type=int, default=300,
+                        help="synthetic-world train scenes to crop lights from (0: rendered crops only)")
+    parser.add_argument("--test-scenes", type=int, default=100, help="synthetic-world test scenes for eval")
+    parser.add_argument("--balance", type=float, default=1.0,
+                        help="class share in batches ~ count ** balance (1: as in the data, 0: balanced)")
+    parser.add_argument("--ema-decay", type=float, default=0.998)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--max-minutes", type=float, default=15.0, help="stop (resumable) after this long")
@@ -232,12 +281,16 @@ class Trainer:
         self.args = args
         torch.manual_seed(args.seed)
         self.model = RegNetY(num_classes=NUM_CLASSES)
+        # An exponential moving average of the weights generalises better from 659 real crops
+        # than the last iterate; it is what gets evaluated and exported.
+        self.ema = copy.deepcopy(self.model).eval()
         self.optimiser = torch.optim.AdamW(self.model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
         self.step = 0
         self.rng = np.random.default_rng(args.seed)
         self.history: list[dict] = []
         self.train_seconds = 0.0
         self.last_loss = float("nan")
+        self.prior = np.full(NUM_CLASSES, 1.0 / NUM_CLASSES)  # class shares in a batch; set by train()
 
     @property
     def checkpoint_path(self) -> Path:
@@ -245,7 +298,8 @@ class Trainer:
 
     def save(self) -> None:
         self.args.out.mkdir(parents=True, exist_ok=True)
-        state = {"model": self.model.state_dict(), "optimiser": self.optimiser.state_dict(),
+        state = {"model": self.model.state_dict(), "ema": self.ema.state_dict(),
+                 "optimiser": self.optimiser.state_dict(),
                  "step": self.step, "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
                  "history": self.history, "train_seconds": self.train_seconds}
         tmp = self.checkpoint_path.with_suffix(".tmp")
@@ -255,11 +309,21 @@ class Trainer:
     def load(self) -> None:
         state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=False)
         self.model.load_state_dict(state["model"])
+        self.ema.load_state_dict(state["ema"])
         self.optimiser.load_state_dict(state["optimiser"])
         self.step, self.history = state["step"], state["history"]
         self.train_seconds = state["train_seconds"]
         self.rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
+
+    @torch.no_grad()
+    def update_ema(self) -> None:
+        decay = min(self.args.ema_decay, (1 + self.step) / (10 + self.step))
+        for ema_value, value in zip(self.ema.state_dict().values(), self.model.state_dict().values()):
+            if ema_value.is_floating_point():
+                ema_value.mul_(decay).add_(value, alpha=1 - decay)
+            else:
+                ema_value.copy_(value)
 
     def learning_rate(self) -> float:
         warmup = 100
@@ -269,22 +333,39 @@ class Trainer:
         return self.args.lr * 0.5 * (1 + np.cos(np.pi * min(progress, 1.0)))
 
 
-def class_balanced_weights(targets: np.ndarray) -> np.ndarray:
-    """Sampling probabilities giving every class the same share (yellow / off are rare)."""
+def class_prior(targets: np.ndarray, power: float) -> np.ndarray:
+    """Share of each class in training: proportional to count ** power (1 = as in the data,
+    0 = balanced). Fully balanced sampling shows a rare yellow ~7x as often as a red and biases
+    the classifier towards yellow (red crops then come out yellow)."""
+    share = np.bincount(targets, minlength=NUM_CLASSES).astype(np.float64) ** power
+    return share / share.sum()
+
+
+Pool = tuple[np.ndarray, np.ndarray, np.ndarray]  # images, targets, sampling probabilities
+
+
+def make_pool(images: np.ndarray, targets: np.ndarray, prior: np.ndarray) -> Pool:
+    """A pool sampled so that its classes follow `prior` (every class of the prior must occur)."""
     counts = np.bincount(targets, minlength=NUM_CLASSES).astype(np.float64)
-    weights = 1.0 / counts[targets]
-    return weights / weights.sum()
+    probs = prior[targets] / counts[targets]
+    return images, targets, probs / probs.sum()
 
 
-def make_batch(trainer: Trainer, images: np.ndarray, targets: np.ndarray, probs: np.ndarray
-               ) -> tuple[torch.Tensor, torch.Tensor]:
+def make_batch(trainer: Trainer, real: Pool, scenes: Pool | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """One batch: real crops, synthetic-world scene crops (if any) and rendered crops, all augmented.
+    The synthetic share (--synth-fraction) is split evenly between scene and rendered crops."""
     rng, args = trainer.rng, trainer.args
     n_synth = int(round(args.batch * args.synth_fraction))
-    picks = rng.choice(len(images), size=args.batch - n_synth, p=probs)
-    crops = [augment(images[i], rng) for i in picks]
-    labels = list(targets[picks])
-    for _ in range(n_synth):
-        cls = int(rng.integers(NUM_CLASSES))
+    n_scene = n_synth // 2 if scenes is not None else 0
+    crops, labels = [], []
+    for pool, count in ((real, args.batch - n_synth), (scenes, n_scene)):
+        if pool is not None and count:
+            images, targets, probs = pool
+            picks = rng.choice(len(images), size=count, p=probs)
+            crops += [augment(images[i], rng) for i in picks]
+            labels += targets[picks].tolist()
+    for _ in range(n_synth - n_scene):
+        cls = int(rng.choice(NUM_CLASSES, p=trainer.prior))
         crops.append(augment(render_light_crop(rng, cls), rng))
         labels.append(cls)
     return crops_to_tensor(np.stack(crops)), torch.tensor(labels, dtype=torch.long)
@@ -310,21 +391,40 @@ def export_fp16(model: RegNetY, path: Path, sets: dict[str, tuple[np.ndarray, np
     return {"fp32": fp32, "fp16": evaluate_sets(reloaded, sets), "path": str(path)}
 
 
+def synthetic_world_data(args: argparse.Namespace, prior: np.ndarray,
+                         sets: dict[str, tuple[np.ndarray, np.ndarray]]) -> Pool | None:
+    """The training pool of synthetic-world light crops (None without one of every class); adds
+    the test-seed crops to `sets` as "scene_test"."""
+    if args.scenes <= 0:
+        return None
+    images, targets = cached_scene_crops(args.out / "scene_crops_train.npz", SYNTH_TRAIN_SEED, args.scenes)
+    test = cached_scene_crops(args.out / "scene_crops_test.npz", SYNTH_TEST_SEED, args.test_scenes)
+    if len(test[1]):
+        sets["scene_test"] = test
+    print(f"synthetic-world light crops: {len(targets)} train, {len(test[1])} test", flush=True)
+    if len(np.unique(targets)) < NUM_CLASSES:
+        return None
+    return make_pool(images, targets, prior)
+
+
 def train(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     images, targets = load_crops(args.npz or default_real_npz())
     train_idx, val_idx = split_indices(targets)
+    prior = class_prior(targets[train_idx], args.balance)
+    real = make_pool(images[train_idx], targets[train_idx], prior)
     sets = {"real_val": (images[val_idx], targets[val_idx]),
             "synth_test": synthetic_set(100, SYNTH_TEST_SEED)}
+    scenes = synthetic_world_data(args, prior, sets)
     trainer = Trainer(args)
+    trainer.prior = prior
     if trainer.checkpoint_path.exists() and not args.fresh:
         trainer.load()
         print(f"resumed from {trainer.checkpoint_path} at step {trainer.step}", flush=True)
-    probs = class_balanced_weights(targets[train_idx])
     start, last_save = time.monotonic(), time.monotonic()
     while trainer.step < args.steps and time.monotonic() - start < args.max_minutes * 60:
         t0 = time.monotonic()
-        run_step(trainer, *make_batch(trainer, images[train_idx], targets[train_idx], probs))
+        run_step(trainer, *make_batch(trainer, real, scenes))
         trainer.train_seconds += time.monotonic() - t0
         if trainer.step % args.eval_every == 0 or trainer.step == args.steps:
             log_eval(trainer, sets)
@@ -335,9 +435,10 @@ def train(args: argparse.Namespace) -> dict:
     summary = {"step": trainer.step, "steps": args.steps, "finished": trainer.step >= args.steps,
                "train_minutes": trainer.train_seconds / 60, "seed": args.seed,
                "n_train_real": int(len(train_idx)), "n_val_real": int(len(val_idx)),
+               "n_scene_train": 0 if scenes is None else int(len(scenes[1])),
                "history": trainer.history}
     if summary["finished"] and args.export is not None:
-        summary["export"] = export_fp16(trainer.model, args.export, sets)
+        summary["export"] = export_fp16(trainer.ema, args.export, sets)
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
@@ -351,16 +452,17 @@ def run_step(trainer: Trainer, x: torch.Tensor, y: torch.Tensor) -> float:
     loss.backward()
     trainer.optimiser.step()
     trainer.step += 1
+    trainer.update_ema()
     trainer.last_loss = loss.item()
     return trainer.last_loss
 
 
 def log_eval(trainer: Trainer, sets: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
-    figures = evaluate_sets(trainer.model, sets)
+    figures = evaluate_sets(trainer.ema, sets)
     trainer.history.append({"step": trainer.step, "loss": trainer.last_loss,
                             **{k: v["accuracy"] for k, v in figures.items()}})
-    print(f"step {trainer.step}/{trainer.args.steps} loss {trainer.last_loss:.4f} "
-          f"real_val {figures['real_val']['accuracy']:.4f} synth_test {figures['synth_test']['accuracy']:.4f} "
+    accuracies = " ".join(f"{name} {figs['accuracy']:.4f}" for name, figs in figures.items())
+    print(f"step {trainer.step}/{trainer.args.steps} loss {trainer.last_loss:.4f} {accuracies} "
           f"({trainer.train_seconds / 60:.1f} min)", flush=True)
 
 
@@ -372,8 +474,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if "export" in summary:
         for precision in ("fp32", "fp16"):
             figs = summary["export"][precision]
-            print(f"{precision}: real_val {figs['real_val']['accuracy']:.4f} "
-                  f"synth_test {figs['synth_test']['accuracy']:.4f}", flush=True)
+            print(precision + ": " + " ".join(f"{name} {f['accuracy']:.4f}" for name, f in figs.items()),
+                  flush=True)
         print(f"wrote {summary['export']['path']}", flush=True)
     return 0
 

@@ -1,0 +1,206 @@
+"""Traffic-light colour classifier, its pre-processing, hysteresis, data split and CLI."""
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from perception_nodes import classes, cli
+from perception_nodes.detection.lights import (DEFAULT_WEIGHTS, LightStateHysteresis, TrafficLightClassifier,
+                                               crop_box, crops_to_tensor)
+from perception_nodes.training import train_lights as tl
+
+torch.set_num_threads(1)
+RED, YELLOW, GREEN, OFF, UNKNOWN = (classes.LIGHT_RED, classes.LIGHT_YELLOW, classes.LIGHT_GREEN,
+                                    classes.LIGHT_OFF, classes.LIGHT_UNKNOWN)
+
+
+@pytest.fixture(scope="module")
+def classifier() -> TrafficLightClassifier:
+    return TrafficLightClassifier()  # the bundled weights
+
+
+def _draw_light(image: np.ndarray, x: int, y: int, lit: int | None, scale: int = 1) -> tuple[int, int, int, int]:
+    """A hand-drawn vertical light (dark housing, 3 lamps, lamp `lit` 0/1/2 on, None = off); its box."""
+    w, h = 20 * scale, 48 * scale
+    cv2.rectangle(image, (x, y), (x + w, y + h), (25, 25, 25), -1)
+    lit_bgr = {0: (40, 40, 255), 1: (20, 200, 255), 2: (160, 255, 40)}
+    for lamp in range(3):
+        centre = (x + w // 2, y + int(h * (lamp + 0.5) / 3))
+        colour = lit_bgr[lamp] if lamp == lit else (45, 45, 45)
+        cv2.circle(image, centre, 6 * scale, colour, -1, cv2.LINE_AA)
+    return x, y, x + w, y + h
+
+
+def _scene() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    image = np.full((240, 320, 3), (150, 130, 110), np.uint8)  # an overcast sky
+    boxes, expected = [], []
+    for i, (lit, state) in enumerate([(0, RED), (1, YELLOW), (2, GREEN), (None, OFF)]):
+        boxes.append(_draw_light(image, 20 + 75 * i, 30, lit, scale=1 + i % 2))
+        expected.append(state)
+    return image, np.array(boxes, np.float32), np.array(expected)
+
+
+def test_bundled_weights_exist() -> None:
+    assert DEFAULT_WEIGHTS.is_file(), f"bundled weights missing: {DEFAULT_WEIGHTS}"
+
+
+def test_classify_hand_drawn_lights(classifier: TrafficLightClassifier) -> None:
+    image, boxes, expected = _scene()
+    states, confidences = classifier.classify(image, boxes)
+    assert states.dtype == np.int64 and confidences.dtype == np.float32
+    np.testing.assert_array_equal(states, expected)
+    assert (confidences > 0.5).all() and (confidences <= 1.0).all()
+
+
+def test_classify_bright_red_top_lamp_at_night(classifier: TrafficLightClassifier) -> None:
+    image = np.full((100, 100, 3), 8, np.uint8)
+    box = _draw_light(image, 40, 20, lit=0)
+    states, _ = classifier.classify(image, np.array([box]))
+    assert states.tolist() == [RED]
+
+
+def test_classify_edge_cases(classifier: TrafficLightClassifier) -> None:
+    image, boxes, expected = _scene()
+    states, conf = classifier.classify(image, np.zeros((0, 4)))
+    assert states.shape == (0,) and conf.shape == (0,)
+    odd = np.array([[400, 10, 450, 60],     # outside the image
+                    [30, 30, 30, 80],       # zero width
+                    [np.nan, 0, 10, 10]])   # not finite
+    states, conf = classifier.classify(image, odd)
+    assert states.tolist() == [UNKNOWN] * 3 and conf.tolist() == [0.0] * 3
+    corner = np.full((80, 80, 3), 120, np.uint8)
+    x0, y0, x1, y1 = _draw_light(corner, 0, 0, lit=0)
+    states, _ = classifier.classify(corner, np.array([[x0 - 3, y0 - 4, x1, y1]]))  # sticks out: clipped
+    assert states.tolist() == [RED]
+    with pytest.raises(ValueError, match="uint8 BGR"):
+        classifier.classify(image[..., 0], boxes)
+
+
+def test_crop_box_pads_and_clips() -> None:
+    image = np.arange(100 * 50 * 3, dtype=np.uint8).reshape(100, 50, 3)
+    assert crop_box(image, (10, 20, 20, 40), pad=0.1).shape == (24, 12, 3)  # 1 px / 2 px each side
+    assert crop_box(image, (-10, 90, 60, 130), pad=0.0).shape == (10, 50, 3)
+    assert crop_box(image, (60, 0, 70, 10), pad=0.0) is None
+
+
+def test_preprocessing_is_rgb_imagenet_normalised() -> None:
+    crop = np.zeros((1, 56, 28, 3), np.uint8)
+    crop[..., 2] = 255  # pure red in BGR
+    x = crops_to_tensor(crop)
+    assert x.shape == (1, 3, 56, 28)
+    assert x[0, 0, 0, 0].item() == pytest.approx((1 - 0.485) / 0.229, abs=1e-5)
+    assert x[0, 2, 0, 0].item() == pytest.approx((0 - 0.406) / 0.225, abs=1e-5)
+
+
+# -------------------------------------------------------------------------------------- hysteresis
+def test_hysteresis_new_light_waits_then_reports() -> None:
+    hyst = LightStateHysteresis(frames=3)
+    assert [hyst.update(["a"], [RED])[0] for _ in range(4)] == [UNKNOWN, UNKNOWN, RED, RED]
+
+
+def test_hysteresis_ignores_flicker_and_switches_after_n() -> None:
+    hyst = LightStateHysteresis(frames=3)
+    observed = [RED, RED, RED, GREEN, RED, GREEN, GREEN, YELLOW, GREEN, GREEN, GREEN]
+    reported = [int(hyst.update([7], [s])[0]) for s in observed]
+    assert reported == [UNKNOWN, UNKNOWN, RED, RED, RED, RED, RED, RED, RED, RED, GREEN]
+
+
+def test_hysteresis_frames_one_is_immediate_and_keys_are_independent() -> None:
+    hyst = LightStateHysteresis(frames=1)
+    assert hyst.update(["a", "b"], [RED, GREEN]).tolist() == [RED, GREEN]
+    assert hyst.update(["a", "b"], [YELLOW, GREEN]).tolist() == [YELLOW, GREEN]
+    with pytest.raises(ValueError):
+        LightStateHysteresis(frames=0)
+    with pytest.raises(ValueError):
+        hyst.update(["a"], [RED, GREEN])
+
+
+def test_hysteresis_forgets_lights_not_seen() -> None:
+    hyst = LightStateHysteresis(frames=2, max_missed=2)
+    hyst.update(["a"], [RED])
+    hyst.update(["a"], [RED])
+    for _ in range(3):
+        hyst.update(["b"], [GREEN])
+    assert hyst.update(["a"], [RED])[0] == UNKNOWN  # forgotten: starts again
+
+
+def test_box_keys_quantise_centres() -> None:
+    keys = LightStateHysteresis.box_keys(np.array([[0, 0, 10, 20], [2, 4, 14, 22], [40, 0, 50, 20]]), cell=32)
+    assert keys[0] == keys[1] == (0, 0) and keys[2] == (1, 0)
+
+
+# ------------------------------------------------------------------------------- data and training
+def test_labels_encoding() -> None:
+    assert tl.labels_to_indices(np.array(["red", "yellow", "green", "off"])).tolist() == [0, 1, 2, 3]
+    assert tl.labels_to_indices(np.array([RED, YELLOW, GREEN, OFF])).tolist() == [0, 1, 2, 3]
+    with pytest.raises(ValueError):
+        tl.labels_to_indices(np.array(["blue"]))
+
+
+def test_split_is_stratified_disjoint_and_fixed() -> None:
+    targets = np.repeat(np.arange(4), [50, 10, 30, 5])
+    train, val = tl.split_indices(targets)
+    assert len(np.intersect1d(train, val)) == 0 and len(train) + len(val) == len(targets)
+    assert np.bincount(targets[val]).tolist() == [10, 2, 6, 1]
+    np.testing.assert_array_equal(val, tl.split_indices(targets)[1])
+
+
+def test_synthetic_crops_deterministic_and_augment_shape() -> None:
+    a = tl.render_light_crop(np.random.default_rng(3), 0)
+    b = tl.render_light_crop(np.random.default_rng(3), 0)
+    np.testing.assert_array_equal(a, b)
+    out = tl.augment(a, np.random.default_rng(0))
+    assert out.shape == (56, 28, 3) and out.dtype == np.uint8
+
+
+def test_synthetic_test_crops_accuracy(classifier: TrafficLightClassifier) -> None:
+    images, targets = tl.synthetic_set(25, tl.SYNTH_TEST_SEED + 500)
+    predicted = tl.predict(classifier.model, images).argmax(1)
+    assert tl.accuracy(targets, predicted) >= 0.95
+
+
+def _eval_real_val(tmp_path) -> dict:
+    npz = tl.default_real_npz()
+    if not npz.is_file():
+        pytest.skip(f"{npz} absent (../shared not mounted): cannot evaluate on real crops")
+    out = tmp_path / "lights.json"
+    assert cli.main(["eval", "lights", "--split", "val", "--json", str(out)]) == 0
+    figures = json.loads(out.read_text())
+    assert figures["n"] == 165 and sum(map(sum, figures["confusion"])) == 165
+    return figures
+
+
+def test_real_validation_split_no_regression(tmp_path) -> None:
+    assert _eval_real_val(tmp_path)["accuracy"] >= 0.93  # the bundled weights measure 0.933
+
+
+@pytest.mark.xfail(strict=True, reason="target not yet met: bundled weights measure 0.933 on the real "
+                                       "val split (see perception_nodes/weights/regnety_lights.md)")
+def test_real_validation_split_reaches_target(tmp_path) -> None:
+    assert _eval_real_val(tmp_path)["accuracy"] >= 0.95
+
+
+# ------------------------------------------------------------------------------------------- CLI
+def test_weights_check_runs_raw_network(tmp_path, classifier: TrafficLightClassifier, capsys) -> None:
+    x = torch.randn(2, 3, 56, 28, generator=torch.Generator().manual_seed(0))
+    torch.save(x, tmp_path / "in.pt")
+    args = ["weights", "check", "regnety", str(DEFAULT_WEIGHTS), "--input", str(tmp_path / "in.pt"),
+            "--save-outputs", str(tmp_path / "out.pt")]
+    assert cli.main(args) == 0
+    assert "strict load: OK" in capsys.readouterr().out
+    logits = torch.load(tmp_path / "out.pt")["logits"]
+    with torch.inference_mode():
+        torch.testing.assert_close(logits, classifier.model(x))
+
+
+def test_weights_check_reports_bad_checkpoint(tmp_path, capsys) -> None:
+    state = torch.load(DEFAULT_WEIGHTS)
+    del state["stem.conv.weight"]
+    torch.save(state, tmp_path / "bad.pt")
+    assert cli.main(["weights", "check", "regnety", str(tmp_path / "bad.pt")]) == 1
+    out = capsys.readouterr().out
+    assert "1 key(s) missing" in out and "stem.conv.weight" in out and "FAILED" in out
