@@ -1,7 +1,8 @@
 # distance_node parameter defaults (descriptions and ranges: perception_nodes/nodes/distance_node.py)
 distance_node:
   ros__parameters:
-    method: hierarchical        # the paper's method; "median" = the median-of-box baseline
+    method: hierarchical        # the paper's method; "median" = the median-of-box baseline; "quantile" (below)
+    quantile: 10.0              # percentile of the "quantile" method
     use_mask: false             # the original code left the segmentation mask off (see `perception eval distance`)
     mask_classes: [13, 14, 15]  # car, truck, bus (Cityscapes train ids); pedestrians use person / rider
     mask_fallback: true         # mask leaves < min_valid_pixels (segmentation missed the object): measure unmasked

@@ -10,7 +10,7 @@ from perception_nodes.classes import CAR, ROAD, SKY, TRUCK
 from perception_nodes.fusion.distance import (
     DistanceConfig, average_pool, box_depth, crop_depth, gaussian_inliers, grouped_average_pool,
     hierarchical_distance, hierarchical_from_crop, invalid_to_nan, mask_by_classes, median_distance,
-    exclude_boxes, min_pool, nan_free_mean, occluders, scale_box)
+    exclude_boxes, min_pool, nan_free_mean, occluders, quantile_distance, scale_box)
 
 NAN = np.nan
 
@@ -198,7 +198,7 @@ def test_evaluate_distance_table_on_a_hand_made_frame() -> None:
                SimpleNamespace(box=(0, 0, 400, 400), category=CATEGORY_PEDESTRIAN, distance_m=40.0)]  # not a vehicle
     frame = SimpleNamespace(image=np.zeros((800, 800, 3), np.uint8), objects=objects, depth=big, class_ids=ids)
     table = evaluate_distance([frame], {"gt": ground_truth_source})["gt"]
-    assert set(table) == {v[0] for v in variants()} and len(table) == 8
+    assert set(table) == {v[0] for v in variants()} and len(table) == 12
     masked = table["hierarchical mask on"]
     assert masked["count"] == 2 and masked["share_correct"] == 0.5
     assert masked["mean_ra"] == pytest.approx((1.0 + 0.5) / 2, abs=1e-4)
@@ -244,3 +244,11 @@ def test_excluding_an_occluder_recovers_the_far_vehicle() -> None:
     assert fixed == pytest.approx(30.0, abs=1e-4)
     # excluding everything would leave nothing: keep the unexcluded crop
     assert math.isfinite(hierarchical_distance(depth, far, (100, 100), classes, cfg, [(0, 0, 100, 100)]))
+
+
+def test_quantile_distance_takes_the_near_tail() -> None:
+    depth = np.full((10, 10), 30.0, np.float32)
+    depth[:, :2] = 10.0  # 20 % of the box at 10 m (the object's own surface), the rest bled to 30 m
+    assert quantile_distance(depth, (0, 0, 10, 10), (10, 10), config=DistanceConfig(quantile=10)) == 10.0
+    assert quantile_distance(depth, (0, 0, 10, 10), (10, 10), config=DistanceConfig(quantile=50)) == 30.0
+    assert math.isnan(quantile_distance(np.zeros((10, 10), np.float32), (0, 0, 10, 10), (10, 10)))

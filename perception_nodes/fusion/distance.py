@@ -38,6 +38,7 @@ class DistanceConfig:
     pool_kernels: tuple[int, ...] = (2, 3, 5)
     min_valid_pixels: int = 1  # fewer valid depth pixels in the box -> invalid
     mask_fallback: bool = True  # mask leaves too few pixels (segmentation missed the object): measure unmasked
+    quantile: float = 10.0      # percentile of the "quantile" method (beyond the paper)
 
 
 def scale_box(box: Box, image_size: tuple[int, int], depth_shape: tuple[int, int]) -> tuple[int, int, int, int] | None:
@@ -240,5 +241,20 @@ def median_distance(depth: np.ndarray, box: Box, image_size: tuple[int, int],
     return float(np.median(finite))
 
 
-METHODS = {"hierarchical": hierarchical_distance, "median": median_distance}
+def quantile_distance(depth: np.ndarray, box: Box, image_size: tuple[int, int],
+                      class_ids: np.ndarray | None = None, config: DistanceConfig = DistanceConfig(),
+                      exclude: Sequence[Box] = ()) -> float:
+    """Beyond the paper: a low percentile (config.quantile) of the valid depths in the box.
+
+    Why: a network's depth bleeds the background into a vehicle's pixels, so the box's depths are
+    biased far; the near tail is where the vehicle's own surface is (see `perception eval distance`).
+    """
+    crop = box_depth(depth, box, image_size, class_ids, config, exclude).crop
+    finite = crop[np.isfinite(crop)]
+    if finite.size < max(1, config.min_valid_pixels):
+        return float("nan")
+    return float(np.percentile(finite, config.quantile))
+
+
+METHODS = {"hierarchical": hierarchical_distance, "median": median_distance, "quantile": quantile_distance}
 

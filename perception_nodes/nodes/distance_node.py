@@ -35,7 +35,9 @@ from perception_nodes.nodes.common import (LATEST_ONLY, RESULTS, Param, Stopwatc
                                            latency_ms, run_node, stamp_to_ns)
 
 PARAMS = [
-    Param("method", "distance method: 'hierarchical' (the paper's) or 'median' (baseline)", read_only=True),
+    Param("method", "distance method: 'hierarchical' (the paper's), 'median' (baseline) or 'quantile' "
+                    "(a low percentile of the box's depths; beyond the paper)", read_only=True),
+    Param("quantile", "percentile of the 'quantile' method", 0.0, 100.0, read_only=True),
     Param("use_mask", "keep only depth pixels segmented as the object's classes (original code: off)"),
     Param("mask_classes", "Cityscapes train ids kept for vehicles when use_mask (car 13, truck 14, bus 15)"),
     Param("mask_fallback", "when the mask leaves too few pixels (segmentation missed it), measure unmasked"),
@@ -75,7 +77,8 @@ STREAMS = ("detections", "depth_seg", "lanes")
 def fusion_config(p: dict[str, Any]) -> FusionConfig:
     """Node parameters -> the core's configuration."""
     distance = DistanceConfig(use_mask=bool(p["use_mask"]), mask_classes=tuple(int(c) for c in p["mask_classes"]),
-                              min_valid_pixels=int(p["min_valid_pixels"]), mask_fallback=bool(p["mask_fallback"]))
+                              min_valid_pixels=int(p["min_valid_pixels"]), mask_fallback=bool(p["mask_fallback"]),
+                              quantile=float(p["quantile"]))
     tracker = TrackerConfig(iou_threshold=float(p["iou_threshold"]), centre_threshold=float(p["centre_threshold"]),
                             max_age_s=float(p["track_max_age_s"]), alpha=float(p["alpha"]), beta=float(p["beta"]),
                             min_closing_mps=float(p["min_closing_mps"]))
