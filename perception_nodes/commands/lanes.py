@@ -23,7 +23,9 @@ def register(groups: dict) -> None:
     bench.add_argument("--weights", type=Path, default=None, help="default: the bundled pinet_synth.pt")
     bench.add_argument("--frames", type=int, default=30)
     bench.add_argument("--warmup", type=int, default=3)
-    bench.add_argument("--threads", type=int, default=2, help="torch threads (this machine: 2 cores)")
+    bench.add_argument("--threads", type=int, default=1,
+                       help="torch threads (this machine has 2 shared cores; with 2 threads on a busy machine set "
+                            "OMP_WAIT_POLICY=PASSIVE, or OpenMP spin-waiting costs ~7x)")
     bench.add_argument("--n-blocks", type=int, default=None, help="cut the network to N hourglass blocks")
     bench.add_argument("--seed", type=int, default=2_000_000, help="first synthetic test scene")
     bench.add_argument("--json", type=Path, default=None)
