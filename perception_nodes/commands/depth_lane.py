@@ -82,9 +82,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
                        f"others predicted without)", ["mask", "mean IoU", "share IoU>0.5"], rows)
     depth_rows = [[f"{name} ({'factor %.3f' % figures['fixed_factor'] if name == 'fixed' else 'per frame'})",
                    figures[f"depth_{name}_absrel"], figures[f"depth_{name}_delta"],
-                   figures[f"depth_{name}_vehicle_absrel"]] for name in ("fixed", "ground_plane")]
-    report.print_table("Depth (metric, no median scaling, gt < 80 m)",
-                       ["scale method", "AbsRel", "delta<1.25", "AbsRel vehicle px"], depth_rows)
+                   figures[f"depth_{name}_vehicle_absrel"], figures[f"depth_{name}_vehicle_median_err"],
+                   figures[f"depth_{name}_vehicles_within_10pct"]] for name in ("fixed", "ground_plane")]
+    report.print_table(f"Depth (metric, no median scaling, gt < 80 m; {figures['vehicles_scored']} vehicles)",
+                       ["scale method", "AbsRel", "delta<1.25", "AbsRel vehicle px", "vehicle median err",
+                        "vehicles within 10%"], depth_rows)
     report.write_json(args.json, figures)
     return 0
 

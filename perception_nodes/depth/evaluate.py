@@ -39,6 +39,23 @@ def depth_errors(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = Non
     return float(np.mean(np.abs(p - g) / g)), float(np.mean(ratio < 1.25)), n
 
 
+def vehicle_median_errors(pred: np.ndarray, frame, min_pixels: int = 50) -> list[float]:
+    """Per visible vehicle: |median pred - median gt| / median gt over its true pixels inside its box
+    (what a distance estimate from the depth inside a box can at best get)."""
+    errors = []
+    for obj in frame.objects:
+        if obj.label != "vehicle" or obj.occlusion > 0.5:
+            continue
+        x0, y0, x1, y1 = (int(round(v)) for v in obj.box)
+        mask = np.isin(frame.class_ids[y0:y1, x0:x1], VEHICLE_TRAIN_IDS) & np.isfinite(frame.depth[y0:y1, x0:x1])
+        if mask.sum() < min_pixels:
+            continue
+        gt = float(np.median(frame.depth[y0:y1, x0:x1][mask]))
+        if gt < MAX_EVAL_DEPTH:
+            errors.append(abs(float(np.median(pred[y0:y1, x0:x1][mask])) - gt) / gt)
+    return errors
+
+
 def upsample_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """Bilinear in disparity (as the original's eval), back to depth at size (width, height)."""
     return 1.0 / cv2.resize(1.0 / depth, size, interpolation=cv2.INTER_LINEAR)
@@ -95,6 +112,8 @@ def evaluate_depth_seg(seed: int, frames: int, weights: str | Path | None = None
             acc.add(f"{name}_absrel", absrel)
             acc.add(f"{name}_delta", delta)
             acc.add(f"{name}_vehicle_absrel", depth_errors(rel_full * factor, frame.depth, vehicles)[0])
+            for err in vehicle_median_errors(rel_full * factor, frame):
+                acc.add(f"{name}_vehicle_median_err", err)
         acc.add("ms", result.processing_ms)
         if on_frame is not None:
             on_frame(frame, result)
@@ -130,8 +149,10 @@ def _summary(acc: _Accumulator, seed: int, frames: int, fitted: int, fixed_facto
         out[key] = acc.mean(key)
         out[f"{key}_share_gt_0_5"] = acc.share_above(key, 0.5)
     for name in ("fixed", "ground_plane"):
-        for metric in ("absrel", "delta", "vehicle_absrel"):
+        for metric in ("absrel", "delta", "vehicle_absrel", "vehicle_median_err"):
             out[f"depth_{name}_{metric}"] = acc.mean(f"{name}_{metric}")
+        out[f"depth_{name}_vehicles_within_10pct"] = 1.0 - acc.share_above(f"{name}_vehicle_median_err", 0.10)
+    out["vehicles_scored"] = len(acc.values.get("fixed_vehicle_median_err", []))
     return out
 
 

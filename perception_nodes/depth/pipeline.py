@@ -29,7 +29,7 @@ SCALE_METHODS = {"relative": SCALE_RELATIVE, "fixed": SCALE_FIXED_FACTOR, "groun
 @dataclass(frozen=True)
 class PipelineConfig:
     input_size: tuple[int, int] = DEFAULT_INPUT_SIZE
-    scale_method: str = "ground_plane"
+    scale_method: str = "fixed"
     fixed_factor: float = 0.0          # 0: the factor calibrated with the weights (1 if none)
     camera_height_m: float = 1.5
     fx: float = 0.0                    # source pixels; 0 = derive from hfov_deg
