@@ -1,12 +1,15 @@
 # distance_node parameter defaults (descriptions and ranges: perception_nodes/nodes/distance_node.py)
 distance_node:
   ros__parameters:
-    method: hierarchical        # the paper's method; "median" = the median-of-box baseline; "quantile" (below)
+    # Chosen by `perception eval distance --frames 300` with the bundled SGDepth (seeds 2000000..2000299,
+    # 312 vehicles >= 6000 px^2): mean RA / share RA>0.8 = 0.887 / 0.830 for quantile, mask off, occluders
+    # excluded; the paper's hierarchical method: 0.708 / 0.484 (mask off, as the original), 0.801 / 0.660 (on).
+    method: quantile            # "hierarchical" = the paper's method; "median" = the median baseline; "quantile"
     quantile: 10.0              # percentile of the "quantile" method
-    use_mask: false             # the original code left the segmentation mask off (see `perception eval distance`)
+    use_mask: false             # the original code left the segmentation mask off (on: 0.883 / 0.814 above)
     mask_classes: [13, 14, 15]  # car, truck, bus (Cityscapes train ids); pedestrians use person / rider
     mask_fallback: true         # mask leaves < min_valid_pixels (segmentation missed the object): measure unmasked
-    exclude_occluders: false    # beyond the paper: blank overlapping boxes in front (see `perception eval distance`)
+    exclude_occluders: true     # beyond the paper: blank overlapping boxes in front (off: 0.876 / 0.798 above)
     min_valid_pixels: 1         # fewer valid depth pixels in a box -> DISTANCE_NO_PIXELS
     image_width: 1280           # source image size until /camera/camera_info says otherwise
     image_height: 720

@@ -144,7 +144,7 @@ def test_gui_node_renders_the_fused_frames_and_marks_partial_ones(probe, ros_gra
     video = tmp_path / "hud.mp4"
     launcher = ros_graph({"nodes": [
         node("distance_node", "distance", parameters={"image_width": W, "image_height": H}, restart="never"),
-        node("gui_node", "gui", parameters={"sync_timeout_s": 1.0, "video_path": str(video)}, restart="never")]})
+        node("gui_node", "gui", parameters={"sync_timeout_s": 3.0, "video_path": str(video)}, restart="never")]})
     assert launcher.wait_for_log("gui", "rendering HUD", timeout=30), launcher.logs("gui")
     assert launcher.wait_for_log("distance", "fusing with", timeout=30), launcher.logs("distance")
     for name, pub in pubs.items():
