@@ -114,3 +114,27 @@ def test_mismatched_weights_exit_nonzero(ros_graph, tiny_weights: Path) -> None:
     launcher = ros_graph(detection_graph(weights=str(tiny_weights), class_set="objects"))
     assert launcher.wait(timeout=60) == 1
     assert any(str(tiny_weights) in line for line in launcher.logs("detection")), launcher.logs("detection")
+
+
+def test_bundled_weights_detect_synthetic_scene(probe, ros_graph) -> None:
+    from perception_nodes.paths import WEIGHTS_DIR
+    from perception_nodes.synth import CameraModel, render_scene
+
+    if not (WEIGHTS_DIR / "yolov5_synth.pt").is_file():
+        pytest.skip("bundled perception_nodes/weights/yolov5_synth.pt is absent")
+    scene = render_scene(2_000_000, camera=CameraModel())
+    results = probe.subscribe("/perception/detections", DetectionArray, transform=summary)
+    pub = probe.publisher("/camera/image_raw", Image)
+    launcher = ros_graph({"nodes": [node("detection_node", "detection", restart="never",
+                                         parameters={"threads": 1})]})
+    assert launcher.wait_for_log("detection", "detecting with", timeout=90), launcher.logs("detection")
+    probe.wait_for_subscribers(pub, timeout=20)
+    msg = numpy_to_image(scene.image, "bgr8")
+    msg.header.stamp = ns_to_stamp(42_000_000_123)
+    msg.header.frame_id = "camera"
+    pub.publish(msg)
+    stamp, frame_id, model, _, boxes = results.wait_for(1, timeout=90)[0]
+    assert (stamp, frame_id, model) == (42_000_000_123, "camera", "yolov5_synth.pt")
+    found = {b[4] for b in boxes}
+    # scene 2,000,000 has several clearly visible pedestrians and a near traffic light
+    assert found & {"pedestrian", "traffic_light"}, boxes
