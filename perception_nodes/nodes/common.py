@@ -150,6 +150,8 @@ def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None
         print(f"[{name}] fatal: {type(error).__name__}: {error}", file=sys.stderr, flush=True)
         code = 1
     finally:
+        # A second Ctrl-C must not interrupt close() (e.g. finishing an MP4 or a bag).
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         if node is not None:
             close = getattr(node, "close", None)
             if callable(close):

@@ -8,9 +8,7 @@ through run_node) finishes the file and writes metadata.yaml, so every received 
 """
 from __future__ import annotations
 
-import signal
 import sys
-import threading
 import time
 from typing import Any
 
@@ -82,10 +80,6 @@ class Recorder(Node):
         writer, self.writer = self.writer, None
         if writer is None:
             return
-        if threading.current_thread() is threading.main_thread():
-            # rclpy chains Ctrl-C to Python's handler: a KeyboardInterrupt can land here, after the
-            # executor already stopped, and cut metadata.yaml short. Finish the file first.
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
         for sub in self._subs.values():
             self.destroy_subscription(sub)
         writer.close()
