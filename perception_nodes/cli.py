@@ -41,6 +41,11 @@ def build_parser() -> argparse.ArgumentParser:
         sub = group_parser.add_subparsers(dest=f"{name}_command", metavar="SUBCOMMAND")
         sub.required = True
         groups[name] = sub
+    # `weights check <network>`: one group that every network's module adds its network to
+    check = groups["weights"].add_parser(
+        "check", help="strictly load a checkpoint into our network; optionally run it on a saved input")
+    groups["weights check"] = check.add_subparsers(dest="network", metavar="NETWORK")
+    groups["weights check"].required = True
     for module_name in COMMAND_MODULES:
         try:
             module = importlib.import_module(module_name)

@@ -35,22 +35,7 @@ def register(groups: dict[str, Any]) -> None:
     be.add_argument("--json", default=None, metavar="FILE")
     be.set_defaults(func=cmd_bench)
 
-    _register_check(_check_subparsers(groups["weights"]))
-
-
-def _check_subparsers(weights: argparse._SubParsersAction) -> argparse._SubParsersAction:
-    """The `weights check <network>` sub-group shared with other networks' modules: reuse it
-    (found through its parser's actions) when another module created it first."""
-    check = weights.choices.get("check")
-    if check is None:
-        check = weights.add_parser("check", help="strictly load a checkpoint into our network; "
-                                                 "optionally run it on a saved input")
-    for action in check._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return action
-    sub = check.add_subparsers(dest="network", metavar="NETWORK")
-    sub.required = True
-    return sub
+    _register_check(groups["weights check"])
 
 
 def _register_check(sub: argparse._SubParsersAction) -> None:

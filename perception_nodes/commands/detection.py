@@ -38,7 +38,7 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     _add_pipeline_args(be, threads=2)
     be.set_defaults(func=cmd_bench)
 
-    _register_check(_check_subparsers(groups["weights"]))
+    _register_check(groups["weights check"])
 
 
 def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
@@ -58,20 +58,6 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
     p.add_argument("--no-sign-classifier", action="store_true", help="keep the detector's own sign types")
     p.add_argument("--sign-weights", default="")
     p.add_argument("--threads", type=int, default=threads)
-
-
-def _check_subparsers(weights: argparse._SubParsersAction) -> argparse._SubParsersAction:
-    """`weights check <network>` is shared with other networks' modules: reuse it when it exists."""
-    check = weights.choices.get("check")
-    if check is None:
-        check = weights.add_parser("check", help="strictly load a checkpoint into our network; "
-                                                 "optionally run it on a saved input")
-    for action in check._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return action
-    sub = check.add_subparsers(dest="network", metavar="NETWORK")
-    sub.required = True
-    return sub
 
 
 def _register_check(sub: argparse._SubParsersAction) -> None:

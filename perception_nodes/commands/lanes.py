@@ -43,7 +43,7 @@ def register(groups: dict) -> None:
     ev.add_argument("--threads", type=int, default=1)
     ev.add_argument("--json", type=Path, default=None)
     ev.set_defaults(func=_eval)
-    _register_check(_check_subparsers(groups["weights"]))
+    _register_check(groups["weights check"])
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -62,20 +62,6 @@ def _eval(args: argparse.Namespace) -> int:
         ["module ms (mean)", figures["lane_ms_mean"]]])
     report.write_json(args.json, figures)  # with the per-frame IoUs ("lane_ious")
     return 0
-
-
-def _check_subparsers(weights: argparse._SubParsersAction) -> argparse._SubParsersAction:
-    """`weights check <network>` is shared with the other networks' modules: reuse it if present."""
-    check = weights.choices.get("check")
-    if check is None:
-        check = weights.add_parser("check", help="strictly load a checkpoint into our network; "
-                                                 "optionally run it on a saved input")
-    for action in check._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return action
-    sub = check.add_subparsers(dest="network", metavar="NETWORK")
-    sub.required = True
-    return sub
 
 
 def _register_check(sub: argparse._SubParsersAction) -> None:

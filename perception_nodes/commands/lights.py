@@ -19,7 +19,7 @@ def register(groups: dict) -> None:
                                        help="train the RegNetY traffic-light colour classifier")
     train.add_argument("train_args", nargs=argparse.REMAINDER)
     train.set_defaults(func=_train)
-    _register_check(_check_subparsers(groups["weights"]))
+    _register_check(groups["weights check"])
     bench = groups["bench"].add_parser("lights", help="latency of classify() for 1..N light boxes")
     bench.add_argument("--max-crops", type=int, default=8)
     bench.add_argument("--repeats", type=int, default=30)
@@ -42,21 +42,6 @@ def _register_eval(group: argparse._SubParsersAction) -> None:
     parser.add_argument("--weights", type=Path, default=None, help="state-dict (default: the bundled one)")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
     parser.set_defaults(func=_eval)
-
-
-def _check_subparsers(weights: argparse._SubParsersAction) -> argparse._SubParsersAction:
-    """The `weights check <network>` sub-group, shared with other networks' modules: reuse it when
-    another module created it first (argparse refuses a second `check`)."""
-    check = weights.choices.get("check")
-    if check is None:
-        check = weights.add_parser("check", help="strictly load a checkpoint into our network; "
-                                                 "optionally run it on a saved input")
-    for action in check._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return action
-    sub = check.add_subparsers(dest="network", metavar="NETWORK")
-    sub.required = True
-    return sub
 
 
 def _register_check(sub: argparse._SubParsersAction) -> None:
