@@ -16,27 +16,17 @@ import cv2
 import numpy as np
 
 from perception_nodes.classes import ROAD, SIDEWALK, VEHICLE_TRAIN_IDS
+from perception_nodes.metrics import depth_metrics, mask_iou
 
 MAX_EVAL_DEPTH = 80.0
 
 
-def mask_iou(pred: np.ndarray, truth: np.ndarray) -> float:
-    """IoU of two boolean masks; both empty -> 1, one empty -> 0."""
-    union = np.logical_or(pred, truth).sum()
-    return 1.0 if union == 0 else float(np.logical_and(pred, truth).sum() / union)
-
-
 def depth_errors(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> tuple[float, float, int]:
-    """(AbsRel, share delta < 1.25, pixels) over valid ground truth (and mask)."""
-    valid = np.isfinite(gt) & (gt > 1e-3) & (gt < MAX_EVAL_DEPTH)
+    """(AbsRel, share delta < 1.25, pixels) over valid ground truth (and mask), by metrics.depth_metrics."""
     if mask is not None:
-        valid &= mask
-    n = int(valid.sum())
-    if n == 0:
-        return float("nan"), float("nan"), 0
-    p, g = np.clip(pred[valid], 1e-3, MAX_EVAL_DEPTH), gt[valid]
-    ratio = np.maximum(p / g, g / p)
-    return float(np.mean(np.abs(p - g) / g)), float(np.mean(ratio < 1.25)), n
+        gt = np.where(mask, gt, np.nan)
+    figures = depth_metrics(pred, gt, max_depth=MAX_EVAL_DEPTH)
+    return figures["abs_rel"], figures["delta1"], figures["n"]
 
 
 def vehicle_median_errors(pred: np.ndarray, frame, min_pixels: int = 50) -> list[float]:

@@ -29,21 +29,18 @@ import cv2
 import numpy as np
 import torch
 
+from perception_nodes import metrics
 from perception_nodes.paths import WEIGHTS_DIR
 
 BUNDLED_WEIGHTS = WEIGHTS_DIR / "pinet_synth.pt"
 
 
 def mask_iou(pred: np.ndarray | None, truth: np.ndarray | None) -> float:
-    """IoU of two binary masks; both empty (or None) -> 1.0, exactly one empty -> 0.0."""
-    p = pred is not None and bool(np.any(pred))
-    t = truth is not None and bool(np.any(truth))
-    if not p and not t:
+    """metrics.mask_iou, with None for "no lane area": both empty -> 1.0, exactly one empty -> 0.0."""
+    if pred is None and truth is None:
         return 1.0
-    if not p or not t:
-        return 0.0
-    a, b = pred.astype(bool), truth.astype(bool)
-    return float(np.logical_and(a, b).sum() / np.logical_or(a, b).sum())
+    empty = np.zeros((pred if pred is not None else truth).shape, bool)
+    return metrics.mask_iou(empty if pred is None else pred, empty if truth is None else truth)
 
 
 def polygon_mask(polygon: np.ndarray, width: int, height: int) -> np.ndarray | None:
