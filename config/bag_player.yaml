@@ -2,8 +2,8 @@ bag_player:
   ros__parameters:
     bag: ""                        # rosbag2 directory (or .mcap / .db3 file); required
     topic: ""                      # image topic in the bag; "" = the bag's only Image / CompressedImage topic
-    output_topic: /camera/image_raw
-    camera_info_topic: /camera/camera_info  # the bag's CameraInfo (or the frame size only) with each frame; "" = off
+    output_topic: camera/image_raw
+    camera_info_topic: camera/camera_info  # the bag's CameraInfo (or the frame size only) with each frame; "" = off
     rate: 1.0                      # 1 = recorded rate, 2 = twice as fast, 0 = no pacing
     wait_for: [""]                 # lockstep: topics that must answer each frame's stamp before the next ("" = none)
     max_in_flight: 1               # lockstep: frames sent but unanswered at most (2: stages overlap, still no drop)

@@ -35,7 +35,7 @@ def tiny_weights(tmp_path: Path) -> Path:
 
 
 def lane_graph(**parameters) -> dict:
-    base = {"threads": 1, "roi_timeout_s": 1.0, "roi_dilate_px": 4, "roi_erode_px": 2}
+    base = {"threads": 1, "roi_timeout_s": 3.0, "roi_dilate_px": 4, "roi_erode_px": 2}
     return {"nodes": [node("lane_node", "lane", parameters={**base, **parameters}, restart="never")]}
 
 

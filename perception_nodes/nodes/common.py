@@ -97,6 +97,14 @@ def latency_ms(node: Node, stamp) -> float:
     return (node.get_clock().now().nanoseconds - stamp_to_ns(stamp)) / 1e6
 
 
+def _resolved(node: Node, topic: str) -> str:
+    """The full topic name (namespace and remaps applied), for messages a user can act on."""
+    try:
+        return node.resolve_topic_name(topic)
+    except Exception:  # a label that is not a valid topic name
+        return topic
+
+
 def guarded(topic: str) -> Callable:
     """Wrap a subscription callback: a bad message is logged with its topic and dropped; the node lives on."""
 
@@ -109,7 +117,7 @@ def guarded(topic: str) -> Callable:
                 count = getattr(self, "_bad_messages", 0) + 1
                 self._bad_messages = count
                 self.get_logger().error(
-                    f"dropped message on {topic} ({type(error).__name__}: {error}); "
+                    f"dropped message on {_resolved(self, topic)} ({type(error).__name__}: {error}); "
                     f"{count} bad message(s) so far")
 
         return wrapper

@@ -92,14 +92,14 @@ class DetectionNode(Node):
 
             self.hysteresis = LightStateHysteresis(self.p["hysteresis_frames"])
         self.model_name = " + ".join(str(getattr(s.weights, "name", s.weights)).split("/")[-1] for s in specs)
-        self.pub = self.create_publisher(DetectionArray, "/perception/detections", RESULTS)
-        self.debug_pub = self.create_publisher(Image, "/perception/detections/debug", RESULTS)
-        self.sub = self.create_subscription(Image, "/camera/image_raw", self._on_image, LATEST_ONLY)
+        self.pub = self.create_publisher(DetectionArray, "perception/detections", RESULTS)
+        self.debug_pub = self.create_publisher(Image, "perception/detections/debug", RESULTS)
+        self.sub = self.create_subscription(Image, "camera/image_raw", self._on_image, LATEST_ONLY)
         self.frames = 0
         sizes = ", ".join(f"{d.input_hw[1]}x{d.input_hw[0]}" for d in self.pipeline.detectors)
         self.get_logger().info(f"detecting with {self.model_name} at input {sizes}")
 
-    @guarded("/camera/image_raw")
+    @guarded("camera/image_raw")
     def _on_image(self, msg: Image) -> None:
         with Stopwatch() as sw:
             image = image_to_bgr(msg)

@@ -134,14 +134,14 @@ class DistanceNode(Node):
         self.depth_timeouts = 0
         self.orphans = 0   # depth / lanes whose detections never came
         self.published = 0
-        self.pub_objects = self.create_publisher(ObjectArray, "/perception/objects", RESULTS)
-        self.pub_scene = self.create_publisher(Scene, "/perception/scene", RESULTS)
+        self.pub_objects = self.create_publisher(ObjectArray, "perception/objects", RESULTS)
+        self.pub_scene = self.create_publisher(Scene, "perception/scene", RESULTS)
         # results of other nodes: a small queue (not latest-only), so one of a pair is not lost while we fuse
-        self.create_subscription(DetectionArray, "/perception/detections", self.on_detections, RESULTS)
-        self.create_subscription(DepthSegmentation, "/perception/depth_seg", self.on_depth, RESULTS)
+        self.create_subscription(DetectionArray, "perception/detections", self.on_detections, RESULTS)
+        self.create_subscription(DepthSegmentation, "perception/depth_seg", self.on_depth, RESULTS)
         if p["use_lanes"]:
-            self.create_subscription(LaneArray, "/perception/lanes", self.on_lanes, RESULTS)
-        self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, LATEST_ONLY)
+            self.create_subscription(LaneArray, "perception/lanes", self.on_lanes, RESULTS)
+        self.create_subscription(CameraInfo, "camera/camera_info", self.on_camera_info, LATEST_ONLY)
         self.create_timer(0.02, self.on_timer)
         self.get_logger().info(
             f"fusing with the {p['method']} method, mask {'on' if p['use_mask'] else 'off'}, occluders "
@@ -152,16 +152,16 @@ class DistanceNode(Node):
         return StageLatency(stage=stage, latency_ms=float(latency_ms(self, msg.header.stamp)),
                             processing_ms=float(msg.processing_ms))
 
-    @guarded("/camera/camera_info")
+    @guarded("camera/camera_info")
     def on_camera_info(self, msg: CameraInfo) -> None:
         if msg.width > 0 and msg.height > 0:
             self.image_size = (int(msg.width), int(msg.height))
 
-    @guarded("/perception/detections")
+    @guarded("perception/detections")
     def on_detections(self, msg: DetectionArray) -> None:
         self._handle(self.matcher.add("detections", stamp_to_ns(msg.header.stamp), (msg, self._stage("detection", msg))))
 
-    @guarded("/perception/depth_seg")
+    @guarded("perception/depth_seg")
     def on_depth(self, msg: DepthSegmentation) -> None:
         if msg.depth.encoding != "32FC1":
             raise ValueError(f"depth must be 32FC1, got '{msg.depth.encoding}'")
@@ -172,7 +172,7 @@ class DistanceNode(Node):
         self._handle(self.matcher.add("depth_seg", stamp_to_ns(msg.header.stamp),
                                       (depth, ids, self._stage("depth_seg", msg))))
 
-    @guarded("/perception/lanes")
+    @guarded("perception/lanes")
     def on_lanes(self, msg: LaneArray) -> None:
         self._handle(self.matcher.add("lanes", stamp_to_ns(msg.header.stamp), (msg, self._stage("lanes", msg))))
 

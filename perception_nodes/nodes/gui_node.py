@@ -46,8 +46,8 @@ PARAMS = [
     Param("safe_zone_m", "no vehicle nearer than this -> 'SAFE ZONE' in the panel [m]", 0.0, 1000.0,
           read_only=True),
 ]
-TOPICS = {"objects": ("/perception/objects", ObjectArray), "lanes": ("/perception/lanes", LaneArray),
-          "depth_seg": ("/perception/depth_seg", DepthSegmentation), "scene": ("/perception/scene", Scene)}
+TOPICS = {"objects": ("perception/objects", ObjectArray), "lanes": ("perception/lanes", LaneArray),
+          "depth_seg": ("perception/depth_seg", DepthSegmentation), "scene": ("perception/scene", Scene)}
 
 
 def objects_from_msg(msg: ObjectArray) -> list[FusedObject]:
@@ -102,8 +102,8 @@ class GuiNode(Node):
             self.live = LiveServer(int(p["live_port"]), str(p["live_host"]), int(p["live_max_clients"]),
                                    int(p["jpeg_quality"]))
             self.live.start()
-        self.pub = self.create_publisher(Image, "/perception/hud/image", RESULTS)
-        self.create_subscription(Image, "/camera/image_raw", self.on_image, LATEST_ONLY)
+        self.pub = self.create_publisher(Image, "perception/hud/image", RESULTS)
+        self.create_subscription(Image, "camera/image_raw", self.on_image, LATEST_ONLY)
         for name in enabled:
             topic, kind = TOPICS[name]
             self.create_subscription(kind, topic, self._result_callback(name, topic), RESULTS)
@@ -119,7 +119,7 @@ class GuiNode(Node):
 
         return lambda msg: callback(self, msg)
 
-    @guarded("/camera/image_raw")
+    @guarded("camera/image_raw")
     def on_image(self, msg: Image) -> None:
         frame = image_to_bgr(msg)  # decode now: a bad image is dropped here, not at render time
         self._handle(self.matcher.add("image", stamp_to_ns(msg.header.stamp), (msg.header, frame)))

@@ -78,12 +78,12 @@ class LaneNode(Node):
         streams = ("image", "seg")
         self.matcher = StampMatcher(streams, required=streams if p["dynamic_roi"] else ("image",),
                                     timeout_s=float(p["roi_timeout_s"]), max_pending=int(p["max_pending"]))
-        self.pub = self.create_publisher(LaneArray, "/perception/lanes", RESULTS)
-        self.pub_debug = self.create_publisher(Image, "/perception/lanes/debug", RESULTS)
-        self.create_subscription(Image, "/camera/image_raw", self.on_image, LATEST_ONLY)
+        self.pub = self.create_publisher(LaneArray, "perception/lanes", RESULTS)
+        self.pub_debug = self.create_publisher(Image, "perception/lanes/debug", RESULTS)
+        self.create_subscription(Image, "camera/image_raw", self.on_image, LATEST_ONLY)
         if p["dynamic_roi"]:
             # a small queue: a segmentation that arrives while we process a frame must not be lost
-            self.create_subscription(DepthSegmentation, "/perception/depth_seg", self.on_seg, RESULTS)
+            self.create_subscription(DepthSegmentation, "perception/depth_seg", self.on_seg, RESULTS)
         self.create_timer(0.02, self.on_timer)
         self.frames = {"dynamic": 0, "static": 0}
         self.get_logger().info(f"PINet from {weights} ({self.detector.model.n_blocks} block(s), input "
@@ -111,12 +111,12 @@ class LaneNode(Node):
         self._apply(current)
         return SetParametersResult(successful=True)
 
-    @guarded("/camera/image_raw")
+    @guarded("camera/image_raw")
     def on_image(self, msg: Image) -> None:
         bgr = image_to_bgr(msg)  # ImageFormatError on a bad encoding / buffer, before it is queued
         self._handle(self.matcher.add("image", stamp_to_ns(msg.header.stamp), (msg, bgr)))
 
-    @guarded("/perception/depth_seg")
+    @guarded("perception/depth_seg")
     def on_seg(self, msg: DepthSegmentation) -> None:
         ids = image_to_numpy(msg.class_ids)
         if ids.ndim != 2 or msg.class_ids.encoding not in ("mono8", "8UC1"):

@@ -60,16 +60,16 @@ class SgdepthNode(Node):
                              camera_height_m=float(p["camera_height_m"]), fx=float(p["fx"]), fy=float(p["fy"]),
                              cx=float(p["cx"]), cy=float(p["cy"]), hfov_deg=float(p["hfov_deg"]))
         self.pipeline = DepthSegPipeline.from_weights(weights, cfg)  # raises naming the file
-        self.pub = self.create_publisher(DepthSegmentation, "/perception/depth_seg", RESULTS)
-        self.pub_depth = self.create_publisher(Image, "/perception/depth", RESULTS)
-        self.pub_seg = self.create_publisher(Image, "/perception/segmentation", RESULTS)
-        self.pub_debug = self.create_publisher(Image, "/perception/depth_seg/debug", RESULTS)
-        self.create_subscription(Image, "/camera/image_raw", self.on_image, LATEST_ONLY)
+        self.pub = self.create_publisher(DepthSegmentation, "perception/depth_seg", RESULTS)
+        self.pub_depth = self.create_publisher(Image, "perception/depth", RESULTS)
+        self.pub_seg = self.create_publisher(Image, "perception/segmentation", RESULTS)
+        self.pub_debug = self.create_publisher(Image, "perception/depth_seg/debug", RESULTS)
+        self.create_subscription(Image, "camera/image_raw", self.on_image, LATEST_ONLY)
         self.frames = 0
         self.get_logger().info(f"SGDepth from {weights}, input {cfg.input_size[0]}x{cfg.input_size[1]}, "
                                f"scale {cfg.scale_method} (fixed factor {self.pipeline.fixed_factor:.3f})")
 
-    @guarded("/camera/image_raw")
+    @guarded("camera/image_raw")
     def on_image(self, msg: Image) -> None:
         bgr = image_to_bgr(msg)  # ImageFormatError on a bad encoding / buffer
         result = self.pipeline(bgr)  # ValueError on a too-small image
