@@ -22,7 +22,6 @@ the minimum points per lane (published: 6).
 """
 from __future__ import annotations
 
-import time
 from typing import Callable
 
 import cv2
