@@ -4,8 +4,11 @@ distance_node:
     # Chosen by `perception eval distance --frames 300` with the bundled SGDepth (seeds 2000000..2000299,
     # 312 vehicles >= 6000 px^2): mean RA / share RA>0.8 = 0.887 / 0.830 for quantile, mask off, occluders
     # excluded; the paper's hierarchical method: 0.708 / 0.484 (mask off, as the original), 0.801 / 0.660 (on).
-    method: quantile            # "hierarchical" = the paper's method; "median" = the median baseline; "quantile"
-    quantile: 10.0              # percentile of the "quantile" method
+    method: contact             # "hierarchical" = the paper's method; "median" = the baseline; "quantile"; "contact"
+    quantile: 10.0              # percentile of the "quantile" method (and of the "contact" fallback)
+    contact_band: 6             # "contact": depth-map rows below the box's bottom edge fitted
+    contact_min_visible: 0.3    # "contact": at least this share of the bottom edge not hidden by objects in front
+    contact_near_m: 8.0         # "contact": nearer objects (by the in-box quantile) keep the quantile
     use_mask: false             # the original code left the segmentation mask off (on: 0.883 / 0.814 above)
     mask_classes: [13, 14, 15]  # car, truck, bus (Cityscapes train ids); pedestrians use person / rider
     mask_fallback: true         # mask leaves < min_valid_pixels (segmentation missed the object): measure unmasked

@@ -8,9 +8,10 @@ import pytest
 
 from perception_nodes.classes import CAR, ROAD, SKY, TRUCK
 from perception_nodes.fusion.distance import (
-    DistanceConfig, average_pool, box_depth, crop_depth, gaussian_inliers, grouped_average_pool,
-    hierarchical_distance, hierarchical_from_crop, invalid_to_nan, mask_by_classes, median_distance,
-    exclude_boxes, min_pool, nan_free_mean, occluders, quantile_distance, scale_box)
+    DistanceConfig, average_pool, box_depth, contact_depth, crop_depth, exclude_boxes, fit_inverse_depth_rows,
+    gaussian_inliers, ground_contact_distance, grouped_average_pool, hierarchical_distance,
+    hierarchical_from_crop, invalid_to_nan, mask_by_classes, median_distance, min_pool, nan_free_mean,
+    occluders, quantile_distance, scale_box)
 
 NAN = np.nan
 
@@ -198,7 +199,7 @@ def test_evaluate_distance_table_on_a_hand_made_frame() -> None:
                SimpleNamespace(box=(0, 0, 400, 400), category=CATEGORY_PEDESTRIAN, distance_m=40.0)]  # not a vehicle
     frame = SimpleNamespace(image=np.zeros((800, 800, 3), np.uint8), objects=objects, depth=big, class_ids=ids)
     table = evaluate_distance([frame], {"gt": ground_truth_source})["gt"]
-    assert set(table) == {v[0] for v in variants()} and len(table) == 12
+    assert set(table) == {v[0] for v in variants()} and len(table) == 16
     masked = table["hierarchical mask on"]
     assert masked["count"] == 2 and masked["share_correct"] == 0.5
     assert masked["mean_ra"] == pytest.approx((1.0 + 0.5) / 2, abs=1e-4)
@@ -252,3 +253,71 @@ def test_quantile_distance_takes_the_near_tail() -> None:
     assert quantile_distance(depth, (0, 0, 10, 10), (10, 10), config=DistanceConfig(quantile=10)) == 10.0
     assert quantile_distance(depth, (0, 0, 10, 10), (10, 10), config=DistanceConfig(quantile=50)) == 30.0
     assert math.isnan(quantile_distance(np.zeros((10, 10), np.float32), (0, 0, 10, 10), (10, 10)))
+
+
+def _road_scene(width: int = 200, height: int = 100, horizon: float = 40.0, f_h: float = 600.0):
+    """Flat road below the horizon (depth = f * h / (row - horizon), row at pixel centres), sky above."""
+    rows = np.arange(height, dtype=np.float64)[:, None] + 0.5
+    depth = np.where(rows > horizon + 1, f_h / np.maximum(rows - horizon, 1e-6), 100.0) * np.ones((1, width))
+    classes = np.where(rows > horizon + 1, ROAD, SKY) * np.ones((1, width), np.uint8)
+    return depth.astype(np.float32), classes.astype(np.uint8)
+
+
+def test_fit_inverse_depth_rows_recovers_a_plane_and_trims_outliers() -> None:
+    rows = np.repeat(np.arange(60, 66) + 0.5, 5)
+    depths = 600.0 / (rows - 40.0)
+    depths[3] = 500.0                                   # one mislabelled pixel
+    a, b = fit_inverse_depth_rows(rows, depths)
+    assert a == pytest.approx(1 / 600.0, rel=1e-3) and b == pytest.approx(-40.0 / 600.0, rel=1e-3)
+    assert fit_inverse_depth_rows(np.full(5, 60.5), np.ones(5)) is None     # one row defines no slope
+
+
+def test_contact_depth_reads_the_road_at_the_bottom_edge_sub_pixel() -> None:
+    depth, classes = _road_scene()
+    box = (80.0, 45.0, 120.0, 60.25)                    # stands on image row 60.25 (same scale as depth)
+    depth[45:60, 80:120], classes[45:60, 80:120] = 80.0, CAR   # its own depth bled to the background
+    assert contact_depth(depth, box, (200, 100), classes) == pytest.approx(600.0 / 20.25, rel=1e-3)
+    # boxes scaled: a 400x200 image over this 200x100 depth map
+    doubled = tuple(2 * v for v in box)
+    assert contact_depth(depth, doubled, (400, 200), classes) == pytest.approx(600.0 / 20.25, rel=1e-3)
+
+
+@pytest.mark.parametrize("case", ["no classes", "truncated", "hidden", "no ground", "no rows"])
+def test_contact_depth_is_nan_when_the_contact_is_not_seen(case) -> None:
+    depth, classes = _road_scene()
+    box, exclude, ids, cfg = (80.0, 45.0, 120.0, 60.0), [], classes, DistanceConfig()
+    if case == "no classes":
+        ids = None
+    elif case == "truncated":
+        box = (80.0, 60.0, 120.0, 99.0)                 # touches the image bottom
+    elif case == "hidden":
+        exclude = [(70.0, 50.0, 125.0, 90.0)]          # a nearer object covers the whole bottom edge
+    elif case == "no ground":
+        ids = np.full_like(classes, CAR)
+    else:
+        cfg = DistanceConfig(contact_band=1)            # one row cannot define the fit
+    assert math.isnan(contact_depth(depth, box, (200, 100), ids, cfg, exclude=exclude))
+
+
+def test_contact_depth_uses_the_columns_an_occluder_leaves_visible() -> None:
+    depth, classes = _road_scene()
+    box = (80.0, 45.0, 120.0, 60.0)
+    front = (60.0, 50.0, 95.0, 90.0)                    # hides the left 40 % of the bottom edge
+    depth[60:90, 60:95], classes[60:90, 60:95] = 5.0, CAR
+    assert contact_depth(depth, box, (200, 100), classes, exclude=[front]) == pytest.approx(30.0, rel=1e-3)
+    assert math.isnan(contact_depth(depth, box, (200, 100), classes, DistanceConfig(contact_min_visible=0.7),
+                                    exclude=[front]))
+
+
+def test_ground_contact_distance_falls_back_to_the_in_box_quantile() -> None:
+    depth, classes = _road_scene()
+    far = (80.0, 45.0, 120.0, 60.0)
+    depth[45:60, 80:120], classes[45:60, 80:120] = 80.0, CAR
+    assert ground_contact_distance(depth, far, (200, 100), classes) == pytest.approx(30.0, rel=1e-3)
+    assert ground_contact_distance(depth, far, (200, 100), None) == pytest.approx(80.0)   # no classes
+    near = (40.0, 50.0, 160.0, 99.5)                    # truncated at the bottom: quantile
+    depth[50:, 40:160] = 4.0
+    assert ground_contact_distance(depth, near, (200, 100), classes) == pytest.approx(4.0)
+    # nearer than contact_near_m by its own depths: the quantile, even with the ground visible
+    depth[45:60, 80:120] = 6.0
+    assert ground_contact_distance(depth, far, (200, 100), classes) == pytest.approx(6.0)

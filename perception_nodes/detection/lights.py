@@ -37,6 +37,16 @@ def crops_to_tensor(crops_bgr: np.ndarray) -> torch.Tensor:
     return (rgb - mean) / std
 
 
+def flip_averaged_softmax(model: torch.nn.Module, batch: torch.Tensor) -> torch.Tensor:
+    """Softmax of the model on N x 3 x H x W crops, averaged with their mirror images.
+
+    Why: a light's colour does not change in a mirror, and averaging the two views halves the
+    variance of single-crop noise (measured on the real validation crops in regnety_lights.md).
+    """
+    both = model(torch.cat([batch, batch.flip(-1)])).float().softmax(1)
+    return (both[:len(batch)] + both[len(batch):]) / 2
+
+
 def crop_box(image_bgr: np.ndarray, box_xyxy: Sequence[float], pad: float) -> np.ndarray | None:
     """The box grown by `pad` x its size on each side, clipped to the image; None if empty."""
     x0, y0, x1, y1 = (float(v) for v in box_xyxy)
@@ -95,8 +105,7 @@ class TrafficLightClassifier:
     @torch.inference_mode()
     def probabilities(self, crops_bgr: np.ndarray) -> np.ndarray:
         """Softmax over the 4 classifier outputs for N x 56 x 28 x 3 BGR crops (order STATES)."""
-        logits = self.model(crops_to_tensor(crops_bgr).to(self.device))
-        return logits.float().softmax(1).cpu().numpy()
+        return flip_averaged_softmax(self.model, crops_to_tensor(crops_bgr).to(self.device)).cpu().numpy()
 
 
 class LightStateHysteresis:

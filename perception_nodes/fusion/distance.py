@@ -11,7 +11,9 @@ front of the background seen through and around it); the inlier test drops what 
 background and of holes; pooling at several scales weights large coherent regions over single pixels.
 Every function returns NaN (never raises) when nothing valid is left, so callers see "invalid".
 Beyond the paper (optional): exclude_boxes blanks the pixels of overlapping objects that stand in front
-(occluders()), which the min-pool would otherwise pick up.
+(occluders()), which the min-pool would otherwise pick up; quantile_distance reads the near tail of the
+box's depths; ground_contact_distance reads the depth of the ground the object stands on, just below its
+box, where a network's depth is smooth and reliable (vehicle pixels are where it bleeds the background).
 """
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from perception_nodes.classes import VEHICLE_TRAIN_IDS
+from perception_nodes.classes import ROAD, SIDEWALK, VEHICLE_TRAIN_IDS
 
 Box = tuple[float, float, float, float]  # x_min, y_min, x_max, y_max in source-image pixels
 
@@ -39,6 +41,12 @@ class DistanceConfig:
     min_valid_pixels: int = 1  # fewer valid depth pixels in the box -> invalid
     mask_fallback: bool = True  # mask leaves too few pixels (segmentation missed the object): measure unmasked
     quantile: float = 10.0      # percentile of the "quantile" method (beyond the paper)
+    # "contact" method (beyond the paper): ground depth at the box's bottom edge
+    ground_classes: tuple[int, ...] = (ROAD, SIDEWALK)
+    contact_band: int = 6           # depth-map rows below the bottom edge fitted
+    contact_min_visible: float = 0.3  # share of the bottom edge not hidden by objects in front
+    contact_min_pixels: int = 4
+    contact_near_m: float = 8.0     # nearer than this (by the in-box quantile): the box's own depths are better
 
 
 def scale_box(box: Box, image_size: tuple[int, int], depth_shape: tuple[int, int]) -> tuple[int, int, int, int] | None:
@@ -256,5 +264,91 @@ def quantile_distance(depth: np.ndarray, box: Box, image_size: tuple[int, int],
     return float(np.percentile(finite, config.quantile))
 
 
-METHODS = {"hierarchical": hierarchical_distance, "median": median_distance, "quantile": quantile_distance}
+def _visible_columns(c0: int, c1: int, exclude: Sequence[Box], sx: float) -> np.ndarray:
+    """Columns c0..c1-1 of the depth map whose contact line no object in front hides (1 px margin)."""
+    visible = np.ones(c1 - c0, bool)
+    for other in exclude:
+        a = max(c0, int(math.floor(other[0] * sx)) - 1)
+        b = min(c1, int(math.ceil(other[2] * sx)) + 1)
+        if b > a:
+            visible[a - c0:b - c0] = False
+    return visible
+
+
+def fit_inverse_depth_rows(rows: np.ndarray, depths: np.ndarray, iterations: int = 3,
+                           keep: float = 0.8) -> tuple[float, float] | None:
+    """(a, b) of 1 / depth = a * row + b, least squares, trimming the worst residuals each pass.
+
+    Why this model: on a plane seen from a level camera, inverse depth is linear in the image row, so a
+    fit over a few rows interpolates the depth at a sub-pixel row. None when the rows cannot define it.
+    """
+    if rows.size < 2 or np.unique(rows).size < 2:
+        return None
+    inv = 1.0 / depths
+    design = np.stack([rows, np.ones_like(rows)], 1)
+    used = np.ones(rows.size, bool)
+    coef = np.zeros(2)
+    for _ in range(iterations):
+        if np.unique(rows[used]).size < 2:
+            return None
+        coef = np.linalg.lstsq(design[used], inv[used], rcond=None)[0]
+        residual = np.abs(design @ coef - inv)
+        used = residual <= np.quantile(residual[used], keep) + 1e-12
+    return float(coef[0]), float(coef[1])
+
+
+def contact_depth(depth: np.ndarray, box: Box, image_size: tuple[int, int], class_ids: np.ndarray | None,
+                  config: DistanceConfig = DistanceConfig(), exclude: Sequence[Box] = ()) -> float:
+    """Depth of the ground at the box's bottom edge (where the object stands); NaN when it is not seen.
+
+    Not seen: no class map, the box touches the image bottom (truncated: its bottom is not the contact),
+    objects in front hide most of the edge, fewer than contact_min_pixels ground pixels in the band of
+    contact_band rows below it, or a fit that does not recede upwards (inverse depth must grow downwards).
+    """
+    image_w, image_h = image_size
+    depth_h, depth_w = depth.shape[:2]
+    if class_ids is None or image_w <= 0 or image_h <= 0 or box[3] >= image_h - 2 or box[2] <= box[0]:
+        return float("nan")
+    if class_ids.shape[:2] != depth.shape[:2]:
+        raise ValueError(f"class ids {class_ids.shape} and depth {depth.shape} differ in size")
+    sx, sy = depth_w / image_w, depth_h / image_h
+    bottom = box[3] * sy
+    r0, c0 = int(math.floor(bottom)), max(0, int(math.floor(box[0] * sx)))
+    r1, c1 = min(depth_h, r0 + config.contact_band), min(depth_w, int(math.ceil(box[2] * sx)))
+    if r1 - r0 < 2 or c1 <= c0:
+        return float("nan")
+    visible = _visible_columns(c0, c1, exclude, sx)
+    if visible.mean() < config.contact_min_visible:
+        return float("nan")
+    band = depth[r0:r1, c0:c1]
+    ground = np.isin(class_ids[r0:r1, c0:c1], np.asarray(config.ground_classes)) & visible[None, :]
+    ground &= np.isfinite(band) & (band > 0)
+    if int(ground.sum()) < config.contact_min_pixels:
+        return float("nan")
+    rows = np.broadcast_to((np.arange(r0, r1, dtype=np.float64) + 0.5)[:, None], band.shape)[ground]
+    fit = fit_inverse_depth_rows(rows, band[ground].astype(np.float64))
+    if fit is None or fit[0] <= 0 or fit[0] * bottom + fit[1] <= 0:
+        return float("nan")
+    return 1.0 / (fit[0] * bottom + fit[1])
+
+
+def ground_contact_distance(depth: np.ndarray, box: Box, image_size: tuple[int, int],
+                            class_ids: np.ndarray | None = None, config: DistanceConfig = DistanceConfig(),
+                            exclude: Sequence[Box] = ()) -> float:
+    """Beyond the paper: contact_depth(), else (or nearer than contact_near_m) the in-box quantile.
+
+    Near objects fill many depth pixels and their bottom edge is often a bumper above the ground, so
+    their own depths are better there; far ones are a few blurred pixels, the ground below is not.
+    """
+    in_box = quantile_distance(depth, box, image_size, class_ids, config, exclude)
+    if math.isfinite(in_box) and in_box < config.contact_near_m:
+        return in_box
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ground = contact_depth(depth, box, image_size, class_ids, config, exclude)
+    return ground if math.isfinite(ground) else in_box
+
+
+METHODS = {"hierarchical": hierarchical_distance, "median": median_distance, "quantile": quantile_distance,
+           "contact": ground_contact_distance}
 

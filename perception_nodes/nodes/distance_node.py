@@ -35,9 +35,16 @@ from perception_nodes.nodes.common import (LATEST_ONLY, RESULTS, Param, Stopwatc
                                            latency_ms, run_node, stamp_to_ns)
 
 PARAMS = [
-    Param("method", "distance method: 'hierarchical' (the paper's), 'median' (baseline) or 'quantile' "
-                    "(a low percentile of the box's depths; beyond the paper)", read_only=True),
-    Param("quantile", "percentile of the 'quantile' method", 0.0, 100.0, read_only=True),
+    Param("method", "distance method: 'hierarchical' (the paper's), 'median' (baseline), 'quantile' "
+                    "(a low percentile of the box's depths) or 'contact' (the ground's depth at the box's "
+                    "bottom edge, else the quantile; both beyond the paper)", read_only=True),
+    Param("quantile", "percentile of the 'quantile' method (also the 'contact' fallback)", 0.0, 100.0,
+          read_only=True),
+    Param("contact_band", "'contact': depth-map rows below the bottom edge fitted", 2, 100, read_only=True),
+    Param("contact_min_visible", "'contact': share of the bottom edge that objects in front may leave visible "
+                                 "at least", 0.0, 1.0, read_only=True),
+    Param("contact_near_m", "'contact': objects nearer than this [m] keep the in-box quantile", 0.0, 200.0,
+          read_only=True),
     Param("use_mask", "keep only depth pixels segmented as the object's classes (original code: off)"),
     Param("mask_classes", "Cityscapes train ids kept for vehicles when use_mask (car 13, truck 14, bus 15)"),
     Param("mask_fallback", "when the mask leaves too few pixels (segmentation missed it), measure unmasked"),
@@ -78,7 +85,9 @@ def fusion_config(p: dict[str, Any]) -> FusionConfig:
     """Node parameters -> the core's configuration."""
     distance = DistanceConfig(use_mask=bool(p["use_mask"]), mask_classes=tuple(int(c) for c in p["mask_classes"]),
                               min_valid_pixels=int(p["min_valid_pixels"]), mask_fallback=bool(p["mask_fallback"]),
-                              quantile=float(p["quantile"]))
+                              quantile=float(p["quantile"]), contact_band=int(p["contact_band"]),
+                              contact_min_visible=float(p["contact_min_visible"]),
+                              contact_near_m=float(p["contact_near_m"]))
     tracker = TrackerConfig(iou_threshold=float(p["iou_threshold"]), centre_threshold=float(p["centre_threshold"]),
                             max_age_s=float(p["track_max_age_s"]), alpha=float(p["alpha"]), beta=float(p["beta"]),
                             min_closing_mps=float(p["min_closing_mps"]))

@@ -30,7 +30,7 @@ import torch
 import torch.nn.functional as F
 
 from perception_nodes import classes
-from perception_nodes.detection.lights import INPUT_HW, crop_box, crops_to_tensor, resize_crop
+from perception_nodes.detection.lights import INPUT_HW, crop_box, crops_to_tensor, flip_averaged_softmax, resize_crop
 from perception_nodes.models.regnety import RegNetY
 from perception_nodes.paths import REPO_DIR, WEIGHTS_DIR, shared_dir
 
@@ -109,6 +109,14 @@ def _lamp_colour(rng: np.random.Generator, cls: int) -> np.ndarray:
     return rng.uniform(low, high)[::-1].astype(np.float32)  # RGB range -> BGR colour
 
 
+def _clipped_core(rng: np.random.Generator, cls: int) -> np.ndarray:
+    """BGR of a saturated lamp centre: white, or for red often the orange-yellow a clipped red
+    channel gives (the commonest real red -> yellow confusion; only the red fringe tells them apart)."""
+    if cls == 0 and rng.random() < 0.6:
+        return np.array([rng.uniform(40, 190), rng.uniform(150, 240), 255.0], np.float32)
+    return np.full(3, 245.0, np.float32)
+
+
 def render_light_crop(rng: np.random.Generator, cls: int, size_hw: tuple[int, int] = (64, 32)
                       ) -> np.ndarray:
     """One synthetic vertical traffic-light crop of class `cls` (index into CLASS_NAMES), BGR uint8."""
@@ -128,7 +136,8 @@ def render_light_crop(rng: np.random.Generator, cls: int, size_hw: tuple[int, in
             colour = _lamp_colour(rng, cls) * rng.uniform(0.7, 1.0)
             cv2.circle(lit, (cx, cy), radius, colour.tolist(), -1, cv2.LINE_AA)
             if rng.random() < 0.5:  # over-exposed core, as cameras often see it
-                cv2.circle(lit, (cx, cy), max(1, radius // 2), (245, 245, 245), -1, cv2.LINE_AA)
+                core = max(1, int(round(radius * rng.uniform(0.4, 0.8))))
+                cv2.circle(lit, (cx, cy), core, _clipped_core(rng, cls).tolist(), -1, cv2.LINE_AA)
         else:
             dim = _lamp_colour(rng, lamp) * rng.uniform(0.05, 0.25) + rng.uniform(10, 40)
             cv2.circle(image, (cx, cy), radius, dim.tolist(), -1, cv2.LINE_AA)
@@ -231,7 +240,7 @@ def predict(model: torch.nn.Module, images_bgr: np.ndarray, batch: int = 256) ->
     resized = np.stack([resize_crop(im) for im in images_bgr])
     device = next(model.parameters()).device
     dtype = next(model.parameters()).dtype
-    out = [model(crops_to_tensor(resized[i:i + batch]).to(device, dtype)).float().softmax(1).cpu()
+    out = [flip_averaged_softmax(model, crops_to_tensor(resized[i:i + batch]).to(device, dtype)).cpu()
            for i in range(0, len(resized), batch)]
     return torch.cat(out).numpy()
 
