@@ -6,7 +6,8 @@ detection_node:
     class_set: all            # single mode: all | objects | signs
     objects_weights: ""       # two_models mode: model with classes "objects"
     signs_weights: ""         # two_models mode: model with classes "signs"
-    conf_objects: 0.4         # score threshold of vehicle / pedestrian / traffic_light (best F1 on val seeds)
+    conf_objects: 0.4         # score threshold of vehicle / traffic_light (best F1 on val seeds)
+    conf_pedestrians: 0.4     # score threshold of pedestrians (best F1 on val seeds)
     iou_objects: 0.45         # NMS IoU of the objects (or the single) model
     conf_signs: 0.6           # score threshold of the sign classes (best F1 on val seeds)
     iou_signs: 0.45           # NMS IoU of the signs model (two_models mode)

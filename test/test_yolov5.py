@@ -16,7 +16,7 @@ import torch
 from perception_nodes.detection import converter
 from perception_nodes.detection.decode import box_iou, decode_level, xywh_to_xyxy
 from perception_nodes.detection.detector import (
-    ModelSpec, WeightsError, YoloDetector, build_detector, load_yolov5, save_bundle, strict_load_report)
+    ModelSpec, WeightsError, YoloDetector, build_detector, load_yolov5, model_specs, save_bundle, strict_load_report)
 from perception_nodes.detection.letterbox import boxes_to_input, boxes_to_original, letterbox, letterbox_shape
 from perception_nodes.detection.nms import CLASS_OFFSET, nms, non_max_suppression
 from perception_nodes.models import yolov5 as Y
@@ -308,6 +308,24 @@ def test_bundle_round_trip_and_mismatch(tmp_path: Path) -> None:
         build_detector(ModelSpec(path, "signs"), (256, 448))
     with pytest.raises(FileNotFoundError, match="nothing.pt"):
         build_detector(ModelSpec(tmp_path / "nothing.pt", "objects"), (256, 448))
+
+
+def test_per_class_thresholds_from_the_node_parameters(tmp_path: Path) -> None:
+    from perception_nodes import classes
+    from perception_nodes.nodes.common import load_defaults
+
+    names = classes.CLASS_SETS["all"]
+    path = tmp_path / "all.pt"
+    save_bundle(path, Y.YOLOv5(nc=len(names), size="n", width_multiple=0.125), names, "all", (256, 448))
+    p = {**load_defaults("detection_node"), "weights": str(path), "conf_objects": 0.4, "conf_pedestrians": 0.2,
+         "conf_signs": 0.6}
+    (spec,) = model_specs(p)
+    conf = build_detector(spec, (256, 448)).conf.tolist()
+    assert conf[names.index("pedestrian")] == pytest.approx(0.2)
+    assert conf[names.index("vehicle")] == pytest.approx(0.4) == conf[names.index("traffic_light")]
+    assert conf[names.index("stop")] == pytest.approx(0.6)
+    with pytest.raises(ValueError, match="signs_weights"):
+        model_specs({**p, "mode": "two_models", "objects_weights": str(path), "signs_weights": ""})
 
 
 def test_detector_maps_boxes_to_original() -> None:

@@ -48,6 +48,7 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
     p.add_argument("--objects-weights", default="")
     p.add_argument("--signs-weights", default="")
     p.add_argument("--conf-objects", type=float, default=None, help="default: config/detection_node.yaml")
+    p.add_argument("--conf-pedestrians", type=float, default=None)
     p.add_argument("--iou-objects", type=float, default=None)
     p.add_argument("--conf-signs", type=float, default=None)
     p.add_argument("--iou-signs", type=float, default=None)
@@ -77,7 +78,7 @@ def pipeline_params(args: argparse.Namespace) -> dict:
     from perception_nodes.nodes.common import load_defaults
 
     p = load_defaults("detection_node")
-    for key in ("mode", "weights", "class_set", "objects_weights", "signs_weights", "conf_objects",
+    for key in ("mode", "weights", "class_set", "objects_weights", "signs_weights", "conf_objects", "conf_pedestrians",
                 "iou_objects", "conf_signs", "iou_signs", "input_width", "input_height", "light_weights", "sign_weights"):
         value = getattr(args, key, None)
         if value not in (None, ""):
@@ -90,32 +91,17 @@ def pipeline_params(args: argparse.Namespace) -> dict:
 def build_from_args(args: argparse.Namespace):
     import torch
 
-    from perception_nodes.detection.detector import build_pipeline
-    from perception_nodes.paths import WEIGHTS_DIR
+    from perception_nodes.detection.detector import build_pipeline, model_specs
 
     torch.set_num_threads(args.threads)
     p = pipeline_params(args)
-    if p["mode"] == "single" and not p["weights"]:
-        p["weights"] = str(WEIGHTS_DIR / "yolov5_synth.pt")
-    specs = _specs(p)
+    specs = model_specs(p)
     pipeline, warnings = build_pipeline(specs, (p["input_height"], p["input_width"]), p["max_det"],
                                         lights=p["light_classifier"], light_weights=p["light_weights"] or None,
                                         signs=p["sign_classifier"], sign_weights=p["sign_weights"] or None)
     for warning in warnings:
         print(f"warning: {warning}", flush=True)
     return pipeline, p
-
-
-def _specs(p: dict) -> list:
-    from perception_nodes.detection.detector import ModelSpec
-
-    if p["mode"] == "single":
-        return [ModelSpec(p["weights"], p["class_set"], p["conf_objects"], p["iou_objects"],
-                          sign_conf=p["conf_signs"])]
-    if not p["objects_weights"] or not p["signs_weights"]:
-        raise ValueError("--mode two_models needs --objects-weights and --signs-weights")
-    return [ModelSpec(p["objects_weights"], "objects", p["conf_objects"], p["iou_objects"]),
-            ModelSpec(p["signs_weights"], "signs", p["conf_signs"], p["iou_signs"])]
 
 
 def cmd_eval(args: argparse.Namespace) -> int:

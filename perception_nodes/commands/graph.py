@@ -326,11 +326,10 @@ class SequentialBaseline:
         import torch
 
         from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, PipelineConfig
-        from perception_nodes.detection.detector import build_pipeline
+        from perception_nodes.detection.detector import build_pipeline, model_specs
         from perception_nodes.fusion.engine import FusionEngine
         from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS
         from perception_nodes.lanes.pipeline import LaneConfig, LaneDetector
-        from perception_nodes.nodes.detection_node import model_specs
         from perception_nodes.nodes.distance_node import fusion_config
 
         torch.set_num_threads(threads)

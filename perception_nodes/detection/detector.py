@@ -212,6 +212,27 @@ class ModelSpec:
     conf: float = 0.25
     iou: float = 0.45
     sign_conf: float | None = None      # in an "all" model: a separate threshold for sign classes
+    class_conf: dict[str, float] = field(default_factory=dict)  # per-class overrides, e.g. pedestrian
+
+
+DEFAULT_DETECTOR_FILE = "yolov5_synth.pt"   # bundled, in perception_nodes/weights
+
+
+def model_specs(p: dict[str, Any]) -> list[ModelSpec]:
+    """ModelSpecs from detection_node's parameters (the node and the CLI share them)."""
+    per_class = {"pedestrian": float(p["conf_pedestrians"])}
+    if p["mode"] == "single":
+        from perception_nodes.paths import WEIGHTS_DIR
+
+        return [ModelSpec(p["weights"] or WEIGHTS_DIR / DEFAULT_DETECTOR_FILE, p["class_set"], p["conf_objects"], p["iou_objects"],
+                          sign_conf=p["conf_signs"], class_conf=per_class)]
+    if p["mode"] == "two_models":
+        missing = [k for k in ("objects_weights", "signs_weights") if not p[k]]
+        if missing:
+            raise ValueError(f"mode two_models needs parameter(s) {', '.join(missing)}")
+        return [ModelSpec(p["objects_weights"], "objects", p["conf_objects"], p["iou_objects"], class_conf=per_class),
+                ModelSpec(p["signs_weights"], "signs", p["conf_signs"], p["iou_signs"])]
+    raise ValueError(f"parameter mode = '{p['mode']}': expected 'single' or 'two_models'")
 
 
 def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 300,
@@ -222,8 +243,8 @@ def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 30
     model, info = load_yolov5(spec.weights, expected_names=names)
     if not input_hw or min(input_hw) <= 0:  # 0: the input size the weights were made for
         input_hw = tuple(info["meta"].get("input_hw", DEFAULT_INPUT_HW))
-    conf = [spec.sign_conf if (spec.sign_conf is not None and n in classes.SIGN_CLASSES) else spec.conf
-            for n in names]
+    conf = [spec.class_conf.get(n, spec.sign_conf if (spec.sign_conf is not None and n in classes.SIGN_CLASSES)
+                                else spec.conf) for n in names]
     return YoloDetector(model, names, input_hw, conf, spec.iou, max_det, auto)
 
 

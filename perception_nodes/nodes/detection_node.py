@@ -21,9 +21,7 @@ from perception_nodes import classes
 from perception_nodes.core.image_codec import image_to_bgr, numpy_to_image
 from perception_nodes.nodes.common import (
     LATEST_ONLY, RESULTS, Param, Stopwatch, declare_parameters, guarded, run_node)
-from perception_nodes.paths import WEIGHTS_DIR
 
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "yolov5_synth.pt"
 PARAMS = [
     Param("mode", "'single': one model of class_set; 'two_models': objects_weights + signs_weights",
           read_only=True),
@@ -33,7 +31,8 @@ PARAMS = [
     Param("objects_weights", "two_models mode: weights of the objects model (vehicle, pedestrian, "
           "traffic_light)", read_only=True),
     Param("signs_weights", "two_models mode: weights of the 15-class traffic-sign model", read_only=True),
-    Param("conf_objects", "score (obj x cls) threshold of vehicle / pedestrian / traffic light", 0.0, 1.0),
+    Param("conf_objects", "score (obj x cls) threshold of vehicles and traffic lights", 0.0, 1.0),
+    Param("conf_pedestrians", "score threshold of pedestrians (their thin boxes score lower)", 0.0, 1.0),
     Param("iou_objects", "NMS IoU threshold of the objects model (or of the single model)", 0.0, 1.0),
     Param("conf_signs", "score threshold of the traffic-sign classes", 0.0, 1.0),
     Param("iou_signs", "NMS IoU threshold of the signs model (two_models mode)", 0.0, 1.0),
@@ -54,29 +53,13 @@ PARAMS = [
 ]
 
 
-def model_specs(p: dict) -> list:
-    """ModelSpecs from the node parameters (also used by the CLI)."""
-    from perception_nodes.detection.detector import ModelSpec
-
-    if p["mode"] == "single":
-        return [ModelSpec(p["weights"] or DEFAULT_WEIGHTS, p["class_set"], p["conf_objects"],
-                          p["iou_objects"], sign_conf=p["conf_signs"])]
-    if p["mode"] == "two_models":
-        missing = [k for k in ("objects_weights", "signs_weights") if not p[k]]
-        if missing:
-            raise ValueError(f"mode two_models needs parameter(s) {', '.join(missing)}")
-        return [ModelSpec(p["objects_weights"], "objects", p["conf_objects"], p["iou_objects"]),
-                ModelSpec(p["signs_weights"], "signs", p["conf_signs"], p["iou_signs"])]
-    raise ValueError(f"parameter mode = '{p['mode']}': expected 'single' or 'two_models'")
-
-
 class DetectionNode(Node):
     def __init__(self) -> None:
         super().__init__("detection_node")
         self.p = declare_parameters(self, "detection_node", PARAMS)
         import torch
 
-        from perception_nodes.detection.detector import build_pipeline
+        from perception_nodes.detection.detector import build_pipeline, model_specs
 
         torch.set_num_threads(self.p["threads"])
         specs = model_specs(self.p)
