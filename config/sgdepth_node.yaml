@@ -12,4 +12,5 @@ sgdepth_node:
     cx: 0.0
     cy: 0.0
     hfov_deg: 65.0
+    sidewalk_bias: 0.0       # subtracted from the sidewalk logit (tuned on val seeds; see sgdepth_synth.md)
     threads: 1

@@ -251,3 +251,20 @@ def test_joined_sidewalk_strips_keep_their_contour_instead_of_a_hull_over_the_ro
     truth = ids == SIDEWALK
     iou = (res.sidewalk_mask & truth).sum() / (res.sidewalk_mask | truth).sum()
     assert iou > 0.85
+
+
+def test_sidewalk_bias_moves_pixels_out_of_and_into_the_sidewalk_class():
+    from perception_nodes.depth.pipeline import DepthSegPipeline, PipelineConfig, pipeline_config
+    from perception_nodes.nodes.common import load_defaults
+
+    torch.manual_seed(0)
+    model = SGDepth(SGDepthConfig.slim(16)).eval()
+    image = np.random.default_rng(0).integers(0, 255, (90, 160, 3), dtype=np.uint8)
+    counts = {}
+    for bias in (0.0, 100.0, -100.0):
+        out = DepthSegPipeline(model, PipelineConfig(input_size=(96, 64), sidewalk_bias=bias))(image)
+        counts[bias] = int((out.class_ids == SIDEWALK).sum())
+    assert counts[100.0] == 0 and counts[-100.0] == out.class_ids.size and 0 <= counts[0.0] < out.class_ids.size
+    assert out.seg.sidewalk_mask.all()                 # the masks follow the biased logits too
+    cfg = pipeline_config(load_defaults("sgdepth_node"), scale_method="relative")
+    assert cfg.scale_method == "relative" and cfg.input_size == (288, 160)

@@ -49,9 +49,13 @@ def _register_check(sub: argparse._SubParsersAction) -> None:
 def cmd_eval(args: argparse.Namespace) -> int:
     from perception_nodes import report
     from perception_nodes.depth.evaluate import evaluate_depth_seg
+    from perception_nodes.depth.pipeline import pipeline_config
+    from perception_nodes.nodes.common import load_defaults
 
     start = time.monotonic()
-    figures = evaluate_depth_seg(args.seed, args.frames, args.weights or None, threads=args.threads, progress=True)
+    cfg = pipeline_config(load_defaults("sgdepth_node"), scale_method="fixed")
+    figures = evaluate_depth_seg(args.seed, args.frames, args.weights or None, threads=args.threads, progress=True,
+                                 cfg=cfg)
     figures.update(_lane_figures(args))
     figures["eval_minutes"] = (time.monotonic() - start) / 60
     nan = float("nan")
@@ -108,16 +112,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
     import torch
 
     from perception_nodes import report
-    from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, PipelineConfig
+    from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
+    from perception_nodes.nodes.common import load_defaults
     from perception_nodes.synth import CameraModel, render_scene
 
     torch.set_num_threads(args.threads)
     size = tuple(int(v) for v in args.input_size.lower().split("x"))
+    defaults = load_defaults("sgdepth_node")
     rows, figures = [], {"threads": args.threads, "input": "1280x720", "network_input": args.input_size}
     images = [render_scene(DEFAULT_TEST_SEED + i, camera=CameraModel()).image for i in range(4)]
     for method in ("fixed", "ground_plane"):
         pipeline = DepthSegPipeline.from_weights(args.weights or DEFAULT_WEIGHTS,
-                                                 PipelineConfig(input_size=size, scale_method=method))
+                                                 pipeline_config(defaults, input_size=size, scale_method=method))
         for image in images[:2]:  # warm-up
             pipeline(image)
         total, net, post = [], [], []

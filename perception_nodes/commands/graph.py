@@ -325,7 +325,7 @@ class SequentialBaseline:
     def __init__(self, graph_file: Path, threads: int) -> None:
         import torch
 
-        from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, PipelineConfig
+        from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
         from perception_nodes.detection.detector import build_pipeline, model_specs
         from perception_nodes.fusion.engine import FusionEngine
         from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS
@@ -337,9 +337,7 @@ class SequentialBaseline:
         lane_p = node_parameters(graph_file, "lane_node")
         self.depth = DepthSegPipeline.from_weights(
             Path(depth_p["weights"]) if depth_p["weights"] else DEFAULT_WEIGHTS,
-            PipelineConfig(input_size=(int(depth_p["input_width"]), int(depth_p["input_height"])),
-                           scale_method=str(depth_p["scale_method"]), fixed_factor=float(depth_p["fixed_factor"]),
-                           camera_height_m=float(depth_p["camera_height_m"]), hfov_deg=float(depth_p["hfov_deg"])))
+            pipeline_config(depth_p))
         self.lanes = LaneDetector.from_weights(str(lane_p["weights"] or BUNDLED_WEIGHTS), int(lane_p["n_blocks"]) or None,
                                                LaneConfig())
         self.detection, _ = build_pipeline(model_specs(det_p), (det_p["input_height"], det_p["input_width"]),

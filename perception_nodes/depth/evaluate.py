@@ -10,13 +10,16 @@ has a sidewalk (the others are scored separately: share with no sidewalk predict
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import cv2
 import numpy as np
 
 from perception_nodes.classes import ROAD, SIDEWALK, VEHICLE_TRAIN_IDS
 from perception_nodes.metrics import depth_metrics, mask_iou
+
+if TYPE_CHECKING:
+    from perception_nodes.depth.pipeline import PipelineConfig
 
 MAX_EVAL_DEPTH = 80.0
 
@@ -73,8 +76,10 @@ class _Accumulator:
 
 
 def evaluate_depth_seg(seed: int, frames: int, weights: str | Path | None = None, threads: int = 1,
-                       progress: bool = False, on_frame: Callable | None = None) -> dict:
-    """Figures over render_scene(seed .. seed+frames-1); see the module doc."""
+                       progress: bool = False, on_frame: Callable | None = None,
+                       cfg: PipelineConfig | None = None) -> dict:
+    """Figures over render_scene(seed .. seed+frames-1); see the module doc. cfg: a PipelineConfig
+    (default: the dataclass defaults with the fixed factor)."""
     import torch
 
     from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, PipelineConfig
@@ -82,7 +87,7 @@ def evaluate_depth_seg(seed: int, frames: int, weights: str | Path | None = None
     from perception_nodes.synth import CameraModel, render_scene
 
     torch.set_num_threads(threads)
-    pipeline = DepthSegPipeline.from_weights(weights or DEFAULT_WEIGHTS, PipelineConfig(scale_method="fixed"))
+    pipeline = DepthSegPipeline.from_weights(weights or DEFAULT_WEIGHTS, cfg or PipelineConfig(scale_method="fixed"))
     camera = CameraModel()
     acc = _Accumulator()
     fitted = 0

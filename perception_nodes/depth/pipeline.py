@@ -5,8 +5,10 @@ camera with a 320x192 network), so a consumer maps them to source pixels with on
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
+from typing import Any
 from pathlib import Path
 
 import cv2
@@ -38,6 +40,17 @@ class PipelineConfig:
     cy: float = 0.0
     hfov_deg: float = 65.0
     mask_width: int = 0                # road / sidewalk masks at this width (source aspect); 0 = output width
+    sidewalk_bias: float = 0.0         # subtracted from the sidewalk logit before argmax / masks
+
+
+def pipeline_config(p: dict[str, Any], **overrides: Any) -> PipelineConfig:
+    """PipelineConfig from sgdepth_node's parameters (config/sgdepth_node.yaml keys), then overrides."""
+    cfg = PipelineConfig(input_size=(int(p["input_width"]), int(p["input_height"])),
+                         scale_method=str(p["scale_method"]), fixed_factor=float(p["fixed_factor"]),
+                         camera_height_m=float(p["camera_height_m"]), fx=float(p["fx"]), fy=float(p["fy"]),
+                         cx=float(p["cx"]), cy=float(p["cy"]), hfov_deg=float(p["hfov_deg"]),
+                         sidewalk_bias=float(p["sidewalk_bias"]))
+    return dataclasses.replace(cfg, **overrides)
 
 
 @dataclass
@@ -91,6 +104,9 @@ class DepthSegPipeline:
         """
         out = self.model(to_tensor(resize_bgr(bgr, self.input_size)))
         logits = out["segmentation_logits_0"][0]
+        if self.cfg.sidewalk_bias:
+            logits = logits.clone()
+            logits[SIDEWALK] -= self.cfg.sidewalk_bias
         class_ids = logits.argmax(0)
         margins = []
         for cls in (ROAD, SIDEWALK):

@@ -37,6 +37,8 @@ PARAMS = [
     Param("cx", "principal point x in source pixels; 0 = image centre", 0.0, 1e5, read_only=True),
     Param("cy", "principal point y in source pixels; 0 = image centre", 0.0, 1e5, read_only=True),
     Param("hfov_deg", "horizontal field of view used when fx = 0 [deg]", 10.0, 170.0, read_only=True),
+    Param("sidewalk_bias", "subtracted from the sidewalk logit before the masks (the training weighted "
+                           "sidewalk x2, which biases it by about log 2)", -10.0, 10.0, read_only=True),
     Param("threads", "torch CPU threads", 1, 64, read_only=True),
 ]
 
@@ -51,14 +53,11 @@ class SgdepthNode(Node):
         p = declare_parameters(self, "sgdepth_node", PARAMS)
         import torch  # heavy imports after the parameters are known to be valid
 
-        from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, PipelineConfig
+        from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
 
         torch.set_num_threads(int(p["threads"]))
         weights = Path(p["weights"]) if p["weights"] else DEFAULT_WEIGHTS
-        cfg = PipelineConfig(input_size=(int(p["input_width"]), int(p["input_height"])),
-                             scale_method=str(p["scale_method"]), fixed_factor=float(p["fixed_factor"]),
-                             camera_height_m=float(p["camera_height_m"]), fx=float(p["fx"]), fy=float(p["fy"]),
-                             cx=float(p["cx"]), cy=float(p["cy"]), hfov_deg=float(p["hfov_deg"]))
+        cfg = pipeline_config(p)
         self.pipeline = DepthSegPipeline.from_weights(weights, cfg)  # raises naming the file
         self.pub = self.create_publisher(DepthSegmentation, "perception/depth_seg", RESULTS)
         self.pub_depth = self.create_publisher(Image, "perception/depth", RESULTS)
