@@ -175,10 +175,10 @@ def _eval_real_val(tmp_path) -> dict:
 
 
 def test_real_validation_split_no_regression(tmp_path) -> None:
-    assert _eval_real_val(tmp_path)["accuracy"] >= 0.93  # the bundled weights measure 0.933
+    assert _eval_real_val(tmp_path)["accuracy"] >= 0.935  # the bundled weights measure 0.939
 
 
-@pytest.mark.xfail(strict=True, reason="target not yet met: bundled weights measure 0.933 on the real "
+@pytest.mark.xfail(strict=True, reason="target not yet met: bundled weights measure 0.939 on the real "
                                        "val split (see perception_nodes/weights/regnety_lights.md)")
 def test_real_validation_split_reaches_target(tmp_path) -> None:
     assert _eval_real_val(tmp_path)["accuracy"] >= 0.95
