@@ -20,4 +20,5 @@ lane_node:
     lane_width_m: 3.3           # ego lane with one unmarked edge: width prior on a flat road
     camera_height_m: 1.5
     max_pending: 30
+    follow_frames: false        # true: only the frames detection_node announces (config/graphs/full.yaml sets it)
     threads: 1

@@ -13,4 +13,5 @@ sgdepth_node:
     cy: 0.0
     hfov_deg: 65.0
     sidewalk_bias: 0.0       # subtracted from the sidewalk logit (tuned on val seeds; see sgdepth_synth.md)
+    follow_frames: false     # true: only the frames detection_node announces (config/graphs/full.yaml sets it)
     threads: 1

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from perception_msgs.msg import DetectionArray
 from sensor_msgs.msg import Image
+from std_msgs.msg import Header
 
 from harness import node
 from perception_nodes import classes
@@ -55,10 +56,12 @@ def summary(msg: DetectionArray) -> tuple:
 
 def test_detections_keep_source_stamp_and_survive_bad_message(probe, ros_graph, tiny_weights: Path) -> None:
     results = probe.subscribe("/perception/detections", DetectionArray, transform=summary)
+    taken = probe.subscribe("/perception/frames_taken", Header, transform=lambda h: stamp_to_ns(h.stamp))
     pub = probe.publisher("/camera/image_raw", Image)
     launcher = ros_graph(detection_graph(weights=str(tiny_weights)))
     assert launcher.wait_for_log("detection", "detecting with", timeout=60), launcher.logs("detection")
     probe.wait_for_subscribers(pub, timeout=20)
+    probe.wait_for_publishers("/perception/frames_taken", timeout=20)
     stamps = [1_700_000_000_000_000_000 + k * 100_000_000 for k in range(3)]
     sent = []
     for k, stamp in enumerate(stamps[:2]):
@@ -73,6 +76,7 @@ def test_detections_keep_source_stamp_and_survive_bad_message(probe, ros_graph, 
     pub.publish(frame(2, stamps[2]))
     got = results.wait_for(3, timeout=30)
     assert [g[0] for g in got] == stamps  # one result per good frame, each with its source stamp
+    assert taken.wait_for(3, timeout=10) == stamps  # each good frame announced for the followers
     for stamp_ns, frame_id, model, processing_ms, boxes in got:
         assert frame_id == "camera" and model == tiny_weights.name and processing_ms > 0
         assert 0 < len(boxes) <= 10

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from perception_nodes.core.stamp_sync import StampMatcher
+from perception_nodes.core.stamp_sync import FrameGate, StampMatcher
 
 
 def test_frame_is_released_once_every_stream_has_its_stamp() -> None:
@@ -75,3 +75,27 @@ def test_bad_stream_names_are_rejected() -> None:
         StampMatcher(["a", "b"], required=["c"])
     with pytest.raises(ValueError, match="unknown stream 'z'"):
         StampMatcher(["a"]).add("z", 1, None)
+
+
+def test_frame_gate_passes_announced_frames_in_either_order() -> None:
+    gate = FrameGate(keep=3)
+    assert gate.add_frame(10, "a") is None          # waits for its announcement
+    assert gate.announce(10) == "a"                 # frame first
+    assert gate.announce(20) is None                # announcement first ...
+    assert gate.add_frame(20, "b") == "b"           # ... then the frame
+    assert gate.add_frame(20, "b again") is None    # an announcement passes one frame only
+    assert gate.passed == 2
+
+
+def test_frame_gate_drops_frames_the_leader_skipped_and_stays_bounded() -> None:
+    gate = FrameGate(keep=3)
+    for stamp in (1, 2, 3):
+        gate.add_frame(stamp, stamp)
+    assert gate.announce(3) == 3 and gate.skipped == 2      # 1 and 2 were passed over by the leader
+    assert gate.add_frame(2, "late") is None
+    for stamp in (4, 5, 6, 7):
+        gate.add_frame(stamp, stamp)
+    assert gate.skipped == 4 and gate.announce(7) == 7      # 2 and 4 fell out of the buffer
+    for stamp in (100, 101, 102, 103):
+        gate.announce(stamp)                                # announcements are bounded too
+    assert gate.add_frame(100, "x") is None and gate.add_frame(103, "y") == "y"

@@ -19,10 +19,10 @@ nodes:
       startup_timeout_s: 120.0     # the networks load first
   - name: sgdepth_node
     executable: sgdepth_node
-    parameters: {threads: 1}
+    parameters: {threads: 1, follow_frames: true}  # the frames detection_node takes, so all results pair
   - name: lane_node
     executable: lane_node
-    parameters: {threads: 1, roi_timeout_s: 5.0}   # a replay waits for every frame's road mask
+    parameters: {threads: 1, roi_timeout_s: 5.0, follow_frames: true}   # a replay waits for every road mask
   - name: detection_node
     executable: detection_node
     parameters: {threads: 1}       # 2 cores shared by three networks: one thread each

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from perception_nodes.bag.reader import BagReader
+from perception_nodes.fusion.scene import WARN_PARTIAL
 
 NODE_TOPICS = {
     "sgdepth_node": "/perception/depth_seg",
@@ -25,7 +26,6 @@ NODE_TOPICS = {
 }
 SCENE_TOPIC = "/perception/scene"
 TIME_REFERENCE_TOPIC = "/bag_player/time_reference"  # one per frame the player sent
-WARN_PARTIAL = 32
 
 
 def percentiles(values: list[float]) -> dict[str, float]:

@@ -1,4 +1,5 @@
-"""Pairing messages of several streams by their source camera stamp (message_filters is not in the wheels).
+"""Pairing messages of several streams by their source camera stamp (message_filters is not in the wheels),
+and gating a stream to the frames another node announces (FrameGate).
 
 A frame is released as soon as every required stream has an item with its stamp,
 or, partial, once it has waited `timeout_s` (arrival time, not stamp time, so a
@@ -75,3 +76,48 @@ class StampMatcher:
         while len(self._released) > 4 * self.max_pending:
             self._released.popitem(last=False)
         return MatchedFrame(stamp_ns, items, complete, missing)
+
+
+class FrameGate:
+    """Passes on only the frames a leader announces (by stamp); frame and announcement in either order.
+
+    Why: with every node taking its own latest frame, a slow node (detection) and a fast one (depth)
+    end up with different frames, and few frames have all results. Followers behind this gate
+    process exactly the leader's frames. The leader announces frames in stamp order, so frames older
+    than an announcement will never be announced and are dropped. Both buffers keep the `keep` most
+    recent stamps.
+    """
+
+    def __init__(self, keep: int = 10) -> None:
+        self.keep = keep
+        self._frames: OrderedDict[int, Any] = OrderedDict()
+        self._announced: OrderedDict[int, None] = OrderedDict()
+        self.passed = 0
+        self.skipped = 0  # frames the leader did not take
+
+    def add_frame(self, stamp_ns: int, item: Any) -> Any | None:
+        """The item if its stamp was already announced, else None (it waits)."""
+        if stamp_ns in self._announced:
+            del self._announced[stamp_ns]
+            self.passed += 1
+            return item
+        self._frames[stamp_ns] = item
+        self._trim(self._frames, count_skipped=True)
+        return None
+
+    def announce(self, stamp_ns: int) -> Any | None:
+        """The waiting item of this stamp, if any (else the announcement waits for it)."""
+        for old in [s for s in self._frames if s < stamp_ns]:
+            del self._frames[old]
+            self.skipped += 1
+        if stamp_ns in self._frames:
+            self.passed += 1
+            return self._frames.pop(stamp_ns)
+        self._announced[stamp_ns] = None
+        self._trim(self._announced)
+        return None
+
+    def _trim(self, buffer: OrderedDict, count_skipped: bool = False) -> None:
+        while len(buffer) > self.keep:
+            buffer.popitem(last=False)
+            self.skipped += count_skipped

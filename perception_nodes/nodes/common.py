@@ -29,6 +29,15 @@ LATEST_ONLY = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
+# Inputs of a node that follows another's frames (follow_frames): it must still hold the frame the
+# leader announces after a busy spell, so a few are queued (decoding them is cheap, processing is not).
+FOLLOWED_FRAMES = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=5,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+# The stamps detection_node starts on (std_msgs/Header): sgdepth_node and lane_node with
+# follow_frames process exactly those frames, so the fusion gets every result for the same frames.
+FRAMES_TAKEN_TOPIC = "perception/frames_taken"
 # Results: small queue so a consumer that is briefly busy still gets every frame's result.
 RESULTS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=10,

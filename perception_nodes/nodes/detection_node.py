@@ -2,6 +2,8 @@
 
 In:  /camera/image_raw (sensor_msgs/Image, latest only).
 Out: /perception/detections (perception_msgs/DetectionArray, the source frame's header);
+     /perception/frames_taken (std_msgs/Header of each frame, as it starts on it: the frames that
+     sgdepth_node and lane_node with follow_frames process);
      /perception/detections/debug (sensor_msgs/Image bgr8), only while someone subscribes.
 One model with all classes (mode single) or two models, objects + signs (mode two_models).
 Missing or mismatched weights: the node exits 1 with an error naming the file.
@@ -16,11 +18,12 @@ import numpy as np
 from perception_msgs.msg import Detection, DetectionArray
 from rclpy.node import Node
 from sensor_msgs.msg import Image
+from std_msgs.msg import Header
 
 from perception_nodes import classes
 from perception_nodes.core.image_codec import image_to_bgr, numpy_to_image
 from perception_nodes.nodes.common import (
-    LATEST_ONLY, RESULTS, Param, Stopwatch, declare_parameters, guarded, run_node)
+    FRAMES_TAKEN_TOPIC, LATEST_ONLY, RESULTS, Param, Stopwatch, declare_parameters, guarded, run_node)
 
 PARAMS = [
     Param("mode", "'single': one model of class_set; 'two_models': objects_weights + signs_weights",
@@ -77,6 +80,7 @@ class DetectionNode(Node):
         self.model_name = " + ".join(str(getattr(s.weights, "name", s.weights)).split("/")[-1] for s in specs)
         self.pub = self.create_publisher(DetectionArray, "perception/detections", RESULTS)
         self.debug_pub = self.create_publisher(Image, "perception/detections/debug", RESULTS)
+        self.taken_pub = self.create_publisher(Header, FRAMES_TAKEN_TOPIC, RESULTS)
         self.sub = self.create_subscription(Image, "camera/image_raw", self._on_image, LATEST_ONLY)
         self.frames = 0
         sizes = ", ".join(f"{d.input_hw[1]}x{d.input_hw[0]}" for d in self.pipeline.detectors)
@@ -86,6 +90,7 @@ class DetectionNode(Node):
     def _on_image(self, msg: Image) -> None:
         with Stopwatch() as sw:
             image = image_to_bgr(msg)
+            self.taken_pub.publish(msg.header)  # before the network: the followers start on it in parallel
             dets = self.pipeline(image)
             if self.hysteresis is not None:
                 self._smooth_lights(dets)

@@ -6,7 +6,8 @@ Out: /perception/lanes (perception_msgs/LaneArray, the source image header), and
      someone subscribes, /perception/lanes/debug (bgr8 overlay).
 Each image is paired with the DepthSegmentation of the same stamp (core.stamp_sync); if none
 arrives within roi_timeout_s the frame is processed with the static trapezoid (roi_source =
-ROI_STATIC). A missing or mismatched weights file stops the node at start-up naming it (exit 1);
+ROI_STATIC). With follow_frames, only the frames detection_node announces on /perception/frames_taken
+(std_msgs/Header) are processed (images are then queued a few deep instead of latest-only). A missing or mismatched weights file stops the node at start-up naming it (exit 1);
 a bad message is logged and dropped, the node keeps running.
 """
 from __future__ import annotations
@@ -20,12 +21,13 @@ import numpy as np
 from rclpy.node import Node
 from geometry_msgs.msg import Point32
 from sensor_msgs.msg import Image
+from std_msgs.msg import Header
 
 from perception_msgs.msg import DepthSegmentation, Lane, LaneArray
 from perception_nodes.core.image_codec import image_to_bgr, image_to_numpy, numpy_to_image
-from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
-from perception_nodes.nodes.common import LATEST_ONLY, RESULTS, Param, declare_parameters, guarded, run_node, \
-    stamp_to_ns
+from perception_nodes.core.stamp_sync import FrameGate, MatchedFrame, StampMatcher
+from perception_nodes.nodes.common import (FOLLOWED_FRAMES, FRAMES_TAKEN_TOPIC, LATEST_ONLY, RESULTS, Param,
+                                           declare_parameters, guarded, run_node, stamp_to_ns)
 
 PARAMS = [
     Param("weights", "PINet weights (ours or a published CULane .pkl); empty = the bundled "
@@ -51,6 +53,8 @@ PARAMS = [
     Param("lane_width_m", "lane width prior, used where one ego-lane edge is unmarked [m]", 1.0, 10.0),
     Param("camera_height_m", "camera height above the road, for that prior [m]", 0.1, 10.0),
     Param("max_pending", "frames waiting for their segmentation at most", 1, 1000, read_only=True),
+    Param("follow_frames", "process only the frames detection_node announces on perception/frames_taken "
+                           "(every result of the graph then exists for the same frames)", read_only=True),
     Param("threads", "torch CPU threads", 1, 64, read_only=True),
 ]
 
@@ -78,9 +82,13 @@ class LaneNode(Node):
         streams = ("image", "seg")
         self.matcher = StampMatcher(streams, required=streams if p["dynamic_roi"] else ("image",),
                                     timeout_s=float(p["roi_timeout_s"]), max_pending=int(p["max_pending"]))
+        self.gate = FrameGate() if p["follow_frames"] else None  # only the frames detection_node takes
         self.pub = self.create_publisher(LaneArray, "perception/lanes", RESULTS)
         self.pub_debug = self.create_publisher(Image, "perception/lanes/debug", RESULTS)
-        self.create_subscription(Image, "camera/image_raw", self.on_image, LATEST_ONLY)
+        self.create_subscription(Image, "camera/image_raw", self.on_image,
+                                 FOLLOWED_FRAMES if self.gate is not None else LATEST_ONLY)
+        if self.gate is not None:
+            self.create_subscription(Header, FRAMES_TAKEN_TOPIC, self.on_taken, RESULTS)
         if p["dynamic_roi"]:
             # a small queue: a segmentation that arrives while we process a frame must not be lost
             self.create_subscription(DepthSegmentation, "perception/depth_seg", self.on_seg, RESULTS)
@@ -114,7 +122,9 @@ class LaneNode(Node):
     @guarded("camera/image_raw")
     def on_image(self, msg: Image) -> None:
         bgr = image_to_bgr(msg)  # ImageFormatError on a bad encoding / buffer, before it is queued
-        self._handle(self.matcher.add("image", stamp_to_ns(msg.header.stamp), (msg, bgr)))
+        stamp = stamp_to_ns(msg.header.stamp)
+        if self.gate is None or self.gate.add_frame(stamp, (msg, bgr)) is not None:
+            self._handle(self.matcher.add("image", stamp, (msg, bgr)))
 
     @guarded("perception/depth_seg")
     def on_seg(self, msg: DepthSegmentation) -> None:
@@ -122,6 +132,13 @@ class LaneNode(Node):
         if ids.ndim != 2 or msg.class_ids.encoding not in ("mono8", "8UC1"):
             raise ValueError(f"class_ids must be mono8, got {msg.class_ids.encoding}")
         self._handle(self.matcher.add("seg", stamp_to_ns(msg.header.stamp), ids))
+
+    @guarded(FRAMES_TAKEN_TOPIC)
+    def on_taken(self, header: Header) -> None:
+        stamp = stamp_to_ns(header.stamp)
+        frame = self.gate.announce(stamp)
+        if frame is not None:
+            self._handle(self.matcher.add("image", stamp, frame))
 
     def on_timer(self) -> None:
         self._handle(self.matcher.expire())
@@ -158,8 +175,9 @@ class LaneNode(Node):
             self.pub_debug.publish(numpy_to_image(draw_lanes(bgr, result), "bgr8", msg.header))
 
     def close(self) -> None:
+        followed = f"; {self.gate.skipped} not taken by detection_node, skipped" if self.gate is not None else ""
         self.get_logger().info(f"frames: {self.frames['dynamic']} with dynamic ROI, {self.frames['static']} "
-                               f"static; {self.matcher.released_partial} released without segmentation")
+                               f"static{followed}")
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,6 +1,7 @@
 """sgdepth_node: camera image -> metric depth + Cityscapes train ids + road / sidewalk polygons.
 
-In:  /camera/image_raw (sensor_msgs/Image, latest-only)
+In:  /camera/image_raw (sensor_msgs/Image, latest-only; with follow_frames a few queued, and only the
+     frames announced on /perception/frames_taken (std_msgs/Header, by detection_node) are processed)
 Out: /perception/depth_seg (perception_msgs/DepthSegmentation, one message per processed frame,
      the source header), and, only while someone subscribes, /perception/depth (32FC1 m),
      /perception/segmentation (mono8 train ids) and /perception/depth_seg/debug (bgr8).
@@ -17,10 +18,13 @@ import numpy as np
 from rclpy.node import Node
 from geometry_msgs.msg import Point32, Polygon
 from sensor_msgs.msg import Image
+from std_msgs.msg import Header
 
 from perception_msgs.msg import DepthSegmentation
 from perception_nodes.core.image_codec import image_to_bgr, numpy_to_image
-from perception_nodes.nodes.common import LATEST_ONLY, RESULTS, Param, declare_parameters, guarded, run_node
+from perception_nodes.core.stamp_sync import FrameGate
+from perception_nodes.nodes.common import (FOLLOWED_FRAMES, FRAMES_TAKEN_TOPIC, LATEST_ONLY, RESULTS, Param,
+                                           declare_parameters, guarded, run_node, stamp_to_ns)
 
 PARAMS = [
     Param("weights", "SGDepth weights file; empty = the bundled perception_nodes/weights/sgdepth_synth.pt",
@@ -39,6 +43,8 @@ PARAMS = [
     Param("hfov_deg", "horizontal field of view used when fx = 0 [deg]", 10.0, 170.0, read_only=True),
     Param("sidewalk_bias", "subtracted from the sidewalk logit before the masks (the training weighted "
                            "sidewalk x2, which biases it by about log 2)", -10.0, 10.0, read_only=True),
+    Param("follow_frames", "process only the frames detection_node announces on perception/frames_taken "
+                           "(every result of the graph then exists for the same frames)", read_only=True),
     Param("threads", "torch CPU threads", 1, 64, read_only=True),
 ]
 
@@ -63,10 +69,27 @@ class SgdepthNode(Node):
         self.pub_depth = self.create_publisher(Image, "perception/depth", RESULTS)
         self.pub_seg = self.create_publisher(Image, "perception/segmentation", RESULTS)
         self.pub_debug = self.create_publisher(Image, "perception/depth_seg/debug", RESULTS)
-        self.create_subscription(Image, "camera/image_raw", self.on_image, LATEST_ONLY)
+        self.gate = None
+        if p["follow_frames"]:
+            self.gate = FrameGate()
+            self.create_subscription(Image, "camera/image_raw", self.on_followed_image, FOLLOWED_FRAMES)
+            self.create_subscription(Header, FRAMES_TAKEN_TOPIC, self.on_taken, RESULTS)
+        else:
+            self.create_subscription(Image, "camera/image_raw", self.on_image, LATEST_ONLY)
         self.frames = 0
         self.get_logger().info(f"SGDepth from {weights}, input {cfg.input_size[0]}x{cfg.input_size[1]}, "
                                f"scale {cfg.scale_method} (fixed factor {self.pipeline.fixed_factor:.3f})")
+
+    @guarded("camera/image_raw")
+    def on_followed_image(self, msg: Image) -> None:
+        if self.gate.add_frame(stamp_to_ns(msg.header.stamp), msg) is not None:
+            self.on_image(msg)
+
+    @guarded(FRAMES_TAKEN_TOPIC)
+    def on_taken(self, header: Header) -> None:
+        msg = self.gate.announce(stamp_to_ns(header.stamp))
+        if msg is not None:
+            self.on_image(msg)
 
     @guarded("camera/image_raw")
     def on_image(self, msg: Image) -> None:
@@ -95,6 +118,10 @@ class SgdepthNode(Node):
             from perception_nodes.depth.visualize import debug_image
 
             self.pub_debug.publish(numpy_to_image(debug_image(bgr, result), "bgr8", msg.header))
+
+    def close(self) -> None:
+        followed = f"; {self.gate.skipped} not taken by detection_node, skipped" if self.gate is not None else ""
+        self.get_logger().info(f"frames: {self.frames} processed{followed}")
 
 
 def main(args: list[str] | None = None) -> int:
