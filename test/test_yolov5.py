@@ -473,3 +473,36 @@ def test_merge_sign_scores() -> None:
     out = merge_sign_scores(pred, torch.tensor([1, 2, 3]))
     assert out[0, 0, 5:].tolist() == pytest.approx([0.5, 0.0, 0.6, 0.0])
     assert out[0, 0, :5].tolist() == pred[0, 0, :5].tolist()
+
+
+def test_threshold_sweep_rescores_each_row_at_each_threshold() -> None:
+    from perception_nodes.detection.evaluate import threshold_sweep
+    from perception_nodes.metrics import GTBox, PredBox
+
+    gt = [GTBox((0, 0, 10, 10), "vehicle"), GTBox((20, 0, 30, 10), "vehicle"), GTBox((50, 0, 54, 20), "pedestrian")]
+    pred = [PredBox((0, 0, 10, 10), "vehicle", 0.9), PredBox((20, 0, 30, 10), "vehicle", 0.3),
+            PredBox((70, 0, 80, 10), "vehicle", 0.5),              # a false alarm between the two
+            PredBox((50, 0, 54, 20), "pedestrian", 0.25)]
+    sweep = threshold_sweep([(gt, pred)], [0.6, 0.2, 0.4])
+    vehicles = {pt["threshold"]: (pt["tp"], pt["fp"], pt["fn"]) for pt in sweep["vehicles"]}
+    assert vehicles == {0.2: (2, 1, 0), 0.4: (1, 1, 1), 0.6: (1, 0, 1)}
+    assert [pt["tp"] for pt in sweep["pedestrians"]] == [1, 0, 0]
+    assert [pt["threshold"] for pt in sweep["signs"]] == [0.2, 0.4, 0.6] and sweep["signs"][0]["tp"] == 0
+
+
+def test_eval_detection_cli_prints_the_table_and_the_sweep(tmp_path: Path, capsys) -> None:
+    from perception_nodes import classes
+    from perception_nodes.cli import main
+
+    names = classes.CLASS_SETS["all"]
+    weights = tmp_path / "all.pt"
+    save_bundle(weights, Y.YOLOv5(nc=len(names), size="n", width_multiple=0.125), names, "all", (192, 320))
+    out = tmp_path / "det.json"
+    assert main(["eval", "detection", "--frames", "1", "--weights", str(weights), "--input-width", "320",
+                 "--input-height", "192", "--no-lights", "--no-sign-classifier", "--threads", "1",
+                 "--sweep", "0.3,0.1", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "pedestrians" in text and "mAP50" in text and "best F1 at:" in text
+    figures = json.loads(out.read_text())
+    assert [pt["threshold"] for pt in figures["sweep"]["vehicles"]] == [0.1, 0.3]
+    assert figures["config"]["conf_pedestrians"] == 0.1   # detected once at the lowest threshold

@@ -20,6 +20,9 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
                     help="GT boxes shorter than this [px] are ignored (don't care); default 12, 0 = score all")
     ev.add_argument("--max-occlusion", type=float, default=None,
                     help="GT boxes more hidden than this are ignored; default 0.5, 1 = score all")
+    ev.add_argument("--sweep", default="", metavar="T1,T2,...",
+                    help="also score each row at these score thresholds (run on val seeds, e.g. --seed 1000000, "
+                         "to choose conf_objects / conf_pedestrians / conf_signs)")
     _add_pipeline_args(ev)
     ev.set_defaults(func=cmd_eval)
 
@@ -109,13 +112,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from perception_nodes.detection.evaluate import (
         DEFAULT_MAX_OCCLUSION, DEFAULT_MIN_HEIGHT, evaluate_detection, table_rows)
 
+    sweep = sorted(float(v) for v in args.sweep.split(",") if v.strip())
+    if sweep:  # detect at the lowest threshold once, rescore at each
+        args.conf_objects = args.conf_pedestrians = args.conf_signs = sweep[0]
     pipeline, p = build_from_args(args)
     min_h = DEFAULT_MIN_HEIGHT if args.min_height is None else args.min_height
     max_occ = DEFAULT_MAX_OCCLUSION if args.max_occlusion is None else args.max_occlusion
     figures = evaluate_detection(pipeline, args.seed, args.frames, progress=True, min_height=min_h,
-                                 max_occlusion=max_occ)
+                                 max_occlusion=max_occ, sweep=sweep)
     figures["config"] = {k: p[k] for k in ("mode", "weights", "class_set", "objects_weights", "signs_weights",
-                                           "conf_objects", "iou_objects", "conf_signs", "iou_signs",
+                                           "conf_objects", "conf_pedestrians", "iou_objects", "conf_signs", "iou_signs",
                                            "input_width", "input_height", "light_classifier", "sign_classifier")}
     figures["config"]["network_input"] = _sizes(pipeline)
     columns, rows = table_rows(figures)
@@ -123,8 +129,26 @@ def cmd_eval(args: argparse.Namespace) -> int:
                        f"(IoU 0.5; lights colour-correct, signs type-correct; GT under {min_h:g} px tall or "
                        f"over {max_occ:g} occluded ignored)", columns, rows)
     print(f"mAP50 = {figures['map50']:.3f}", flush=True)
+    if sweep:
+        _print_sweep(figures["sweep"])
     report.write_json(args.json, figures)
     return 0
+
+
+def _print_sweep(sweep: dict) -> None:
+    import math
+
+    from perception_nodes import report
+
+    rows, best = [], []
+    for name, points in sweep.items():
+        rows += [[name, pt["threshold"], pt["precision"], pt["recall"], pt["f1"]] for pt in points]
+        scored = [pt for pt in points if not math.isnan(pt["f1"])]
+        if scored:
+            top = max(scored, key=lambda pt: pt["f1"])
+            best.append(f"{name} {top['threshold']:g} (F1 {top['f1']:.3f})")
+    report.print_table("score-threshold sweep", ["row", "threshold", "precision", "recall", "F1"], rows)
+    print("best F1 at: " + ", ".join(best), flush=True)
 
 
 def _sizes(pipeline) -> str:

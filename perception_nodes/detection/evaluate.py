@@ -89,8 +89,13 @@ def _attr(label: str, sign_type: int, light_state: int) -> int:
 
 
 def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int = 200, progress: bool = False,
-                       min_height: float = DEFAULT_MIN_HEIGHT, max_occlusion: float = DEFAULT_MAX_OCCLUSION) -> dict:
-    """Render scenes seed..seed+frames-1 at 1280x720, detect, and score with the paper's metrics."""
+                       min_height: float = DEFAULT_MIN_HEIGHT, max_occlusion: float = DEFAULT_MAX_OCCLUSION,
+                       sweep: Sequence[float] = ()) -> dict:
+    """Render scenes seed..seed+frames-1 at 1280x720, detect, and score with the paper's metrics.
+
+    sweep: score thresholds at which each row is scored again (figures["sweep"]; the pipeline must
+    run at or below the lowest of them), to choose the node's thresholds on validation scenes.
+    """
     from perception_nodes import metrics
     from perception_nodes.synth import DEFAULT_TEST_SEED, CameraModel, render_scene
 
@@ -112,9 +117,28 @@ def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int 
              "f1": float("nan"), "accuracy": float("nan")}
     table = {name: scores.get(key, empty) for key, name in ROWS.items()}
     aps = metrics.map50(per_class)
-    return {"seed": seed, "frames": frames, "per_class": table, "all": scores.get("all", empty),
-            "map50": aps.pop("mAP"), "ap50": aps, "median_ms": float(np.median(times)) if times else 0.0,
-            "min_height": min_height, "max_occlusion": max_occlusion}
+    out = {"seed": seed, "frames": frames, "per_class": table, "all": scores.get("all", empty),
+           "map50": aps.pop("mAP"), "ap50": aps, "median_ms": float(np.median(times)) if times else 0.0,
+           "min_height": min_height, "max_occlusion": max_occlusion}
+    if sweep:
+        out["sweep"] = threshold_sweep(rows, sweep)
+    return out
+
+
+def threshold_sweep(rows: Sequence[tuple[list, list]], thresholds: Sequence[float]) -> dict[str, list[dict]]:
+    """{row name: [{threshold, tp, fp, fn, precision, recall, f1, accuracy}, ...]}: the row records
+    rescored keeping only predictions scoring >= each threshold (rows are matched independently)."""
+    from perception_nodes import metrics
+
+    out: dict[str, list[dict]] = {name: [] for name in ROWS.values()}
+    for threshold in sorted(thresholds):
+        kept = [(gt, [p for p in pred if p.score >= threshold]) for gt, pred in rows]
+        scores = metrics.detection_scores(kept)
+        for key, name in ROWS.items():
+            row = scores.get(key, {"tp": 0, "fp": 0, "fn": 0, "precision": float("nan"), "recall": float("nan"),
+                                   "f1": float("nan"), "accuracy": float("nan")})
+            out[name].append({"threshold": float(threshold), **row})
+    return out
 
 
 def table_rows(figures: dict) -> tuple[list[str], list[list[Any]]]:
