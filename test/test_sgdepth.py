@@ -268,3 +268,22 @@ def test_sidewalk_bias_moves_pixels_out_of_and_into_the_sidewalk_class():
     assert out.seg.sidewalk_mask.all()                 # the masks follow the biased logits too
     cfg = pipeline_config(load_defaults("sgdepth_node"), scale_method="relative")
     assert cfg.scale_method == "relative" and cfg.input_size == (288, 160)
+
+
+def test_eval_segmentation_cli_writes_the_figures_and_takes_the_sidewalk_bias(tmp_path, capsys):
+    import json
+
+    from perception_nodes.cli import main
+
+    torch.manual_seed(0)
+    weights = tmp_path / "tiny.pt"
+    save_checkpoint(SGDepth(SGDepthConfig.slim(8)), weights)
+    out = tmp_path / "seg.json"
+    seed = 2_000_003  # a test scene with a sidewalk
+    assert main(["eval", "segmentation", "--seed", str(seed), "--frames", "1", "--weights", str(weights),
+                 "--no-lanes", "--threads", "1", "--sidewalk-bias", "100", "--json", str(out)]) == 0
+    assert "sidewalk (paper: closed, hulls)" in capsys.readouterr().out
+    figures = json.loads(out.read_text())
+    assert figures["sidewalk_frames"] == 1
+    assert figures["sidewalk_iou"] == 0.0 and figures["sidewalk_mask_iou"] == 0.0  # the bias left no sidewalk
+    assert 0.0 <= figures["depth_fixed_absrel"] < 100.0

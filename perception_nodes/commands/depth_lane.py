@@ -18,6 +18,8 @@ def register(groups: dict[str, Any]) -> None:
     ev.add_argument("--weights", default="", help="SGDepth weights (default: the bundled file)")
     ev.add_argument("--lane-weights", default="", help="PINet weights for the lane part (default: bundled)")
     ev.add_argument("--no-lanes", action="store_true", help="skip the lane part")
+    ev.add_argument("--sidewalk-bias", type=float, default=None,
+                    help="override config/sgdepth_node.yaml's sidewalk_bias (choose it on val seeds: --seed 1000000)")
     ev.add_argument("--threads", type=int, default=2)
     ev.add_argument("--json", default=None, metavar="FILE")
     ev.set_defaults(func=cmd_eval)
@@ -53,10 +55,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from perception_nodes.nodes.common import load_defaults
 
     start = time.monotonic()
-    cfg = pipeline_config(load_defaults("sgdepth_node"), scale_method="fixed")
+    defaults = load_defaults("sgdepth_node")
+    if args.sidewalk_bias is not None:
+        defaults["sidewalk_bias"] = args.sidewalk_bias
+    cfg = pipeline_config(defaults, scale_method="fixed")
     figures = evaluate_depth_seg(args.seed, args.frames, args.weights or None, threads=args.threads, progress=True,
                                  cfg=cfg)
-    figures.update(_lane_figures(args))
+    figures.update(_lane_figures(args, cfg))
     figures["eval_minutes"] = (time.monotonic() - start) / 60
     nan = float("nan")
     rows = [
@@ -80,7 +85,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _lane_figures(args: argparse.Namespace) -> dict:
+def _lane_figures(args: argparse.Namespace, cfg) -> dict:
     """The PINet engineer's lane IoU with our road mask as the ROI, when that module and weights exist."""
     if args.no_lanes:
         return {}
@@ -91,7 +96,7 @@ def _lane_figures(args: argparse.Namespace) -> dict:
         return {}
     from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline
 
-    pipeline = DepthSegPipeline.from_weights(args.weights or DEFAULT_WEIGHTS)
+    pipeline = DepthSegPipeline.from_weights(args.weights or DEFAULT_WEIGHTS, cfg)
     try:
         lanes = evaluate_lanes(args.seed, args.frames, args.lane_weights or None,
                                segmenter=lambda bgr: pipeline(bgr).class_ids, threads=args.threads)

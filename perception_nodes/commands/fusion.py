@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 from pathlib import Path
 
@@ -69,7 +70,8 @@ def eval_distance(args: argparse.Namespace) -> int:
         else:
             print(f"sgdepth: n/a ({note})", flush=True)
     frames = (render_scene(seed + i) for i in range(args.frames))
-    results = evaluate_distance(frames, sources, min_area=args.min_area)
+    base = _distance_defaults()
+    results = evaluate_distance(frames, sources, min_area=args.min_area, base=base)
     wanted = [s for s in ("gt", "sgdepth") if args.depth in (s, "both")]
     rows = []
     for src in wanted:
@@ -80,9 +82,27 @@ def eval_distance(args: argparse.Namespace) -> int:
                          fig["share_correct"], fig["count"], fig["invalid"]])
     print_table(f"distance, seeds {seed}..{seed + args.frames - 1}, vehicles with box >= {args.min_area:.0f} px^2 "
                 f"at 1280x720", ["depth", "method", "mask", "excl. occluders", "mean RA", "share RA>0.8", "count", "invalid"], rows)
+    print(f"the node's default (config/distance_node.yaml): {_default_variant()}", flush=True)
     write_json(args.json, {"seed": seed, "frames": args.frames, "min_area": args.min_area, "sources": notes,
+                           "config": dataclasses.asdict(base), "node_default": _default_variant(),
                            "results": results})
     return 0
+
+
+def _distance_defaults():
+    """The distance parameters of config/distance_node.yaml (every row but method / mask / exclusion)."""
+    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.nodes.distance_node import fusion_config
+
+    return fusion_config(load_defaults("distance_node")).distance
+
+
+def _default_variant() -> str:
+    from perception_nodes.nodes.common import load_defaults
+
+    p = load_defaults("distance_node")
+    return (f"{p['method']} mask {'on' if p['use_mask'] else 'off'}"
+            + (" excl. occluders" if p["exclude_occluders"] else ""))
 
 
 def hud_demo(args: argparse.Namespace) -> int:
