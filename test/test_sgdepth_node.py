@@ -100,7 +100,9 @@ def test_missing_weights_file_exits_nonzero_naming_it(ros_graph, tmp_path: Path)
     missing = tmp_path / "no_such_weights.pt"
     launcher = ros_graph(sgdepth_graph(missing))
     assert launcher.wait(timeout=60) == 1
-    assert any(str(missing) in line for line in launcher.logs("sgdepth")), launcher.logs("sgdepth")
+    # named as launched (the graph's name, remapped), not by its Python class
+    assert any("[sgdepth] fatal" in line and str(missing) in line for line in launcher.logs("sgdepth")), \
+        launcher.logs("sgdepth")
 
 
 def test_mismatched_weights_file_exits_nonzero_naming_it(ros_graph, tmp_path: Path) -> None:

@@ -315,11 +315,11 @@ class BagPlayer(Node):
 def main(args: list[str] | None = None) -> int:
     nodes: list[BagPlayer] = []
 
-    def bag_player() -> BagPlayer:  # run_node names a node that failed to start by its factory
+    def bag_player() -> BagPlayer:
         nodes.append(BagPlayer())
         return nodes[0]
 
-    code = run_node(bag_player, args)
+    code = run_node(bag_player, args, "bag_player")
     return code or (1 if nodes and nodes[0].failed else 0)
 
 

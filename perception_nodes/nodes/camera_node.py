@@ -132,7 +132,7 @@ class CameraNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(CameraNode, args)
+    return run_node(CameraNode, args, "camera_node")
 
 
 if __name__ == "__main__":

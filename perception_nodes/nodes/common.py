@@ -146,12 +146,19 @@ class Stopwatch:
         self.ms = (time.perf_counter() - self._start) * 1e3
 
 
-def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+def remapped_node_name(argv: Sequence[str], default: str) -> str:
+    """The node name a `-r __node:=NAME` remapping in argv gives, else `default`."""
+    names = [a.split(":=", 1)[1] for a in argv if a.startswith(("__node:=", "__name:="))]
+    return names[-1] if names else default
+
+
+def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None, name: str = "node") -> int:
     """Standard main(): init, build the node, spin until Ctrl-C / SIGTERM, shut down cleanly.
 
-    A node that cannot start (missing file, bad parameter) logs why and exits 1.
+    A node that cannot start (missing file, bad parameter) logs why, under its (remapped) name, and exits 1.
     """
-    rclpy.init(args=list(sys.argv if args is None else args))
+    argv = list(sys.argv if args is None else args)
+    rclpy.init(args=argv)
     signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     node = None
     code = 0
@@ -163,8 +170,8 @@ def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as error:
-        name = node.get_name() if node is not None else getattr(node_factory, "__name__", "node")
-        print(f"[{name}] fatal: {type(error).__name__}: {error}", file=sys.stderr, flush=True)
+        label = node.get_name() if node is not None else remapped_node_name(argv, name)
+        print(f"[{label}] fatal: {type(error).__name__}: {error}", file=sys.stderr, flush=True)
         code = 1
     finally:
         # A second Ctrl-C must not interrupt close() (e.g. finishing an MP4 or a bag).

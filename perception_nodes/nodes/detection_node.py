@@ -121,10 +121,7 @@ class DetectionNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    def detection_node() -> DetectionNode:  # run_node names a node that failed to start by its factory
-        return DetectionNode()
-
-    return run_node(detection_node, args)
+    return run_node(DetectionNode, args, "detection_node")
 
 
 if __name__ == "__main__":

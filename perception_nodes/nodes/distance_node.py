@@ -225,7 +225,7 @@ class DistanceNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(DistanceNode, args)
+    return run_node(DistanceNode, args, "distance_node")
 
 
 if __name__ == "__main__":

@@ -206,7 +206,7 @@ class GuiNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(GuiNode, args)
+    return run_node(GuiNode, args, "gui_node")
 
 
 if __name__ == "__main__":

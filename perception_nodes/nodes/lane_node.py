@@ -181,7 +181,7 @@ class LaneNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(LaneNode, args)
+    return run_node(LaneNode, args, "lane_node")
 
 
 if __name__ == "__main__":

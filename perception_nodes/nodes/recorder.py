@@ -88,7 +88,7 @@ class Recorder(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(Recorder, args)
+    return run_node(Recorder, args, "recorder")
 
 
 if __name__ == "__main__":

@@ -125,7 +125,7 @@ class SgdepthNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(SgdepthNode, args)
+    return run_node(SgdepthNode, args, "sgdepth_node")
 
 
 if __name__ == "__main__":
