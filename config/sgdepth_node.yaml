@@ -13,5 +13,6 @@ sgdepth_node:
     cy: 0.0
     hfov_deg: 65.0
     sidewalk_bias: 0.0       # subtracted from the sidewalk logit (tuned on val seeds; see sgdepth_synth.md)
+    flip_average: false      # true: mean of the frame's and its mirror's outputs (the original's eval post-processing; 2x compute)
     follow_frames: false     # true: only the frames detection_node announces (config/graphs/full.yaml sets it)
     threads: 1

@@ -287,3 +287,15 @@ def test_eval_segmentation_cli_writes_the_figures_and_takes_the_sidewalk_bias(tm
     assert figures["sidewalk_frames"] == 1
     assert figures["sidewalk_iou"] == 0.0 and figures["sidewalk_mask_iou"] == 0.0  # the bias left no sidewalk
     assert 0.0 <= figures["depth_fixed_absrel"] < 100.0
+
+
+def test_flip_average_makes_the_outputs_mirror_with_the_input():
+    from perception_nodes.depth.pipeline import DepthSegPipeline, PipelineConfig
+
+    torch.manual_seed(0)
+    model = SGDepth(SGDepthConfig.slim(16)).eval()
+    image = np.random.default_rng(1).integers(0, 255, (64, 96, 3), dtype=np.uint8)
+    for flip, mirrored in ((False, False), (True, True)):
+        pipe = DepthSegPipeline(model, PipelineConfig(input_size=(96, 64), scale_method="relative", flip_average=flip))
+        a, b = pipe(image), pipe(np.ascontiguousarray(image[:, ::-1]))
+        assert np.allclose(a.depth[:, ::-1], b.depth, rtol=1e-4) == mirrored

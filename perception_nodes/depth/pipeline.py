@@ -41,6 +41,7 @@ class PipelineConfig:
     hfov_deg: float = 65.0
     mask_width: int = 0                # road / sidewalk masks at this width (source aspect); 0 = output width
     sidewalk_bias: float = 0.0         # subtracted from the sidewalk logit before argmax / masks
+    flip_average: bool = False         # average the outputs of the frame and its mirror image (2x compute)
 
 
 def pipeline_config(p: dict[str, Any], **overrides: Any) -> PipelineConfig:
@@ -49,7 +50,7 @@ def pipeline_config(p: dict[str, Any], **overrides: Any) -> PipelineConfig:
                          scale_method=str(p["scale_method"]), fixed_factor=float(p["fixed_factor"]),
                          camera_height_m=float(p["camera_height_m"]), fx=float(p["fx"]), fy=float(p["fy"]),
                          cx=float(p["cx"]), cy=float(p["cy"]), hfov_deg=float(p["hfov_deg"]),
-                         sidewalk_bias=float(p["sidewalk_bias"]))
+                         sidewalk_bias=float(p["sidewalk_bias"]), flip_average=bool(p["flip_average"]))
     return dataclasses.replace(cfg, **overrides)
 
 
@@ -102,10 +103,8 @@ class DepthSegPipeline:
         A margin is the class's logit minus the best other logit: > 0 where argmax picks it, and smooth,
         so upsampling it bilinearly gives sub-pixel mask boundaries.
         """
-        out = self.model(to_tensor(resize_bgr(bgr, self.input_size)))
-        logits = out["segmentation_logits_0"][0]
+        disp, logits = self._network(to_tensor(resize_bgr(bgr, self.input_size)))
         if self.cfg.sidewalk_bias:
-            logits = logits.clone()
             logits[SIDEWALK] -= self.cfg.sidewalk_bias
         class_ids = logits.argmax(0)
         margins = []
@@ -113,7 +112,17 @@ class DepthSegPipeline:
             others = logits.clone()
             others[cls] = -torch.inf
             margins.append(logits[cls] - others.max(0).values)
-        return out["disp_0"][0, 0].numpy(), class_ids.numpy().astype(np.uint8), torch.stack(margins).numpy()
+        return disp.numpy(), class_ids.numpy().astype(np.uint8), torch.stack(margins).numpy()
+
+    def _network(self, tensor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(disparity HxW, logits CxHxW) of one frame; with flip_average, the mean with the mirrored
+        frame's (mirrored back), as the original evaluation's post-processing does for disparity."""
+        batch = torch.cat([tensor, tensor.flip(-1)]) if self.cfg.flip_average else tensor
+        out = self.model(batch)
+        disp, logits = out["disp_0"][:, 0], out["segmentation_logits_0"]
+        if self.cfg.flip_average:
+            return (disp[0] + disp[1].flip(-1)) / 2, (logits[0] + logits[1].flip(-1)) / 2
+        return disp[0], logits[0].clone()
 
     def __call__(self, bgr: np.ndarray) -> DepthSegOutput:
         start = time.perf_counter()

@@ -43,6 +43,8 @@ PARAMS = [
     Param("hfov_deg", "horizontal field of view used when fx = 0 [deg]", 10.0, 170.0, read_only=True),
     Param("sidewalk_bias", "subtracted from the sidewalk logit before the masks (the training weighted "
                            "sidewalk x2, which biases it by about log 2)", -10.0, 10.0, read_only=True),
+    Param("flip_average", "average the network's outputs for the frame and its mirror image (twice the "
+                          "compute)", read_only=True),
     Param("follow_frames", "process only the frames detection_node announces on perception/frames_taken "
                            "(every result of the graph then exists for the same frames)", read_only=True),
     Param("threads", "torch CPU threads", 1, 64, read_only=True),
