@@ -170,9 +170,13 @@ def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as error:
-        label = node.get_name() if node is not None else remapped_node_name(argv, name)
-        print(f"[{label}] fatal: {type(error).__name__}: {error}", file=sys.stderr, flush=True)
-        code = 1
+        # Not fatal: another thread shut the context down (bag_player when done) while spin() was
+        # building its wait set, where rclpy raises RCLError instead of ExternalShutdownException.
+        shut_down_mid_spin = node is not None and not rclpy.ok()
+        if not shut_down_mid_spin:
+            label = node.get_name() if node is not None else remapped_node_name(argv, name)
+            print(f"[{label}] fatal: {type(error).__name__}: {error}", file=sys.stderr, flush=True)
+            code = 1
     finally:
         # A second Ctrl-C must not interrupt close() (e.g. finishing an MP4 or a bag).
         signal.signal(signal.SIGINT, signal.SIG_IGN)
