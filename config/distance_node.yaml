@@ -1,9 +1,10 @@
 # distance_node parameter defaults (descriptions and ranges: perception_nodes/nodes/distance_node.py)
 distance_node:
   ros__parameters:
-    # Chosen by `perception eval distance --frames 300` with the bundled SGDepth (seeds 2000000..2000299,
-    # 312 vehicles >= 6000 px^2): mean RA / share RA>0.8 = 0.887 / 0.830 for quantile, mask off, occluders
-    # excluded; the paper's hierarchical method: 0.708 / 0.484 (mask off, as the original), 0.801 / 0.660 (on).
+    # `perception eval distance --frames 300` with the bundled SGDepth (test seeds 2000000..2000299, 312 vehicles
+    # >= 6000 px^2), mean RA / share RA>0.8: contact, mask off, occluders excluded (this default) 0.938 / 0.962;
+    # quantile, same 0.932 / 0.949; the paper's hierarchical method 0.832 / 0.731 (mask off, as the original),
+    # 0.867 / 0.846 (on). The method and its parameters were chosen on val seeds 1000000.. (README, Distance).
     method: contact             # "hierarchical" = the paper's method; "median" = the baseline; "quantile"; "contact"
     quantile: 10.0              # percentile of the "quantile" method (and of the "contact" fallback)
     contact_band: 6             # "contact": depth-map rows below the box's bottom edge fitted

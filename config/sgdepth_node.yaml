@@ -4,7 +4,7 @@ sgdepth_node:
     weights: ""              # empty: the bundled perception_nodes/weights/sgdepth_synth.pt
     input_width: 288         # network input (multiples of 32); the bundled weights were trained at 288x160
     input_height: 160
-    scale_method: fixed      # fixed | ground_plane | relative (fixed measured 0.001 AbsRel better on the synthetic test split)
+    scale_method: fixed      # fixed | ground_plane | relative (fixed measured 0.007 AbsRel better on the synthetic test split)
     fixed_factor: 0.0        # 0: the factor calibrated with the weights
     camera_height_m: 1.5
     fx: 0.0                  # intrinsics in source pixels; 0 = derive (65 deg HFOV, centred principal point)
@@ -12,7 +12,7 @@ sgdepth_node:
     cx: 0.0
     cy: 0.0
     hfov_deg: 65.0
-    sidewalk_bias: 0.0       # subtracted from the sidewalk logit (tuned on val seeds; see sgdepth_synth.md)
+    sidewalk_bias: 0.7       # subtracted from the sidewalk logit: ~ln 2, undoes the training's x2 sidewalk weight (val: sgdepth_synth.md)
     flip_average: false      # true: mean of the frame's and its mirror's outputs (the original's eval post-processing; 2x compute)
     follow_frames: false     # true: only the frames detection_node announces (config/graphs/full.yaml sets it)
     threads: 1

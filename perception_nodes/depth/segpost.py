@@ -22,7 +22,7 @@ class SegPostConfig:
     kernel_frac: float = 0.02       # morphology kernel size as a share of the mask width
     min_area_frac: float = 0.002    # contours smaller than this share of the image are dropped
     max_sidewalks: int = 4
-    min_solidity: float = 0.75      # contour area / hull area below which the contour is kept
+    min_solidity: float = 0.9       # contour area / hull area below which the contour is kept (val-tuned)
 
 
 @dataclass
