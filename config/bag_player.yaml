@@ -15,6 +15,7 @@ bag_player:
     max_frames: 0                  # play at most this many frames per pass (0 = all)
     publish_clock: false           # publish rosgraph_msgs/Clock on /clock (the sent frame's stamp) for use_sim_time
     min_subscribers: 0             # wait until the output topic has this many subscribers before the first frame
+    min_time_reference_subscribers: 0  # ... and /bag_player/time_reference this many (a recorder)
     startup_timeout_s: 30.0        # longest wait for subscribers / wait_for publishers before starting anyway
     done_topic: /bag_player/done   # std_msgs/Empty (transient local) once the bag has played
     exit_when_done: true           # exit with code 0 after the last frame (ignored when looping)

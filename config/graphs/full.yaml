@@ -16,6 +16,7 @@ nodes:
       wait_timeout_s: 10.0
       restamp: true                # stamps = send time, so every stage's latency is real
       min_subscribers: 4           # sgdepth, lane, detection and gui subscribe to the camera
+      min_time_reference_subscribers: 1  # the recorder: results for every frame sent
       startup_timeout_s: 120.0     # the networks load first
   - name: sgdepth_node
     executable: sgdepth_node

@@ -57,6 +57,8 @@ PARAMS = [
     Param("max_frames", "play at most this many frames per pass; 0 = all", 0, 100000000),
     Param("publish_clock", "publish rosgraph_msgs/Clock on /clock (each frame's stamp) for use_sim_time"),
     Param("min_subscribers", "wait for this many subscribers on the output topic before starting", 0, 100),
+    Param("min_time_reference_subscribers", "also wait for this many on /bag_player/time_reference (a recorder "
+                                            "that must see every frame)", 0, 100),
     Param("startup_timeout_s", "longest wait for subscribers / wait_for publishers before starting [s]",
           0.0, 3600.0),
     Param("done_topic", "std_msgs/Empty published (transient local) once the bag has played"),
@@ -185,10 +187,11 @@ class BagPlayer(Node):
     def _wait_until_ready(self) -> None:
         deadline = time.monotonic() + self.p["startup_timeout_s"]
         while not self._stop.is_set() and time.monotonic() < deadline:
-            subs_ok = self.publisher.get_subscription_count() >= self.p["min_subscribers"]
+            subs_ok = (self.publisher.get_subscription_count() >= self.p["min_subscribers"] and
+                       self.time_ref_pub.get_subscription_count() >= self.p["min_time_reference_subscribers"])
             waits_ok = all(t in self._wait_subs and self.count_publishers(t) > 0 for t in self.wait_topics)
             if subs_ok and waits_ok:
-                if self.wait_topics or self.p["min_subscribers"]:
+                if self.wait_topics or self.p["min_subscribers"] or self.p["min_time_reference_subscribers"]:
                     # the publisher sees a reader before that reader has matched us (up to ~1 s
                     # on a loaded machine); frames sent in between arrive late or not at all
                     self._stop.wait(SETTLE_S)
