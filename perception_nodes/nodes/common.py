@@ -21,7 +21,10 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+from std_msgs.msg import Header
 
+from perception_nodes.core.stamp_sync import FrameGate
 from perception_nodes.paths import config_dir
 
 # Perception inputs: a slow node skips frames instead of building a queue.
@@ -132,6 +135,34 @@ def guarded(topic: str) -> Callable:
         return wrapper
 
     return decorate
+
+
+def subscribe_camera(node: Node, callback: Callable[[Image], None], follow_frames: bool) -> FrameGate | None:
+    """Subscribe callback(Image) to camera/image_raw: latest-only, or with follow_frames only the frames
+    detection_node announces on FRAMES_TAKEN_TOPIC (frame and announcement in either order).
+    Returns the FrameGate (its `skipped` counts the frames not taken), or None without following."""
+    if not follow_frames:
+        node.create_subscription(Image, "camera/image_raw", callback, LATEST_ONLY)
+        return None
+    gate = FrameGate()
+
+    def on_image(msg: Image) -> None:
+        if gate.add_frame(stamp_to_ns(msg.header.stamp), msg) is not None:
+            callback(msg)
+
+    def on_taken(header: Header) -> None:
+        msg = gate.announce(stamp_to_ns(header.stamp))
+        if msg is not None:
+            callback(msg)
+
+    node.create_subscription(Image, "camera/image_raw", on_image, FOLLOWED_FRAMES)
+    node.create_subscription(Header, FRAMES_TAKEN_TOPIC, on_taken, RESULTS)
+    return gate
+
+
+def followed_summary(gate: FrameGate | None) -> str:
+    """The close() log's note on following: "" when the node does not follow."""
+    return f"; {gate.skipped} not taken by detection_node, skipped" if gate is not None else ""
 
 
 class Stopwatch:

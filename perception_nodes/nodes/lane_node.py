@@ -7,8 +7,9 @@ Out: /perception/lanes (perception_msgs/LaneArray, the source image header), and
 Each image is paired with the DepthSegmentation of the same stamp (core.stamp_sync); if none
 arrives within roi_timeout_s the frame is processed with the static trapezoid (roi_source =
 ROI_STATIC). With follow_frames, only the frames detection_node announces on /perception/frames_taken
-(std_msgs/Header) are processed (images are then queued a few deep instead of latest-only). A missing or mismatched weights file stops the node at start-up naming it (exit 1);
-a bad message is logged and dropped, the node keeps running.
+(std_msgs/Header) are processed (images are then queued a few deep instead of latest-only).
+A missing or mismatched weights file stops the node at start-up naming it (exit 1); a bad message
+is logged and dropped, the node keeps running.
 """
 from __future__ import annotations
 
@@ -21,13 +22,12 @@ import numpy as np
 from rclpy.node import Node
 from geometry_msgs.msg import Point32
 from sensor_msgs.msg import Image
-from std_msgs.msg import Header
 
 from perception_msgs.msg import DepthSegmentation, Lane, LaneArray
 from perception_nodes.core.image_codec import image_to_bgr, image_to_numpy, numpy_to_image
-from perception_nodes.core.stamp_sync import FrameGate, MatchedFrame, StampMatcher
-from perception_nodes.nodes.common import (FOLLOWED_FRAMES, FRAMES_TAKEN_TOPIC, LATEST_ONLY, RESULTS, Param,
-                                           declare_parameters, guarded, run_node, stamp_to_ns)
+from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
+from perception_nodes.nodes.common import (RESULTS, Param, declare_parameters, followed_summary, guarded, run_node,
+                                           stamp_to_ns, subscribe_camera)
 
 PARAMS = [
     Param("weights", "PINet weights (ours or a published CULane .pkl); empty = the bundled "
@@ -82,13 +82,9 @@ class LaneNode(Node):
         streams = ("image", "seg")
         self.matcher = StampMatcher(streams, required=streams if p["dynamic_roi"] else ("image",),
                                     timeout_s=float(p["roi_timeout_s"]), max_pending=int(p["max_pending"]))
-        self.gate = FrameGate() if p["follow_frames"] else None  # only the frames detection_node takes
         self.pub = self.create_publisher(LaneArray, "perception/lanes", RESULTS)
         self.pub_debug = self.create_publisher(Image, "perception/lanes/debug", RESULTS)
-        self.create_subscription(Image, "camera/image_raw", self.on_image,
-                                 FOLLOWED_FRAMES if self.gate is not None else LATEST_ONLY)
-        if self.gate is not None:
-            self.create_subscription(Header, FRAMES_TAKEN_TOPIC, self.on_taken, RESULTS)
+        self.gate = subscribe_camera(self, self.on_image, bool(p["follow_frames"]))
         if p["dynamic_roi"]:
             # a small queue: a segmentation that arrives while we process a frame must not be lost
             self.create_subscription(DepthSegmentation, "perception/depth_seg", self.on_seg, RESULTS)
@@ -122,9 +118,7 @@ class LaneNode(Node):
     @guarded("camera/image_raw")
     def on_image(self, msg: Image) -> None:
         bgr = image_to_bgr(msg)  # ImageFormatError on a bad encoding / buffer, before it is queued
-        stamp = stamp_to_ns(msg.header.stamp)
-        if self.gate is None or self.gate.add_frame(stamp, (msg, bgr)) is not None:
-            self._handle(self.matcher.add("image", stamp, (msg, bgr)))
+        self._handle(self.matcher.add("image", stamp_to_ns(msg.header.stamp), (msg, bgr)))
 
     @guarded("perception/depth_seg")
     def on_seg(self, msg: DepthSegmentation) -> None:
@@ -132,13 +126,6 @@ class LaneNode(Node):
         if ids.ndim != 2 or msg.class_ids.encoding not in ("mono8", "8UC1"):
             raise ValueError(f"class_ids must be mono8, got {msg.class_ids.encoding}")
         self._handle(self.matcher.add("seg", stamp_to_ns(msg.header.stamp), ids))
-
-    @guarded(FRAMES_TAKEN_TOPIC)
-    def on_taken(self, header: Header) -> None:
-        stamp = stamp_to_ns(header.stamp)
-        frame = self.gate.announce(stamp)
-        if frame is not None:
-            self._handle(self.matcher.add("image", stamp, frame))
 
     def on_timer(self) -> None:
         self._handle(self.matcher.expire())
@@ -175,9 +162,8 @@ class LaneNode(Node):
             self.pub_debug.publish(numpy_to_image(draw_lanes(bgr, result), "bgr8", msg.header))
 
     def close(self) -> None:
-        followed = f"; {self.gate.skipped} not taken by detection_node, skipped" if self.gate is not None else ""
         self.get_logger().info(f"frames: {self.frames['dynamic']} with dynamic ROI, {self.frames['static']} "
-                               f"static{followed}")
+                               f"static{followed_summary(self.gate)}")
 
 
 def main(args: list[str] | None = None) -> int:

@@ -18,13 +18,11 @@ import numpy as np
 from rclpy.node import Node
 from geometry_msgs.msg import Point32, Polygon
 from sensor_msgs.msg import Image
-from std_msgs.msg import Header
 
 from perception_msgs.msg import DepthSegmentation
 from perception_nodes.core.image_codec import image_to_bgr, numpy_to_image
-from perception_nodes.core.stamp_sync import FrameGate
-from perception_nodes.nodes.common import (FOLLOWED_FRAMES, FRAMES_TAKEN_TOPIC, LATEST_ONLY, RESULTS, Param,
-                                           declare_parameters, guarded, run_node, stamp_to_ns)
+from perception_nodes.nodes.common import (RESULTS, Param, declare_parameters, followed_summary, guarded, run_node,
+                                           subscribe_camera)
 
 PARAMS = [
     Param("weights", "SGDepth weights file; empty = the bundled perception_nodes/weights/sgdepth_synth.pt",
@@ -71,27 +69,10 @@ class SgdepthNode(Node):
         self.pub_depth = self.create_publisher(Image, "perception/depth", RESULTS)
         self.pub_seg = self.create_publisher(Image, "perception/segmentation", RESULTS)
         self.pub_debug = self.create_publisher(Image, "perception/depth_seg/debug", RESULTS)
-        self.gate = None
-        if p["follow_frames"]:
-            self.gate = FrameGate()
-            self.create_subscription(Image, "camera/image_raw", self.on_followed_image, FOLLOWED_FRAMES)
-            self.create_subscription(Header, FRAMES_TAKEN_TOPIC, self.on_taken, RESULTS)
-        else:
-            self.create_subscription(Image, "camera/image_raw", self.on_image, LATEST_ONLY)
+        self.gate = subscribe_camera(self, self.on_image, bool(p["follow_frames"]))
         self.frames = 0
         self.get_logger().info(f"SGDepth from {weights}, input {cfg.input_size[0]}x{cfg.input_size[1]}, "
                                f"scale {cfg.scale_method} (fixed factor {self.pipeline.fixed_factor:.3f})")
-
-    @guarded("camera/image_raw")
-    def on_followed_image(self, msg: Image) -> None:
-        if self.gate.add_frame(stamp_to_ns(msg.header.stamp), msg) is not None:
-            self.on_image(msg)
-
-    @guarded(FRAMES_TAKEN_TOPIC)
-    def on_taken(self, header: Header) -> None:
-        msg = self.gate.announce(stamp_to_ns(header.stamp))
-        if msg is not None:
-            self.on_image(msg)
 
     @guarded("camera/image_raw")
     def on_image(self, msg: Image) -> None:
@@ -122,8 +103,7 @@ class SgdepthNode(Node):
             self.pub_debug.publish(numpy_to_image(debug_image(bgr, result), "bgr8", msg.header))
 
     def close(self) -> None:
-        followed = f"; {self.gate.skipped} not taken by detection_node, skipped" if self.gate is not None else ""
-        self.get_logger().info(f"frames: {self.frames} processed{followed}")
+        self.get_logger().info(f"frames: {self.frames} processed{followed_summary(self.gate)}")
 
 
 def main(args: list[str] | None = None) -> int:
