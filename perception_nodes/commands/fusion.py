@@ -52,7 +52,9 @@ def _sgdepth_source(weights: str, threads: int):
 
 
 def eval_distance(args: argparse.Namespace) -> int:
-    from perception_nodes.fusion.evaluate import evaluate_distance, ground_truth_source, variants
+    from perception_nodes.fusion.evaluate import evaluate_distance, ground_truth_source, variant_name, variants
+    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.nodes.distance_node import fusion_config
     from perception_nodes.report import print_table, write_json
     from perception_nodes.synth import DEFAULT_TEST_SEED, render_scene
 
@@ -70,7 +72,9 @@ def eval_distance(args: argparse.Namespace) -> int:
         else:
             print(f"sgdepth: n/a ({note})", flush=True)
     frames = (render_scene(seed + i) for i in range(args.frames))
-    base = _distance_defaults()
+    node_p = load_defaults("distance_node")  # every parameter but method / mask / exclusion, which rows vary
+    base = fusion_config(node_p).distance
+    default_row = variant_name(node_p["method"], bool(node_p["use_mask"]), bool(node_p["exclude_occluders"]))
     results = evaluate_distance(frames, sources, min_area=args.min_area, base=base)
     wanted = [s for s in ("gt", "sgdepth") if args.depth in (s, "both")]
     rows = []
@@ -82,27 +86,10 @@ def eval_distance(args: argparse.Namespace) -> int:
                          fig["share_correct"], fig["count"], fig["invalid"]])
     print_table(f"distance, seeds {seed}..{seed + args.frames - 1}, vehicles with box >= {args.min_area:.0f} px^2 "
                 f"at 1280x720", ["depth", "method", "mask", "excl. occluders", "mean RA", "share RA>0.8", "count", "invalid"], rows)
-    print(f"the node's default (config/distance_node.yaml): {_default_variant()}", flush=True)
+    print(f"the node's default (config/distance_node.yaml): {default_row}", flush=True)
     write_json(args.json, {"seed": seed, "frames": args.frames, "min_area": args.min_area, "sources": notes,
-                           "config": dataclasses.asdict(base), "node_default": _default_variant(),
-                           "results": results})
+                           "config": dataclasses.asdict(base), "node_default": default_row, "results": results})
     return 0
-
-
-def _distance_defaults():
-    """The distance parameters of config/distance_node.yaml (every row but method / mask / exclusion)."""
-    from perception_nodes.nodes.common import load_defaults
-    from perception_nodes.nodes.distance_node import fusion_config
-
-    return fusion_config(load_defaults("distance_node")).distance
-
-
-def _default_variant() -> str:
-    from perception_nodes.nodes.common import load_defaults
-
-    p = load_defaults("distance_node")
-    return (f"{p['method']} mask {'on' if p['use_mask'] else 'off'}"
-            + (" excl. occluders" if p["exclude_occluders"] else ""))
 
 
 def hud_demo(args: argparse.Namespace) -> int:

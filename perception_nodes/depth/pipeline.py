@@ -8,8 +8,8 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -122,7 +122,7 @@ class DepthSegPipeline:
         disp, logits = out["disp_0"][:, 0], out["segmentation_logits_0"]
         if self.cfg.flip_average:
             return (disp[0] + disp[1].flip(-1)) / 2, (logits[0] + logits[1].flip(-1)) / 2
-        return disp[0], logits[0].clone()
+        return disp[0], logits[0]  # a fresh output tensor: infer() may shift the sidewalk logit in place
 
     def __call__(self, bgr: np.ndarray) -> DepthSegOutput:
         start = time.perf_counter()

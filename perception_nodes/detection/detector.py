@@ -224,13 +224,14 @@ def model_specs(p: dict[str, Any]) -> list[ModelSpec]:
     if p["mode"] == "single":
         from perception_nodes.paths import WEIGHTS_DIR
 
-        return [ModelSpec(p["weights"] or WEIGHTS_DIR / DEFAULT_DETECTOR_FILE, p["class_set"], p["conf_objects"], p["iou_objects"],
-                          sign_conf=p["conf_signs"], class_conf=per_class)]
+        return [ModelSpec(p["weights"] or WEIGHTS_DIR / DEFAULT_DETECTOR_FILE, p["class_set"], p["conf_objects"],
+                          p["iou_objects"], sign_conf=p["conf_signs"], class_conf=per_class)]
     if p["mode"] == "two_models":
         missing = [k for k in ("objects_weights", "signs_weights") if not p[k]]
         if missing:
             raise ValueError(f"mode two_models needs parameter(s) {', '.join(missing)}")
-        return [ModelSpec(p["objects_weights"], "objects", p["conf_objects"], p["iou_objects"], class_conf=per_class),
+        return [ModelSpec(p["objects_weights"], "objects", p["conf_objects"], p["iou_objects"],
+                          class_conf=per_class),
                 ModelSpec(p["signs_weights"], "signs", p["conf_signs"], p["iou_signs"])]
     raise ValueError(f"parameter mode = '{p['mode']}': expected 'single' or 'two_models'")
 

@@ -238,15 +238,20 @@ def hierarchical_distance(depth: np.ndarray, box: Box, image_size: tuple[int, in
         return hierarchical_from_crop(box_depth(depth, box, image_size, class_ids, config, exclude).crop, config)
 
 
+def _valid_depths(depth: np.ndarray, box: Box, image_size: tuple[int, int], class_ids: np.ndarray | None,
+                  config: DistanceConfig, exclude: Sequence[Box]) -> np.ndarray | None:
+    """The box's valid depths after box_depth(), flattened; None when fewer than min_valid_pixels."""
+    crop = box_depth(depth, box, image_size, class_ids, config, exclude).crop
+    finite = crop[np.isfinite(crop)]
+    return finite if finite.size >= max(1, config.min_valid_pixels) else None
+
+
 def median_distance(depth: np.ndarray, box: Box, image_size: tuple[int, int],
                     class_ids: np.ndarray | None = None, config: DistanceConfig = DistanceConfig(),
                     exclude: Sequence[Box] = ()) -> float:
     """Baseline: median of the valid depths in the box (same crop / mask / exclusion / invalid handling)."""
-    crop = box_depth(depth, box, image_size, class_ids, config, exclude).crop
-    finite = crop[np.isfinite(crop)]
-    if finite.size < max(1, config.min_valid_pixels):
-        return float("nan")
-    return float(np.median(finite))
+    finite = _valid_depths(depth, box, image_size, class_ids, config, exclude)
+    return float(np.median(finite)) if finite is not None else float("nan")
 
 
 def quantile_distance(depth: np.ndarray, box: Box, image_size: tuple[int, int],
@@ -257,11 +262,8 @@ def quantile_distance(depth: np.ndarray, box: Box, image_size: tuple[int, int],
     Why: a network's depth bleeds the background into a vehicle's pixels, so the box's depths are
     biased far; the near tail is where the vehicle's own surface is (see `perception eval distance`).
     """
-    crop = box_depth(depth, box, image_size, class_ids, config, exclude).crop
-    finite = crop[np.isfinite(crop)]
-    if finite.size < max(1, config.min_valid_pixels):
-        return float("nan")
-    return float(np.percentile(finite, config.quantile))
+    finite = _valid_depths(depth, box, image_size, class_ids, config, exclude)
+    return float(np.percentile(finite, config.quantile)) if finite is not None else float("nan")
 
 
 def _visible_columns(c0: int, c1: int, exclude: Sequence[Box], sx: float) -> np.ndarray:

@@ -39,12 +39,15 @@ class Scores:
                 "invalid": int(np.isnan(np.asarray(self.pred_m, np.float64)).sum())}
 
 
+def variant_name(method: str, mask: bool, excluded: bool) -> str:
+    """Row name of one method / mask / occluder-exclusion combination."""
+    return f"{method} mask {'on' if mask else 'off'}" + (" excl. occluders" if excluded else "")
+
+
 def variants() -> list[tuple[str, str, bool, bool]]:
     """(row name, method, mask, occluders excluded) in table order; the paper's variants first."""
-    def name(m: str, mask: bool, ex: bool) -> str:
-        return f"{m} mask {'on' if mask else 'off'}" + (" excl. occluders" if ex else "")
-
-    return [(name(m, mask, ex), m, mask, ex) for ex in (False, True) for m in METHODS for mask in (False, True)]
+    return [(variant_name(m, mask, ex), m, mask, ex) for ex in (False, True) for m in METHODS
+            for mask in (False, True)]
 
 
 def eligible_vehicles(frame, min_area: float = PAPER_AREA) -> list:
