@@ -14,6 +14,8 @@ detection_node:
     input_width: 0            # letterbox target [px]; 0 = the size stored in the weights (bundled: 1280x736)
     input_height: 0           # padded to a multiple of 32
     max_det: 300
+    coarse_scale: 0.0         # second pass at this fraction of the input for near, large objects; 0 = off
+    coarse_min_height: 0.0    # coarse-pass boxes shorter than this [px] are dropped
     threads: 2                # torch CPU threads
     light_classifier: true    # colour of traffic lights by the RegNetY classifier
     light_weights: ""         # "" = bundled perception_nodes/weights/regnety_lights.pt

@@ -299,3 +299,21 @@ def test_flip_average_makes_the_outputs_mirror_with_the_input():
         pipe = DepthSegPipeline(model, PipelineConfig(input_size=(96, 64), scale_method="relative", flip_average=flip))
         a, b = pipe(image), pipe(np.ascontiguousarray(image[:, ::-1]))
         assert np.allclose(a.depth[:, ::-1], b.depth, rtol=1e-4) == mirrored
+
+
+def test_training_frame_cache_grows_on_resume_and_keeps_its_frames(tmp_path):
+    from perception_nodes.training.train_sgdepth import FrameCache
+
+    cache = FrameCache(tmp_path, 3, (32, 16), 0)
+    cache.render_more(3)
+    cache.save()
+    first = cache.images.copy()
+    del cache
+    grown = FrameCache(tmp_path, 5, (32, 16), 0)  # a resumed run asking for more frames
+    assert grown.filled == 3 and grown.images.shape == (5, 16, 32, 3)
+    np.testing.assert_array_equal(grown.images[:3], first)
+    grown.render_more(5)
+    assert grown.filled == 5
+    grown.save()
+    del grown
+    assert FrameCache(tmp_path, 5, (32, 18), 0).filled == 0  # another frame size starts afresh

@@ -506,3 +506,32 @@ def test_eval_detection_cli_prints_the_table_and_the_sweep(tmp_path: Path, capsy
     figures = json.loads(out.read_text())
     assert [pt["threshold"] for pt in figures["sweep"]["vehicles"]] == [0.1, 0.3]
     assert figures["config"]["conf_pedestrians"] == 0.1   # detected once at the lowest threshold
+
+
+class _ScaleAwareModel(torch.nn.Module):
+    """Fake network: at the fine input a weak, cut-down box of a near car, at the coarse input the whole car."""
+
+    nc = 1
+
+    def forward(self, x: torch.Tensor):
+        if x.shape[-1] == 1280:  # gain 1, pad_y 8: a 360 x 280 part of the car and a small far car
+            return torch.tensor([[[640.0, 368.0, 360.0, 280.0, 0.3, 1.0], [100.0, 108.0, 20.0, 16.0, 0.9, 1.0]]]), None
+        assert x.shape[-2:] == (384, 640)  # coarse_scale 0.5 of 736 x 1280, a multiple of 32
+        # gain 0.5, pad_y 12: the whole car 400 x 300 px at (640, 360); a duplicate of the far car
+        return torch.tensor([[[320.0, 192.0, 200.0, 150.0, 0.95, 1.0], [50.0, 62.0, 10.0, 8.0, 0.9, 1.0]]]), None
+
+
+def test_coarse_pass_adds_large_objects_only() -> None:
+    image = np.zeros((720, 1280, 3), np.uint8)
+    fine = YoloDetector(_ScaleAwareModel(), ["vehicle"], (736, 1280), conf=0.25)
+    assert sorted(fine(image).boxes[:, 3].tolist()) == pytest.approx([108.0, 500.0])  # only the part
+    both = YoloDetector(_ScaleAwareModel(), ["vehicle"], (736, 1280), conf=0.25, coarse_scale=0.5,
+                        coarse_min_height=100.0)
+    assert both.coarse_hw() == (384, 640)
+    out = both(image)
+    # the whole car (coarse) suppresses the part; the far car's coarse copy (16 px) is dropped
+    assert sorted(map(tuple, out.boxes.round().tolist())) == [(90.0, 92.0, 110.0, 108.0), (440.0, 210.0, 840.0, 510.0)]
+    assert out.scores.tolist() == pytest.approx([0.95, 0.9])
+    assert set(out.timings_ms) == {"pre", "net", "post"}
+    with pytest.raises(ValueError, match="coarse_scale"):
+        YoloDetector(_ScaleAwareModel(), ["vehicle"], (736, 1280), coarse_scale=1.5)

@@ -57,6 +57,10 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
     p.add_argument("--iou-signs", type=float, default=None)
     p.add_argument("--input-width", type=int, default=None)
     p.add_argument("--input-height", type=int, default=None)
+    p.add_argument("--coarse-scale", type=float, default=None, help="second pass at this fraction of the "
+                   "input size for near, large objects; 0 = off (default: config/detection_node.yaml)")
+    p.add_argument("--coarse-min-height", type=float, default=None, help="coarse boxes shorter than this "
+                   "[px] are dropped")
     p.add_argument("--no-lights", action="store_true", help="skip the colour classifier")
     p.add_argument("--light-weights", default="")
     p.add_argument("--no-sign-classifier", action="store_true", help="keep the detector's own sign types")
@@ -82,7 +86,8 @@ def pipeline_params(args: argparse.Namespace) -> dict:
 
     p = load_defaults("detection_node")
     for key in ("mode", "weights", "class_set", "objects_weights", "signs_weights", "conf_objects", "conf_pedestrians",
-                "iou_objects", "conf_signs", "iou_signs", "input_width", "input_height", "light_weights", "sign_weights"):
+                "iou_objects", "conf_signs", "iou_signs", "input_width", "input_height", "light_weights", "sign_weights",
+                "coarse_scale", "coarse_min_height"):
         value = getattr(args, key, None)
         if value not in (None, ""):
             p[key] = value
@@ -94,14 +99,11 @@ def pipeline_params(args: argparse.Namespace) -> dict:
 def build_from_args(args: argparse.Namespace):
     import torch
 
-    from perception_nodes.detection.detector import build_pipeline, model_specs
+    from perception_nodes.detection.detector import pipeline_from_params
 
     torch.set_num_threads(args.threads)
     p = pipeline_params(args)
-    specs = model_specs(p)
-    pipeline, warnings = build_pipeline(specs, (p["input_height"], p["input_width"]), p["max_det"],
-                                        lights=p["light_classifier"], light_weights=p["light_weights"] or None,
-                                        signs=p["sign_classifier"], sign_weights=p["sign_weights"] or None)
+    pipeline, warnings = pipeline_from_params(p)
     for warning in warnings:
         print(f"warning: {warning}", flush=True)
     return pipeline, p

@@ -326,7 +326,7 @@ class SequentialBaseline:
         import torch
 
         from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
-        from perception_nodes.detection.detector import build_pipeline, model_specs
+        from perception_nodes.detection.detector import pipeline_from_params
         from perception_nodes.fusion.engine import FusionEngine
         from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS
         from perception_nodes.lanes.pipeline import LaneConfig, LaneDetector
@@ -340,9 +340,7 @@ class SequentialBaseline:
             pipeline_config(depth_p))
         self.lanes = LaneDetector.from_weights(str(lane_p["weights"] or BUNDLED_WEIGHTS), int(lane_p["n_blocks"]) or None,
                                                LaneConfig())
-        self.detection, _ = build_pipeline(model_specs(det_p), (det_p["input_height"], det_p["input_width"]),
-                                           det_p["max_det"], lights=det_p["light_classifier"],
-                                           light_weights=det_p["light_weights"] or None)
+        self.detection, _ = pipeline_from_params(det_p)
         self.fusion = FusionEngine(fusion_config(node_parameters(graph_file, "distance_node")))
 
     def __call__(self, t: float, bgr: Any) -> None:

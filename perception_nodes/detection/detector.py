@@ -16,7 +16,7 @@ import torch
 
 from perception_nodes import classes
 from perception_nodes.detection.converter import convert_official, is_official_checkpoint
-from perception_nodes.detection.letterbox import boxes_to_original, letterbox, to_tensor
+from perception_nodes.detection.letterbox import letterbox, to_tensor
 from perception_nodes.detection.nms import nms, non_max_suppression
 from perception_nodes.models.yolov5 import SIZES, YOLOv5
 
@@ -151,15 +151,24 @@ def load_yolov5(path: str | Path, expected_names: Sequence[str] | None = None) -
 
 
 class YoloDetector:
-    """One YOLOv5 model: letterbox -> network -> NMS -> original-image boxes."""
+    """One YOLOv5 model: letterbox -> network -> NMS -> original-image boxes.
+
+    With `coarse_scale` > 0 the image also goes through the network at that fraction of the input
+    size, and the coarse pass's boxes at least `coarse_min_height` px tall (original image) join the
+    fine pass's before NMS: near vehicles and pedestrians larger than the network saw whole in
+    training are found at the coarse scale, everything small at the full one.
+    """
 
     def __init__(self, model: YOLOv5, names: Sequence[str], input_hw: tuple[int, int] = (384, 640),
                  conf: float | Sequence[float] = 0.25, iou: float = 0.45, max_det: int = 300,
-                 auto: bool = True) -> None:
+                 auto: bool = True, coarse_scale: float = 0.0, coarse_min_height: float = 0.0) -> None:
         if len(names) != model.nc:
             raise ValueError(f"{len(names)} class names for a {model.nc}-class model")
+        if not 0.0 <= coarse_scale < 1.0:
+            raise ValueError(f"coarse_scale = {coarse_scale}: expected 0 (off) or a fraction in (0, 1)")
         self.model, self.names = model.eval(), list(names)
         self.input_hw, self.iou, self.max_det, self.auto = tuple(input_hw), iou, max_det, auto
+        self.coarse_scale, self.coarse_min_height = coarse_scale, coarse_min_height
         self.conf = torch.as_tensor(conf, dtype=torch.float32).expand(model.nc).clone()
         # with a sign-type classifier downstream, a box's "sign" score is the summed probability
         # of the 15 types (their split would otherwise hide a sure sign of an unsure type)
@@ -167,29 +176,50 @@ class YoloDetector:
         self._sign_cols = torch.tensor([i for i, n in enumerate(self.names) if n in classes.SIGN_CLASSES],
                                        dtype=torch.long)
 
-    def preprocess(self, image_bgr: np.ndarray):
-        padded, info = letterbox(image_bgr, self.input_hw, auto=self.auto)
+    def preprocess(self, image_bgr: np.ndarray, input_hw: tuple[int, int] | None = None):
+        padded, info = letterbox(image_bgr, input_hw or self.input_hw, auto=self.auto)
         return to_tensor(padded), info
 
     @torch.inference_mode()
     def raw(self, tensor: torch.Tensor) -> torch.Tensor:
         return self.model(tensor)[0]
 
-    def __call__(self, image_bgr: np.ndarray) -> Detections:
+    def coarse_hw(self) -> tuple[int, int]:
+        """Input size of the coarse pass: the fine one scaled, kept a multiple of the stride."""
+        return tuple(max(32, int(round(v * self.coarse_scale / 32)) * 32) for v in self.input_hw)
+
+    def _predict(self, image_bgr: np.ndarray, input_hw: tuple[int, int], timings: dict[str, float]) -> torch.Tensor:
+        """Raw [N, 5+nc] predictions of one pass with xywh in original-image pixels."""
         t0 = time.perf_counter()
-        tensor, info = self.preprocess(image_bgr)
+        tensor, info = self.preprocess(image_bgr, input_hw)
         t1 = time.perf_counter()
-        pred = self.raw(tensor)
+        pred = self.raw(tensor)[0].clone()
+        pred[:, 0] -= info.pad_x
+        pred[:, 1] -= info.pad_y
+        pred[:, :4] /= info.gain
+        timings["pre"] += (t1 - t0) * 1e3
+        timings["net"] += (time.perf_counter() - t1) * 1e3
+        return pred
+
+    def __call__(self, image_bgr: np.ndarray) -> Detections:
+        timings = {"pre": 0.0, "net": 0.0}
+        pred = self._predict(image_bgr, self.input_hw, timings)
+        if self.coarse_scale > 0:
+            coarse = self._predict(image_bgr, self.coarse_hw(), timings)
+            pred = torch.cat((pred, coarse[coarse[:, 3] >= self.coarse_min_height]))
+        pred = pred.unsqueeze(0)
         if self.merge_signs and len(self._sign_cols) > 1:
             pred = merge_sign_scores(pred, self._sign_cols)
-        t2 = time.perf_counter()
+        t1 = time.perf_counter()
         det = non_max_suppression(pred, self.conf, self.iou, self.max_det)[0]
-        boxes = boxes_to_original(det[:, :4], info)
+        h, w = image_bgr.shape[:2]
+        boxes = det[:, :4].clone()
+        boxes[:, [0, 2]] = boxes[:, [0, 2]].clamp(0, w)
+        boxes[:, [1, 3]] = boxes[:, [1, 3]].clamp(0, h)
         ids = det[:, 5].long().numpy()
         out = Detections(boxes.numpy().astype(np.float32), det[:, 4].numpy().astype(np.float32),
                          [self.names[i] for i in ids], ids.astype(np.int64))
-        t3 = time.perf_counter()
-        out.timings_ms = {"pre": (t1 - t0) * 1e3, "net": (t2 - t1) * 1e3, "post": (t3 - t2) * 1e3}
+        out.timings_ms = {**timings, "post": (time.perf_counter() - t1) * 1e3}
         return out
 
 
@@ -237,7 +267,7 @@ def model_specs(p: dict[str, Any]) -> list[ModelSpec]:
 
 
 def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 300,
-                   auto: bool = True) -> YoloDetector:
+                   auto: bool = True, coarse_scale: float = 0.0, coarse_min_height: float = 0.0) -> YoloDetector:
     if spec.class_set not in classes.CLASS_SETS:
         raise ValueError(f"unknown class set '{spec.class_set}' (known: {', '.join(classes.CLASS_SETS)})")
     names = classes.CLASS_SETS[spec.class_set]
@@ -246,7 +276,7 @@ def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 30
         input_hw = tuple(info["meta"].get("input_hw", DEFAULT_INPUT_HW))
     conf = [spec.class_conf.get(n, spec.sign_conf if (spec.sign_conf is not None and n in classes.SIGN_CLASSES)
                                 else spec.conf) for n in names]
-    return YoloDetector(model, names, input_hw, conf, spec.iou, max_det, auto)
+    return YoloDetector(model, names, input_hw, conf, spec.iou, max_det, auto, coarse_scale, coarse_min_height)
 
 
 class DetectionPipeline:
@@ -334,10 +364,12 @@ def load_sign_classifier(weights: str | Path | None = None) -> tuple[Any, str | 
 
 def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_det: int = 300,
                    lights: bool = True, light_weights: str | Path | None = None,
-                   signs: bool = True, sign_weights: str | Path | None = None
+                   signs: bool = True, sign_weights: str | Path | None = None,
+                   coarse_scale: float = 0.0, coarse_min_height: float = 0.0
                    ) -> tuple[DetectionPipeline, list[str]]:
     """Pipeline of the given models (+ the classifiers when wanted); returns warnings to log."""
-    detectors = [build_detector(spec, input_hw, max_det) for spec in specs]
+    detectors = [build_detector(spec, input_hw, max_det, coarse_scale=coarse_scale,
+                                coarse_min_height=coarse_min_height) for spec in specs]
     warnings: list[str] = []
     light_classifier = sign_classifier = None
     if lights:
@@ -347,3 +379,11 @@ def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_de
         sign_classifier, warning = load_sign_classifier(sign_weights)
         warnings += [warning] if warning else []
     return DetectionPipeline(detectors, light_classifier, sign_classifier), warnings
+
+
+def pipeline_from_params(p: dict[str, Any]) -> tuple[DetectionPipeline, list[str]]:
+    """The pipeline detection_node's parameters describe (the node, the CLI and the graph bench share it)."""
+    return build_pipeline(model_specs(p), (p["input_height"], p["input_width"]), p["max_det"],
+                          lights=p["light_classifier"], light_weights=p["light_weights"] or None,
+                          signs=p["sign_classifier"], sign_weights=p["sign_weights"] or None,
+                          coarse_scale=p["coarse_scale"], coarse_min_height=p["coarse_min_height"])

@@ -44,6 +44,10 @@ PARAMS = [
     Param("input_height", "network input height [px], padded to a multiple of 32; 0 = from the weights",
           0, 4096, read_only=True),
     Param("max_det", "most detections per model and frame", 1, 10000, read_only=True),
+    Param("coarse_scale", "second, coarse pass at this fraction of the input size for near objects "
+          "larger than the network saw whole in training; 0 = off", 0.0, 0.95, read_only=True),
+    Param("coarse_min_height", "coarse-pass boxes shorter than this [px, original image] are dropped "
+          "(the full-resolution pass is better for them)", 0.0, 4096.0, read_only=True),
     Param("threads", "torch CPU threads", 1, 64, read_only=True),
     Param("light_classifier", "classify the colour of traffic lights (RegNetY); off: LIGHT_UNKNOWN",
           read_only=True),
@@ -62,14 +66,11 @@ class DetectionNode(Node):
         self.p = declare_parameters(self, "detection_node", PARAMS)
         import torch
 
-        from perception_nodes.detection.detector import build_pipeline, model_specs
+        from perception_nodes.detection.detector import model_specs, pipeline_from_params
 
         torch.set_num_threads(self.p["threads"])
         specs = model_specs(self.p)
-        self.pipeline, warnings = build_pipeline(
-            specs, (self.p["input_height"], self.p["input_width"]), self.p["max_det"],
-            lights=self.p["light_classifier"], light_weights=self.p["light_weights"] or None,
-            signs=self.p["sign_classifier"], sign_weights=self.p["sign_weights"] or None)
+        self.pipeline, warnings = pipeline_from_params(self.p)
         for warning in warnings:
             self.get_logger().warning(warning)
         self.hysteresis = None

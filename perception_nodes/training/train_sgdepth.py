@@ -77,6 +77,9 @@ class FrameCache:
         self.capacity, self.size, self.seed_base = capacity, size, seed_base
         self.meta_path = folder / "cache.json"
         meta = json.loads(self.meta_path.read_text()) if self.meta_path.exists() else {}
+        if self._grows(meta.get("key"), capacity, w, h, seed_base):
+            self._enlarge(folder, capacity, meta)
+            meta["key"] = [capacity, w, h, seed_base]
         fresh = meta.get("key") != [capacity, w, h, seed_base]
         mode = "w+" if fresh else "r+"
         self.images = np.lib.format.open_memmap(folder / "images.npy", mode, np.uint8, (capacity, h, w, 3))
@@ -84,6 +87,23 @@ class FrameCache:
         self.ids = np.lib.format.open_memmap(folder / "ids.npy", mode, np.uint8, (capacity, h, w))
         self.filled = 0 if fresh else int(meta.get("filled", 0))
         self._camera = None
+
+    @staticmethod
+    def _grows(key: list | None, capacity: int, w: int, h: int, seed_base: int) -> bool:
+        """A resumed run asking for more frames of the same size and seeds keeps those it rendered."""
+        return key is not None and key[1:] == [w, h, seed_base] and key[0] < capacity
+
+    @staticmethod
+    def _enlarge(folder: Path, capacity: int, meta: dict) -> None:
+        filled = int(meta.get("filled", 0))
+        for name in ("images.npy", "depth.npy", "ids.npy"):
+            old = np.load(folder / name, mmap_mode="r")
+            tmp = folder / f"grow_{name}"
+            new = np.lib.format.open_memmap(tmp, "w+", old.dtype, (capacity,) + old.shape[1:])
+            new[:filled] = old[:filled]
+            new.flush()
+            del new, old
+            tmp.replace(folder / name)
 
     def camera(self):
         if self._camera is None:
