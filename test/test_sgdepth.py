@@ -317,3 +317,25 @@ def test_training_frame_cache_grows_on_resume_and_keeps_its_frames(tmp_path):
     grown.save()
     del grown
     assert FrameCache(tmp_path, 5, (32, 18), 0).filled == 0  # another frame size starts afresh
+
+
+def test_polygons_are_drawn_sub_pixel_exact_at_source_size():
+    from perception_nodes.depth.segpost import polygons_to_mask
+
+    square = np.array([[10.25, 10.25], [20.25, 10.25], [20.25, 20.25], [10.25, 20.25]], np.float32)
+    mask = polygons_to_mask([square], (40, 30))
+    assert mask.shape == (30, 40) and 100 <= mask.sum() <= 121  # pixel centres 11..20 (+ the edge rows)
+    assert not mask[:10].any() and not mask[:, 22:].any()
+    assert not polygons_to_mask([], (40, 30)).any()
+
+
+def test_mask_width_sets_the_polygon_masks_and_the_ground_fit_keeps_the_depth_size():
+    from perception_nodes.depth.pipeline import DepthSegPipeline, PipelineConfig
+
+    torch.manual_seed(0)
+    model = SGDepth(SGDepthConfig.slim(16)).eval()
+    image = np.random.default_rng(1).integers(0, 255, (90, 160, 3), dtype=np.uint8)
+    out = DepthSegPipeline(model, PipelineConfig(input_size=(96, 64), mask_width=160, sidewalk_bias=-100.0))(image)
+    assert out.depth.shape == out.fit_road.shape == (54, 96)
+    assert out.seg.sidewalk_mask.shape == out.seg.road_mask.shape == (90, 160)
+    assert out.seg.sidewalk_polygons and out.seg.sidewalk_polygons[0].max(0)[0] > 150  # source px

@@ -20,6 +20,8 @@ def register(groups: dict[str, Any]) -> None:
     ev.add_argument("--no-lanes", action="store_true", help="skip the lane part")
     ev.add_argument("--sidewalk-bias", type=float, default=None,
                     help="override config/sgdepth_node.yaml's sidewalk_bias (choose it on val seeds: --seed 1000000)")
+    ev.add_argument("--mask-width", type=int, default=None,
+                    help="override config/sgdepth_node.yaml's mask_width (0 = the network width)")
     ev.add_argument("--threads", type=int, default=2)
     ev.add_argument("--json", default=None, metavar="FILE")
     ev.set_defaults(func=cmd_eval)
@@ -56,8 +58,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     start = time.monotonic()
     defaults = load_defaults("sgdepth_node")
-    if args.sidewalk_bias is not None:
-        defaults["sidewalk_bias"] = args.sidewalk_bias
+    for key in ("sidewalk_bias", "mask_width"):
+        if getattr(args, key) is not None:
+            defaults[key] = getattr(args, key)
     cfg = pipeline_config(defaults, scale_method="fixed")
     figures = evaluate_depth_seg(args.seed, args.frames, args.weights or None, threads=args.threads, progress=True,
                                  cfg=cfg)

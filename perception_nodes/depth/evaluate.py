@@ -17,6 +17,7 @@ import numpy as np
 
 from perception_nodes.classes import ROAD, SIDEWALK, VEHICLE_TRAIN_IDS
 from perception_nodes.metrics import depth_metrics, mask_iou
+from perception_nodes.depth.segpost import polygons_to_mask
 
 if TYPE_CHECKING:
     from perception_nodes.depth.pipeline import PipelineConfig
@@ -98,7 +99,7 @@ def evaluate_depth_seg(seed: int, frames: int, weights: str | Path | None = None
         _score_masks(acc, result, frame, size)
         k = pipeline.intrinsics(size).scaled(*result.rel_depth.shape[::-1])
         gp_factor, ok = GroundPlaneScaler(pipeline.cfg.camera_height_m, fallback=pipeline.fixed_factor).factor(
-            result.rel_depth, result.seg.road_mask, k)
+            result.rel_depth, result.fit_road, k)
         fitted += ok
         rel_full = upsample_depth(result.rel_depth, size)
         vehicles = np.isin(frame.class_ids, VEHICLE_TRAIN_IDS)
@@ -120,12 +121,13 @@ def evaluate_depth_seg(seed: int, frames: int, weights: str | Path | None = None
 
 
 def _score_masks(acc: _Accumulator, result, frame, size: tuple[int, int]) -> None:
-    """Sidewalk (paper: filled hulls; also the raw mask) and road IoU at source resolution."""
+    """Sidewalk (paper: filled hulls, as the published polygons; also the raw mask) and road IoU at source
+    resolution."""
     def up(mask: np.ndarray) -> np.ndarray:
         return cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool)
 
     truth_sw, truth_road = frame.class_ids == SIDEWALK, frame.class_ids == ROAD
-    hulls = up(result.seg.sidewalk_mask)
+    hulls = polygons_to_mask(result.seg.sidewalk_polygons, size)  # as published, drawn at source size
     if truth_sw.any():  # IoU over frames that have a sidewalk; the others score false alarms
         acc.add("sidewalk_iou", mask_iou(hulls, truth_sw))
         acc.add("sidewalk_mask_iou", mask_iou(up(result.class_ids == SIDEWALK), truth_sw))

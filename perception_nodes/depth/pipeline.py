@@ -39,7 +39,7 @@ class PipelineConfig:
     cx: float = 0.0
     cy: float = 0.0
     hfov_deg: float = 65.0
-    mask_width: int = 0                # road / sidewalk masks at this width (source aspect); 0 = output width
+    mask_width: int = 0                # road / sidewalk masks (and polygons) at this width (source aspect); 0 = output width
     sidewalk_bias: float = 0.0         # subtracted from the sidewalk logit before argmax / masks
     flip_average: bool = False         # average the outputs of the frame and its mirror image (2x compute)
 
@@ -50,7 +50,8 @@ def pipeline_config(p: dict[str, Any], **overrides: Any) -> PipelineConfig:
                          scale_method=str(p["scale_method"]), fixed_factor=float(p["fixed_factor"]),
                          camera_height_m=float(p["camera_height_m"]), fx=float(p["fx"]), fy=float(p["fy"]),
                          cx=float(p["cx"]), cy=float(p["cy"]), hfov_deg=float(p["hfov_deg"]),
-                         sidewalk_bias=float(p["sidewalk_bias"]), flip_average=bool(p["flip_average"]))
+                         mask_width=int(p["mask_width"]), sidewalk_bias=float(p["sidewalk_bias"]),
+                         flip_average=bool(p["flip_average"]))
     return dataclasses.replace(cfg, **overrides)
 
 
@@ -62,6 +63,7 @@ class DepthSegOutput:
     scale_method: int
     scale_factor: float
     seg: SegPostResult
+    fit_road: np.ndarray               # HxW bool road mask at the depth's size (the ground-plane fit's pixels)
     processing_ms: float
     timings_ms: dict[str, float] = field(default_factory=dict)
 
@@ -141,7 +143,7 @@ class DepthSegPipeline:
         method, factor = self._scale(rel_depth, fit_road, source_size, size)
         depth = (rel_depth * factor).astype(np.float32)
         end = time.perf_counter()
-        return DepthSegOutput(depth, class_ids, rel_depth, method, factor, seg, (end - start) * 1e3,
+        return DepthSegOutput(depth, class_ids, rel_depth, method, factor, seg, fit_road, (end - start) * 1e3,
                               {"network_ms": (t_net - start) * 1e3, "post_ms": (end - t_net) * 1e3})
 
     def _scale(self, rel_depth: np.ndarray, road: np.ndarray, source_size: tuple[int, int],

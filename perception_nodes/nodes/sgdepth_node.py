@@ -39,6 +39,8 @@ PARAMS = [
     Param("cx", "principal point x in source pixels; 0 = image centre", 0.0, 1e5, read_only=True),
     Param("cy", "principal point y in source pixels; 0 = image centre", 0.0, 1e5, read_only=True),
     Param("hfov_deg", "horizontal field of view used when fx = 0 [deg]", 10.0, 170.0, read_only=True),
+    Param("mask_width", "width [px] of the road / sidewalk masks the polygons are traced on (source aspect; "
+                        "the network's margins upsampled bilinearly); 0 = the network width", 0, 4096, read_only=True),
     Param("sidewalk_bias", "subtracted from the sidewalk logit before the masks (the training weighted "
                            "sidewalk x2, which biases it by about log 2)", -10.0, 10.0, read_only=True),
     Param("flip_average", "average the network's outputs for the frame and its mirror image (twice the "
