@@ -16,6 +16,10 @@ detection_node:
     max_det: 300
     coarse_scale: 0.0         # second pass at this fraction of the input for near, large objects; 0 = off
     coarse_min_height: 0.0    # coarse-pass boxes shorter than this [px] are dropped
+    zoom_factor: 0.0          # magnified pass over zoom_band for far, small objects; <= 1 = off
+    zoom_band: [0.25, 0.32, 0.75, 0.68]   # x0, y0, x1, y1 as image fractions (around the horizon)
+    zoom_max_height: 48.0     # zoom-pass boxes this tall or taller [px] are dropped
+    zoom_classes: [vehicle, pedestrian]
     threads: 2                # torch CPU threads
     light_classifier: true    # colour of traffic lights by the RegNetY classifier
     light_weights: ""         # "" = bundled perception_nodes/weights/regnety_lights.pt

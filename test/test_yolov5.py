@@ -535,3 +535,36 @@ def test_coarse_pass_adds_large_objects_only() -> None:
     assert set(out.timings_ms) == {"pre", "net", "post"}
     with pytest.raises(ValueError, match="coarse_scale"):
         YoloDetector(_ScaleAwareModel(), ["vehicle"], (736, 1280), coarse_scale=1.5)
+
+
+class _ZoomAwareModel(torch.nn.Module):
+    """Fake network: the full frame shows nothing; the 2x band (640x260 -> 1280x520, padded to 544) shows a
+    far pedestrian, a sign (not a zoom class), a box cut by the band's border and one too tall for the zoom."""
+
+    nc = 2
+
+    def forward(self, x: torch.Tensor):
+        if x.shape[-2:] != (544, 1280):
+            return torch.zeros((1, 0, 7)), None
+        rows = [[600.0, 262.0, 12.0, 40.0, 0.9, 1.0, 0.0],    # pedestrian 6 x 20 px at (620, 355) original
+                [900.0, 212.0, 20.0, 20.0, 0.9, 0.0, 1.0],    # a "sign": not reported by the zoom pass
+                [3.0, 262.0, 10.0, 40.0, 0.9, 1.0, 0.0],      # touches the band's left border
+                [300.0, 262.0, 40.0, 200.0, 0.9, 1.0, 0.0]]   # 100 px tall in the original: too tall
+        return torch.tensor([rows]), None
+
+
+def test_zoom_pass_finds_small_objects_in_the_band_only() -> None:
+    from perception_nodes.detection.detector import ZoomPass
+
+    image = np.zeros((720, 1280, 3), np.uint8)
+    zoom = ZoomPass(2.0, (0.25, 0.32, 0.75, 0.68), max_height=48.0, classes=("pedestrian",))
+    assert zoom.pixels((720, 1280)) == (320, 230, 960, 490)
+    det = YoloDetector(_ZoomAwareModel(), ["pedestrian", "stop"], (736, 1280), conf=0.25, zoom=zoom)
+    out = det(image)
+    assert out.labels == ["pedestrian"]
+    assert out.boxes[0].tolist() == pytest.approx([617.0, 345.0, 623.0, 365.0])
+    assert len(YoloDetector(_ZoomAwareModel(), ["pedestrian", "stop"], (736, 1280), conf=0.25)(image)) == 0
+    with pytest.raises(ValueError, match="zoom classes"):
+        YoloDetector(_ZoomAwareModel(), ["pedestrian", "stop"], (736, 1280), zoom=ZoomPass(2.0, classes=("vehicle",)))
+    with pytest.raises(ValueError, match="zoom band"):
+        ZoomPass(2.0, (0.5, 0.3, 0.4, 0.6))

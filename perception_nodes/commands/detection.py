@@ -61,6 +61,9 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
                    "input size for near, large objects; 0 = off (default: config/detection_node.yaml)")
     p.add_argument("--coarse-min-height", type=float, default=None, help="coarse boxes shorter than this "
                    "[px] are dropped")
+    p.add_argument("--zoom-factor", type=float, default=None, help="magnified pass over the horizon band for "
+                   "far, small objects; <= 1 = off (default: config/detection_node.yaml)")
+    p.add_argument("--zoom-max-height", type=float, default=None)
     p.add_argument("--no-lights", action="store_true", help="skip the colour classifier")
     p.add_argument("--light-weights", default="")
     p.add_argument("--no-sign-classifier", action="store_true", help="keep the detector's own sign types")
@@ -87,7 +90,7 @@ def pipeline_params(args: argparse.Namespace) -> dict:
     p = load_defaults("detection_node")
     for key in ("mode", "weights", "class_set", "objects_weights", "signs_weights", "conf_objects", "conf_pedestrians",
                 "iou_objects", "conf_signs", "iou_signs", "input_width", "input_height", "light_weights", "sign_weights",
-                "coarse_scale", "coarse_min_height"):
+                "coarse_scale", "coarse_min_height", "zoom_factor", "zoom_max_height"):
         value = getattr(args, key, None)
         if value not in (None, ""):
             p[key] = value

@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Sequence
 
+import cv2
 import numpy as np
 import torch
 
@@ -150,6 +151,34 @@ def load_yolov5(path: str | Path, expected_names: Sequence[str] | None = None) -
     return model.eval(), info
 
 
+@dataclass(frozen=True)
+class ZoomPass:
+    """A magnified pass over the band of the image where far, small objects are (around the horizon).
+
+    The band is cut out, enlarged `factor` times and detected on; its boxes (in original pixels)
+    shorter than `max_height`, of `classes`, and clear of the band's border join the other passes'
+    before NMS. The full-resolution pass sees a 100 m pedestrian 5 px wide; the zoom sees it 10 px wide.
+    """
+
+    factor: float = 0.0                                           # <= 1: off
+    band: tuple[float, float, float, float] = (0.25, 0.32, 0.75, 0.68)  # x0, y0, x1, y1 as image fractions
+    max_height: float = 48.0
+    classes: tuple[str, ...] = ("vehicle", "pedestrian")
+
+    def __post_init__(self) -> None:
+        x0, y0, x1, y1 = self.band
+        if self.factor > 1 and not (0 <= x0 < x1 <= 1 and 0 <= y0 < y1 <= 1):
+            raise ValueError(f"zoom band {self.band}: expected x0 < x1, y0 < y1, all within [0, 1]")
+
+    def pixels(self, image_hw: tuple[int, int]) -> tuple[int, int, int, int]:
+        h, w = image_hw
+        x0, y0, x1, y1 = self.band
+        return int(round(x0 * w)), int(round(y0 * h)), int(round(x1 * w)), int(round(y1 * h))
+
+
+BAND_MARGIN_PX = 2.0  # a zoom box closer than this to the band's border is a cut object
+
+
 class YoloDetector:
     """One YOLOv5 model: letterbox -> network -> NMS -> original-image boxes.
 
@@ -161,7 +190,8 @@ class YoloDetector:
 
     def __init__(self, model: YOLOv5, names: Sequence[str], input_hw: tuple[int, int] = (384, 640),
                  conf: float | Sequence[float] = 0.25, iou: float = 0.45, max_det: int = 300,
-                 auto: bool = True, coarse_scale: float = 0.0, coarse_min_height: float = 0.0) -> None:
+                 auto: bool = True, coarse_scale: float = 0.0, coarse_min_height: float = 0.0,
+                 zoom: ZoomPass = ZoomPass()) -> None:
         if len(names) != model.nc:
             raise ValueError(f"{len(names)} class names for a {model.nc}-class model")
         if not 0.0 <= coarse_scale < 1.0:
@@ -169,6 +199,11 @@ class YoloDetector:
         self.model, self.names = model.eval(), list(names)
         self.input_hw, self.iou, self.max_det, self.auto = tuple(input_hw), iou, max_det, auto
         self.coarse_scale, self.coarse_min_height = coarse_scale, coarse_min_height
+        unknown = sorted(set(zoom.classes) - set(self.names)) if zoom.factor > 1 else []
+        if unknown:
+            raise ValueError(f"zoom classes {unknown} are not classes of this model ({', '.join(self.names)})")
+        self.zoom = zoom
+        self._zoom_cols = torch.tensor([self.names.index(c) for c in zoom.classes if c in self.names], dtype=torch.long)
         self.conf = torch.as_tensor(conf, dtype=torch.float32).expand(model.nc).clone()
         # with a sign-type classifier downstream, a box's "sign" score is the summed probability
         # of the 15 types (their split would otherwise hide a sure sign of an unsure type)
@@ -201,12 +236,33 @@ class YoloDetector:
         timings["net"] += (time.perf_counter() - t1) * 1e3
         return pred
 
+    def _zoom_predict(self, image_bgr: np.ndarray, timings: dict[str, float]) -> torch.Tensor:
+        """Raw predictions of the zoom pass (original-image xywh), only those it is meant for."""
+        x0, y0, x1, y1 = self.zoom.pixels(image_bgr.shape[:2])
+        f = self.zoom.factor
+        band = cv2.resize(image_bgr[y0:y1, x0:x1], None, fx=f, fy=f, interpolation=cv2.INTER_LINEAR)
+        stride = 32  # the network's largest stride: its input must be a multiple of it
+        pred = self._predict(band, tuple(-(-side // stride) * stride for side in band.shape[:2]), timings)
+        pred[:, :4] /= f
+        pred[:, 0] += x0
+        pred[:, 1] += y0
+        half_w, half_h, m = pred[:, 2] / 2, pred[:, 3] / 2, BAND_MARGIN_PX
+        clear = ((pred[:, 0] - half_w > x0 + m) & (pred[:, 0] + half_w < x1 - m)
+                 & (pred[:, 1] - half_h > y0 + m) & (pred[:, 1] + half_h < y1 - m))
+        pred = pred[clear & (pred[:, 3] < self.zoom.max_height)]
+        others = torch.ones(pred.shape[1] - 5, dtype=torch.bool)
+        others[self._zoom_cols] = False
+        pred[:, 5:][:, others] = 0.0  # its other classes stay with the full-resolution pass
+        return pred
+
     def __call__(self, image_bgr: np.ndarray) -> Detections:
         timings = {"pre": 0.0, "net": 0.0}
         pred = self._predict(image_bgr, self.input_hw, timings)
         if self.coarse_scale > 0:
             coarse = self._predict(image_bgr, self.coarse_hw(), timings)
             pred = torch.cat((pred, coarse[coarse[:, 3] >= self.coarse_min_height]))
+        if self.zoom.factor > 1:
+            pred = torch.cat((pred, self._zoom_predict(image_bgr, timings)))
         pred = pred.unsqueeze(0)
         if self.merge_signs and len(self._sign_cols) > 1:
             pred = merge_sign_scores(pred, self._sign_cols)
@@ -267,7 +323,8 @@ def model_specs(p: dict[str, Any]) -> list[ModelSpec]:
 
 
 def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 300,
-                   auto: bool = True, coarse_scale: float = 0.0, coarse_min_height: float = 0.0) -> YoloDetector:
+                   auto: bool = True, coarse_scale: float = 0.0, coarse_min_height: float = 0.0,
+                   zoom: ZoomPass = ZoomPass()) -> YoloDetector:
     if spec.class_set not in classes.CLASS_SETS:
         raise ValueError(f"unknown class set '{spec.class_set}' (known: {', '.join(classes.CLASS_SETS)})")
     names = classes.CLASS_SETS[spec.class_set]
@@ -276,7 +333,8 @@ def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 30
         input_hw = tuple(info["meta"].get("input_hw", DEFAULT_INPUT_HW))
     conf = [spec.class_conf.get(n, spec.sign_conf if (spec.sign_conf is not None and n in classes.SIGN_CLASSES)
                                 else spec.conf) for n in names]
-    return YoloDetector(model, names, input_hw, conf, spec.iou, max_det, auto, coarse_scale, coarse_min_height)
+    zoom = replace(zoom, classes=tuple(c for c in zoom.classes if c in names))
+    return YoloDetector(model, names, input_hw, conf, spec.iou, max_det, auto, coarse_scale, coarse_min_height, zoom)
 
 
 class DetectionPipeline:
@@ -365,11 +423,11 @@ def load_sign_classifier(weights: str | Path | None = None) -> tuple[Any, str | 
 def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_det: int = 300,
                    lights: bool = True, light_weights: str | Path | None = None,
                    signs: bool = True, sign_weights: str | Path | None = None,
-                   coarse_scale: float = 0.0, coarse_min_height: float = 0.0
+                   coarse_scale: float = 0.0, coarse_min_height: float = 0.0, zoom: ZoomPass = ZoomPass()
                    ) -> tuple[DetectionPipeline, list[str]]:
     """Pipeline of the given models (+ the classifiers when wanted); returns warnings to log."""
     detectors = [build_detector(spec, input_hw, max_det, coarse_scale=coarse_scale,
-                                coarse_min_height=coarse_min_height) for spec in specs]
+                                coarse_min_height=coarse_min_height, zoom=zoom) for spec in specs]
     warnings: list[str] = []
     light_classifier = sign_classifier = None
     if lights:
@@ -386,4 +444,6 @@ def pipeline_from_params(p: dict[str, Any]) -> tuple[DetectionPipeline, list[str
     return build_pipeline(model_specs(p), (p["input_height"], p["input_width"]), p["max_det"],
                           lights=p["light_classifier"], light_weights=p["light_weights"] or None,
                           signs=p["sign_classifier"], sign_weights=p["sign_weights"] or None,
-                          coarse_scale=p["coarse_scale"], coarse_min_height=p["coarse_min_height"])
+                          coarse_scale=p["coarse_scale"], coarse_min_height=p["coarse_min_height"],
+                          zoom=ZoomPass(float(p["zoom_factor"]), tuple(float(v) for v in p["zoom_band"]),
+                                        float(p["zoom_max_height"]), tuple(p["zoom_classes"])))

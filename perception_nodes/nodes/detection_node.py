@@ -48,6 +48,14 @@ PARAMS = [
           "larger than the network saw whole in training; 0 = off", 0.0, 0.95, read_only=True),
     Param("coarse_min_height", "coarse-pass boxes shorter than this [px, original image] are dropped "
           "(the full-resolution pass is better for them)", 0.0, 4096.0, read_only=True),
+    Param("zoom_factor", "magnified pass over zoom_band for far, small objects (2 = twice the size); "
+          "<= 1 = off", 0.0, 4.0, read_only=True),
+    Param("zoom_band", "the band the zoom pass magnifies: [x0, y0, x1, y1] as fractions of the image "
+          "(around the horizon)", read_only=True),
+    Param("zoom_max_height", "zoom-pass boxes at least this tall [px, original image] are dropped",
+          1.0, 4096.0, read_only=True),
+    Param("zoom_classes", "classes the zoom pass reports (the others come from the full-resolution pass)",
+          read_only=True),
     Param("threads", "torch CPU threads", 1, 64, read_only=True),
     Param("light_classifier", "classify the colour of traffic lights (RegNetY); off: LIGHT_UNKNOWN",
           read_only=True),
