@@ -14,9 +14,9 @@ detection_node:
     input_width: 0            # letterbox target [px]; 0 = the size stored in the weights (bundled: 1280x736)
     input_height: 0           # padded to a multiple of 32
     max_det: 300
-    coarse_scale: 0.0         # second pass at this fraction of the input for near, large objects; 0 = off
-    coarse_min_height: 0.0    # coarse-pass boxes shorter than this [px] are dropped
-    zoom_factor: 0.0          # magnified pass over zoom_band for far, small objects; <= 1 = off
+    coarse_scale: 0.4         # second pass at this fraction of the input for near, large objects; 0 = off (val: yolov5_synth.md)
+    coarse_min_height: 120.0  # coarse-pass boxes shorter than this [px] are dropped
+    zoom_factor: 2.0          # magnified pass over zoom_band for far, small objects; <= 1 = off (val: yolov5_synth.md)
     zoom_band: [0.25, 0.32, 0.75, 0.68]   # x0, y0, x1, y1 as image fractions (around the horizon)
     zoom_max_height: 48.0     # zoom-pass boxes this tall or taller [px] are dropped
     zoom_classes: [vehicle, pedestrian]

@@ -44,6 +44,13 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     _register_check(groups["weights check"])
 
 
+def _fractions(text: str) -> list[float]:
+    values = [float(v) for v in text.split(",")]
+    if len(values) != 4:
+        raise argparse.ArgumentTypeError(f"'{text}': expected four comma-separated fractions X0,Y0,X1,Y1")
+    return values
+
+
 def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
     p.add_argument("--mode", choices=("single", "two_models"), default="single")
     p.add_argument("--weights", default="", help="single mode weights (default: bundled yolov5_synth.pt)")
@@ -64,6 +71,8 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
     p.add_argument("--zoom-factor", type=float, default=None, help="magnified pass over the horizon band for "
                    "far, small objects; <= 1 = off (default: config/detection_node.yaml)")
     p.add_argument("--zoom-max-height", type=float, default=None)
+    p.add_argument("--zoom-band", type=_fractions, default=None, metavar="X0,Y0,X1,Y1",
+                   help="the band the zoom pass magnifies, as fractions of the image")
     p.add_argument("--no-lights", action="store_true", help="skip the colour classifier")
     p.add_argument("--light-weights", default="")
     p.add_argument("--no-sign-classifier", action="store_true", help="keep the detector's own sign types")
@@ -90,7 +99,7 @@ def pipeline_params(args: argparse.Namespace) -> dict:
     p = load_defaults("detection_node")
     for key in ("mode", "weights", "class_set", "objects_weights", "signs_weights", "conf_objects", "conf_pedestrians",
                 "iou_objects", "conf_signs", "iou_signs", "input_width", "input_height", "light_weights", "sign_weights",
-                "coarse_scale", "coarse_min_height", "zoom_factor", "zoom_max_height"):
+                "coarse_scale", "coarse_min_height", "zoom_factor", "zoom_max_height", "zoom_band"):
         value = getattr(args, key, None)
         if value not in (None, ""):
             p[key] = value
@@ -127,7 +136,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
                                  max_occlusion=max_occ, sweep=sweep)
     figures["config"] = {k: p[k] for k in ("mode", "weights", "class_set", "objects_weights", "signs_weights",
                                            "conf_objects", "conf_pedestrians", "iou_objects", "conf_signs", "iou_signs",
-                                           "input_width", "input_height", "light_classifier", "sign_classifier")}
+                                           "input_width", "input_height", "light_classifier", "sign_classifier",
+                                           "coarse_scale", "coarse_min_height", "zoom_factor", "zoom_band",
+                                           "zoom_max_height", "zoom_classes")}
     figures["config"]["network_input"] = _sizes(pipeline)
     columns, rows = table_rows(figures)
     report.print_table(f"detection on synthetic scenes {figures['seed']}..{figures['seed'] + args.frames - 1} "
