@@ -568,3 +568,16 @@ def test_zoom_pass_finds_small_objects_in_the_band_only() -> None:
         YoloDetector(_ZoomAwareModel(), ["pedestrian", "stop"], (736, 1280), zoom=ZoomPass(2.0, classes=("vehicle",)))
     with pytest.raises(ValueError, match="zoom band"):
         ZoomPass(2.0, (0.5, 0.3, 0.4, 0.6))
+
+
+def test_zoom_pass_skips_a_tiny_image_and_a_model_without_its_classes(tmp_path: Path) -> None:
+    from perception_nodes import classes
+    from perception_nodes.detection.detector import ZoomPass
+
+    det = YoloDetector(_ZoomAwareModel(), ["pedestrian", "stop"], (64, 64), conf=0.25,
+                       zoom=ZoomPass(2.0, classes=("pedestrian",)))
+    assert len(det(np.zeros((2, 2, 3), np.uint8))) == 0
+    names = classes.CLASS_SETS["signs"]
+    path = tmp_path / "signs.pt"
+    save_bundle(path, Y.YOLOv5(nc=len(names), size="n", width_multiple=0.125), names, "signs", (256, 448))
+    assert build_detector(ModelSpec(path, "signs"), (256, 448), zoom=ZoomPass(2.0)).zoom.factor == 0.0

@@ -240,6 +240,8 @@ class YoloDetector:
         """Raw predictions of the zoom pass (original-image xywh), only those it is meant for."""
         x0, y0, x1, y1 = self.zoom.pixels(image_bgr.shape[:2])
         f = self.zoom.factor
+        if x1 <= x0 or y1 <= y0:  # an image too small for a band
+            return torch.zeros((0, 5 + len(self.names)))
         band = cv2.resize(image_bgr[y0:y1, x0:x1], None, fx=f, fy=f, interpolation=cv2.INTER_LINEAR)
         stride = 32  # the network's largest stride: its input must be a multiple of it
         pred = self._predict(band, tuple(-(-side // stride) * stride for side in band.shape[:2]), timings)
@@ -333,7 +335,8 @@ def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 30
         input_hw = tuple(info["meta"].get("input_hw", DEFAULT_INPUT_HW))
     conf = [spec.class_conf.get(n, spec.sign_conf if (spec.sign_conf is not None and n in classes.SIGN_CLASSES)
                                 else spec.conf) for n in names]
-    zoom = replace(zoom, classes=tuple(c for c in zoom.classes if c in names))
+    kept = tuple(c for c in zoom.classes if c in names)  # a signs-only model has no zoom classes: no zoom
+    zoom = replace(zoom, classes=kept, factor=zoom.factor if kept else 0.0)
     return YoloDetector(model, names, input_hw, conf, spec.iou, max_det, auto, coarse_scale, coarse_min_height, zoom)
 
 
