@@ -71,6 +71,8 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
     p.add_argument("--zoom-factor", type=float, default=None, help="magnified pass over the horizon band for "
                    "far, small objects; <= 1 = off (default: config/detection_node.yaml)")
     p.add_argument("--zoom-max-height", type=float, default=None)
+    p.add_argument("--zoom-classes", type=lambda t: [c for c in t.split(",") if c], default=None,
+                   metavar="C1,C2", help="classes the zoom pass reports")
     p.add_argument("--zoom-band", type=_fractions, default=None, metavar="X0,Y0,X1,Y1",
                    help="the band the zoom pass magnifies, as fractions of the image")
     p.add_argument("--no-lights", action="store_true", help="skip the colour classifier")
@@ -99,7 +101,8 @@ def pipeline_params(args: argparse.Namespace) -> dict:
     p = load_defaults("detection_node")
     for key in ("mode", "weights", "class_set", "objects_weights", "signs_weights", "conf_objects", "conf_pedestrians",
                 "iou_objects", "conf_signs", "iou_signs", "input_width", "input_height", "light_weights", "sign_weights",
-                "coarse_scale", "coarse_min_height", "zoom_factor", "zoom_max_height", "zoom_band"):
+                "coarse_scale", "coarse_min_height", "zoom_factor", "zoom_max_height", "zoom_band",
+                "zoom_classes"):
         value = getattr(args, key, None)
         if value not in (None, ""):
             p[key] = value
