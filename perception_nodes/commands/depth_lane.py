@@ -70,10 +70,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
     rows = [
         ["lane (PINet, ROI from SGDepth)", figures.get("lane_iou", nan), figures.get("lane_share_iou_gt_0_5", nan)],
         ["sidewalk (paper: closed, hulls)", figures["sidewalk_iou"], figures["sidewalk_iou_share_gt_0_5"]],
+        [f"  of which {figures['sidewalk_large_frames']} frames with >= 0.5 % of the image sidewalk",
+         figures["sidewalk_iou_large"], ""],
+        [f"  and {figures['sidewalk_small_frames']} frames with less", figures["sidewalk_iou_small"], ""],
         ["sidewalk (raw network mask)", figures["sidewalk_mask_iou"], figures["sidewalk_mask_iou_share_gt_0_5"]],
         ["road (clean mask)", figures["road_iou"], figures["road_iou_share_gt_0_5"]],
     ]
-    report.print_table(f"Segmentation, synthetic test scenes {args.seed}..{args.seed + args.frames - 1} "
+    report.print_table(f"Segmentation, synthetic scenes {args.seed}..{args.seed + args.frames - 1} "
                        f"(sidewalk: the {figures['sidewalk_frames']} frames with one; "
                        f"{figures['no_sidewalk_correct_share']:.2f} of the {figures['no_sidewalk_frames']} "
                        f"others predicted without)", ["mask", "mean IoU", "share IoU>0.5"], rows)

@@ -130,10 +130,15 @@ def _score_masks(acc: _Accumulator, result, frame, size: tuple[int, int]) -> Non
     hulls = polygons_to_mask(result.seg.sidewalk_polygons, size)  # as published, drawn at source size
     if truth_sw.any():  # IoU over frames that have a sidewalk; the others score false alarms
         acc.add("sidewalk_iou", mask_iou(hulls, truth_sw))
+        extent = "large" if truth_sw.mean() >= SMALL_SIDEWALK_SHARE else "small"
+        acc.add(f"sidewalk_iou_{extent}", mask_iou(hulls, truth_sw))
         acc.add("sidewalk_mask_iou", mask_iou(up(result.class_ids == SIDEWALK), truth_sw))
     else:
         acc.add("no_sidewalk_correct", float(not hulls.any()))
     acc.add("road_iou", mask_iou(up(result.seg.road_mask), truth_road))
+
+
+SMALL_SIDEWALK_SHARE = 0.005  # a true sidewalk under 0.5 % of the image (a far or partly hidden patch)
 
 
 def _summary(acc: _Accumulator, seed: int, frames: int, fitted: int, fixed_factor: float) -> dict:
@@ -142,6 +147,9 @@ def _summary(acc: _Accumulator, seed: int, frames: int, fitted: int, fixed_facto
            "sidewalk_frames": len(acc.values.get("sidewalk_iou", [])),
            "no_sidewalk_frames": len(acc.values.get("no_sidewalk_correct", [])),
            "no_sidewalk_correct_share": acc.mean("no_sidewalk_correct")}
+    for size in ("large", "small"):  # the breakdown by how much of the image the true sidewalk covers
+        out[f"sidewalk_{size}_frames"] = len(acc.values.get(f"sidewalk_iou_{size}", []))
+        out[f"sidewalk_iou_{size}"] = acc.mean(f"sidewalk_iou_{size}")
     for key in ("sidewalk_iou", "sidewalk_mask_iou", "road_iou"):
         out[key] = acc.mean(key)
         out[f"{key}_share_gt_0_5"] = acc.share_above(key, 0.5)
