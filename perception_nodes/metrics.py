@@ -55,6 +55,14 @@ def polygon_mask(polygon: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return mask.astype(bool)
 
 
+def polygons_mask(polygons: list[np.ndarray], shape: tuple[int, int]) -> np.ndarray:
+    """Union of polygon_mask over several polygons (e.g. the published sidewalk polygons)."""
+    mask = np.zeros(shape[:2], bool)
+    for polygon in polygons:
+        mask |= polygon_mask(polygon, shape)
+    return mask
+
+
 def lane_area_mask(left: np.ndarray, right: np.ndarray, shape: tuple[int, int],
                    roi_rows: tuple[int, int] | None = None) -> np.ndarray:
     """Mask of the region between two lane polylines (N, 2) px, optionally limited to image rows

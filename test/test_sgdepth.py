@@ -319,14 +319,14 @@ def test_training_frame_cache_grows_on_resume_and_keeps_its_frames(tmp_path):
     assert FrameCache(tmp_path, 5, (32, 18), 0).filled == 0  # another frame size starts afresh
 
 
-def test_polygons_are_drawn_sub_pixel_exact_at_source_size():
-    from perception_nodes.depth.segpost import polygons_to_mask
+def test_published_polygons_are_drawn_sub_pixel_exact_at_source_size():
+    from perception_nodes.metrics import polygons_mask
 
     square = np.array([[10.25, 10.25], [20.25, 10.25], [20.25, 20.25], [10.25, 20.25]], np.float32)
-    mask = polygons_to_mask([square], (40, 30))
-    assert mask.shape == (30, 40) and 100 <= mask.sum() <= 121  # pixel centres 11..20 (+ the edge rows)
-    assert not mask[:10].any() and not mask[:, 22:].any()
-    assert not polygons_to_mask([], (40, 30)).any()
+    mask = polygons_mask([square, square + [15.0, 0.0]], (30, 40))
+    assert mask.shape == (30, 40) and 200 <= mask.sum() <= 242  # two squares, pixel centres 11..20 (+ edges)
+    assert not mask[:10].any() and not mask[:, 37:].any()
+    assert not polygons_mask([], (30, 40)).any()
 
 
 def test_mask_width_sets_the_polygon_masks_and_the_ground_fit_keeps_the_depth_size():

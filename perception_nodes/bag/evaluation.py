@@ -58,13 +58,6 @@ def _points(points: Any) -> np.ndarray:
     return np.array([[p.x, p.y] for p in points], np.float64).reshape(-1, 2)
 
 
-def _filled(polygons: list[np.ndarray], shape: tuple[int, int]) -> np.ndarray:
-    mask = np.zeros(shape, bool)
-    for polygon in polygons:
-        mask |= metrics.polygon_mask(polygon, shape)
-    return mask
-
-
 def _row_of(label: str, category: int) -> str:
     return "signs" if category == CATEGORY_TRAFFIC_SIGN else label
 
@@ -134,8 +127,8 @@ def evaluate_results(path: str | Path, ground_truth: dict[str, Any]) -> dict[str
             pred = metrics.polygon_mask(_points(result["lanes"].ego_lane_polygon), shape)
             lane_ious.append(metrics.mask_iou(pred, metrics.polygon_mask(np.array(gt["ego_lane_polygon"]), shape)))
         if "depth_seg" in result and gt.get("sidewalk_polygons"):
-            pred = _filled([_points(p.points) for p in result["depth_seg"].sidewalk_polygons], shape)
-            truth = _filled([np.array(p) for p in gt["sidewalk_polygons"]], shape)
+            pred = metrics.polygons_mask([_points(p.points) for p in result["depth_seg"].sidewalk_polygons], shape)
+            truth = metrics.polygons_mask([np.array(p) for p in gt["sidewalk_polygons"]], shape)
             sidewalk_ious.append(metrics.mask_iou(pred, truth))
         scored, ignored = _gt_boxes(gt["objects"])
         det_frames.append((scored, _pred_boxes(result.get("detections"), ignored)))

@@ -16,8 +16,7 @@ import cv2
 import numpy as np
 
 from perception_nodes.classes import ROAD, SIDEWALK, VEHICLE_TRAIN_IDS
-from perception_nodes.metrics import depth_metrics, mask_iou
-from perception_nodes.depth.segpost import polygons_to_mask
+from perception_nodes.metrics import depth_metrics, mask_iou, polygons_mask
 
 if TYPE_CHECKING:
     from perception_nodes.depth.pipeline import PipelineConfig
@@ -127,7 +126,7 @@ def _score_masks(acc: _Accumulator, result, frame, size: tuple[int, int]) -> Non
         return cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool)
 
     truth_sw, truth_road = frame.class_ids == SIDEWALK, frame.class_ids == ROAD
-    hulls = polygons_to_mask(result.seg.sidewalk_polygons, size)  # as published, drawn at source size
+    hulls = polygons_mask(result.seg.sidewalk_polygons, (size[1], size[0]))  # as published, at source size
     if truth_sw.any():  # IoU over frames that have a sidewalk; the others score false alarms
         acc.add("sidewalk_iou", mask_iou(hulls, truth_sw))
         extent = "large" if truth_sw.mean() >= SMALL_SIDEWALK_SHARE else "small"

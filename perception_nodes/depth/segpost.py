@@ -94,16 +94,6 @@ def postprocess_segmentation(road: np.ndarray, sidewalk: np.ndarray, source_size
                          sidewalk_polygons=[_to_source(h, shape, source_size) for h in hulls])
 
 
-def polygons_to_mask(polygons: list[np.ndarray], size: tuple[int, int]) -> np.ndarray:
-    """Filled polygons (source px, float) as a HxW bool mask of size (width, height), sub-pixel exact:
-    what a consumer of the published polygons draws."""
-    mask = np.zeros((size[1], size[0]), np.uint8)
-    fixed = [np.round(np.asarray(poly, np.float64).reshape(-1, 2) * 16).astype(np.int32) for poly in polygons]
-    if fixed:
-        cv2.fillPoly(mask, fixed, 1, shift=4)  # 4 fractional bits
-    return mask.astype(bool)
-
-
 def postprocess_class_ids(class_ids: np.ndarray, source_size: tuple[int, int],
                           cfg: SegPostConfig = SegPostConfig()) -> SegPostResult:
     """The same from a train-id map."""
