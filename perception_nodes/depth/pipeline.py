@@ -19,6 +19,7 @@ from perception_nodes.depth.preprocess import DEFAULT_INPUT_SIZE, check_input_si
 from perception_nodes.depth.scale import GroundPlaneScaler, Intrinsics, disp_to_depth
 from perception_nodes.classes import ROAD, SIDEWALK
 from perception_nodes.depth.segpost import SegPostConfig, SegPostResult, clean_road_mask, postprocess_segmentation
+from perception_nodes.models.fold_bn import fold_batchnorm
 from perception_nodes.models.sgdepth import SGDepth, load_sgdepth
 from perception_nodes.paths import WEIGHTS_DIR
 
@@ -91,6 +92,7 @@ class DepthSegPipeline:
     @classmethod
     def from_weights(cls, path: str | Path = DEFAULT_WEIGHTS, cfg: PipelineConfig = PipelineConfig()) -> "DepthSegPipeline":
         model, _ = load_sgdepth(path)
+        fold_batchnorm(model)
         meta = torch.load(path, map_location="cpu", weights_only=True).get("meta", {})
         return cls(model, cfg, calibrated_factor=float(meta.get("fixed_scale_factor", 1.0) or 1.0))
 

@@ -16,6 +16,7 @@ import torch
 from torch import nn
 
 from perception_nodes import classes
+from perception_nodes.models.fold_bn import fold_batchnorm
 
 CROP = 32        # classifier input (square, px)
 PAD = 0.15       # box grown by this share of its size on each side before cropping
@@ -73,7 +74,7 @@ class SignTypeClassifier:
         self.model = SignTypeNet(width=int(bundle.get("width", 32)))
         self.model.load_state_dict({k: v.float() if v.is_floating_point() else v
                                     for k, v in bundle["state_dict"].items()}, strict=True)
-        self.model.eval()
+        fold_batchnorm(self.model)
 
     @torch.inference_mode()
     def classify(self, image_bgr: np.ndarray, boxes_xyxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,74 @@
+"""BatchNorm folding for inference: same outputs, BNs gone, shared or untraceable parts handled."""
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from perception_nodes.models.fold_bn import fold_batchnorm
+
+
+def _trained_like(model: nn.Module) -> nn.Module:
+    """Random running statistics and affine parameters, as a trained network has."""
+    g = torch.Generator().manual_seed(0)
+    for module in model.modules():
+        if isinstance(module, nn.BatchNorm2d):
+            module.running_mean.copy_(torch.randn(module.num_features, generator=g))
+            module.running_var.copy_(torch.rand(module.num_features, generator=g) + 0.5)
+            module.weight.data.copy_(torch.randn(module.num_features, generator=g))
+            module.bias.data.copy_(torch.randn(module.num_features, generator=g))
+    return model.eval()
+
+
+def _count_bn(model: nn.Module) -> int:
+    return sum(isinstance(m, nn.BatchNorm2d) for m in model.modules())
+
+
+def _assert_same_outputs(a, b, atol: float) -> None:
+    if isinstance(a, dict):
+        for key in a:
+            _assert_same_outputs(a[key], b[key], atol)
+    elif isinstance(a, (list, tuple)):
+        for x, y in zip(a, b):
+            _assert_same_outputs(x, y, atol)
+    elif isinstance(a, torch.Tensor):
+        torch.testing.assert_close(a, b, atol=atol, rtol=1e-4)
+
+
+def test_yolov5_and_sgdepth_fold_to_the_same_outputs() -> None:
+    from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig
+    from perception_nodes.models.yolov5 import YOLOv5
+
+    torch.manual_seed(0)
+    for model, x in ((YOLOv5(nc=3, size="n", width_multiple=0.125), torch.rand(1, 3, 64, 96)),
+                     (SGDepth(SGDepthConfig.slim(16)), torch.rand(1, 3, 64, 96))):
+        model = _trained_like(model)
+        folded = copy.deepcopy(model)
+        count = fold_batchnorm(folded)
+        assert count > 0 and _count_bn(folded) == _count_bn(model) - count
+        with torch.inference_mode():
+            _assert_same_outputs(model(x), folded(x), atol=1e-4)
+
+
+def test_untraceable_model_is_folded_child_by_child_and_shared_conv_is_left() -> None:
+    class Branchy(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.block = nn.Sequential(nn.Conv2d(3, 4, 3, padding=1), nn.BatchNorm2d(4), nn.ReLU())
+            self.shared = nn.Conv2d(4, 4, 1)
+            self.bn_a, self.bn_b = nn.BatchNorm2d(4), nn.BatchNorm2d(4)
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            y = self.block(x)
+            if y.mean() > 0:  # data-dependent: the whole model cannot be traced
+                y = y + 1
+            return self.bn_a(self.shared(y)) + self.bn_b(self.shared(y))
+
+    model = _trained_like(Branchy())
+    folded = copy.deepcopy(model)
+    assert fold_batchnorm(folded) == 1  # block's BN only; the shared conv feeds two BNs
+    assert isinstance(folded.block[1], nn.Identity) and isinstance(folded.bn_a, nn.BatchNorm2d)
+    x = torch.rand(2, 3, 8, 8)
+    with torch.inference_mode():
+        torch.testing.assert_close(model(x), folded(x), atol=1e-5, rtol=1e-4)
