@@ -72,3 +72,13 @@ def test_untraceable_model_is_folded_child_by_child_and_shared_conv_is_left() ->
     x = torch.rand(2, 3, 8, 8)
     with torch.inference_mode():
         torch.testing.assert_close(model(x), folded(x), atol=1e-5, rtol=1e-4)
+
+
+def test_folding_gain_times_both_networks_and_leaves_the_model_unfolded() -> None:
+    from perception_nodes.models.fold_bn import describe_gain, folding_gain
+
+    model = _trained_like(nn.Sequential(nn.Conv2d(3, 8, 3), nn.BatchNorm2d(8), nn.ReLU()))
+    gain = folding_gain(model, torch.rand(1, 3, 16, 16), runs=3)
+    assert gain["layers_folded"] == 1 and gain["folded_ms"] > 0 and gain["unfolded_ms"] > 0
+    assert isinstance(model[1], nn.BatchNorm2d)  # the caller's model is timed as it is
+    assert "unfolded / folded" in describe_gain(gain)

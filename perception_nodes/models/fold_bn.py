@@ -7,7 +7,11 @@ and forward stay), each folded BN becoming an Identity.
 """
 from __future__ import annotations
 
+import copy
+import time
 from collections import Counter
+from statistics import median
+from typing import Any
 
 import torch
 from torch import nn
@@ -56,3 +60,25 @@ def _fold_into(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> None:
 def _replace_module(model: nn.Module, dotted: str, new: nn.Module) -> None:
     parent_name, _, child = dotted.rpartition(".")
     setattr(model.get_submodule(parent_name) if parent_name else model, child, new)
+
+
+def folding_gain(model: nn.Module, example: Any, runs: int = 7) -> dict[str, float]:
+    """Median forward time [ms] of `model` (unfolded) and of a folded copy, timed alternately on the
+    same input after one warm-up round, side by side in one run."""
+    folded = copy.deepcopy(model)
+    layers = fold_batchnorm(folded)
+    times: dict[str, list[float]] = {"folded": [], "unfolded": []}
+    with torch.inference_mode():
+        for k in range(runs + 1):
+            for name, net in (("folded", folded), ("unfolded", model.eval())):
+                start = time.perf_counter()
+                net(example)
+                if k:
+                    times[name].append((time.perf_counter() - start) * 1e3)
+    return {"runs": runs, "layers_folded": layers, **{f"{name}_ms": median(v) for name, v in times.items()}}
+
+
+def describe_gain(gain: dict[str, float]) -> str:
+    return (f"network with BatchNorm folded ({gain['layers_folded']} layers) {gain['folded_ms']:.1f} ms, unfolded "
+            f"{gain['unfolded_ms']:.1f} ms: unfolded / folded {gain['unfolded_ms'] / gain['folded_ms']:.2f} "
+            f"(median of {gain['runs']} alternating runs)")
