@@ -178,6 +178,7 @@ class ZoomPass:
 
 
 BAND_MARGIN_PX = 2.0  # a zoom box closer than this to the band's border is a cut object
+MAX_STRIDE = 32       # the network's largest stride: every input side must be a multiple of it
 
 
 class YoloDetector:
@@ -204,7 +205,8 @@ class YoloDetector:
         if unknown:
             raise ValueError(f"zoom classes {unknown} are not classes of this model ({', '.join(self.names)})")
         self.zoom = zoom
-        self._zoom_cols = torch.tensor([self.names.index(c) for c in zoom.classes if c in self.names], dtype=torch.long)
+        # class columns the zoom pass does not report: zeroed in its predictions
+        self._not_zoomed = torch.tensor([n not in zoom.classes for n in self.names], dtype=torch.bool)
         self.conf = torch.as_tensor(conf, dtype=torch.float32).expand(model.nc).clone()
         # with a sign-type classifier downstream, a box's "sign" score is the summed probability
         # of the 15 types (their split would otherwise hide a sure sign of an unsure type)
@@ -222,7 +224,8 @@ class YoloDetector:
 
     def coarse_hw(self) -> tuple[int, int]:
         """Input size of the coarse pass: the fine one scaled, kept a multiple of the stride."""
-        return tuple(max(32, int(round(v * self.coarse_scale / 32)) * 32) for v in self.input_hw)
+        return tuple(max(MAX_STRIDE, int(round(v * self.coarse_scale / MAX_STRIDE)) * MAX_STRIDE)
+                     for v in self.input_hw)
 
     def _predict(self, image_bgr: np.ndarray, input_hw: tuple[int, int], timings: dict[str, float]) -> torch.Tensor:
         """Raw [N, 5+nc] predictions of one pass with xywh in original-image pixels."""
@@ -244,8 +247,7 @@ class YoloDetector:
         if x1 <= x0 or y1 <= y0:  # an image too small for a band
             return torch.zeros((0, 5 + len(self.names)))
         band = cv2.resize(image_bgr[y0:y1, x0:x1], None, fx=f, fy=f, interpolation=cv2.INTER_LINEAR)
-        stride = 32  # the network's largest stride: its input must be a multiple of it
-        pred = self._predict(band, tuple(-(-side // stride) * stride for side in band.shape[:2]), timings)
+        pred = self._predict(band, tuple(-(-side // MAX_STRIDE) * MAX_STRIDE for side in band.shape[:2]), timings)
         pred[:, :4] /= f
         pred[:, 0] += x0
         pred[:, 1] += y0
@@ -253,9 +255,7 @@ class YoloDetector:
         clear = ((pred[:, 0] - half_w > x0 + m) & (pred[:, 0] + half_w < x1 - m)
                  & (pred[:, 1] - half_h > y0 + m) & (pred[:, 1] + half_h < y1 - m))
         pred = pred[clear & (pred[:, 3] < self.zoom.max_height)]
-        others = torch.ones(pred.shape[1] - 5, dtype=torch.bool)
-        others[self._zoom_cols] = False
-        pred[:, 5:][:, others] = 0.0  # its other classes stay with the full-resolution pass
+        pred[:, 5:][:, self._not_zoomed] = 0.0  # its other classes stay with the full-resolution pass
         return pred
 
     def __call__(self, image_bgr: np.ndarray) -> Detections:
