@@ -339,3 +339,21 @@ def test_mask_width_sets_the_polygon_masks_and_the_ground_fit_keeps_the_depth_si
     assert out.depth.shape == out.fit_road.shape == (54, 96)
     assert out.seg.sidewalk_mask.shape == out.seg.road_mask.shape == (90, 160)
     assert out.seg.sidewalk_polygons and out.seg.sidewalk_polygons[0].max(0)[0] > 150  # source px
+
+
+def test_training_init_takes_the_weights_of_a_bundle_and_refuses_another_width(tmp_path):
+    from perception_nodes.training.train_sgdepth import initial_weights
+
+    torch.manual_seed(0)
+    model = SGDepth(SGDepthConfig.slim(16)).eval()
+    save_checkpoint(model, tmp_path / "b.pt", half=True, meta={})
+    weights = initial_weights(tmp_path / "b.pt", SGDepthConfig.slim(16))
+    fresh = SGDepth(SGDepthConfig.slim(16))
+    fresh.load_state_dict(weights)  # strict: every key of the network, fp32 again
+    assert all(v.dtype == torch.float32 for v in weights.values() if v.is_floating_point())
+    for name, value in model.state_dict().items():
+        torch.testing.assert_close(fresh.state_dict()[name], value.half().to(value.dtype))
+    with pytest.raises(SystemExit, match="check --width"):
+        initial_weights(tmp_path / "b.pt", SGDepthConfig.slim(32))
+    with pytest.raises(SystemExit, match="no such file"):
+        initial_weights(tmp_path / "missing.pt", SGDepthConfig.slim(16))

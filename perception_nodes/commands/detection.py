@@ -52,11 +52,12 @@ def _fractions(text: str) -> list[float]:
 
 
 def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
-    p.add_argument("--mode", choices=("single", "two_models"), default="single")
-    p.add_argument("--weights", default="", help="single mode weights (default: bundled yolov5_synth.pt)")
-    p.add_argument("--class-set", default="all", choices=("all", "objects", "signs"))
-    p.add_argument("--objects-weights", default="")
-    p.add_argument("--signs-weights", default="")
+    # every default None: config/detection_node.yaml decides, pipeline_params() overrides what was given
+    p.add_argument("--mode", choices=("single", "two_models"), default=None)
+    p.add_argument("--weights", default=None, help="single mode weights (default: bundled yolov5_synth.pt)")
+    p.add_argument("--class-set", default=None, choices=("all", "objects", "signs"))
+    p.add_argument("--objects-weights", default=None)
+    p.add_argument("--signs-weights", default=None)
     p.add_argument("--conf-objects", type=float, default=None, help="default: config/detection_node.yaml")
     p.add_argument("--conf-pedestrians", type=float, default=None)
     p.add_argument("--iou-objects", type=float, default=None)
@@ -76,9 +77,9 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
     p.add_argument("--zoom-band", type=_fractions, default=None, metavar="X0,Y0,X1,Y1",
                    help="the band the zoom pass magnifies, as fractions of the image")
     p.add_argument("--no-lights", action="store_true", help="skip the colour classifier")
-    p.add_argument("--light-weights", default="")
+    p.add_argument("--light-weights", default=None)
     p.add_argument("--no-sign-classifier", action="store_true", help="keep the detector's own sign types")
-    p.add_argument("--sign-weights", default="")
+    p.add_argument("--sign-weights", default=None)
     p.add_argument("--threads", type=int, default=threads)
 
 
@@ -95,16 +96,13 @@ def _register_check(sub: argparse._SubParsersAction) -> None:
 
 
 def pipeline_params(args: argparse.Namespace) -> dict:
-    """Node parameter dict: config/detection_node.yaml defaults overridden by the CLI flags."""
+    """Node parameter dict: config/detection_node.yaml defaults overridden by the CLI flags of the same name."""
     from perception_nodes.nodes.common import load_defaults
 
     p = load_defaults("detection_node")
-    for key in ("mode", "weights", "class_set", "objects_weights", "signs_weights", "conf_objects", "conf_pedestrians",
-                "iou_objects", "conf_signs", "iou_signs", "input_width", "input_height", "light_weights", "sign_weights",
-                "coarse_scale", "coarse_min_height", "zoom_factor", "zoom_max_height", "zoom_band",
-                "zoom_classes"):
+    for key in p:
         value = getattr(args, key, None)
-        if value not in (None, ""):
+        if value is not None:
             p[key] = value
     p["light_classifier"] = p["light_classifier"] and not args.no_lights
     p["sign_classifier"] = p["sign_classifier"] and not args.no_sign_classifier
@@ -137,11 +135,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     max_occ = DEFAULT_MAX_OCCLUSION if args.max_occlusion is None else args.max_occlusion
     figures = evaluate_detection(pipeline, args.seed, args.frames, progress=True, min_height=min_h,
                                  max_occlusion=max_occ, sweep=sweep)
-    figures["config"] = {k: p[k] for k in ("mode", "weights", "class_set", "objects_weights", "signs_weights",
-                                           "conf_objects", "conf_pedestrians", "iou_objects", "conf_signs", "iou_signs",
-                                           "input_width", "input_height", "light_classifier", "sign_classifier",
-                                           "coarse_scale", "coarse_min_height", "zoom_factor", "zoom_band",
-                                           "zoom_max_height", "zoom_classes")}
+    figures["config"] = {k: v for k, v in p.items() if k != "threads"}   # the node parameters that gave the figures
     figures["config"]["network_input"] = _sizes(pipeline)
     columns, rows = table_rows(figures)
     report.print_table(f"detection on synthetic scenes {figures['seed']}..{figures['seed'] + args.frames - 1} "

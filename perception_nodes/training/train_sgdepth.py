@@ -63,6 +63,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val-frames", type=int, default=12)
     p.add_argument("--export", default="", help="write the bundled fp16 weights here when the run ends")
     p.add_argument("--export-only", action="store_true", help="only export --out's last.pt to --export")
+    p.add_argument("--init", default="", help="start a new run from these weights (a run's last.pt or a "
+                                               "bundle), e.g. to fine-tune at another --input-size")
     p.add_argument("--calibrate-frames", type=int, default=20, help="val scenes for the fixed depth factor")
 
 
@@ -376,6 +378,9 @@ def train(args: argparse.Namespace) -> int:
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
         log(out, f"resumed at step {step} ({elapsed / 60:.1f} min done)")
+    elif args.init:
+        model.load_state_dict(initial_weights(Path(args.init), cfg))
+        log(out, f"initialised from {args.init}")
     cache = FrameCache(out / "cache", args.cache_frames, size, TRAIN_SEED_BASE + args.seed * 100_000)
     from perception_nodes.synth import CameraModel, render_scene
     val_cam = CameraModel().scaled(*size)
@@ -424,6 +429,24 @@ def train(args: argparse.Namespace) -> int:
     if args.export:
         export(out, Path(args.export), args.calibrate_frames)
     return 0
+
+
+def initial_weights(path: Path, cfg: SGDepthConfig) -> dict:
+    """Weights of a run's last.pt or of a bundle, checked against the width this run trains."""
+    import torch
+
+    from perception_nodes.models.sgdepth import SGDepthConfig
+
+    if not path.is_file():
+        raise SystemExit(f"--init {path}: no such file")
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    weights = state.get("model", state.get("state_dict"))
+    if weights is None:
+        raise SystemExit(f"--init {path}: neither a run checkpoint ('model') nor a bundle ('state_dict')")
+    found = SGDepthConfig.from_dict({**state["config"], "with_pose": cfg.with_pose})
+    if found != cfg:
+        raise SystemExit(f"--init {path}: network {found} differs from this run's {cfg} (check --width)")
+    return {k: v.float() if v.is_floating_point() else v for k, v in weights.items()}
 
 
 def export(run_dir: Path, path: Path, calibrate_frames: int = 20) -> None:
