@@ -2,8 +2,8 @@
 sgdepth_node:
   ros__parameters:
     weights: ""              # empty: the bundled perception_nodes/weights/sgdepth_synth.pt
-    input_width: 288         # network input (multiples of 32); the bundled weights were trained at 288x160
-    input_height: 160
+    input_width: 0           # network input (multiples of 32); 0 = the size stored with the weights (bundled: see sgdepth_synth.md)
+    input_height: 0
     scale_method: fixed      # fixed | ground_plane | relative (fixed measured 0.007 AbsRel better on the synthetic test split)
     fixed_factor: 0.0        # 0: the factor calibrated with the weights
     camera_height_m: 1.5

@@ -267,7 +267,7 @@ def test_sidewalk_bias_moves_pixels_out_of_and_into_the_sidewalk_class():
     assert counts[100.0] == 0 and counts[-100.0] == out.class_ids.size and 0 <= counts[0.0] < out.class_ids.size
     assert out.seg.sidewalk_mask.all()                 # the masks follow the biased logits too
     cfg = pipeline_config(load_defaults("sgdepth_node"), scale_method="relative")
-    assert cfg.scale_method == "relative" and cfg.input_size == (288, 160)
+    assert cfg.scale_method == "relative" and cfg.input_size == (0, 0)  # 0: the size stored with the weights
 
 
 def test_eval_segmentation_cli_writes_the_figures_and_takes_the_sidewalk_bias(tmp_path, capsys):
@@ -357,3 +357,15 @@ def test_training_init_takes_the_weights_of_a_bundle_and_refuses_another_width(t
         initial_weights(tmp_path / "b.pt", SGDepthConfig.slim(32))
     with pytest.raises(SystemExit, match="no such file"):
         initial_weights(tmp_path / "missing.pt", SGDepthConfig.slim(16))
+
+
+def test_input_size_zero_takes_the_size_stored_with_the_weights(tmp_path):
+    from perception_nodes.depth.pipeline import DepthSegPipeline, PipelineConfig
+    from perception_nodes.depth.preprocess import DEFAULT_INPUT_SIZE
+
+    model = SGDepth(SGDepthConfig.slim(16))
+    save_checkpoint(model, tmp_path / "sized.pt", meta={"input_size": [96, 64]})
+    save_checkpoint(model, tmp_path / "plain.pt")
+    assert DepthSegPipeline.from_weights(tmp_path / "sized.pt", PipelineConfig()).input_size == (96, 64)
+    assert DepthSegPipeline.from_weights(tmp_path / "sized.pt", PipelineConfig(input_size=(128, 64))).input_size == (128, 64)
+    assert DepthSegPipeline.from_weights(tmp_path / "plain.pt", PipelineConfig()).input_size == DEFAULT_INPUT_SIZE

@@ -35,7 +35,7 @@ def register(groups: dict[str, Any]) -> None:
     be.add_argument("--weights", default="")
     be.add_argument("--frames", type=int, default=30)
     be.add_argument("--threads", type=int, default=2)
-    be.add_argument("--input-size", default="288x160")
+    be.add_argument("--input-size", default="", help="WxH network input (default: the size stored with the weights)")
     be.add_argument("--json", default=None, metavar="FILE")
     be.set_defaults(func=cmd_bench)
 
@@ -131,9 +131,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from perception_nodes.synth import CameraModel, render_scene
 
     torch.set_num_threads(args.threads)
-    size = tuple(int(v) for v in args.input_size.lower().split("x"))
+    size = tuple(int(v) for v in args.input_size.lower().split("x")) if args.input_size else (0, 0)
     defaults = load_defaults("sgdepth_node")
-    rows, figures = [], {"threads": args.threads, "input": "1280x720", "network_input": args.input_size}
+    rows, figures = [], {"threads": args.threads, "input": "1280x720"}
     images = [render_scene(DEFAULT_TEST_SEED + i, camera=CameraModel()).image for i in range(4)]
     for method in ("fixed", "ground_plane"):
         pipeline = DepthSegPipeline.from_weights(args.weights or DEFAULT_WEIGHTS,
@@ -150,7 +150,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         figures[method] = {"total_ms": ms, "fps": 1000 / ms, "network_ms": float(np.median(net)),
                            "post_ms": float(np.median(post))}
         rows.append([f"sgdepth ({method} scale)", float(np.median(net)), float(np.median(post)), ms, 1000 / ms])
-    report.print_table(f"SGDepth module, 1280x720 input, network {args.input_size}, {args.threads} thread(s), "
+    size = pipeline.input_size
+    figures["network_input"] = f"{size[0]}x{size[1]}"
+    report.print_table(f"SGDepth module, 1280x720 input, network {figures['network_input']}, {args.threads} thread(s), "
                        f"median of {args.frames} frames",
                        ["module", "pre+net ms", "post ms", "total ms", "FPS"], rows)
     unfolded, _ = load_sgdepth(args.weights or DEFAULT_WEIGHTS)

@@ -31,7 +31,7 @@ SCALE_METHODS = {"relative": SCALE_RELATIVE, "fixed": SCALE_FIXED_FACTOR, "groun
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    input_size: tuple[int, int] = DEFAULT_INPUT_SIZE
+    input_size: tuple[int, int] = (0, 0)  # (0, 0): the size stored with the weights (else DEFAULT_INPUT_SIZE)
     scale_method: str = "fixed"
     fixed_factor: float = 0.0          # 0: the factor calibrated with the weights (1 if none)
     camera_height_m: float = 1.5
@@ -84,7 +84,7 @@ class DepthSegPipeline:
             raise ValueError(f"scale method '{cfg.scale_method}' is not one of {', '.join(SCALE_METHODS)}")
         self.model = model.eval()
         self.cfg = cfg
-        self.input_size = check_input_size(cfg.input_size)
+        self.input_size = check_input_size(cfg.input_size if all(cfg.input_size) else DEFAULT_INPUT_SIZE)
         self.fixed_factor = cfg.fixed_factor or calibrated_factor
         self.scaler = GroundPlaneScaler(cfg.camera_height_m, fallback=self.fixed_factor)
         self.seg_cfg = seg_cfg
@@ -94,6 +94,8 @@ class DepthSegPipeline:
         model, _ = load_sgdepth(path)
         fold_batchnorm(model)
         meta = torch.load(path, map_location="cpu", weights_only=True).get("meta", {})
+        if not all(cfg.input_size) and meta.get("input_size"):
+            cfg = dataclasses.replace(cfg, input_size=tuple(int(v) for v in meta["input_size"]))
         return cls(model, cfg, calibrated_factor=float(meta.get("fixed_scale_factor", 1.0) or 1.0))
 
     def intrinsics(self, source_size: tuple[int, int]) -> Intrinsics:

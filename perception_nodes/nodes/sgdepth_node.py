@@ -27,8 +27,10 @@ from perception_nodes.nodes.common import (RESULTS, Param, declare_parameters, f
 PARAMS = [
     Param("weights", "SGDepth weights file; empty = the bundled perception_nodes/weights/sgdepth_synth.pt",
           read_only=True),
-    Param("input_width", "network input width [px], multiple of 32", 32, 2048, read_only=True),
-    Param("input_height", "network input height [px], multiple of 32", 32, 2048, read_only=True),
+    Param("input_width", "network input width [px], multiple of 32; 0 = the size the weights were trained at "
+                         "(stored in our bundles; 288 for files without it)", 0, 2048, read_only=True),
+    Param("input_height", "network input height [px], multiple of 32; 0 = with the weights (160 without)",
+          0, 2048, read_only=True),
     Param("scale_method", "metric scale: 'ground_plane' (per frame, road pixels + camera height), "
                           "'fixed' (one constant factor) or 'relative'", read_only=True),
     Param("fixed_factor", "constant depth factor for 'fixed' (and the ground-plane fallback); "
@@ -73,7 +75,7 @@ class SgdepthNode(Node):
         self.pub_debug = self.create_publisher(Image, "perception/depth_seg/debug", RESULTS)
         self.gate = subscribe_camera(self, self.on_image, bool(p["follow_frames"]))
         self.frames = 0
-        self.get_logger().info(f"SGDepth from {weights}, input {cfg.input_size[0]}x{cfg.input_size[1]}, "
+        self.get_logger().info(f"SGDepth from {weights}, input {self.pipeline.input_size[0]}x{self.pipeline.input_size[1]}, "
                                f"scale {cfg.scale_method} (fixed factor {self.pipeline.fixed_factor:.3f})")
 
     @guarded("camera/image_raw")
