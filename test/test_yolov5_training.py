@@ -74,3 +74,30 @@ def test_frame_targets_filters_class_set_and_tiny_boxes() -> None:
     objs = [Obj("vehicle", (0, 0, 10, 10)), Obj("stop", (5, 5, 20, 25)), Obj("pedestrian", (1, 1, 2, 2))]
     boxes, labels = frame_targets(objs, ("vehicle", "pedestrian", "traffic_light"))
     assert labels.tolist() == [0] and np.allclose(boxes, [[0, 0, 10, 10]])
+
+
+def test_zoomed_samples_enlarge_a_small_object_and_keep_its_box_on_it() -> None:
+    from perception_nodes.training.train_detector import ZOOM_SCALES, make_sample
+
+    image = np.full((720, 1280, 3), 60, np.uint8)
+    image[300:320, 700:708] = 250  # a small "pedestrian", 8x20 px
+    boxes, labels = np.array([[700, 300, 708, 320]], np.float32), np.array([1])
+    for seed in range(20):
+        out, t = make_sample(image, boxes, labels, (256, 448), ("vehicle", "pedestrian"),
+                             np.random.default_rng(seed), paste=False, zoom_share=1.0)
+        assert out.shape == (256, 448, 3) and len(t) == 1 and t[0, 0] == 1
+        cx, cy, w, h = t[0, 1:] * [448, 256, 448, 256]
+        assert ZOOM_SCALES[0] - 0.05 <= h / 20 <= ZOOM_SCALES[1] + 0.05 and abs(w / 8 - h / 20) < 0.1
+        ys, xs = np.nonzero(out[..., 0] > 155)  # the enlarged object's pixels (past the half-way grey)
+        assert abs(xs.mean() + 0.5 - cx) < 1.0 and abs(ys.mean() + 0.5 - cy) < 1.0
+
+
+
+def test_pasted_objects_drop_the_targets_they_hide() -> None:
+    from perception_nodes.training.train_detector import _uncovered
+
+    boxes = np.array([[10, 10, 20, 30], [100, 100, 140, 180], [50, 50, 60, 60]], np.float32)
+    kept, labels = _uncovered(boxes, np.array([0, 1, 2]), np.array([5, 5, 25, 25], np.float32))
+    assert labels.tolist() == [1, 2]      # 75 % of the first box is under the pasted sign
+    kept, labels = _uncovered(boxes, np.array([0, 1, 2]), np.array([56, 50, 70, 70], np.float32))
+    assert labels.tolist() == [0, 1, 2]   # 40 % hidden stays

@@ -236,18 +236,75 @@ def paste_objects(image: np.ndarray, boxes: np.ndarray, labels: np.ndarray, name
             patch *= ambient
         region = image[py:py + th, px:px + tw].astype(np.float32)
         image[py:py + th, px:px + tw] = (region * (1 - a) + patch * a).clip(0, 255).astype(np.uint8)
-        # a pasted object hides what it covers: drop boxes now mostly covered
-        new_boxes.append(np.array([[px, py, px + tw, py + th]], np.float32))
-        new_labels.append(np.array([names.index(label)], np.int64))
+        pasted = np.array([[px, py, px + tw, py + th]], np.float32)
+        kept_boxes, kept_labels = _uncovered(np.concatenate(new_boxes), np.concatenate(new_labels), pasted[0])
+        new_boxes, new_labels = [kept_boxes, pasted], [kept_labels, np.array([names.index(label)], np.int64)]
     return np.concatenate(new_boxes), np.concatenate(new_labels)
 
 
+PASTE_HIDES = 0.5  # a box this much covered by a pasted object is no longer visible: not a target
+
+
+def _uncovered(boxes: np.ndarray, labels: np.ndarray, cover: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The boxes (and labels) that the rectangle `cover` hides less than PASTE_HIDES of."""
+    boxes = boxes.reshape(-1, 4)
+    iw = (np.minimum(boxes[:, 2], cover[2]) - np.maximum(boxes[:, 0], cover[0])).clip(0)
+    ih = (np.minimum(boxes[:, 3], cover[3]) - np.maximum(boxes[:, 1], cover[1])).clip(0)
+    area = np.maximum((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]), 1e-6)
+    keep = iw * ih / area < PASTE_HIDES
+    return boxes[keep], labels[keep]
+
+
+def _rarity_pick(labels: np.ndarray, candidates: np.ndarray, n_classes: int, rng: np.random.Generator) -> int:
+    """Index of one candidate object, rarer classes more often."""
+    weights = 1.0 / np.bincount(labels, minlength=n_classes)[labels[candidates]]
+    return int(candidates[rng.choice(len(candidates), p=weights / weights.sum())])
+
+
+# The zoom pass (detection/detector.py ZoomPass) enlarges the horizon band ~2x with INTER_LINEAR
+# and keeps its boxes under 48 px: zoomed samples show the network that input, small objects enlarged.
+ZOOM_SCALES = (1.6, 2.4)
+ZOOM_OBJECT_MAX_PX = 48.0
+
+
+def _zoomed_crop(image: np.ndarray, boxes: np.ndarray, labels: np.ndarray, input_hw: tuple[int, int],
+                 n_classes: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A crop of the frame enlarged 1.6-2.4x (only the needed patch is resized), centred near a small object."""
+    h, w = input_hw
+    scale = float(rng.uniform(*ZOOM_SCALES))
+    ih, iw = image.shape[:2]
+    small = np.flatnonzero((boxes[:, 3] - boxes[:, 1]) < ZOOM_OBJECT_MAX_PX) if len(boxes) else np.zeros(0, int)
+    if len(small):
+        k = _rarity_pick(labels, small, n_classes, rng)
+        cx, cy = (boxes[k, :2] + boxes[k, 2:]) / 2 * scale + rng.uniform(-0.35, 0.35, 2) * (w, h)
+    else:
+        cx, cy = rng.uniform(0, iw * scale), rng.uniform(0.3, 0.7) * ih * scale
+    x0 = int(np.clip(cx - w / 2, 0, max(iw * scale - w, 0)))
+    y0 = int(np.clip(cy - h / 2, 0, max(ih * scale - h, 0)))
+    sx0, sy0 = int(x0 // scale), int(y0 // scale)
+    sx1, sy1 = min(iw, int(np.ceil((x0 + w) / scale)) + 1), min(ih, int(np.ceil((y0 + h) / scale)) + 1)
+    patch = cv2.resize(image[sy0:sy1, sx0:sx1], None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
+    dx, dy = int(round(x0 - sx0 * scale)), int(round(y0 - sy0 * scale))
+    crop = patch[dy:dy + h, dx:dx + w]
+    out = np.full((h, w, 3), 114, np.uint8)
+    out[:crop.shape[0], :crop.shape[1]] = crop
+    b, lab = _crop_boxes(boxes, labels, scale, sx0 * scale + dx, sy0 * scale + dy, crop.shape[1], crop.shape[0])
+    return out, b, lab
+
+
 def make_sample(image: np.ndarray, boxes: np.ndarray, labels: np.ndarray, input_hw: tuple[int, int],
-                names: Sequence[str], rng: np.random.Generator, paste: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """One training input (HxWx3 BGR, the network size) + targets (n,5) [cls, x, y, w, h] normalised."""
+                names: Sequence[str], rng: np.random.Generator, paste: bool = True,
+                zoom_share: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """One training input (HxWx3 BGR, the network size) + targets (n,5) [cls, x, y, w, h] normalised.
+
+    zoom_share of the samples are enlarged crops (the zoom pass's input); the rest are, in turn, the
+    whole frame letterboxed (15 %), native-scale crops (60 %) and crops shrunk 0.55-0.95x (25 %).
+    """
     h, w = input_hw
     mode = rng.random()
-    if mode < 0.15:  # the whole frame, letterboxed: large objects seen whole
+    if zoom_share > 0 and rng.random() < zoom_share:  # no extra draw at 0: older runs replay exactly
+        out, b, lab = _zoomed_crop(image, boxes, labels, input_hw, len(names), rng)
+    elif mode < 0.15:  # the whole frame, letterboxed: large objects seen whole
         out, info = letterbox(image, input_hw, auto=False)
         b = boxes_to_input(boxes, info)
         keep = ((b[:, 2] - b[:, 0]) >= 2) & ((b[:, 3] - b[:, 1]) >= 2)
@@ -258,8 +315,7 @@ def make_sample(image: np.ndarray, boxes: np.ndarray, labels: np.ndarray, input_
             image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
         ih, iw = image.shape[:2]
         if len(boxes) and rng.random() < 0.7:  # centre on an object, rarer classes more often
-            weights = 1.0 / np.bincount(labels, minlength=len(names))[labels]
-            k = int(rng.choice(len(boxes), p=weights / weights.sum()))
+            k = _rarity_pick(labels, np.arange(len(boxes)), len(names), rng)
             cx, cy = (boxes[k, :2] + boxes[k, 2:]) / 2 * scale + rng.uniform(-0.35, 0.35, 2) * (w, h)
         else:
             cx, cy = rng.uniform(0, iw), rng.uniform(0, ih)
@@ -285,7 +341,7 @@ def augment(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def batches(store: FrameStore, seeds: Sequence[int], batch: int, step: int, input_hw: tuple[int, int],
-            rng_seed: int, min_frames: int = 8) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+            rng_seed: int, min_frames: int = 8, zoom_share: float = 0.0) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
     """Batches of random crops from the frames rendered so far (seeded per step)."""
     while True:
         ready = store.available(seeds)
@@ -296,7 +352,7 @@ def batches(store: FrameStore, seeds: Sequence[int], batch: int, step: int, inpu
         images, targets = [], []
         for k in range(batch):
             image, boxes, labels = store.load(int(ready[int(rng.integers(len(ready)))]))
-            out, t = make_sample(image, boxes, labels, input_hw, store.names, rng)
+            out, t = make_sample(image, boxes, labels, input_hw, store.names, rng, zoom_share=zoom_share)
             images.append(augment(out, rng)[:, :, ::-1].transpose(2, 0, 1))  # BGR -> RGB, CHW
             targets.append(np.concatenate((np.full((len(t), 1), k, np.float32), t), 1))
         yield (torch.from_numpy(np.ascontiguousarray(np.stack(images))).float().div_(255.0),
@@ -340,6 +396,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--render-workers", type=int, default=1, help="background processes rendering frames")
     p.add_argument("--seed-base", type=int, default=0, help="first training scene seed (train split)")
     p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--zoom-share", type=float, default=0.0, help="share of samples enlarged 1.6-2.4x around "
+                   "small objects, the zoom pass's input (0 = the first bundles' sampling)")
     p.add_argument("--ema-tau", type=float, default=500.0, help="EMA warm-up (updates); short runs need less")
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--steps", type=int, default=100000, help="planned steps (cosine schedule length)")
@@ -386,7 +444,7 @@ def train(args: argparse.Namespace) -> Path:
     seeds = list(range(args.seed_base, args.seed_base + args.train_scenes))
     workers = _start_render_workers(store, names, seeds, args.render_workers)
     budget_s = args.max_minutes * 60.0
-    data = batches(store, seeds, args.batch, step, input_hw, args.seed)
+    data = batches(store, seeds, args.batch, step, input_hw, args.seed, zoom_share=args.zoom_share)
     model.train()
     start, last_save, ema_loss = time.time() - elapsed, time.time(), None
     while True:
