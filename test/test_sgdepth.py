@@ -111,6 +111,9 @@ def test_published_file_loads_from_disk_and_slim_file_is_refused_by_published_ne
         load_sgdepth(slim, SGDepthConfig())
     with pytest.raises(FileNotFoundError, match="nothere.pt"):
         load_sgdepth(tmp_path / "nothere.pt")
+    from perception_nodes.depth.pipeline import DepthSegPipeline
+    from perception_nodes.depth.preprocess import PUBLISHED_INPUT_SIZE
+    assert DepthSegPipeline.from_weights(path).input_size == PUBLISHED_INPUT_SIZE  # stores no size: the release's
 
 
 def test_forward_shapes_and_ranges():

@@ -15,12 +15,13 @@ import cv2
 import numpy as np
 import torch
 
-from perception_nodes.depth.preprocess import DEFAULT_INPUT_SIZE, check_input_size, resize_bgr, to_tensor
+from perception_nodes.depth.preprocess import (DEFAULT_INPUT_SIZE, PUBLISHED_INPUT_SIZE, check_input_size,
+                                               resize_bgr, to_tensor)
 from perception_nodes.depth.scale import GroundPlaneScaler, Intrinsics, disp_to_depth
 from perception_nodes.classes import ROAD, SIDEWALK
 from perception_nodes.depth.segpost import SegPostConfig, SegPostResult, clean_road_mask, postprocess_segmentation
 from perception_nodes.models.fold_bn import fold_batchnorm
-from perception_nodes.models.sgdepth import SGDepth, load_sgdepth
+from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig, load_sgdepth
 from perception_nodes.paths import WEIGHTS_DIR
 
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "sgdepth_synth.pt"
@@ -94,8 +95,10 @@ class DepthSegPipeline:
         model, _ = load_sgdepth(path)
         fold_batchnorm(model)
         meta = torch.load(path, map_location="cpu", weights_only=True).get("meta", {})
-        if not all(cfg.input_size) and meta.get("input_size"):
-            cfg = dataclasses.replace(cfg, input_size=tuple(int(v) for v in meta["input_size"]))
+        if not all(cfg.input_size):  # the size it was trained at: stored in our bundles, known for the release
+            published = model.config == SGDepthConfig()
+            stored = meta.get("input_size") or (PUBLISHED_INPUT_SIZE if published else DEFAULT_INPUT_SIZE)
+            cfg = dataclasses.replace(cfg, input_size=tuple(int(v) for v in stored))
         return cls(model, cfg, calibrated_factor=float(meta.get("fixed_scale_factor", 1.0) or 1.0))
 
     def intrinsics(self, source_size: tuple[int, int]) -> Intrinsics:

@@ -12,7 +12,7 @@ import torch
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 PUBLISHED_INPUT_SIZE = (640, 192)  # (width, height) of the released model
-DEFAULT_INPUT_SIZE = (288, 160)    # our bundled weights: the whole 16:9 frame (1.8:1), H and W multiples of 32
+DEFAULT_INPUT_SIZE = (288, 160)    # weights of ours that store no size: the whole 16:9 frame, multiples of 32
 
 
 def check_input_size(size: tuple[int, int]) -> tuple[int, int]:

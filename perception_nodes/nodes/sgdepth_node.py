@@ -28,8 +28,8 @@ PARAMS = [
     Param("weights", "SGDepth weights file; empty = the bundled perception_nodes/weights/sgdepth_synth.pt",
           read_only=True),
     Param("input_width", "network input width [px], multiple of 32; 0 = the size the weights were trained at "
-                         "(stored in our bundles; 288 for files without it)", 0, 2048, read_only=True),
-    Param("input_height", "network input height [px], multiple of 32; 0 = with the weights (160 without)",
+                         "(stored in our bundles; 640 for the published model.pth)", 0, 2048, read_only=True),
+    Param("input_height", "network input height [px], multiple of 32; 0 = the weights' (192 for model.pth)",
           0, 2048, read_only=True),
     Param("scale_method", "metric scale: 'ground_plane' (per frame, road pixels + camera height), "
                           "'fixed' (one constant factor) or 'relative'", read_only=True),
