@@ -92,7 +92,6 @@ def test_zoomed_samples_enlarge_a_small_object_and_keep_its_box_on_it() -> None:
         assert abs(xs.mean() + 0.5 - cx) < 1.0 and abs(ys.mean() + 0.5 - cy) < 1.0
 
 
-
 def test_pasted_objects_drop_the_targets_they_hide() -> None:
     from perception_nodes.training.train_detector import _uncovered
 

@@ -75,7 +75,8 @@ class SgdepthNode(Node):
         self.pub_debug = self.create_publisher(Image, "perception/depth_seg/debug", RESULTS)
         self.gate = subscribe_camera(self, self.on_image, bool(p["follow_frames"]))
         self.frames = 0
-        self.get_logger().info(f"SGDepth from {weights}, input {self.pipeline.input_size[0]}x{self.pipeline.input_size[1]}, "
+        width, height = self.pipeline.input_size
+        self.get_logger().info(f"SGDepth from {weights}, input {width}x{height}, "
                                f"scale {cfg.scale_method} (fixed factor {self.pipeline.fixed_factor:.3f})")
 
     @guarded("camera/image_raw")

@@ -255,6 +255,26 @@ def _uncovered(boxes: np.ndarray, labels: np.ndarray, cover: np.ndarray) -> tupl
     return boxes[keep], labels[keep]
 
 
+def _near_object(box: np.ndarray, scale: float, input_hw: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """A crop centre near the (scaled) box: its centre jittered by up to 35 % of the crop size."""
+    h, w = input_hw
+    return (box[:2] + box[2:]) / 2 * scale + rng.uniform(-0.35, 0.35, 2) * (w, h)
+
+
+def _crop_origin(centre: np.ndarray, image_wh: tuple[float, float], input_hw: tuple[int, int]) -> tuple[int, int]:
+    """Top-left corner of the input_hw window around centre, kept inside an image of image_wh where it fits."""
+    h, w = input_hw
+    return (int(np.clip(centre[0] - w / 2, 0, max(image_wh[0] - w, 0))),
+            int(np.clip(centre[1] - h / 2, 0, max(image_wh[1] - h, 0))))
+
+
+def _on_canvas(crop: np.ndarray, input_hw: tuple[int, int]) -> np.ndarray:
+    """The crop at the top-left of a grey (114, the letterbox colour) input_hw image."""
+    out = np.full((*input_hw, 3), 114, np.uint8)
+    out[:crop.shape[0], :crop.shape[1]] = crop
+    return out
+
+
 def _rarity_pick(labels: np.ndarray, candidates: np.ndarray, n_classes: int, rng: np.random.Generator) -> int:
     """Index of one candidate object, rarer classes more often."""
     weights = 1.0 / np.bincount(labels, minlength=n_classes)[labels[candidates]]
@@ -275,19 +295,16 @@ def _zoomed_crop(image: np.ndarray, boxes: np.ndarray, labels: np.ndarray, input
     ih, iw = image.shape[:2]
     small = np.flatnonzero((boxes[:, 3] - boxes[:, 1]) < ZOOM_OBJECT_MAX_PX) if len(boxes) else np.zeros(0, int)
     if len(small):
-        k = _rarity_pick(labels, small, n_classes, rng)
-        cx, cy = (boxes[k, :2] + boxes[k, 2:]) / 2 * scale + rng.uniform(-0.35, 0.35, 2) * (w, h)
+        centre = _near_object(boxes[_rarity_pick(labels, small, n_classes, rng)], scale, input_hw, rng)
     else:
-        cx, cy = rng.uniform(0, iw * scale), rng.uniform(0.3, 0.7) * ih * scale
-    x0 = int(np.clip(cx - w / 2, 0, max(iw * scale - w, 0)))
-    y0 = int(np.clip(cy - h / 2, 0, max(ih * scale - h, 0)))
+        centre = np.array([rng.uniform(0, iw * scale), rng.uniform(0.3, 0.7) * ih * scale])
+    x0, y0 = _crop_origin(centre, (iw * scale, ih * scale), input_hw)
     sx0, sy0 = int(x0 // scale), int(y0 // scale)
     sx1, sy1 = min(iw, int(np.ceil((x0 + w) / scale)) + 1), min(ih, int(np.ceil((y0 + h) / scale)) + 1)
     patch = cv2.resize(image[sy0:sy1, sx0:sx1], None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
     dx, dy = int(round(x0 - sx0 * scale)), int(round(y0 - sy0 * scale))
     crop = patch[dy:dy + h, dx:dx + w]
-    out = np.full((h, w, 3), 114, np.uint8)
-    out[:crop.shape[0], :crop.shape[1]] = crop
+    out = _on_canvas(crop, input_hw)
     b, lab = _crop_boxes(boxes, labels, scale, sx0 * scale + dx, sy0 * scale + dy, crop.shape[1], crop.shape[0])
     return out, b, lab
 
@@ -316,14 +333,12 @@ def make_sample(image: np.ndarray, boxes: np.ndarray, labels: np.ndarray, input_
         ih, iw = image.shape[:2]
         if len(boxes) and rng.random() < 0.7:  # centre on an object, rarer classes more often
             k = _rarity_pick(labels, np.arange(len(boxes)), len(names), rng)
-            cx, cy = (boxes[k, :2] + boxes[k, 2:]) / 2 * scale + rng.uniform(-0.35, 0.35, 2) * (w, h)
+            centre = _near_object(boxes[k], scale, input_hw, rng)
         else:
-            cx, cy = rng.uniform(0, iw), rng.uniform(0, ih)
-        x0 = int(np.clip(cx - w / 2, 0, max(iw - w, 0)))
-        y0 = int(np.clip(cy - h / 2, 0, max(ih - h, 0)))
-        out = np.full((h, w, 3), 114, np.uint8)
+            centre = np.array([rng.uniform(0, iw), rng.uniform(0, ih)])
+        x0, y0 = _crop_origin(centre, (iw, ih), input_hw)
         crop = image[y0:y0 + h, x0:x0 + w]
-        out[:crop.shape[0], :crop.shape[1]] = crop
+        out = _on_canvas(crop, input_hw)
         b, lab = _crop_boxes(boxes, labels, scale, x0, y0, crop.shape[1], crop.shape[0])
     if paste:
         out = np.ascontiguousarray(out)
