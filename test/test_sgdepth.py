@@ -1,6 +1,7 @@
 """SGDepth: strict loading of the published layout, forward shapes, depth / scale / seg post-processing."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 
@@ -342,6 +343,21 @@ def test_mask_width_sets_the_polygon_masks_and_the_ground_fit_keeps_the_depth_si
     assert out.depth.shape == out.fit_road.shape == (54, 96)
     assert out.seg.sidewalk_mask.shape == out.seg.road_mask.shape == (90, 160)
     assert out.seg.sidewalk_polygons and out.seg.sidewalk_polygons[0].max(0)[0] > 150  # source px
+
+
+def test_sidewalk_min_area_drops_small_regions_and_comes_from_the_node_defaults():
+    from perception_nodes.depth.pipeline import DepthSegPipeline, PipelineConfig, pipeline_config
+    from perception_nodes.depth.segpost import SegPostConfig, sidewalk_hulls
+    from perception_nodes.nodes.common import load_defaults
+
+    patch = np.zeros((100, 200), bool)
+    patch[50:56, 100:107] = True                    # contour area 30 px: 0.15 % of the image
+    assert len(sidewalk_hulls(patch, SegPostConfig(min_area_frac=0.001))) == 1
+    assert sidewalk_hulls(patch, SegPostConfig(min_area_frac=0.002)) == []
+    cfg = pipeline_config(load_defaults("sgdepth_node"))
+    assert cfg.sidewalk_min_area == 0.001
+    pipe = DepthSegPipeline(SGDepth(SGDepthConfig.slim(8)), dataclasses.replace(cfg, input_size=(96, 64)))
+    assert pipe.seg_cfg.min_area_frac == 0.001
 
 
 def test_training_init_takes_the_weights_of_a_bundle_and_refuses_another_width(tmp_path):

@@ -43,6 +43,7 @@ class PipelineConfig:
     hfov_deg: float = 65.0
     mask_width: int = 0                # road / sidewalk masks (and polygons) at this width (source aspect); 0 = output width
     sidewalk_bias: float = 0.0         # subtracted from the sidewalk logit before argmax / masks
+    sidewalk_min_area: float = SegPostConfig.min_area_frac  # sidewalk regions under this share of the image are dropped
     flip_average: bool = False         # average the outputs of the frame and its mirror image (2x compute)
 
 
@@ -53,7 +54,7 @@ def pipeline_config(p: dict[str, Any], **overrides: Any) -> PipelineConfig:
                          camera_height_m=float(p["camera_height_m"]), fx=float(p["fx"]), fy=float(p["fy"]),
                          cx=float(p["cx"]), cy=float(p["cy"]), hfov_deg=float(p["hfov_deg"]),
                          mask_width=int(p["mask_width"]), sidewalk_bias=float(p["sidewalk_bias"]),
-                         flip_average=bool(p["flip_average"]))
+                         sidewalk_min_area=float(p["sidewalk_min_area"]), flip_average=bool(p["flip_average"]))
     return dataclasses.replace(cfg, **overrides)
 
 
@@ -79,8 +80,7 @@ def output_size(input_size: tuple[int, int], source_size: tuple[int, int]) -> tu
 class DepthSegPipeline:
     """Pre-processing + SGDepth + post-processing; numpy in, numpy out; no ROS."""
 
-    def __init__(self, model: SGDepth, cfg: PipelineConfig = PipelineConfig(), calibrated_factor: float = 1.0,
-                 seg_cfg: SegPostConfig = SegPostConfig()) -> None:
+    def __init__(self, model: SGDepth, cfg: PipelineConfig = PipelineConfig(), calibrated_factor: float = 1.0) -> None:
         if cfg.scale_method not in SCALE_METHODS:
             raise ValueError(f"scale method '{cfg.scale_method}' is not one of {', '.join(SCALE_METHODS)}")
         self.model = model.eval()
@@ -88,7 +88,7 @@ class DepthSegPipeline:
         self.input_size = check_input_size(cfg.input_size if all(cfg.input_size) else DEFAULT_INPUT_SIZE)
         self.fixed_factor = cfg.fixed_factor or calibrated_factor
         self.scaler = GroundPlaneScaler(cfg.camera_height_m, fallback=self.fixed_factor)
-        self.seg_cfg = seg_cfg
+        self.seg_cfg = SegPostConfig(min_area_frac=cfg.sidewalk_min_area)
 
     @classmethod
     def from_weights(cls, path: str | Path = DEFAULT_WEIGHTS, cfg: PipelineConfig = PipelineConfig()) -> "DepthSegPipeline":
