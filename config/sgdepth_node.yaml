@@ -15,6 +15,7 @@ sgdepth_node:
     mask_width: 480          # polygons traced on 480x270 masks (sub-pixel boundaries; val: sgdepth_synth.md); 0 = network width
     sidewalk_bias: 0.7       # subtracted from the sidewalk logit: ~ln 2, undoes the training's x2 sidewalk weight (val: sgdepth_synth.md)
     sidewalk_min_area: 0.001 # share of the image under which a sidewalk region is dropped (val: sgdepth_synth.md)
+    sidewalk_min_solidity: 0.95  # contour instead of hull below this area / hull area; 0 = always the hull (val: sgdepth_synth.md)
     flip_average: false      # true: mean of the frame's and its mirror's outputs (the original's eval post-processing; 2x compute)
     follow_frames: false     # true: only the frames detection_node announces (config/graphs/full.yaml sets it)
     threads: 1

@@ -345,7 +345,7 @@ def test_mask_width_sets_the_polygon_masks_and_the_ground_fit_keeps_the_depth_si
     assert out.seg.sidewalk_polygons and out.seg.sidewalk_polygons[0].max(0)[0] > 150  # source px
 
 
-def test_sidewalk_min_area_drops_small_regions_and_comes_from_the_node_defaults():
+def test_sidewalk_min_area_and_solidity_come_from_the_node_defaults_and_drop_small_regions():
     from perception_nodes.depth.pipeline import DepthSegPipeline, PipelineConfig, pipeline_config
     from perception_nodes.depth.segpost import SegPostConfig, sidewalk_hulls
     from perception_nodes.nodes.common import load_defaults
@@ -355,9 +355,9 @@ def test_sidewalk_min_area_drops_small_regions_and_comes_from_the_node_defaults(
     assert len(sidewalk_hulls(patch, SegPostConfig(min_area_frac=0.001))) == 1
     assert sidewalk_hulls(patch, SegPostConfig(min_area_frac=0.002)) == []
     cfg = pipeline_config(load_defaults("sgdepth_node"))
-    assert cfg.sidewalk_min_area == 0.001
+    assert (cfg.sidewalk_min_area, cfg.sidewalk_min_solidity) == (0.001, 0.95)
     pipe = DepthSegPipeline(SGDepth(SGDepthConfig.slim(8)), dataclasses.replace(cfg, input_size=(96, 64)))
-    assert pipe.seg_cfg.min_area_frac == 0.001
+    assert (pipe.seg_cfg.min_area_frac, pipe.seg_cfg.min_solidity) == (0.001, 0.95)
 
 
 def test_training_init_takes_the_weights_of_a_bundle_and_refuses_another_width(tmp_path):

@@ -24,6 +24,8 @@ def register(groups: dict[str, Any]) -> None:
                     help="override config/sgdepth_node.yaml's mask_width (0 = the network width)")
     ev.add_argument("--sidewalk-min-area", type=float, default=None,
                     help="override config/sgdepth_node.yaml's sidewalk_min_area (share of the image)")
+    ev.add_argument("--sidewalk-min-solidity", type=float, default=None,
+                    help="override config/sgdepth_node.yaml's sidewalk_min_solidity (0 = always the hull)")
     ev.add_argument("--threads", type=int, default=2)
     ev.add_argument("--json", default=None, metavar="FILE")
     ev.set_defaults(func=cmd_eval)
@@ -60,7 +62,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     start = time.monotonic()
     defaults = load_defaults("sgdepth_node")
-    for key in ("sidewalk_bias", "mask_width", "sidewalk_min_area"):
+    for key in ("sidewalk_bias", "mask_width", "sidewalk_min_area", "sidewalk_min_solidity"):
         if getattr(args, key) is not None:
             defaults[key] = getattr(args, key)
     cfg = pipeline_config(defaults, scale_method="fixed")

@@ -44,6 +44,7 @@ class PipelineConfig:
     mask_width: int = 0                # road / sidewalk masks (and polygons) at this width (source aspect); 0 = output width
     sidewalk_bias: float = 0.0         # subtracted from the sidewalk logit before argmax / masks
     sidewalk_min_area: float = SegPostConfig.min_area_frac  # sidewalk regions under this share of the image are dropped
+    sidewalk_min_solidity: float = SegPostConfig.min_solidity  # below it a region keeps its contour, not its hull
     flip_average: bool = False         # average the outputs of the frame and its mirror image (2x compute)
 
 
@@ -54,7 +55,8 @@ def pipeline_config(p: dict[str, Any], **overrides: Any) -> PipelineConfig:
                          camera_height_m=float(p["camera_height_m"]), fx=float(p["fx"]), fy=float(p["fy"]),
                          cx=float(p["cx"]), cy=float(p["cy"]), hfov_deg=float(p["hfov_deg"]),
                          mask_width=int(p["mask_width"]), sidewalk_bias=float(p["sidewalk_bias"]),
-                         sidewalk_min_area=float(p["sidewalk_min_area"]), flip_average=bool(p["flip_average"]))
+                         sidewalk_min_area=float(p["sidewalk_min_area"]),
+                         sidewalk_min_solidity=float(p["sidewalk_min_solidity"]), flip_average=bool(p["flip_average"]))
     return dataclasses.replace(cfg, **overrides)
 
 
@@ -88,7 +90,7 @@ class DepthSegPipeline:
         self.input_size = check_input_size(cfg.input_size if all(cfg.input_size) else DEFAULT_INPUT_SIZE)
         self.fixed_factor = cfg.fixed_factor or calibrated_factor
         self.scaler = GroundPlaneScaler(cfg.camera_height_m, fallback=self.fixed_factor)
-        self.seg_cfg = SegPostConfig(min_area_frac=cfg.sidewalk_min_area)
+        self.seg_cfg = SegPostConfig(min_area_frac=cfg.sidewalk_min_area, min_solidity=cfg.sidewalk_min_solidity)
 
     @classmethod
     def from_weights(cls, path: str | Path = DEFAULT_WEIGHTS, cfg: PipelineConfig = PipelineConfig()) -> "DepthSegPipeline":

@@ -20,9 +20,9 @@ from perception_nodes.classes import ROAD, SIDEWALK
 @dataclass(frozen=True)
 class SegPostConfig:
     kernel_frac: float = 0.02       # morphology kernel size as a share of the mask width
-    min_area_frac: float = 0.002    # contours smaller than this share of the image are dropped
+    min_area_frac: float = 0.001    # contours smaller than this share of the image are dropped (val-tuned)
     max_sidewalks: int = 4
-    min_solidity: float = 0.9       # contour area / hull area below which the contour is kept (val-tuned)
+    min_solidity: float = 0.95      # contour area / hull area below which the contour is kept (val-tuned)
 
 
 @dataclass

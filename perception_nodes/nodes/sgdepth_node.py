@@ -47,6 +47,9 @@ PARAMS = [
                            "sidewalk x2, which biases it by about log 2)", -10.0, 10.0, read_only=True),
     Param("sidewalk_min_area", "sidewalk regions (after closing) smaller than this share of the image are "
                                "dropped before the hulls", 0.0, 0.1, read_only=True),
+    Param("sidewalk_min_solidity", "a sidewalk region filling less of its convex hull than this keeps its "
+                                   "contour (a curved strip); 0 = always the hull, as the paper", 0.0, 1.0,
+          read_only=True),
     Param("flip_average", "average the network's outputs for the frame and its mirror image (twice the "
                           "compute)", read_only=True),
     Param("follow_frames", "process only the frames detection_node announces on perception/frames_taken "
