@@ -6,10 +6,10 @@ detection_node:
     class_set: all            # single mode: all | objects | signs
     objects_weights: ""       # two_models mode: model with classes "objects"
     signs_weights: ""         # two_models mode: model with classes "signs"
-    conf_objects: 0.55        # score threshold of vehicle / traffic_light (best summed F1 on val seeds; yolov5_synth.md)
+    conf_objects: 0.45        # score threshold of vehicle / traffic_light (best summed F1 on val seeds; yolov5_synth.md)
     conf_pedestrians: 0.5     # score threshold of pedestrians (best F1 on val seeds)
     iou_objects: 0.45         # NMS IoU of the objects (or the single) model
-    conf_signs: 0.65          # score threshold of the sign classes (best F1 on val seeds)
+    conf_signs: 0.6           # score threshold of the sign classes (best F1 on val seeds)
     iou_signs: 0.45           # NMS IoU of the signs model (two_models mode)
     input_width: 0            # letterbox target [px]; 0 = the size stored in the weights (bundled: 1280x736)
     input_height: 0           # padded to a multiple of 32
