@@ -58,14 +58,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from perception_nodes import report
     from perception_nodes.depth.evaluate import evaluate_depth_seg
     from perception_nodes.depth.pipeline import pipeline_config
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.nodes.common import defaults_with_flags
 
     start = time.monotonic()
-    defaults = load_defaults("sgdepth_node")
-    for key in ("sidewalk_bias", "mask_width", "sidewalk_min_area", "sidewalk_min_solidity"):
-        if getattr(args, key) is not None:
-            defaults[key] = getattr(args, key)
-    cfg = pipeline_config(defaults, scale_method="fixed")
+    cfg = pipeline_config(defaults_with_flags("sgdepth_node", args), scale_method="fixed")
     figures = evaluate_depth_seg(args.seed, args.frames, args.weights or None, threads=args.threads, progress=True,
                                  cfg=cfg)
     figures.update(_lane_figures(args, cfg))

@@ -97,13 +97,9 @@ def _register_check(sub: argparse._SubParsersAction) -> None:
 
 def pipeline_params(args: argparse.Namespace) -> dict:
     """Node parameter dict: config/detection_node.yaml defaults overridden by the CLI flags of the same name."""
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.nodes.common import defaults_with_flags
 
-    p = load_defaults("detection_node")
-    for key in p:
-        value = getattr(args, key, None)
-        if value is not None:
-            p[key] = value
+    p = defaults_with_flags("detection_node", args)
     p["light_classifier"] = p["light_classifier"] and not args.no_lights
     p["sign_classifier"] = p["sign_classifier"] and not args.no_sign_classifier
     return p

@@ -70,6 +70,17 @@ def load_defaults(node_name: str, config_file: Path | None = None) -> dict[str, 
         raise ValueError(f"{path}: expected '{node_name}: ros__parameters: {{...}}'") from None
 
 
+def defaults_with_flags(node_name: str, args: Any) -> dict[str, Any]:
+    """The node's config/ defaults, each replaced by the CLI flag of the same name where one was given
+    (a flag left at None keeps the YAML value)."""
+    params = load_defaults(node_name)
+    for key in params:
+        value = getattr(args, key, None)
+        if value is not None:
+            params[key] = value
+    return params
+
+
 def declare_parameters(node: Node, config_name: str, params: Sequence[Param]) -> dict[str, Any]:
     """Declare params with descriptions / ranges, defaults from config; return their values."""
     defaults = load_defaults(config_name)
