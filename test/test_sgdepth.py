@@ -132,8 +132,9 @@ def test_forward_shapes_and_ranges():
 def test_fp16_checkpoint_round_trip_gives_nearly_the_same_outputs(tmp_path):
     torch.manual_seed(0)
     model = SGDepth(SGDepthConfig.slim(16)).eval()
-    save_checkpoint(model, tmp_path / "w.pt", half=True)
-    again, _ = load_sgdepth(tmp_path / "w.pt")
+    save_checkpoint(model, tmp_path / "w.pt", half=True, meta={"input_size": [96, 64]})
+    again, report = load_sgdepth(tmp_path / "w.pt")
+    assert report.meta == {"input_size": [96, 64]}  # read with the weights, in one pass over the file
     x = torch.randn(1, 3, 64, 64)
     with torch.no_grad():
         a, b = model(x)["disp_0"], again(x)["disp_0"]

@@ -94,9 +94,9 @@ class DepthSegPipeline:
 
     @classmethod
     def from_weights(cls, path: str | Path = DEFAULT_WEIGHTS, cfg: PipelineConfig = PipelineConfig()) -> "DepthSegPipeline":
-        model, _ = load_sgdepth(path)
+        model, report = load_sgdepth(path)
         fold_batchnorm(model)
-        meta = torch.load(path, map_location="cpu", weights_only=True).get("meta", {})
+        meta = report.meta
         if not all(cfg.input_size):  # the size it was trained at: stored in our bundles, known for the release
             published = model.config == SGDepthConfig()
             stored = meta.get("input_size") or (PUBLISHED_INPUT_SIZE if published else DEFAULT_INPUT_SIZE)

@@ -215,6 +215,7 @@ class LoadReport:
     mismatched: list[tuple[str, tuple[int, ...], tuple[int, ...]]] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     loaded: int = 0
+    meta: dict = field(default_factory=dict)   # the file's own meta (our bundles); {} for a published model.pth
 
     @property
     def ok(self) -> bool:
@@ -269,8 +270,11 @@ def load_state_dict_strict(model: nn.Module, state_dict: Mapping[str, torch.Tens
     return report
 
 
-def read_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], SGDepthConfig]:
-    """A published model.pth (flat state dict -> published widths) or ours ({config, state_dict})."""
+def read_checkpoint(path: str | Path, with_meta: bool = False) -> tuple:
+    """A published model.pth (flat state dict -> published widths) or ours ({config, state_dict, meta}).
+
+    -> (state_dict, config), and the meta dict third when with_meta ({} for a published file).
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"SGDepth weights file {path} does not exist")
@@ -281,16 +285,19 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], SGDepthC
     if not isinstance(data, Mapping):
         raise CheckpointMismatchError(f"SGDepth weights file {path} holds a {type(data).__name__}, not a state dict")
     if "state_dict" in data and "config" in data:
-        return dict(data["state_dict"]), SGDepthConfig.from_dict(data["config"])
-    return dict(data), SGDepthConfig()
+        found = dict(data["state_dict"]), SGDepthConfig.from_dict(data["config"]), dict(data.get("meta") or {})
+    else:
+        found = dict(data), SGDepthConfig(), {}
+    return found if with_meta else found[:2]
 
 
 def load_sgdepth(path: str | Path, config: SGDepthConfig | None = None) -> tuple[SGDepth, LoadReport]:
     """Build the network (from the file's config unless given) and load the file strictly, eval mode, fp32."""
-    state_dict, file_config = read_checkpoint(path)
+    state_dict, file_config, meta = read_checkpoint(path, with_meta=True)
     model = SGDepth(config or file_config)
     report = load_state_dict_strict(model, {k: v.float() if v.is_floating_point() else v
                                             for k, v in state_dict.items()}, source=str(path))
+    report.meta = meta
     return model.eval(), report
 
 
