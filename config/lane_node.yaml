@@ -6,6 +6,7 @@ lane_node:
     threshold_point: 0.0        # 0: the weights' own (published checkpoints: the original 0.96)
     threshold_instance: 0.08
     min_points: 0               # 0: the weights' own (published checkpoints: the original 6, "more than 5")
+    lone_line_min_confidence: 0.0  # 0: the weights' own (published checkpoints: off); a weak lone line is dropped
     polyline_step_px: 10.0
     polyline_degree: 2
     dynamic_roi: true           # pair with /perception/depth_seg of the same stamp

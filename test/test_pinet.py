@@ -218,6 +218,37 @@ def test_lanes_from_outputs_clips_to_roi():
     assert ego.area_px > 0 and abs(ego.offset) < 0.05
 
 
+def test_a_weak_lone_line_is_dropped_but_not_a_weak_line_beside_another():
+    conf, off, inst = grid(32, 64)
+    conf[0, 16:, 20] = 0.97                # one line, mean key-point confidence 0.97
+    roi = static_trapezoid(512, 256, top_y=0.5, top_left=0.0, top_right=1.0)
+    cfg = LaneConfig(lone_line_min_confidence=0.98)
+    lines, ego = lanes_from_outputs(conf, off, inst, roi, cfg)
+    assert lines == [] and ego.mask is None
+    kept, ego_kept = lanes_from_outputs(conf, off, inst, roi, LaneConfig(lone_line_min_confidence=0.97))
+    assert len(kept) == 1 and ego_kept.mask is not None  # not below the bar: kept
+    conf[0, 16:, 44] = 1.0                 # a second, sure line: the weak one is no longer alone
+    inst[0, :, 44] = 1.0
+    pair, _ = lanes_from_outputs(conf, off, inst, roi, cfg)
+    assert len(pair) == 2
+
+
+def test_exported_post_processing_constants_come_back_with_the_weights(tmp_path):
+    from perception_nodes.lanes.pipeline import LaneDetector
+    from perception_nodes.training.train_pinet import export_weights
+
+    model = PINet(n_blocks=1, width=16)
+    torch.save({"state_dict": model.state_dict(), "step": 7, "trained_s": 60.0,
+                "config": {"n_blocks": 1, "width": 16, "input_hw": [64, 128], "resize": "area"},
+                "meta": {"scenes_rendered": 3, "seed": 0}}, tmp_path / "last.pt")
+    export_weights(tmp_path / "last.pt", tmp_path / "w.pt", threshold_point=0.95, min_points=4,
+                   lone_line_min_confidence=0.99)
+    detector = LaneDetector.from_weights(str(tmp_path / "w.pt"))
+    cfg = detector.cfg
+    assert (cfg.threshold_point, cfg.min_points, cfg.lone_line_min_confidence) == (0.95, 4, 0.99)
+    assert detector.weights_defaults["lone_line_min_confidence"] == 0.99 and detector.input_hw == (64, 128)
+
+
 def test_mask_iou_convention_for_empty_frames():
     assert mask_iou(None, None) == 1.0
     full = polygon_mask(np.array([[0, 0], [9, 0], [9, 9], [0, 9]]), 10, 10)

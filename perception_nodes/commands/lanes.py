@@ -59,6 +59,7 @@ def _eval(args: argparse.Namespace) -> int:
         ["lane IoU (mean)", figures["lane_iou"]], ["share of frames IoU > 0.5", figures["lane_share_iou_gt_0_5"]],
         ["frames", figures["lane_frames"]], ["key-point threshold", figures["lane_threshold_point"]],
         ["min points per lane", figures["lane_min_points"]],
+        ["lone line min confidence", figures["lane_lone_line_min_confidence"]],
         ["module ms (mean)", figures["lane_ms_mean"]]])
     report.write_json(args.json, figures)  # with the per-frame IoUs ("lane_ious")
     return 0

@@ -92,6 +92,7 @@ def evaluate_lanes(seed: int, frames: int, weights: str | None = None, *,
         "lane_ms_mean": float(np.mean(ms)) if ms else float("nan"),
         "lane_threshold_point": detector.cfg.threshold_point,
         "lane_min_points": detector.cfg.min_points,
+        "lane_lone_line_min_confidence": detector.cfg.lone_line_min_confidence,
         "lane_ious": [float(v) for v in arr],
     }
 

@@ -25,6 +25,9 @@ class LaneConfig:
     threshold_point: float = THRESHOLD_POINT
     threshold_instance: float = THRESHOLD_INSTANCE
     min_points: int = MIN_POINTS
+    # a line found alone (the ego lane then rests on it and a width prior) needs this mean key-point
+    # confidence; at or below threshold_point it is off (the published checkpoints: off)
+    lone_line_min_confidence: float = 0.0
     polyline_step_px: float = 10.0
     polyline_degree: int = 2
     roi_dilate_px: int = 15
@@ -87,6 +90,8 @@ def lanes_from_outputs(confidence: np.ndarray, offset: np.ndarray, instance: np.
             continue
         smooth = fit_polyline(lane.points[inside], height, cfg.polyline_step_px, cfg.polyline_degree)
         lines.append(Line(smooth, float(lane.confidence[inside].mean())))
+    if len(lines) == 1 and lines[0].confidence < cfg.lone_line_min_confidence:
+        lines = []  # a weak lone line is mostly a kerb or crosswalk edge on an unmarked road
     ego = ego_lane([line.points for line in lines], roi, width_ratio=cfg.lane_width_m / cfg.camera_height_m)
     for line, position in zip(lines, ego.positions):
         line.position = position
@@ -105,7 +110,8 @@ class LaneDetector:
         self.input_hw = input_hw
         self.cfg = cfg or LaneConfig()
         self.resize = resize
-        self.weights_defaults = {"threshold_point": self.cfg.threshold_point, "min_points": self.cfg.min_points}
+        self.weights_defaults = {"threshold_point": self.cfg.threshold_point, "min_points": self.cfg.min_points,
+                                 "lone_line_min_confidence": self.cfg.lone_line_min_confidence}
 
     @classmethod
     def from_weights(cls, path: str, n_blocks: int | None = None, cfg: LaneConfig | None = None) -> "LaneDetector":
@@ -116,6 +122,7 @@ class LaneDetector:
         cfg.threshold_point = float(config.get("threshold_point", cfg.threshold_point))
         # and a minimum lane length for their grid (the original's 6 points are for 32 grid rows)
         cfg.min_points = int(config.get("min_points", cfg.min_points))
+        cfg.lone_line_min_confidence = float(config.get("lone_line_min_confidence", cfg.lone_line_min_confidence))
         return cls(model, tuple(config.get("input_hw", INPUT_HW)), cfg, config.get("resize", "linear"))
 
     @torch.inference_mode()

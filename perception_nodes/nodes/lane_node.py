@@ -38,6 +38,9 @@ PARAMS = [
     Param("threshold_instance", "instance clustering distance threshold (original: 0.08)", 0.0, 10.0),
     Param("min_points", "a lane needs at least this many key points; 0 = the value stored with the weights "
                         "(the published checkpoints: the original 6, i.e. more than 5)", 0, 100),
+    Param("lone_line_min_confidence", "a line found alone needs this mean key-point confidence (else no lane "
+                                      "is reported); 0 = the value stored with the weights, at or below "
+                                      "threshold_point = off", 0.0, 2.0),
     Param("polyline_step_px", "row spacing of the output polylines [px]", 1.0, 100.0),
     Param("polyline_degree", "degree of the smooth x(y) fit per lane", 1, 3),
     Param("dynamic_roi", "pair frames with /perception/depth_seg and clip lanes to the road ROI", read_only=True),
@@ -100,6 +103,7 @@ class LaneNode(Node):
         cfg.threshold_point = float(p["threshold_point"]) or own["threshold_point"]
         cfg.threshold_instance = float(p["threshold_instance"])
         cfg.min_points = int(p["min_points"]) or own["min_points"]
+        cfg.lone_line_min_confidence = float(p["lone_line_min_confidence"]) or own["lone_line_min_confidence"]
         cfg.polyline_step_px = float(p["polyline_step_px"])
         cfg.polyline_degree = int(p["polyline_degree"])
         cfg.roi_dilate_px, cfg.roi_erode_px = int(p["roi_dilate_px"]), int(p["roi_erode_px"])

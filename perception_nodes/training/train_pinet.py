@@ -65,6 +65,9 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                    help="key-point threshold stored with the exported weights (calibrated on the val split)")
     p.add_argument("--export-min-points", type=int, default=6,
                    help="minimum key points per lane stored with the exported weights (calibrated on val)")
+    p.add_argument("--export-lone-confidence", type=float, default=0.0,
+                   help="mean confidence a line found alone needs, stored with the exported weights "
+                        "(calibrated on val; 0 = off)")
     p.add_argument("--export-fp32", action="store_true", help="export float32 instead of float16")
     return p
 
@@ -180,7 +183,7 @@ def save_checkpoint(path: Path, model: PINet, opt: torch.optim.Optimizer, state:
 
 
 def export_weights(run_ckpt: Path, out: Path, fp16: bool = True, threshold_point: float = 0.96,
-                   min_points: int = 6) -> None:
+                   min_points: int = 6, lone_line_min_confidence: float = 0.0) -> None:
     """Bundled weights: {'state_dict' (fp16 floats), 'config' (+ post-processing), 'meta'}; BN counters int64.
 
     Only plain tensors / numbers / strings are written, so it loads with weights_only=True.
@@ -191,7 +194,8 @@ def export_weights(run_ckpt: Path, out: Path, fp16: bool = True, threshold_point
             "scenes_rendered": int(ckpt["meta"]["scenes_rendered"]), "seed": int(ckpt["meta"]["seed"]),
             "fp16": fp16}
     out.parent.mkdir(parents=True, exist_ok=True)
-    post = {"threshold_point": float(threshold_point), "min_points": int(min_points)}
+    post = {"threshold_point": float(threshold_point), "min_points": int(min_points),
+            "lone_line_min_confidence": float(lone_line_min_confidence)}
     torch.save({"state_dict": state, "config": {**ckpt["config"], **post}, "meta": meta}, out)
 
 
@@ -202,7 +206,7 @@ def train(args: argparse.Namespace) -> int:
         if not args.export:
             raise ValueError("--export-only needs --export PATH")
         export_weights(out / "last.pt", Path(args.export), not args.export_fp32, args.export_threshold,
-                       args.export_min_points)
+                       args.export_min_points, args.export_lone_confidence)
         print(f"exported {out / 'last.pt'} to {args.export}", flush=True)
         return 0
     out.mkdir(parents=True, exist_ok=True)
