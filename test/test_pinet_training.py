@@ -75,3 +75,25 @@ def test_training_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     assert second["step"] == 3 and second["next_seed"] == 7  # resumed: pool refilled, then one more scene
     with pytest.raises(ValueError, match="was trained with"):
         train_pinet.main([a if a != "16" else "24" for a in args] + ["--max-steps", "4"])
+
+
+def test_a_new_run_starts_from_exported_weights_and_keeps_their_history(tmp_path):
+    pytest.importorskip("perception_nodes.synth")
+    from perception_nodes.training import train_pinet
+
+    args = ["--n-blocks", "1", "--width", "16", "--input-h", "128", "--input-w", "128", "--render-w", "160",
+            "--render-h", "90", "--render-per-step", "1", "--batch", "2", "--pool-init", "2", "--lr", "0"]
+    first, second = tmp_path / "first", tmp_path / "second"
+    assert train_pinet.main(args + ["--out", str(first), "--max-steps", "2", "--export", str(tmp_path / "w.pt")]) == 0
+    exported = torch.load(tmp_path / "w.pt", weights_only=True)
+    assert train_pinet.main(args + ["--out", str(second), "--max-steps", "1", "--init-weights", str(tmp_path / "w.pt"),
+                                    "--export", str(tmp_path / "w2.pt")]) == 0
+    continued = torch.load(second / "last.pt", weights_only=False)
+    assert continued["meta"]["init"]["step"] == 2 and continued["meta"]["init"]["from"] == "w.pt"
+    # lr 0: the weights are the exported ones, only BatchNorm running statistics moved
+    key = next(k for k in exported["state_dict"] if k.endswith("conv.weight") or k.endswith(".weight"))
+    assert torch.equal(continued["state_dict"][key].half(), exported["state_dict"][key])
+    assert torch.load(tmp_path / "w2.pt", weights_only=True)["meta"]["init"]["step"] == 2
+    with pytest.raises(ValueError, match="was trained with"):
+        train_pinet.main([a if a != "16" else "24" for a in args]
+                         + ["--out", str(tmp_path / "third"), "--max-steps", "1", "--init-weights", str(tmp_path / "w.pt")])

@@ -69,6 +69,9 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                    help="mean confidence a line found alone needs, stored with the exported weights "
                         "(calibrated on val; 0 = off)")
     p.add_argument("--export-fp32", action="store_true", help="export float32 instead of float16")
+    p.add_argument("--init-weights", default=None,
+                   help="start a new run from these bundled weights (same config; fresh optimiser); "
+                        "ignored when out/last.pt exists")
     return p
 
 
@@ -193,10 +196,24 @@ def export_weights(run_ckpt: Path, out: Path, fp16: bool = True, threshold_point
     meta = {"step": int(ckpt["step"]), "trained_minutes": round(float(ckpt["trained_s"]) / 60, 1),
             "scenes_rendered": int(ckpt["meta"]["scenes_rendered"]), "seed": int(ckpt["meta"]["seed"]),
             "fp16": fp16}
+    if "init" in ckpt["meta"]:  # this run continued an earlier export: keep its history
+        meta["init"] = ckpt["meta"]["init"]
     out.parent.mkdir(parents=True, exist_ok=True)
     post = {"threshold_point": float(threshold_point), "min_points": int(min_points),
             "lone_line_min_confidence": float(lone_line_min_confidence)}
     torch.save({"state_dict": state, "config": {**ckpt["config"], **post}, "meta": meta}, out)
+
+
+def load_init_weights(path: Path, model: PINet, config: dict) -> dict:
+    """Load bundled (export_weights) weights into model as float32; returns their provenance for the meta."""
+    bundle = torch.load(path, map_location="cpu", weights_only=True)
+    trained = {k: bundle["config"][k] for k in config}
+    if trained != config:
+        raise ValueError(f"{path} was trained with {trained}, not {config}")
+    model.load_state_dict({k: (v.float() if v.is_floating_point() else v) for k, v in bundle["state_dict"].items()})
+    meta = bundle.get("meta", {})
+    return {"from": path.name, "step": int(meta.get("step", 0)), "trained_minutes": float(meta.get("trained_minutes", 0.0)),
+            **({"init": meta["init"]} if "init" in meta else {})}
 
 
 def train(args: argparse.Namespace) -> int:
@@ -214,7 +231,7 @@ def train(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     model = PINet(n_blocks=args.n_blocks, width=args.width)
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
-    step, trained_s, next_seed = 0, 0.0, args.seed * 1000
+    step, trained_s, next_seed, init = 0, 0.0, args.seed * 1000, None
     last = out / "last.pt"
     if last.exists():
         ckpt = torch.load(last, map_location="cpu", weights_only=False)
@@ -225,7 +242,11 @@ def train(args: argparse.Namespace) -> int:
         step, trained_s, next_seed = ckpt["step"], ckpt["trained_s"], ckpt["next_seed"]
         torch.set_rng_state(ckpt["torch_rng"])
         rng.bit_generator.state = ckpt["numpy_rng"]
+        init = ckpt["meta"].get("init")
         print(f"resumed {last} at step {step} ({trained_s / 60:.1f} min trained)", flush=True)
+    elif args.init_weights:
+        init = load_init_weights(Path(args.init_weights), model, model_config(args))
+        print(f"started from {args.init_weights} ({init})", flush=True)
     pool = ScenePool(args, next_seed)
     for _ in range(args.pool_init):
         pool.render_one()
@@ -238,7 +259,8 @@ def train(args: argparse.Namespace) -> int:
     def state() -> dict:
         return {"step": step, "trained_s": trained_s, "next_seed": pool.next_seed, "config": model_config(args),
                 "torch_rng": torch.get_rng_state(), "numpy_rng": rng.bit_generator.state,
-                "meta": {"seed": args.seed, "args": vars(args), "scenes_rendered": pool.next_seed - args.seed * 1000}}
+                "meta": {"seed": args.seed, "args": vars(args), "scenes_rendered": pool.next_seed - args.seed * 1000,
+                         **({"init": init} if init else {})}}
 
     while trained_s < budget_s and step < args.max_steps:
         t0 = time.perf_counter()
@@ -270,7 +292,8 @@ def train(args: argparse.Namespace) -> int:
     print(f"done: step {step}, {trained_s / 60:.1f} min, {pool.next_seed - args.seed * 1000} scenes rendered "
           f"(render {pool.render_s:.0f} s this run); checkpoint {last}", flush=True)
     if args.export:
-        export_weights(last, Path(args.export), not args.export_fp32, args.export_threshold, args.export_min_points)
+        export_weights(last, Path(args.export), not args.export_fp32, args.export_threshold, args.export_min_points,
+                       args.export_lone_confidence)
         print(f"exported {args.export}", flush=True)
     return 0
 
