@@ -290,3 +290,15 @@ def test_weights_check_cli_runs_the_network_and_saves_last_block(tmp_path, capsy
     torch.save(bad, ckpt)
     assert main(["weights", "check", "pinet", str(ckpt)]) == 1
     assert "missing key(s) (layer1.re3.weight" in capsys.readouterr().out
+
+
+def test_bundled_weights_reach_the_lane_target_on_a_test_slice():
+    """The README's claim (lane IoU >= 0.90 on the test split) for the bundled weights, on 30 frames of the
+    harder test seed (the full slices are in the README, measured by `perception eval lane`)."""
+    from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS, evaluate_lanes
+
+    if not BUNDLED_WEIGHTS.is_file():
+        pytest.skip(f"{BUNDLED_WEIGHTS} not trained yet")
+    result = evaluate_lanes(2_500_000, 30)
+    assert result["lane_frames"] == 30
+    assert result["lane_iou"] >= 0.90, result["lane_iou"]
