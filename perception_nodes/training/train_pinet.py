@@ -16,6 +16,8 @@ Losses, on every block's output (intermediate supervision, as the original):
 (the embedding distance map detaches one side, as the original). Checkpoint out/last.pt holds
 model, optimiser, step, trained seconds, the next scene seed and RNG states; rerunning the same
 command resumes. The learning rate drops x0.1 for the last 15 % of the time budget.
+--init-weights starts a new run (own budget, fresh optimiser) from exported weights, e.g. the bundled ones;
+the export's meta then keeps the earlier run's steps and minutes under 'init'.
 """
 from __future__ import annotations
 
