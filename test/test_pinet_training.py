@@ -91,7 +91,7 @@ def test_a_new_run_starts_from_exported_weights_and_keeps_their_history(tmp_path
     continued = torch.load(second / "last.pt", weights_only=False)
     assert continued["meta"]["init"]["step"] == 2 and continued["meta"]["init"]["from"] == "w.pt"
     # lr 0: the weights are the exported ones, only BatchNorm running statistics moved
-    key = next(k for k in exported["state_dict"] if k.endswith("conv.weight") or k.endswith(".weight"))
+    key = next(k for k in exported["state_dict"] if k.endswith(".weight"))
     assert torch.equal(continued["state_dict"][key].half(), exported["state_dict"][key])
     assert torch.load(tmp_path / "w2.pt", weights_only=True)["meta"]["init"]["step"] == 2
     with pytest.raises(ValueError, match="was trained with"):

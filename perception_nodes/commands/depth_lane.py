@@ -167,7 +167,7 @@ def cmd_weights_check(args: argparse.Namespace) -> int:
 
     from perception_nodes.models.sgdepth import OUTPUT_KEYS, SGDepth, compare_state_dict, read_checkpoint
 
-    state_dict, config = read_checkpoint(args.checkpoint)
+    state_dict, config, _ = read_checkpoint(args.checkpoint)
     model = SGDepth(config)
     result = compare_state_dict(model, state_dict)
     print(f"{args.checkpoint}: SGDepth(base_width={config.base_width}, decoder {list(config.decoder_channels)})")

@@ -89,7 +89,7 @@ def _check(args: argparse.Namespace) -> int:
 
     if not args.checkpoint.is_file():
         raise FileNotFoundError(f"checkpoint {args.checkpoint} does not exist")
-    state, _ = read_checkpoint(str(args.checkpoint))
+    state, _, _ = read_checkpoint(str(args.checkpoint))
     config = infer_config(state)
     n_blocks = args.n_blocks or config["n_blocks"]
     model = PINet(n_blocks=n_blocks, width=config["width"])

@@ -266,8 +266,8 @@ def check_state_dict(model: nn.Module, state: Mapping[str, torch.Tensor], limit:
     return problems
 
 
-def read_checkpoint(path: str) -> tuple[dict[str, torch.Tensor], dict]:
-    """A published .pkl (flat state dict) or our .pt ({'state_dict', 'config', ...}) -> (state, config)."""
+def read_checkpoint(path: str) -> tuple[dict[str, torch.Tensor], dict, dict]:
+    """A published .pkl (flat state dict) or our .pt ({'state_dict', 'config', 'meta'}) -> (state, config, meta)."""
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # truncated file, not a torch file, pickled classes: say which file
@@ -275,8 +275,8 @@ def read_checkpoint(path: str) -> tuple[dict[str, torch.Tensor], dict]:
     if not isinstance(obj, Mapping):
         raise ValueError(f"{path}: expected a state dict or a dict with 'state_dict', got {type(obj).__name__}")
     if "state_dict" in obj:
-        return dict(obj["state_dict"]), dict(obj.get("config", {}))
-    return dict(obj), {}
+        return dict(obj["state_dict"]), dict(obj.get("config", {})), dict(obj.get("meta") or {})
+    return dict(obj), {}, {}
 
 
 def infer_config(state: Mapping[str, torch.Tensor]) -> dict:
@@ -292,7 +292,7 @@ def build_from_checkpoint(path: str, n_blocks: int | None = None) -> tuple[PINet
     """Build a PINet matching the checkpoint (optionally cut to n_blocks), load strictly, eval mode."""
     if not os.path.isfile(path):
         raise FileNotFoundError(f"PINet weights file {path} does not exist")
-    state, config = read_checkpoint(path)
+    state, config, _ = read_checkpoint(path)
     config = {**config, **infer_config(state)}  # the keys and shapes are authoritative
     if n_blocks is not None:
         if n_blocks > config["n_blocks"]:

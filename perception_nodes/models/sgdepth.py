@@ -270,11 +270,8 @@ def load_state_dict_strict(model: nn.Module, state_dict: Mapping[str, torch.Tens
     return report
 
 
-def read_checkpoint(path: str | Path, with_meta: bool = False) -> tuple:
-    """A published model.pth (flat state dict -> published widths) or ours ({config, state_dict, meta}).
-
-    -> (state_dict, config), and the meta dict third when with_meta ({} for a published file).
-    """
+def read_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], SGDepthConfig, dict]:
+    """A published model.pth (flat state dict -> published widths, meta {}) or ours ({config, state_dict, meta})."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"SGDepth weights file {path} does not exist")
@@ -285,15 +282,13 @@ def read_checkpoint(path: str | Path, with_meta: bool = False) -> tuple:
     if not isinstance(data, Mapping):
         raise CheckpointMismatchError(f"SGDepth weights file {path} holds a {type(data).__name__}, not a state dict")
     if "state_dict" in data and "config" in data:
-        found = dict(data["state_dict"]), SGDepthConfig.from_dict(data["config"]), dict(data.get("meta") or {})
-    else:
-        found = dict(data), SGDepthConfig(), {}
-    return found if with_meta else found[:2]
+        return dict(data["state_dict"]), SGDepthConfig.from_dict(data["config"]), dict(data.get("meta") or {})
+    return dict(data), SGDepthConfig(), {}
 
 
 def load_sgdepth(path: str | Path, config: SGDepthConfig | None = None) -> tuple[SGDepth, LoadReport]:
     """Build the network (from the file's config unless given) and load the file strictly, eval mode, fp32."""
-    state_dict, file_config, meta = read_checkpoint(path, with_meta=True)
+    state_dict, file_config, meta = read_checkpoint(path)
     model = SGDepth(config or file_config)
     report = load_state_dict_strict(model, {k: v.float() if v.is_floating_point() else v
                                             for k, v in state_dict.items()}, source=str(path))

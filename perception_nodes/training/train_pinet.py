@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from perception_nodes.lanes.groundtruth import lane_targets
-from perception_nodes.models.pinet import PINet
+from perception_nodes.models.pinet import PINet, load_pinet_state_dict, read_checkpoint
 
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
@@ -208,12 +208,11 @@ def export_weights(run_ckpt: Path, out: Path, fp16: bool = True, threshold_point
 
 def load_init_weights(path: Path, model: PINet, config: dict) -> dict:
     """Load bundled (export_weights) weights into model as float32; returns their provenance for the meta."""
-    bundle = torch.load(path, map_location="cpu", weights_only=True)
-    trained = {k: bundle["config"][k] for k in config}
+    state, stored, meta = read_checkpoint(str(path))
+    trained = {k: stored.get(k) for k in config}
     if trained != config:
         raise ValueError(f"{path} was trained with {trained}, not {config}")
-    model.load_state_dict({k: (v.float() if v.is_floating_point() else v) for k, v in bundle["state_dict"].items()})
-    meta = bundle.get("meta", {})
+    load_pinet_state_dict(model, {k: (v.float() if v.is_floating_point() else v) for k, v in state.items()})
     return {"from": path.name, "step": int(meta.get("step", 0)), "trained_minutes": float(meta.get("trained_minutes", 0.0)),
             **({"init": meta["init"]} if "init" in meta else {})}
 
