@@ -25,4 +25,7 @@ detection_node:
     light_weights: ""         # "" = bundled perception_nodes/weights/regnety_lights.pt
     sign_classifier: true     # second stage: sign type from the full-resolution crop
     sign_weights: ""          # "" = bundled perception_nodes/weights/yolov5_synth_signs_cls.pt
+    pedestrian_refiner: true  # second stage: re-score and re-fit pedestrian candidates on enlarged crops
+    pedestrian_weights: ""    # "" = bundled perception_nodes/weights/pedestrian_refiner.pt
+    pedestrian_candidate_conf: 0.05  # detector score a pedestrian candidate needs (conf_pedestrians then applies to the refiner's score)
     hysteresis_frames: 3      # frames a new light colour must persist before it is reported; 1 = off

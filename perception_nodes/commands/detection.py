@@ -1,4 +1,4 @@
-"""CLI: `perception eval detection`, `train detector`, `bench detection`, `weights check yolov5`."""
+"""CLI: `perception eval detection`, `train detector|pedestrians`, `bench detection`, `weights check yolov5`."""
 from __future__ import annotations
 
 import argparse
@@ -29,9 +29,15 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     tr = groups["train"].add_parser(
         "detector", help="train YOLOv5 on the synthetic world (args: see --help of the script)",
         description="Runs perception_nodes.training.train_detector; all further arguments go to it.",
-        add_help=False)
+        add_help=False, prefix_chars="+")  # "+": argparse here leaves --help / --steps to the script
     tr.add_argument("script_args", nargs=argparse.REMAINDER)
     tr.set_defaults(func=cmd_train)
+    tp = groups["train"].add_parser(
+        "pedestrians", help="train the pedestrian refiner on the detector's candidates (args: see --help of "
+        "the script)", description="Runs perception_nodes.training.train_pedestrians; all further arguments "
+        "go to it.", add_help=False, prefix_chars="+")
+    tp.add_argument("script_args", nargs=argparse.REMAINDER)
+    tp.set_defaults(func=cmd_train_pedestrians)
 
     be = groups["bench"].add_parser(
         "detection", help="module FPS at 1280x720 (pre-processing + YOLOv5 + NMS + light classifier)")
@@ -80,6 +86,9 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
     p.add_argument("--light-weights", default=None)
     p.add_argument("--no-sign-classifier", action="store_true", help="keep the detector's own sign types")
     p.add_argument("--sign-weights", default=None)
+    p.add_argument("--no-pedestrian-refiner", action="store_true", help="keep the detector's own pedestrian boxes")
+    p.add_argument("--pedestrian-weights", default=None)
+    p.add_argument("--pedestrian-candidate-conf", type=float, default=None)
     p.add_argument("--threads", type=int, default=threads)
 
 
@@ -102,6 +111,7 @@ def pipeline_params(args: argparse.Namespace) -> dict:
     p = defaults_with_flags("detection_node", args)
     p["light_classifier"] = p["light_classifier"] and not args.no_lights
     p["sign_classifier"] = p["sign_classifier"] and not args.no_sign_classifier
+    p["pedestrian_refiner"] = p["pedestrian_refiner"] and not args.no_pedestrian_refiner
     return p
 
 
@@ -170,6 +180,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     return main(args.script_args)
 
 
+def cmd_train_pedestrians(args: argparse.Namespace) -> int:
+    from perception_nodes.training.train_pedestrians import main
+
+    return main(args.script_args)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     import time
 
@@ -185,7 +201,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     images = [render_scene(seed + k, camera=CameraModel()).image for k in range(min(args.frames, 10))]
     for image in images[:2]:  # warm-up
         pipeline(image)
-    totals, parts = [], {"pre": [], "net": [], "post": [], "signs": [], "lights": []}
+    totals, parts = [], {"pre": [], "net": [], "post": [], "pedestrians": [], "signs": [], "lights": []}
     for k in range(args.frames):
         t0 = time.perf_counter()
         dets = pipeline(images[k % len(images)])
@@ -197,7 +213,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
                "network_input": _sizes(pipeline), "threads": args.threads,
                "median_ms": ms, "fps": 1000.0 / ms, **{f"{k}_ms": float(np.median(v)) for k, v in parts.items()},
                "light_classifier": pipeline.light_classifier is not None,
-               "sign_classifier": pipeline.sign_classifier is not None}
+               "sign_classifier": pipeline.sign_classifier is not None,
+               "pedestrian_refiner": pipeline.pedestrian_refiner is not None}
     rows = [[k, figures[f"{k}_ms"]] for k in parts] + [["total", ms], ["FPS", figures["fps"]]]
     report.print_table(f"detection module at {figures['input']} ({figures['network_input']} network input, "
                        f"{args.threads} threads)", ["stage", "median ms"], rows)

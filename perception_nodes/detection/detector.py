@@ -23,8 +23,9 @@ from perception_nodes.models.fold_bn import fold_batchnorm
 from perception_nodes.models.yolov5 import SIZES, YOLOv5
 
 BUNDLE_FORMAT = "roadsense-yolov5"
-DEFAULT_INPUT_HW = (640, 640)
-SIGN_CLASSIFIER_FILE = "yolov5_synth_signs_cls.pt"  # detect.py's --imgsz when the weights do not say
+DEFAULT_INPUT_HW = (640, 640)  # detect.py's --imgsz when the weights do not say
+SIGN_CLASSIFIER_FILE = "yolov5_synth_signs_cls.pt"
+PEDESTRIAN_REFINER_FILE = "pedestrian_refiner.pt"
 DEPTH_BY_BOTTLENECKS = {1: 0.33, 2: 0.67, 3: 1.0}  # model.2 has round(3 * gd) bottlenecks
 
 
@@ -346,11 +347,15 @@ class DetectionPipeline:
     """All detectors on one image, then the sign-type and light-colour classifiers on their boxes."""
 
     def __init__(self, detectors: Sequence[YoloDetector], light_classifier: Any = None,
-                 sign_classifier: Any = None, sign_iou: float = 0.45) -> None:
+                 sign_classifier: Any = None, sign_iou: float = 0.45, pedestrian_refiner: Any = None,
+                 pedestrian_conf: float = 0.5) -> None:
         self.detectors = list(detectors)
         self.light_classifier = light_classifier
         self.sign_classifier = sign_classifier
         self.sign_iou = sign_iou
+        # with a refiner the detectors hand over pedestrian candidates; pedestrian_conf applies to its scores
+        self.pedestrian_refiner = pedestrian_refiner
+        self.pedestrian_conf = pedestrian_conf
         for detector in self.detectors:
             if hasattr(detector, "merge_signs"):
                 detector.merge_signs = sign_classifier is not None
@@ -359,6 +364,10 @@ class DetectionPipeline:
         parts = [d(image_bgr) for d in self.detectors]
         out = Detections.concat(parts)
         timings = {k: sum(p.timings_ms.get(k, 0.0) for p in parts) for k in ("pre", "net", "post")}
+        t0 = time.perf_counter()
+        if self.pedestrian_refiner is not None:
+            out = self._refine_pedestrians(image_bgr, out)
+            timings["pedestrians"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         if self.sign_classifier is not None:
             out = self._retype_signs(image_bgr, out)
@@ -372,6 +381,25 @@ class DetectionPipeline:
         timings["lights"] = (time.perf_counter() - t0) * 1e3
         out.timings_ms = timings
         return out
+
+    def _refine_pedestrians(self, image_bgr: np.ndarray, dets: Detections) -> Detections:
+        """Pedestrian candidates re-scored and re-fitted by the second stage, then thresholded."""
+        is_ped = np.array([n == "pedestrian" for n in dets.labels], dtype=bool)
+        if not is_ped.any():
+            return dets
+        idx = np.flatnonzero(is_ped)
+        kept, boxes, scores = self.pedestrian_refiner.refine(image_bgr, dets.boxes[idx], dets.scores[idx])
+        sure = scores >= self.pedestrian_conf
+        kept, boxes, scores = idx[kept[sure]], boxes[sure], scores[sure]
+        h, w = image_bgr.shape[:2]
+        boxes[:, [0, 2]] = boxes[:, [0, 2]].clip(0, w)
+        boxes[:, [1, 3]] = boxes[:, [1, 3]].clip(0, h)
+        rest = np.flatnonzero(~is_ped)
+        order = np.concatenate((rest, kept))
+        return Detections(np.concatenate((dets.boxes[rest], boxes)).astype(np.float32),
+                          np.concatenate((dets.scores[rest], scores)).astype(np.float32),
+                          [dets.labels[i] for i in order], dets.class_ids[order],
+                          dets.light_states[order], dets.light_confidences[order])
 
     def _retype_signs(self, image_bgr: np.ndarray, dets: Detections) -> Detections:
         """Sign type from the full-resolution crop; then one box per sign (type-agnostic NMS)."""
@@ -425,15 +453,36 @@ def load_sign_classifier(weights: str | Path | None = None) -> tuple[Any, str | 
         return None, f"sign-type classifier not loaded ({error}); sign types come from the detector"
 
 
+def load_pedestrian_refiner(weights: str | Path | None = None) -> tuple[Any, str | None]:
+    """(refiner or None, warning or None): without it pedestrians are the detector's own boxes."""
+    from perception_nodes.detection.pedestrians import PedestrianRefiner
+    from perception_nodes.paths import WEIGHTS_DIR
+
+    try:
+        return PedestrianRefiner(weights or WEIGHTS_DIR / PEDESTRIAN_REFINER_FILE), None
+    except (FileNotFoundError, KeyError, ValueError, RuntimeError) as error:
+        return None, f"pedestrian refiner not loaded ({error}); pedestrians come from the detector alone"
+
+
 def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_det: int = 300,
                    lights: bool = True, light_weights: str | Path | None = None,
                    signs: bool = True, sign_weights: str | Path | None = None,
-                   coarse_scale: float = 0.0, coarse_min_height: float = 0.0, zoom: ZoomPass = ZoomPass()
-                   ) -> tuple[DetectionPipeline, list[str]]:
-    """Pipeline of the given models (+ the classifiers when wanted); returns warnings to log."""
+                   coarse_scale: float = 0.0, coarse_min_height: float = 0.0, zoom: ZoomPass = ZoomPass(),
+                   pedestrians: bool = False, pedestrian_weights: str | Path | None = None,
+                   pedestrian_candidate_conf: float = 0.05) -> tuple[DetectionPipeline, list[str]]:
+    """Pipeline of the given models (+ the second stages when wanted); returns warnings to log."""
+    warnings: list[str] = []
+    refiner, pedestrian_conf = None, 0.5
+    has_pedestrians = any("pedestrian" in classes.CLASS_SETS.get(s.class_set, ()) for s in specs)
+    if pedestrians and has_pedestrians:
+        refiner, warning = load_pedestrian_refiner(pedestrian_weights)
+        warnings += [warning] if warning else []
+    if refiner is not None:  # the detectors hand over candidates; the spec's threshold moves to the refiner
+        pedestrian_conf = next(s.class_conf.get("pedestrian", s.conf) for s in specs
+                               if "pedestrian" in classes.CLASS_SETS.get(s.class_set, ()))
+        specs = [replace(s, class_conf={**s.class_conf, "pedestrian": pedestrian_candidate_conf}) for s in specs]
     detectors = [build_detector(spec, input_hw, max_det, coarse_scale=coarse_scale,
                                 coarse_min_height=coarse_min_height, zoom=zoom) for spec in specs]
-    warnings: list[str] = []
     light_classifier = sign_classifier = None
     if lights:
         light_classifier, warning = load_light_classifier(light_weights)
@@ -441,7 +490,8 @@ def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_de
     if signs and any(set(d.names) & set(classes.SIGN_CLASSES) for d in detectors):
         sign_classifier, warning = load_sign_classifier(sign_weights)
         warnings += [warning] if warning else []
-    return DetectionPipeline(detectors, light_classifier, sign_classifier), warnings
+    return DetectionPipeline(detectors, light_classifier, sign_classifier, pedestrian_refiner=refiner,
+                             pedestrian_conf=pedestrian_conf), warnings
 
 
 def pipeline_from_params(p: dict[str, Any]) -> tuple[DetectionPipeline, list[str]]:
@@ -451,4 +501,6 @@ def pipeline_from_params(p: dict[str, Any]) -> tuple[DetectionPipeline, list[str
                           signs=p["sign_classifier"], sign_weights=p["sign_weights"] or None,
                           coarse_scale=p["coarse_scale"], coarse_min_height=p["coarse_min_height"],
                           zoom=ZoomPass(float(p["zoom_factor"]), tuple(float(v) for v in p["zoom_band"]),
-                                        float(p["zoom_max_height"]), tuple(p["zoom_classes"])))
+                                        float(p["zoom_max_height"]), tuple(p["zoom_classes"])),
+                          pedestrians=p["pedestrian_refiner"], pedestrian_weights=p["pedestrian_weights"] or None,
+                          pedestrian_candidate_conf=float(p["pedestrian_candidate_conf"]))

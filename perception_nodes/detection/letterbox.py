@@ -10,6 +10,16 @@ import torch
 PAD_COLOUR = (114, 114, 114)
 
 
+def padded_window(image: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+    """image[y0:y1, x0:x1] with the part outside the image filled with PAD_COLOUR (a copy)."""
+    h, w = image.shape[:2]
+    out = np.full((y1 - y0, x1 - x0, 3), PAD_COLOUR[0], np.uint8)
+    sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if sx1 > sx0 and sy1 > sy0:
+        out[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = image[sy0:sy1, sx0:sx1]
+    return out
+
+
 @dataclass(frozen=True)
 class LetterboxInfo:
     """How an original image was mapped into the network input: x_in = x_orig * gain + pad."""

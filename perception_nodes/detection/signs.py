@@ -16,6 +16,7 @@ import torch
 from torch import nn
 
 from perception_nodes import classes
+from perception_nodes.detection.letterbox import padded_window
 from perception_nodes.models.fold_bn import fold_batchnorm
 
 CROP = 32        # classifier input (square, px)
@@ -47,12 +48,7 @@ def crop_sign(image_bgr: np.ndarray, box: Sequence[float], pad: float = PAD) -> 
     x0, y0, x1, y1 = (float(v) for v in box)
     pw, ph = pad * (x1 - x0), pad * (y1 - y0)
     xa, ya, xb, yb = int(np.floor(x0 - pw)), int(np.floor(y0 - ph)), int(np.ceil(x1 + pw)), int(np.ceil(y1 + ph))
-    xb, yb = max(xb, xa + 1), max(yb, ya + 1)
-    h, w = image_bgr.shape[:2]
-    out = np.full((yb - ya, xb - xa, 3), 114, np.uint8)
-    sx0, sy0, sx1, sy1 = max(xa, 0), max(ya, 0), min(xb, w), min(yb, h)
-    if sx1 > sx0 and sy1 > sy0:
-        out[sy0 - ya:sy1 - ya, sx0 - xa:sx1 - xa] = image_bgr[sy0:sy1, sx0:sx1]
+    out = padded_window(image_bgr, xa, ya, max(xb, xa + 1), max(yb, ya + 1))
     shrink = out.shape[0] > CROP or out.shape[1] > CROP
     return cv2.resize(out, (CROP, CROP), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
 

@@ -63,6 +63,11 @@ PARAMS = [
     Param("sign_classifier", "re-read each sign's type from the full-resolution crop (second stage)",
           read_only=True),
     Param("sign_weights", "weights of the sign-type classifier; '' = bundled", read_only=True),
+    Param("pedestrian_refiner", "re-score and re-fit pedestrian candidates on enlarged full-resolution crops "
+          "(second stage); conf_pedestrians then applies to its scores", read_only=True),
+    Param("pedestrian_weights", "weights of the pedestrian refiner; '' = bundled", read_only=True),
+    Param("pedestrian_candidate_conf", "detector score a pedestrian candidate needs to reach the refiner",
+          0.0, 1.0, read_only=True),
     Param("hysteresis_frames", "frames a new light colour must persist before it is reported; 1 = off",
           1, 100, read_only=True),
 ]

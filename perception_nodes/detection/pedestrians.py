@@ -1,0 +1,146 @@
+"""Second stage for pedestrians: re-score and re-fit each candidate box on an enlarged full-resolution crop.
+
+Why: most pedestrians the detector misses are 12-30 px tall. It usually has a candidate on them,
+but scored under the threshold or placed a pixel or two off — at 6 px width one pixel costs 15 %
+of the IoU (yolov5_synth.md). This small network sees each candidate's neighbourhood enlarged to
+64 x 32 px, says whether it is a pedestrian and moves the box onto it; NMS and the threshold then
+run on its scores and boxes. No rclpy.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from perception_nodes.detection.letterbox import PAD_COLOUR, padded_window
+from perception_nodes.detection.nms import nms
+from perception_nodes.models.fold_bn import fold_batchnorm
+
+BUNDLE_FORMAT = "roadsense-pedestrian-refiner"
+CROP_HW = (64, 32)       # network input (H x W)
+CROP_HEIGHTS = 1.5       # the crop is this many box heights tall, half as wide, centred on the box
+MAX_LOG_SCALE = 1.0      # predicted size changes are clamped to e^+-1
+
+
+def _block(c1: int, c2: int, stride: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(c1, c2, 3, stride, 1, bias=False), nn.BatchNorm2d(c2), nn.SiLU())
+
+
+class PedestrianNet(nn.Module):
+    """64x32 RGB crop -> [logit "a pedestrian is here", dx, dy, dlog w, dlog h] (see encode_deltas)."""
+
+    def __init__(self, width: int = 16) -> None:
+        super().__init__()
+        w = width
+        self.features = nn.Sequential(_block(3, w, 1), _block(w, 2 * w, 2), _block(2 * w, 2 * w, 1),
+                                      _block(2 * w, 4 * w, 2), _block(4 * w, 4 * w, 1), _block(4 * w, 4 * w, 2))
+        # flattened, not pooled: where the person is in the crop is what the box needs
+        self.head = nn.Sequential(nn.Flatten(), nn.Linear(4 * w * (CROP_HW[0] // 8) * (CROP_HW[1] // 8), 128),
+                                  nn.SiLU(), nn.Linear(128, 5))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.features(x))
+
+
+def crop_region(box: Sequence[float]) -> tuple[float, float, float, float]:
+    """The crop window of a candidate box: CROP_HEIGHTS box heights tall, half as wide, same centre."""
+    x0, y0, x1, y1 = (float(v) for v in box)
+    cx, cy, h = (x0 + x1) / 2, (y0 + y1) / 2, max(y1 - y0, 1.0) * CROP_HEIGHTS
+    return cx - h / 4, cy - h / 2, cx + h / 4, cy + h / 2
+
+
+def crop_candidate(image_bgr: np.ndarray, box: Sequence[float]) -> np.ndarray:
+    """CROP_HW BGR crop of the candidate's window (grey outside the image).
+
+    Enlarging (boxes under ~43 px, nearly all candidates) is an affine warp, so the window's
+    sub-pixel position is kept: at 6 px width a pixel of offset is 15 % of the IoU. Shrinking
+    cuts the whole-pixel window and area-averages it.
+    """
+    xa, ya, xb, yb = crop_region(box)
+    out_h, out_w = CROP_HW
+    sx, sy = out_w / (xb - xa), out_h / (yb - ya)
+    if sy >= 1.0:
+        # output pixel centre u maps to input x = xa + (u + 0.5) / sx - 0.5 (pixel-centre convention)
+        warp = np.array([[sx, 0, (0.5 - xa) * sx - 0.5], [0, sy, (0.5 - ya) * sy - 0.5]], np.float64)
+        return cv2.warpAffine(image_bgr, warp, (out_w, out_h), flags=cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=PAD_COLOUR)
+    window = padded_window(image_bgr, int(np.floor(xa)), int(np.floor(ya)), int(np.ceil(xb)), int(np.ceil(yb)))
+    return cv2.resize(window, (out_w, out_h), interpolation=cv2.INTER_AREA)
+
+
+def crops_to_tensor(crops_bgr: np.ndarray) -> torch.Tensor:
+    """N x 64 x 32 x 3 uint8 BGR -> N x 3 x 64 x 32 float RGB in [0, 1]."""
+    rgb = np.ascontiguousarray(np.asarray(crops_bgr)[..., ::-1])
+    return torch.from_numpy(rgb).permute(0, 3, 1, 2).float().div_(255.0)
+
+
+def encode_deltas(boxes: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Targets relative to boxes (both N x 4 xyxy): centre shift in box heights, log size ratios."""
+    bw, bh = boxes[:, 2] - boxes[:, 0], np.maximum(boxes[:, 3] - boxes[:, 1], 1e-6)
+    tw, th = targets[:, 2] - targets[:, 0], targets[:, 3] - targets[:, 1]
+    dx = ((targets[:, 0] + targets[:, 2]) - (boxes[:, 0] + boxes[:, 2])) / 2 / bh
+    dy = ((targets[:, 1] + targets[:, 3]) - (boxes[:, 1] + boxes[:, 3])) / 2 / bh
+    return np.stack([dx, dy, np.log(np.maximum(tw, 1e-6) / np.maximum(bw, 1e-6)), np.log(np.maximum(th, 1e-6) / bh)],
+                    1).astype(np.float32)
+
+
+def decode_deltas(boxes: np.ndarray, deltas: np.ndarray) -> np.ndarray:
+    """Inverse of encode_deltas (size changes clamped to e^+-MAX_LOG_SCALE)."""
+    bw, bh = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
+    cx = (boxes[:, 0] + boxes[:, 2]) / 2 + deltas[:, 0] * bh
+    cy = (boxes[:, 1] + boxes[:, 3]) / 2 + deltas[:, 1] * bh
+    w = bw * np.exp(np.clip(deltas[:, 2], -MAX_LOG_SCALE, MAX_LOG_SCALE))
+    h = bh * np.exp(np.clip(deltas[:, 3], -MAX_LOG_SCALE, MAX_LOG_SCALE))
+    return np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], 1).astype(np.float32)
+
+
+class PedestrianRefiner:
+    """Candidates (boxes, detector scores) -> re-fitted boxes and scores, one box per pedestrian.
+
+    score = p ** score_power * detector_score ** (1 - score_power), p the network's probability;
+    then NMS at `iou` over the re-fitted boxes.
+    """
+
+    def __init__(self, weights: str | Path, score_power: float | None = None, iou: float = 0.45) -> None:
+        path = Path(weights)
+        if not path.is_file():
+            raise FileNotFoundError(f"pedestrian refiner weights not found: {path}")
+        bundle = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(bundle, dict) or bundle.get("format") != BUNDLE_FORMAT:
+            raise ValueError(f"{path}: not a pedestrian refiner bundle (format {BUNDLE_FORMAT})")
+        self.model = PedestrianNet(width=int(bundle.get("width", 16)))
+        self.model.load_state_dict({k: v.float() if v.is_floating_point() else v
+                                    for k, v in bundle["state_dict"].items()}, strict=True)
+        fold_batchnorm(self.model.eval())
+        self.score_power = float(bundle.get("score_power", 1.0) if score_power is None else score_power)
+        self.iou = iou
+
+    @torch.inference_mode()
+    def predict(self, image_bgr: np.ndarray, boxes_xyxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(re-fitted boxes N x 4, pedestrian probabilities N) for candidate boxes."""
+        boxes = np.asarray(boxes_xyxy, np.float32).reshape(-1, 4)
+        if not len(boxes):
+            return boxes, np.zeros(0, np.float32)
+        crops = np.stack([crop_candidate(image_bgr, b) for b in boxes])
+        out = self.model(crops_to_tensor(crops)).numpy()
+        return decode_deltas(boxes, out[:, 1:]), (1.0 / (1.0 + np.exp(-out[:, 0]))).astype(np.float32)
+
+    def refine(self, image_bgr: np.ndarray, boxes_xyxy: np.ndarray, scores: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(kept indices into the candidates, their new boxes, their new scores), best first."""
+        boxes, prob = self.predict(image_bgr, boxes_xyxy)
+        if not len(boxes):
+            return np.zeros(0, np.int64), boxes, prob
+        a = self.score_power
+        score = (prob ** a * np.asarray(scores, np.float32) ** (1 - a)).astype(np.float32)
+        keep = nms(torch.from_numpy(boxes), torch.from_numpy(score), self.iou).numpy()
+        return keep, boxes[keep], score[keep]
+
+
+def save_pedestrian_refiner(path: str | Path, model: PedestrianNet, width: int, extra: dict | None = None) -> None:
+    sd = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
+    torch.save({"format": BUNDLE_FORMAT, "state_dict": sd, "width": width, **(extra or {})}, path)

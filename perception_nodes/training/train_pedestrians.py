@@ -1,0 +1,277 @@
+"""Train the pedestrian refiner (detection.pedestrians.PedestrianNet) on the detector's own candidates.
+
+    python -m perception_nodes.training.train_pedestrians --out runs/pedestrians --scenes 1200 \\
+        --max-minutes 40 --export perception_nodes/weights/pedestrian_refiner.pt
+
+Data: synthetic-world train scenes (seeds --seed-base ..), each rendered at 1280x720 and run
+through the detection pipeline as configured in config/detection_node.yaml (bundled detector,
+all passes) with the pedestrian threshold lowered to --candidate-conf. Every pedestrian candidate
+it gives, and every labelled pedestrian, is cached with its neighbourhood (candidates/SEED.npz):
+- a candidate's target is the labelled pedestrian it overlaps most (none: a background box);
+- labelled pedestrians give extra samples, their boxes jittered like a detector's.
+Each batch: 70 % candidates, 30 % jittered labelled pedestrians, brightness / contrast jitter.
+Loss: BCE of the score towards the IoU of the re-fitted box (YOLOv5's objectness target), smooth
+L1 on the deltas of boxes with IoU >= --fit-iou. EMA of the weights is exported. Validation
+candidates (val seeds 1,000,000..) are logged (`validate`). Seeded, resumable (last.pt), time-boxed (--max-minutes).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from perception_nodes.detection.letterbox import padded_window
+from perception_nodes.detection.pedestrians import (
+    CROP_HEIGHTS, PedestrianNet, crop_candidate, crop_region, crops_to_tensor, decode_deltas, encode_deltas,
+    save_pedestrian_refiner)
+from perception_nodes.training.train_detector import ModelEMA, _log, _save, augment
+
+CONTEXT = 2.0        # a cached neighbourhood is this many crop windows wide and tall
+VAL_SEED = 1_000_000
+MIN_LABELLED_PX = 8  # labelled pedestrians shorter than this are neither targets nor extra positives
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="runs/pedestrians", help="run folder (candidate cache, checkpoint, log)")
+    p.add_argument("--scenes", type=int, default=1200, help="train scenes to collect candidates from")
+    p.add_argument("--seed-base", type=int, default=0, help="first train scene seed")
+    p.add_argument("--val-scenes", type=int, default=60, help="val scenes (seeds 1,000,000..) for the log")
+    p.add_argument("--candidate-conf", type=float, default=0.05, help="detector score of a candidate")
+    p.add_argument("--fit-iou", type=float, default=0.2, help="boxes overlapping their pedestrian this much "
+                   "learn to re-fit onto it")
+    p.add_argument("--width", type=int, default=16, help="network base width")
+    p.add_argument("--batch", type=int, default=128)
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--steps", type=int, default=6000, help="planned steps (cosine schedule length)")
+    p.add_argument("--max-minutes", type=float, default=40.0, help="stop (and save) after this much training")
+    p.add_argument("--box-weight", type=float, default=2.0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--export", default=None, help="write the EMA weights bundle (fp16) here at the end")
+    return p.parse_args(argv)
+
+
+# ----------------------------------------------------------------------------- candidates
+def candidate_pipeline(candidate_conf: float):
+    """The node's default pipeline, without the classifiers, with pedestrians kept from candidate_conf."""
+    from perception_nodes.detection.detector import pipeline_from_params
+    from perception_nodes.nodes.common import load_defaults
+
+    p = load_defaults("detection_node")
+    p.update(conf_pedestrians=candidate_conf, light_classifier=False, sign_classifier=False,
+             pedestrian_refiner=False)
+    pipeline, _ = pipeline_from_params(p)
+    return pipeline
+
+
+def neighbourhood(image: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(patch around the box's crop window, CONTEXT times its size; grey outside the image, origin xy)."""
+    xa, ya, xb, yb = crop_region(box)
+    cx, cy, hw, hh = (xa + xb) / 2, (ya + yb) / 2, CONTEXT * (xb - xa) / 2, CONTEXT * (yb - ya) / 2
+    x0, y0 = int(np.floor(cx - hw)), int(np.floor(cy - hh))
+    return padded_window(image, x0, y0, int(np.ceil(cx + hw)), int(np.ceil(cy + hh))), np.array([x0, y0], np.float32)
+
+
+def frame_items(image: np.ndarray, pedestrians: np.ndarray, cand_boxes: np.ndarray,
+                cand_scores: np.ndarray) -> list[dict[str, Any]]:
+    """Cacheable items of one frame: candidates (score >= 0) and labelled pedestrians (score -1)."""
+    from perception_nodes.detection.evaluate import _iou_matrix
+
+    items = []
+    boxes = np.concatenate([cand_boxes.reshape(-1, 4), pedestrians.reshape(-1, 4)]).astype(np.float32)
+    scores = np.concatenate([cand_scores, -np.ones(len(pedestrians))]).astype(np.float32)
+    iou = _iou_matrix(boxes.astype(np.float64), pedestrians.reshape(-1, 4).astype(np.float64))
+    for box, score, row in zip(boxes, scores, iou):
+        best = int(row.argmax()) if len(pedestrians) else -1
+        target = pedestrians[best] if best >= 0 else np.full(4, np.nan, np.float32)
+        patch, origin = neighbourhood(image, box)
+        items.append({"patch": patch, "box": box - np.tile(origin, 2), "target": target - np.tile(origin, 2),
+                      "score": float(score)})
+    return items
+
+
+def collect(out: Path, seeds: Sequence[int], candidate_conf: float) -> list[dict[str, Any]]:
+    """Items of the given scenes, from out/candidates/SEED.npz or made (and cached) now."""
+    from perception_nodes.synth import CameraModel, render_scene
+
+    cache = out / "candidates"
+    cache.mkdir(parents=True, exist_ok=True)
+    pipeline, camera, items, made, t0 = None, CameraModel(), [], 0, time.time()
+    for seed in seeds:
+        path = cache / f"{seed}.npz"
+        if not path.exists():
+            pipeline = pipeline or candidate_pipeline(candidate_conf)
+            frame = render_scene(seed, camera=camera)
+            dets = pipeline(frame.image)
+            ped = np.array([d == "pedestrian" for d in dets.labels], bool)
+            gt = np.array([o.box for o in frame.objects if o.label == "pedestrian"], np.float32).reshape(-1, 4)
+            gt = gt[gt[:, 3] - gt[:, 1] >= MIN_LABELLED_PX]
+            _save_items(path, frame_items(frame.image, gt, dets.boxes[ped], dets.scores[ped]))
+            made += 1
+            if made % 100 == 0:
+                print(f"  candidates: {made} scenes rendered and detected ({time.time() - t0:.0f} s)", flush=True)
+        items += _load_items(path)
+    return items
+
+
+def _save_items(path: Path, items: list[dict[str, Any]]) -> None:
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    arrays = {"box": np.array([i["box"] for i in items], np.float32).reshape(-1, 4),
+              "target": np.array([i["target"] for i in items], np.float32).reshape(-1, 4),
+              "score": np.array([i["score"] for i in items], np.float32)}
+    arrays.update({f"patch{k}": i["patch"] for k, i in enumerate(items)})
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
+
+
+def _load_items(path: Path) -> list[dict[str, Any]]:
+    with np.load(path) as z:
+        return [{"patch": z[f"patch{k}"], "box": z["box"][k], "target": z["target"][k], "score": float(z["score"][k])}
+                for k in range(len(z["score"]))]
+
+
+# ----------------------------------------------------------------------------- samples
+def paired_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of a[i] with b[i] (N x 4 xyxy each); 0 where b has no box (NaN)."""
+    w = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
+    h = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None)
+    inter = w * h
+    union = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) - inter
+    return np.nan_to_num(inter / np.maximum(union, 1e-9), nan=0.0)
+
+
+def jitter(box: np.ndarray, rng: np.random.Generator, shift: float, scale: float) -> np.ndarray:
+    """Box moved by up to `shift` of its height and resized by up to e^+-scale per side."""
+    w, h = box[2] - box[0], box[3] - box[1]
+    cx, cy = (box[0] + box[2]) / 2 + rng.uniform(-shift, shift) * h, (box[1] + box[3]) / 2 + rng.uniform(-shift, shift) * h
+    w, h = w * math.exp(rng.uniform(-scale, scale)), h * math.exp(rng.uniform(-scale, scale))
+    return np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], np.float32)
+
+
+def make_batch(candidates: list, labelled: list, batch: int, rng: np.random.Generator
+               ) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+    """(crops, their boxes N x 4, the boxes of their pedestrians N x 4, NaN for none), patch coordinates."""
+    crops, boxes, targets = [], [], []
+    for _ in range(batch):
+        if labelled and rng.random() < 0.3:
+            item = labelled[int(rng.integers(len(labelled)))]
+            box = jitter(item["target"], rng, 0.15, 0.25)
+        else:
+            item = candidates[int(rng.integers(len(candidates)))]
+            box = jitter(item["box"], rng, 0.03, 0.05)
+        boxes.append(box)
+        targets.append(item["target"])
+        crops.append(augment(crop_candidate(item["patch"], box), rng))
+    return crops_to_tensor(np.stack(crops)), np.stack(boxes), np.stack(targets)
+
+
+def loss_of(out: torch.Tensor, boxes: np.ndarray, targets: np.ndarray, fit_iou: float,
+            box_weight: float) -> tuple[torch.Tensor, float, float]:
+    """Score: BCE towards the IoU of the re-fitted box with its pedestrian (0 for none), as YOLOv5's
+    objectness, so a score ranks boxes by how well they fit; box: smooth L1 on the deltas of the
+    boxes with IoU >= fit_iou."""
+    refit = decode_deltas(boxes, out[:, 1:].detach().numpy())
+    score_target = torch.from_numpy(paired_iou(refit, targets).astype(np.float32))
+    cls = nn.functional.binary_cross_entropy_with_logits(out[:, 0], score_target)
+    fit = torch.from_numpy(paired_iou(boxes, targets) >= fit_iou)
+    if fit.any():
+        deltas = torch.from_numpy(encode_deltas(boxes[fit.numpy()], targets[fit.numpy()]))
+        box = nn.functional.smooth_l1_loss(out[fit, 1:], deltas, beta=0.05)
+    else:
+        box = out.sum() * 0.0
+    return cls + box_weight * box, float(cls.detach()), float(box.detach())
+
+
+@torch.no_grad()
+def validate(model: nn.Module, items: list) -> dict[str, float]:
+    """On val candidates: how often score >= 0.5 agrees with re-fitted IoU >= 0.5, and the share of
+    candidates with IoU >= 0.3 whose box reaches IoU 0.5 before / after re-fitting."""
+    cands = [i for i in items if i["score"] >= 0]
+    if not cands:
+        return {}
+    boxes, targets = np.stack([i["box"] for i in cands]), np.stack([i["target"] for i in cands])
+    out = model.eval()(crops_to_tensor(np.stack([crop_candidate(i["patch"], i["box"]) for i in cands]))).numpy()
+    before, after = paired_iou(boxes, targets), paired_iou(decode_deltas(boxes, out[:, 1:]), targets)
+    near = before >= 0.3
+    return {"val_agree": round(float(((out[:, 0] > 0) == (after >= 0.5)).mean()), 4), "val_near": int(near.sum()),
+            "val_iou50_before": round(float((before[near] >= 0.5).mean()), 4),
+            "val_iou50_after": round(float((after[near] >= 0.5).mean()), 4)}
+
+
+# ----------------------------------------------------------------------------- training
+def train(args: argparse.Namespace) -> Path:
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    items = collect(out, range(args.seed_base, args.seed_base + args.scenes), args.candidate_conf)
+    val_items = collect(out, range(VAL_SEED, VAL_SEED + args.val_scenes), args.candidate_conf)
+    candidates = [i for i in items if i["score"] >= 0]
+    labelled = [i for i in items if i["score"] < 0]
+    if not candidates:
+        raise SystemExit(f"no pedestrian candidates in scenes {args.seed_base}..: nothing to train on")
+    model = PedestrianNet(width=args.width)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=5e-4)
+    ema = ModelEMA(model, decay=0.999, tau=200)
+    step, elapsed = 0, 0.0
+    ckpt_path = out / "last.pt"
+    if ckpt_path.exists():
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        ema.ema.load_state_dict(ck["ema"])
+        ema.updates, step, elapsed = ck["ema_updates"], ck["step"], ck["elapsed_s"]
+        _log(out, {"resumed": True, "step": step, "elapsed_s": elapsed})
+    else:
+        _log(out, {"candidates": len(candidates), "labelled": len(labelled), "val_items": len(val_items)})
+    budget_s = args.max_minutes * 60.0
+    start, last_save = time.time() - elapsed, time.time()
+    while True:
+        elapsed = time.time() - start
+        progress = max(step / args.steps, elapsed / budget_s) if budget_s > 0 else 1.0
+        if progress >= 1.0:
+            break
+        lr = args.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * progress))) * min(1.0, (step + 1) / 100)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        rng = np.random.default_rng([args.seed, step])  # per step: a resumed run draws what it would have
+        crops, boxes, targets = make_batch(candidates, labelled, args.batch, rng)
+        loss, cls, box = loss_of(model.train()(crops), boxes, targets, args.fit_iou, args.box_weight)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        ema.update(model)
+        step += 1
+        if step % 250 == 0:
+            _log(out, {"step": step, "elapsed_s": round(elapsed, 1), "lr": round(lr, 6), "cls": round(cls, 4),
+                       "box": round(box, 4), **validate(ema.ema, val_items)})
+        if time.time() - last_save > 300:
+            _save(ckpt_path, model, opt, ema, step, time.time() - start)
+            last_save = time.time()
+    _save(ckpt_path, model, opt, ema, step, time.time() - start)
+    figures = {"step": step, "minutes": round((time.time() - start) / 60, 1),
+               **validate(ema.ema, val_items)}
+    _log(out, {"done": True, **figures})
+    if args.export:
+        save_pedestrian_refiner(args.export, ema.ema, args.width,
+                                {"train": {"seed": args.seed, "batch": args.batch, "scenes": args.scenes,
+                                           "seed_base": args.seed_base, "candidate_conf": args.candidate_conf,
+                                           "candidates": len(candidates), "labelled": len(labelled),
+                                           "crop_heights": CROP_HEIGHTS, **figures}})
+    return ckpt_path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    train(parse_args(argv))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
