@@ -7,9 +7,9 @@ detection_node:
     objects_weights: ""       # two_models mode: model with classes "objects"
     signs_weights: ""         # two_models mode: model with classes "signs"
     conf_objects: 0.45        # score threshold of vehicle / traffic_light (best summed F1 on val seeds; yolov5_synth.md)
-    conf_pedestrians: 0.5     # score threshold of pedestrians (best F1 on val seeds)
+    conf_pedestrians: 0.55    # score threshold of pedestrians: the refiner's score (best F1 on val seeds; refiner_pedestrian.md)
     iou_objects: 0.45         # NMS IoU of the objects (or the single) model
-    conf_signs: 0.6           # score threshold of the sign classes (best F1 on val seeds)
+    conf_signs: 0.65          # score threshold of the signs: the refiner's score (best F1 on val seeds; refiner_sign.md)
     iou_signs: 0.45           # NMS IoU of the signs model (two_models mode)
     input_width: 0            # letterbox target [px]; 0 = the size stored in the weights (bundled: 1280x736)
     input_height: 0           # padded to a multiple of 32
@@ -25,7 +25,13 @@ detection_node:
     light_weights: ""         # "" = bundled perception_nodes/weights/regnety_lights.pt
     sign_classifier: true     # second stage: sign type from the full-resolution crop
     sign_weights: ""          # "" = bundled perception_nodes/weights/yolov5_synth_signs_cls.pt
-    pedestrian_refiner: true  # second stage: re-score and re-fit pedestrian candidates on enlarged crops
-    pedestrian_weights: ""    # "" = bundled perception_nodes/weights/pedestrian_refiner.pt
-    pedestrian_candidate_conf: 0.05  # detector score a pedestrian candidate needs (conf_pedestrians then applies to the refiner's score)
+    pedestrian_refiner: true  # second stage: re-score and re-fit pedestrian candidates on enlarged crops (refiner_pedestrian.md)
+    pedestrian_refiner_weights: ""   # "" = bundled perception_nodes/weights/refiner_pedestrian.pt
+    pedestrian_candidate_conf: 0.05  # detector score a pedestrian candidate needs; conf_pedestrians then applies to the refiner's score
+    sign_refiner: true        # the same for traffic signs (refiner_sign.md)
+    sign_refiner_weights: ""  # "" = bundled perception_nodes/weights/refiner_sign.pt
+    sign_candidate_conf: 0.2  # detector score a sign candidate needs; conf_signs then applies to the refiner's score
+    traffic_light_refiner: true       # the same for traffic lights (refiner_traffic_light.md)
+    traffic_light_refiner_weights: "" # "" = bundled perception_nodes/weights/refiner_traffic_light.pt
+    traffic_light_candidate_conf: 0.1 # detector score a light candidate needs; conf_objects then applies to the refiner's score
     hysteresis_frames: 3      # frames a new light colour must persist before it is reported; 1 = off

@@ -1,4 +1,4 @@
-"""CLI: `perception eval detection`, `train detector|pedestrians`, `bench detection`, `weights check yolov5`."""
+"""CLI: `perception eval detection`, `train detector|refiner`, `bench detection`, `weights check yolov5`."""
 from __future__ import annotations
 
 import argparse
@@ -33,11 +33,11 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     tr.add_argument("script_args", nargs=argparse.REMAINDER)
     tr.set_defaults(func=cmd_train)
     tp = groups["train"].add_parser(
-        "pedestrians", help="train the pedestrian refiner on the detector's candidates (args: see --help of "
-        "the script)", description="Runs perception_nodes.training.train_pedestrians; all further arguments "
+        "refiner", help="train a box refiner (pedestrians or signs) on the detector's candidates (args: see "
+        "--help of the script)", description="Runs perception_nodes.training.train_refiner; all further arguments "
         "go to it.", add_help=False, prefix_chars="+")
     tp.add_argument("script_args", nargs=argparse.REMAINDER)
-    tp.set_defaults(func=cmd_train_pedestrians)
+    tp.set_defaults(func=cmd_train_refiner)
 
     be = groups["bench"].add_parser(
         "detection", help="module FPS at 1280x720 (pre-processing + YOLOv5 + NMS + light classifier)")
@@ -86,9 +86,10 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
     p.add_argument("--light-weights", default=None)
     p.add_argument("--no-sign-classifier", action="store_true", help="keep the detector's own sign types")
     p.add_argument("--sign-weights", default=None)
-    p.add_argument("--no-pedestrian-refiner", action="store_true", help="keep the detector's own pedestrian boxes")
-    p.add_argument("--pedestrian-weights", default=None)
-    p.add_argument("--pedestrian-candidate-conf", type=float, default=None)
+    for category in ("pedestrian", "sign", "traffic-light"):
+        p.add_argument(f"--no-{category}-refiner", action="store_true", help=f"keep the detector's own {category} boxes")
+        p.add_argument(f"--{category}-refiner-weights", default=None)
+        p.add_argument(f"--{category}-candidate-conf", type=float, default=None)
     p.add_argument("--threads", type=int, default=threads)
 
 
@@ -112,6 +113,8 @@ def pipeline_params(args: argparse.Namespace) -> dict:
     p["light_classifier"] = p["light_classifier"] and not args.no_lights
     p["sign_classifier"] = p["sign_classifier"] and not args.no_sign_classifier
     p["pedestrian_refiner"] = p["pedestrian_refiner"] and not args.no_pedestrian_refiner
+    p["sign_refiner"] = p["sign_refiner"] and not args.no_sign_refiner
+    p["traffic_light_refiner"] = p["traffic_light_refiner"] and not args.no_traffic_light_refiner
     return p
 
 
@@ -180,8 +183,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     return main(args.script_args)
 
 
-def cmd_train_pedestrians(args: argparse.Namespace) -> int:
-    from perception_nodes.training.train_pedestrians import main
+def cmd_train_refiner(args: argparse.Namespace) -> int:
+    from perception_nodes.training.train_refiner import main
 
     return main(args.script_args)
 
@@ -201,7 +204,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     images = [render_scene(seed + k, camera=CameraModel()).image for k in range(min(args.frames, 10))]
     for image in images[:2]:  # warm-up
         pipeline(image)
-    totals, parts = [], {"pre": [], "net": [], "post": [], "pedestrians": [], "signs": [], "lights": []}
+    totals, parts = [], {"pre": [], "net": [], "post": [], "refiners": [], "signs": [], "lights": []}
     for k in range(args.frames):
         t0 = time.perf_counter()
         dets = pipeline(images[k % len(images)])
@@ -214,7 +217,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
                "median_ms": ms, "fps": 1000.0 / ms, **{f"{k}_ms": float(np.median(v)) for k, v in parts.items()},
                "light_classifier": pipeline.light_classifier is not None,
                "sign_classifier": pipeline.sign_classifier is not None,
-               "pedestrian_refiner": pipeline.pedestrian_refiner is not None}
+               "refiners": sorted(pipeline.refiners)}
     rows = [[k, figures[f"{k}_ms"]] for k in parts] + [["total", ms], ["FPS", figures["fps"]]]
     report.print_table(f"detection module at {figures['input']} ({figures['network_input']} network input, "
                        f"{args.threads} threads)", ["stage", "median ms"], rows)

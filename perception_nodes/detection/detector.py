@@ -25,7 +25,7 @@ from perception_nodes.models.yolov5 import SIZES, YOLOv5
 BUNDLE_FORMAT = "roadsense-yolov5"
 DEFAULT_INPUT_HW = (640, 640)  # detect.py's --imgsz when the weights do not say
 SIGN_CLASSIFIER_FILE = "yolov5_synth_signs_cls.pt"
-PEDESTRIAN_REFINER_FILE = "pedestrian_refiner.pt"
+REFINER_FILES = {c: f"refiner_{c}.pt" for c in ("pedestrian", "sign", "traffic_light")}  # bundled, per category
 DEPTH_BY_BOTTLENECKS = {1: 0.33, 2: 0.67, 3: 1.0}  # model.2 has round(3 * gd) bottlenecks
 
 
@@ -347,27 +347,27 @@ class DetectionPipeline:
     """All detectors on one image, then the sign-type and light-colour classifiers on their boxes."""
 
     def __init__(self, detectors: Sequence[YoloDetector], light_classifier: Any = None,
-                 sign_classifier: Any = None, sign_iou: float = 0.45, pedestrian_refiner: Any = None,
-                 pedestrian_conf: float = 0.5) -> None:
+                 sign_classifier: Any = None, sign_iou: float = 0.45,
+                 refiners: dict[str, tuple[Any, float]] | None = None) -> None:
         self.detectors = list(detectors)
         self.light_classifier = light_classifier
         self.sign_classifier = sign_classifier
         self.sign_iou = sign_iou
-        # with a refiner the detectors hand over pedestrian candidates; pedestrian_conf applies to its scores
-        self.pedestrian_refiner = pedestrian_refiner
-        self.pedestrian_conf = pedestrian_conf
+        # category -> (box refiner, score threshold): the detectors hand over that category's
+        # candidates, and the threshold applies to the refiner's scores
+        self.refiners = dict(refiners or {})
         for detector in self.detectors:
             if hasattr(detector, "merge_signs"):
-                detector.merge_signs = sign_classifier is not None
+                detector.merge_signs = sign_classifier is not None or "sign" in self.refiners
 
     def __call__(self, image_bgr: np.ndarray) -> Detections:
         parts = [d(image_bgr) for d in self.detectors]
         out = Detections.concat(parts)
         timings = {k: sum(p.timings_ms.get(k, 0.0) for p in parts) for k in ("pre", "net", "post")}
         t0 = time.perf_counter()
-        if self.pedestrian_refiner is not None:
-            out = self._refine_pedestrians(image_bgr, out)
-            timings["pedestrians"] = (time.perf_counter() - t0) * 1e3
+        for category, (refiner, conf) in self.refiners.items():
+            out = self._refine(image_bgr, out, category, refiner, conf)
+        timings["refiners"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         if self.sign_classifier is not None:
             out = self._retype_signs(image_bgr, out)
@@ -382,19 +382,20 @@ class DetectionPipeline:
         out.timings_ms = timings
         return out
 
-    def _refine_pedestrians(self, image_bgr: np.ndarray, dets: Detections) -> Detections:
-        """Pedestrian candidates re-scored and re-fitted by the second stage, then thresholded."""
-        is_ped = np.array([n == "pedestrian" for n in dets.labels], dtype=bool)
-        if not is_ped.any():
+    @staticmethod
+    def _refine(image_bgr: np.ndarray, dets: Detections, category: str, refiner: Any, conf: float) -> Detections:
+        """The category's candidates re-scored and re-fitted by its refiner, then thresholded."""
+        mine = np.array([of_category(n, category) for n in dets.labels], dtype=bool)
+        if not mine.any():
             return dets
-        idx = np.flatnonzero(is_ped)
-        kept, boxes, scores = self.pedestrian_refiner.refine(image_bgr, dets.boxes[idx], dets.scores[idx])
-        sure = scores >= self.pedestrian_conf
+        idx = np.flatnonzero(mine)
+        kept, boxes, scores = refiner.refine(image_bgr, dets.boxes[idx], dets.scores[idx])
+        sure = scores >= conf
         kept, boxes, scores = idx[kept[sure]], boxes[sure], scores[sure]
         h, w = image_bgr.shape[:2]
         boxes[:, [0, 2]] = boxes[:, [0, 2]].clip(0, w)
         boxes[:, [1, 3]] = boxes[:, [1, 3]].clip(0, h)
-        rest = np.flatnonzero(~is_ped)
+        rest = np.flatnonzero(~mine)
         order = np.concatenate((rest, kept))
         return Detections(np.concatenate((dets.boxes[rest], boxes)).astype(np.float32),
                           np.concatenate((dets.scores[rest], scores)).astype(np.float32),
@@ -453,34 +454,64 @@ def load_sign_classifier(weights: str | Path | None = None) -> tuple[Any, str | 
         return None, f"sign-type classifier not loaded ({error}); sign types come from the detector"
 
 
-def load_pedestrian_refiner(weights: str | Path | None = None) -> tuple[Any, str | None]:
-    """(refiner or None, warning or None): without it pedestrians are the detector's own boxes."""
-    from perception_nodes.detection.pedestrians import PedestrianRefiner
+def of_category(label: str, category: str) -> bool:
+    """A refiner category: "sign" = any of the 15 sign classes, otherwise the class itself."""
+    return label in classes.SIGN_CLASSES if category == "sign" else label == category
+
+
+def load_refiner(category: str, weights: str | Path | None = None) -> tuple[Any, str | None]:
+    """(refiner or None, warning or None): without it the category's boxes are the detector's own."""
+    from perception_nodes.detection.refiner import BoxRefiner
     from perception_nodes.paths import WEIGHTS_DIR
 
     try:
-        return PedestrianRefiner(weights or WEIGHTS_DIR / PEDESTRIAN_REFINER_FILE), None
+        refiner = BoxRefiner(weights or WEIGHTS_DIR / REFINER_FILES[category])
     except (FileNotFoundError, KeyError, ValueError, RuntimeError) as error:
-        return None, f"pedestrian refiner not loaded ({error}); pedestrians come from the detector alone"
+        return None, f"{category} refiner not loaded ({error}); {category} boxes come from the detector alone"
+    if refiner.category != category:
+        return None, f"{category} refiner not loaded ({weights} refines {refiner.category} boxes)"
+    return refiner, None
+
+
+def _hand_over(specs: Sequence[ModelSpec], category: str, candidate_conf: float) -> tuple[list[ModelSpec], float]:
+    """(specs whose threshold for the category is candidate_conf, the threshold they had), for a refiner."""
+    out, conf = [], None
+    for s in specs:
+        names = classes.CLASS_SETS.get(s.class_set, ())
+        if not any(of_category(n, category) for n in names):
+            out.append(s)
+        elif category != "sign":
+            conf = s.class_conf.get(category, s.conf) if conf is None else conf
+            out.append(replace(s, class_conf={**s.class_conf, category: candidate_conf}))
+        elif s.sign_conf is not None:  # a model of all classes: signs have their own threshold
+            conf = s.sign_conf if conf is None else conf
+            out.append(replace(s, sign_conf=candidate_conf))
+        else:  # the signs model
+            conf = s.conf if conf is None else conf
+            out.append(replace(s, conf=candidate_conf))
+    return out, conf
 
 
 def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_det: int = 300,
                    lights: bool = True, light_weights: str | Path | None = None,
                    signs: bool = True, sign_weights: str | Path | None = None,
                    coarse_scale: float = 0.0, coarse_min_height: float = 0.0, zoom: ZoomPass = ZoomPass(),
-                   pedestrians: bool = False, pedestrian_weights: str | Path | None = None,
-                   pedestrian_candidate_conf: float = 0.05) -> tuple[DetectionPipeline, list[str]]:
-    """Pipeline of the given models (+ the second stages when wanted); returns warnings to log."""
+                   refiners: Sequence[tuple[str, str | Path | None, float]] = ()
+                   ) -> tuple[DetectionPipeline, list[str]]:
+    """Pipeline of the given models (+ the second stages when wanted); returns warnings to log.
+
+    refiners: (category, weights or None = bundled, candidate score) for each box refiner wanted.
+    """
     warnings: list[str] = []
-    refiner, pedestrian_conf = None, 0.5
-    has_pedestrians = any("pedestrian" in classes.CLASS_SETS.get(s.class_set, ()) for s in specs)
-    if pedestrians and has_pedestrians:
-        refiner, warning = load_pedestrian_refiner(pedestrian_weights)
+    loaded: dict[str, tuple[Any, float]] = {}
+    for category, weights, candidate_conf in refiners:
+        if not any(of_category(n, category) for s in specs for n in classes.CLASS_SETS.get(s.class_set, ())):
+            continue
+        refiner, warning = load_refiner(category, weights)
         warnings += [warning] if warning else []
-    if refiner is not None:  # the detectors hand over candidates; the spec's threshold moves to the refiner
-        pedestrian_conf = next(s.class_conf.get("pedestrian", s.conf) for s in specs
-                               if "pedestrian" in classes.CLASS_SETS.get(s.class_set, ()))
-        specs = [replace(s, class_conf={**s.class_conf, "pedestrian": pedestrian_candidate_conf}) for s in specs]
+        if refiner is not None:
+            specs, conf = _hand_over(specs, category, candidate_conf)
+            loaded[category] = (refiner, conf)
     detectors = [build_detector(spec, input_hw, max_det, coarse_scale=coarse_scale,
                                 coarse_min_height=coarse_min_height, zoom=zoom) for spec in specs]
     light_classifier = sign_classifier = None
@@ -490,8 +521,7 @@ def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_de
     if signs and any(set(d.names) & set(classes.SIGN_CLASSES) for d in detectors):
         sign_classifier, warning = load_sign_classifier(sign_weights)
         warnings += [warning] if warning else []
-    return DetectionPipeline(detectors, light_classifier, sign_classifier, pedestrian_refiner=refiner,
-                             pedestrian_conf=pedestrian_conf), warnings
+    return DetectionPipeline(detectors, light_classifier, sign_classifier, refiners=loaded), warnings
 
 
 def pipeline_from_params(p: dict[str, Any]) -> tuple[DetectionPipeline, list[str]]:
@@ -502,5 +532,5 @@ def pipeline_from_params(p: dict[str, Any]) -> tuple[DetectionPipeline, list[str
                           coarse_scale=p["coarse_scale"], coarse_min_height=p["coarse_min_height"],
                           zoom=ZoomPass(float(p["zoom_factor"]), tuple(float(v) for v in p["zoom_band"]),
                                         float(p["zoom_max_height"]), tuple(p["zoom_classes"])),
-                          pedestrians=p["pedestrian_refiner"], pedestrian_weights=p["pedestrian_weights"] or None,
-                          pedestrian_candidate_conf=float(p["pedestrian_candidate_conf"]))
+                          refiners=[(c, p[f"{c}_refiner_weights"] or None, float(p[f"{c}_candidate_conf"]))
+                                    for c in REFINER_FILES if p[f"{c}_refiner"]])

@@ -65,8 +65,18 @@ PARAMS = [
     Param("sign_weights", "weights of the sign-type classifier; '' = bundled", read_only=True),
     Param("pedestrian_refiner", "re-score and re-fit pedestrian candidates on enlarged full-resolution crops "
           "(second stage); conf_pedestrians then applies to its scores", read_only=True),
-    Param("pedestrian_weights", "weights of the pedestrian refiner; '' = bundled", read_only=True),
+    Param("pedestrian_refiner_weights", "weights of the pedestrian refiner; '' = bundled", read_only=True),
     Param("pedestrian_candidate_conf", "detector score a pedestrian candidate needs to reach the refiner",
+          0.0, 1.0, read_only=True),
+    Param("sign_refiner", "re-score and re-fit sign candidates on enlarged full-resolution crops (second "
+          "stage); conf_signs then applies to its scores", read_only=True),
+    Param("sign_refiner_weights", "weights of the sign refiner; '' = bundled", read_only=True),
+    Param("sign_candidate_conf", "detector score a sign candidate needs to reach the refiner", 0.0, 1.0,
+          read_only=True),
+    Param("traffic_light_refiner", "re-score and re-fit traffic-light candidates on enlarged full-resolution "
+          "crops (second stage); conf_objects then applies to their scores", read_only=True),
+    Param("traffic_light_refiner_weights", "weights of the traffic-light refiner; '' = bundled", read_only=True),
+    Param("traffic_light_candidate_conf", "detector score a traffic-light candidate needs to reach the refiner",
           0.0, 1.0, read_only=True),
     Param("hysteresis_frames", "frames a new light colour must persist before it is reported; 1 = off",
           1, 100, read_only=True),

@@ -1,15 +1,15 @@
-"""Train the pedestrian refiner (detection.pedestrians.PedestrianNet) on the detector's own candidates.
+"""Train a box refiner (detection.refiner.RefinerNet) for pedestrians or signs on the detector's own candidates.
 
-    python -m perception_nodes.training.train_pedestrians --out runs/pedestrians --scenes 1200 \\
-        --max-minutes 40 --export perception_nodes/weights/pedestrian_refiner.pt
+    python -m perception_nodes.training.train_refiner --category pedestrian --out runs/refiner_pedestrian \\
+        --scenes 1200 --max-minutes 30 --export perception_nodes/weights/refiner_pedestrian.pt
 
 Data: synthetic-world train scenes (seeds --seed-base ..), each rendered at 1280x720 and run
-through the detection pipeline as configured in config/detection_node.yaml (bundled detector,
-all passes) with the pedestrian threshold lowered to --candidate-conf. Every pedestrian candidate
-it gives, and every labelled pedestrian, is cached with its neighbourhood (candidates/SEED.npz):
-- a candidate's target is the labelled pedestrian it overlaps most (none: a background box);
-- labelled pedestrians give extra samples, their boxes jittered like a detector's.
-Each batch: 70 % candidates, 30 % jittered labelled pedestrians, brightness / contrast jitter.
+through the detectors as configured in config/detection_node.yaml (bundled detector, all passes)
+with the category's threshold lowered to --candidate-conf. Every candidate of the category they
+give, and every labelled object of it, is cached with its neighbourhood (candidates/SEED.npz):
+- a candidate's target is the labelled object it overlaps most (none: a background box);
+- labelled objects give extra samples, their boxes jittered like a detector's.
+Each batch: 70 % candidates, 30 % jittered labelled objects, brightness / contrast jitter.
 Loss: BCE of the score towards the IoU of the re-fitted box (YOLOv5's objectness target), smooth
 L1 on the deltas of boxes with IoU >= --fit-iou. EMA of the weights is exported. Validation
 candidates (val seeds 1,000,000..) are logged (`validate`). Seeded, resumable (last.pt), time-boxed (--max-minutes).
@@ -27,24 +27,25 @@ import torch
 from torch import nn
 
 from perception_nodes.detection.letterbox import padded_window
-from perception_nodes.detection.pedestrians import (
-    CROP_HEIGHTS, PedestrianNet, crop_candidate, crop_region, crops_to_tensor, decode_deltas, encode_deltas,
-    save_pedestrian_refiner)
+from perception_nodes.detection.refiner import (
+    CROP_HW, WINDOW_HEIGHTS, RefinerNet, crop_candidate, crop_region, crops_to_tensor, decode_deltas, encode_deltas,
+    save_refiner)
 from perception_nodes.training.train_detector import ModelEMA, _log, _save, augment
 
 CONTEXT = 2.0        # a cached neighbourhood is this many crop windows wide and tall
 VAL_SEED = 1_000_000
-MIN_LABELLED_PX = 8  # labelled pedestrians shorter than this are neither targets nor extra positives
+MIN_LABELLED_PX = 8  # labelled objects shorter than this are neither targets nor extra samples
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default="runs/pedestrians", help="run folder (candidate cache, checkpoint, log)")
+    p.add_argument("--category", choices=tuple(CROP_HW), default="pedestrian")
+    p.add_argument("--out", default="runs/refiner_pedestrian", help="run folder (candidate cache, checkpoint, log)")
     p.add_argument("--scenes", type=int, default=1200, help="train scenes to collect candidates from")
     p.add_argument("--seed-base", type=int, default=0, help="first train scene seed")
     p.add_argument("--val-scenes", type=int, default=60, help="val scenes (seeds 1,000,000..) for the log")
     p.add_argument("--candidate-conf", type=float, default=0.05, help="detector score of a candidate")
-    p.add_argument("--fit-iou", type=float, default=0.2, help="boxes overlapping their pedestrian this much "
+    p.add_argument("--fit-iou", type=float, default=0.2, help="boxes overlapping their object this much "
                    "learn to re-fit onto it")
     p.add_argument("--width", type=int, default=16, help="network base width")
     p.add_argument("--batch", type=int, default=128)
@@ -59,61 +60,63 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 # ----------------------------------------------------------------------------- candidates
-def candidate_pipeline(candidate_conf: float):
-    """The node's default pipeline, without the classifiers, with pedestrians kept from candidate_conf."""
+def candidate_detectors(category: str, candidate_conf: float):
+    """The node's default detectors, their threshold for `category` lowered to candidate_conf, no refiner
+    (with the sign classifier's score merging, as the pipeline hands the refiner its candidates)."""
     from perception_nodes.detection.detector import pipeline_from_params
     from perception_nodes.nodes.common import load_defaults
 
     p = load_defaults("detection_node")
-    p.update(conf_pedestrians=candidate_conf, light_classifier=False, sign_classifier=False,
-             pedestrian_refiner=False)
+    conf_key = {"pedestrian": "conf_pedestrians", "sign": "conf_signs", "traffic_light": "conf_objects"}[category]
+    p.update({conf_key: candidate_conf, "light_classifier": False,
+              **{f"{c}_refiner": False for c in CROP_HW}})
     pipeline, _ = pipeline_from_params(p)
-    return pipeline
+    return pipeline.detectors
 
 
-def neighbourhood(image: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def neighbourhood(image: np.ndarray, box: np.ndarray, crop_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """(patch around the box's crop window, CONTEXT times its size; grey outside the image, origin xy)."""
-    xa, ya, xb, yb = crop_region(box)
+    xa, ya, xb, yb = crop_region(box, crop_hw)
     cx, cy, hw, hh = (xa + xb) / 2, (ya + yb) / 2, CONTEXT * (xb - xa) / 2, CONTEXT * (yb - ya) / 2
     x0, y0 = int(np.floor(cx - hw)), int(np.floor(cy - hh))
     return padded_window(image, x0, y0, int(np.ceil(cx + hw)), int(np.ceil(cy + hh))), np.array([x0, y0], np.float32)
 
 
-def frame_items(image: np.ndarray, pedestrians: np.ndarray, cand_boxes: np.ndarray,
-                cand_scores: np.ndarray) -> list[dict[str, Any]]:
-    """Cacheable items of one frame: candidates (score >= 0) and labelled pedestrians (score -1)."""
+def frame_items(image: np.ndarray, objects: np.ndarray, cand_boxes: np.ndarray, cand_scores: np.ndarray,
+                crop_hw: tuple[int, int]) -> list[dict[str, Any]]:
+    """Cacheable items of one frame: candidates (score >= 0) and labelled objects (score -1)."""
     from perception_nodes.detection.evaluate import _iou_matrix
 
     items = []
-    boxes = np.concatenate([cand_boxes.reshape(-1, 4), pedestrians.reshape(-1, 4)]).astype(np.float32)
-    scores = np.concatenate([cand_scores, -np.ones(len(pedestrians))]).astype(np.float32)
-    iou = _iou_matrix(boxes.astype(np.float64), pedestrians.reshape(-1, 4).astype(np.float64))
+    boxes = np.concatenate([cand_boxes.reshape(-1, 4), objects.reshape(-1, 4)]).astype(np.float32)
+    scores = np.concatenate([cand_scores, -np.ones(len(objects))]).astype(np.float32)
+    iou = _iou_matrix(boxes.astype(np.float64), objects.reshape(-1, 4).astype(np.float64))
     for box, score, row in zip(boxes, scores, iou):
-        best = int(row.argmax()) if len(pedestrians) else -1
-        target = pedestrians[best] if best >= 0 else np.full(4, np.nan, np.float32)
-        patch, origin = neighbourhood(image, box)
+        target = objects[int(row.argmax())] if len(objects) else np.full(4, np.nan, np.float32)
+        patch, origin = neighbourhood(image, box, crop_hw)
         items.append({"patch": patch, "box": box - np.tile(origin, 2), "target": target - np.tile(origin, 2),
                       "score": float(score)})
     return items
 
 
-def collect(out: Path, seeds: Sequence[int], candidate_conf: float) -> list[dict[str, Any]]:
+def collect(out: Path, seeds: Sequence[int], category: str, candidate_conf: float) -> list[dict[str, Any]]:
     """Items of the given scenes, from out/candidates/SEED.npz or made (and cached) now."""
+    from perception_nodes.detection.detector import Detections, of_category
     from perception_nodes.synth import CameraModel, render_scene
 
     cache = out / "candidates"
     cache.mkdir(parents=True, exist_ok=True)
-    pipeline, camera, items, made, t0 = None, CameraModel(), [], 0, time.time()
+    detectors, camera, items, made, t0 = None, CameraModel(), [], 0, time.time()
     for seed in seeds:
         path = cache / f"{seed}.npz"
         if not path.exists():
-            pipeline = pipeline or candidate_pipeline(candidate_conf)
+            detectors = detectors or candidate_detectors(category, candidate_conf)
             frame = render_scene(seed, camera=camera)
-            dets = pipeline(frame.image)
-            ped = np.array([d == "pedestrian" for d in dets.labels], bool)
-            gt = np.array([o.box for o in frame.objects if o.label == "pedestrian"], np.float32).reshape(-1, 4)
+            dets = Detections.concat([d(frame.image) for d in detectors])
+            mine = np.array([of_category(n, category) for n in dets.labels], bool)
+            gt = np.array([o.box for o in frame.objects if of_category(o.label, category)], np.float32).reshape(-1, 4)
             gt = gt[gt[:, 3] - gt[:, 1] >= MIN_LABELLED_PX]
-            _save_items(path, frame_items(frame.image, gt, dets.boxes[ped], dets.scores[ped]))
+            _save_items(path, frame_items(frame.image, gt, dets.boxes[mine], dets.scores[mine], CROP_HW[category]))
             made += 1
             if made % 100 == 0:
                 print(f"  candidates: {made} scenes rendered and detected ({time.time() - t0:.0f} s)", flush=True)
@@ -155,9 +158,9 @@ def jitter(box: np.ndarray, rng: np.random.Generator, shift: float, scale: float
     return np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], np.float32)
 
 
-def make_batch(candidates: list, labelled: list, batch: int, rng: np.random.Generator
+def make_batch(candidates: list, labelled: list, batch: int, rng: np.random.Generator, crop_hw: tuple[int, int]
                ) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
-    """(crops, their boxes N x 4, the boxes of their pedestrians N x 4, NaN for none), patch coordinates."""
+    """(crops, their boxes N x 4, the boxes of their objects N x 4, NaN for none), patch coordinates."""
     crops, boxes, targets = [], [], []
     for _ in range(batch):
         if labelled and rng.random() < 0.3:
@@ -168,13 +171,13 @@ def make_batch(candidates: list, labelled: list, batch: int, rng: np.random.Gene
             box = jitter(item["box"], rng, 0.03, 0.05)
         boxes.append(box)
         targets.append(item["target"])
-        crops.append(augment(crop_candidate(item["patch"], box), rng))
+        crops.append(augment(crop_candidate(item["patch"], box, crop_hw), rng))
     return crops_to_tensor(np.stack(crops)), np.stack(boxes), np.stack(targets)
 
 
 def loss_of(out: torch.Tensor, boxes: np.ndarray, targets: np.ndarray, fit_iou: float,
             box_weight: float) -> tuple[torch.Tensor, float, float]:
-    """Score: BCE towards the IoU of the re-fitted box with its pedestrian (0 for none), as YOLOv5's
+    """Score: BCE towards the IoU of the re-fitted box with its object (0 for none), as YOLOv5's
     objectness, so a score ranks boxes by how well they fit; box: smooth L1 on the deltas of the
     boxes with IoU >= fit_iou."""
     refit = decode_deltas(boxes, out[:, 1:].detach().numpy())
@@ -197,7 +200,8 @@ def validate(model: nn.Module, items: list) -> dict[str, float]:
     if not cands:
         return {}
     boxes, targets = np.stack([i["box"] for i in cands]), np.stack([i["target"] for i in cands])
-    out = model.eval()(crops_to_tensor(np.stack([crop_candidate(i["patch"], i["box"]) for i in cands]))).numpy()
+    crops = [crop_candidate(i["patch"], i["box"], model.crop_hw) for i in cands]
+    out = model.eval()(crops_to_tensor(np.stack(crops))).numpy()
     before, after = paired_iou(boxes, targets), paired_iou(decode_deltas(boxes, out[:, 1:]), targets)
     near = before >= 0.3
     return {"val_agree": round(float(((out[:, 0] > 0) == (after >= 0.5)).mean()), 4), "val_near": int(near.sum()),
@@ -211,13 +215,14 @@ def train(args: argparse.Namespace) -> Path:
     torch.manual_seed(args.seed)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    items = collect(out, range(args.seed_base, args.seed_base + args.scenes), args.candidate_conf)
-    val_items = collect(out, range(VAL_SEED, VAL_SEED + args.val_scenes), args.candidate_conf)
+    items = collect(out, range(args.seed_base, args.seed_base + args.scenes), args.category, args.candidate_conf)
+    val_items = collect(out, range(VAL_SEED, VAL_SEED + args.val_scenes), args.category, args.candidate_conf)
     candidates = [i for i in items if i["score"] >= 0]
     labelled = [i for i in items if i["score"] < 0]
     if not candidates:
-        raise SystemExit(f"no pedestrian candidates in scenes {args.seed_base}..: nothing to train on")
-    model = PedestrianNet(width=args.width)
+        raise SystemExit(f"no {args.category} candidates in scenes {args.seed_base}..: nothing to train on")
+    crop_hw = CROP_HW[args.category]
+    model = RefinerNet(args.width, crop_hw)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=5e-4)
     ema = ModelEMA(model, decay=0.999, tau=200)
     step, elapsed = 0, 0.0
@@ -242,7 +247,7 @@ def train(args: argparse.Namespace) -> Path:
         for group in opt.param_groups:
             group["lr"] = lr
         rng = np.random.default_rng([args.seed, step])  # per step: a resumed run draws what it would have
-        crops, boxes, targets = make_batch(candidates, labelled, args.batch, rng)
+        crops, boxes, targets = make_batch(candidates, labelled, args.batch, rng, crop_hw)
         loss, cls, box = loss_of(model.train()(crops), boxes, targets, args.fit_iou, args.box_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -260,11 +265,11 @@ def train(args: argparse.Namespace) -> Path:
                **validate(ema.ema, val_items)}
     _log(out, {"done": True, **figures})
     if args.export:
-        save_pedestrian_refiner(args.export, ema.ema, args.width,
-                                {"train": {"seed": args.seed, "batch": args.batch, "scenes": args.scenes,
-                                           "seed_base": args.seed_base, "candidate_conf": args.candidate_conf,
-                                           "candidates": len(candidates), "labelled": len(labelled),
-                                           "crop_heights": CROP_HEIGHTS, **figures}})
+        save_refiner(args.export, ema.ema, args.width, args.category,
+                     {"train": {"seed": args.seed, "batch": args.batch, "scenes": args.scenes,
+                                "seed_base": args.seed_base, "candidate_conf": args.candidate_conf,
+                                "candidates": len(candidates), "labelled": len(labelled),
+                                "window_heights": WINDOW_HEIGHTS, **figures}})
     return ckpt_path
 
 

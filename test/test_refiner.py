@@ -1,4 +1,4 @@
-"""Pedestrian refiner (second stage): box coding, sub-pixel crops, pipeline plumbing, loading, training."""
+"""Box refiners (second stage): box coding, sub-pixel crops, pipeline plumbing, loading, training."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,7 +8,9 @@ import pytest
 import torch
 
 from perception_nodes import classes
-from perception_nodes.detection import pedestrians as P
+from perception_nodes.detection import refiner as P
+
+PED_HW = P.CROP_HW["pedestrian"]
 
 
 def test_deltas_round_trip_and_clamp() -> None:
@@ -31,22 +33,22 @@ def _bar_image() -> np.ndarray:
 
 def test_crop_keeps_the_sub_pixel_position_of_small_boxes() -> None:
     image = _bar_image()
-    crop = P.crop_candidate(image, (100, 50, 106, 65)).mean(2)
-    assert crop.shape == P.CROP_HW
+    crop = P.crop_candidate(image, (100, 50, 106, 65), PED_HW).mean(2)
+    assert crop.shape == PED_HW
     # window: 22.5 px tall from y 46.25, 11.25 px wide from x 97.19; 64 / 22.5 = 2.84 px per px
     rows = np.flatnonzero(crop[:, 16] > 128)
     cols = np.flatnonzero(crop[32] > 128)
     assert abs(rows[0] - 10.7) <= 1 and abs(rows[-1] - 52.6) <= 1
     assert abs(cols[0] - 8.0) <= 1 and abs(cols[-1] - 24.0) <= 1
-    shifted = P.crop_candidate(image, (100.5, 50, 106.5, 65)).mean(2)
+    shifted = P.crop_candidate(image, (100.5, 50, 106.5, 65), PED_HW).mean(2)
     assert abs(np.flatnonzero(shifted[32] > 128)[0] - (cols[0] - 1.4)) <= 1  # half a pixel moves it 1.4 px
-    outside = P.crop_candidate(image, (-30, -40, -20, -10))
+    outside = P.crop_candidate(image, (-30, -40, -20, -10), PED_HW)
     assert (outside == 114).all()  # grey off the image, as at the image border
-    large = P.crop_candidate(np.full((720, 1280, 3), 60, np.uint8), (400, 100, 480, 400))
-    assert large.shape[:2] == P.CROP_HW and (large == 60).all()
+    large = P.crop_candidate(np.full((720, 1280, 3), 60, np.uint8), (400, 100, 480, 400), PED_HW)
+    assert large.shape[:2] == PED_HW and (large == 60).all()
 
 
-def test_pipeline_hands_pedestrian_candidates_to_the_refiner() -> None:
+def test_pipeline_hands_a_categorys_candidates_to_its_refiner() -> None:
     from perception_nodes.detection.detector import DetectionPipeline, Detections
 
     boxes = np.array([[10, 10, 16, 25], [11, 10, 17, 25], [50, 50, 56, 65], [100, 100, 150, 150]], np.float32)
@@ -64,19 +66,19 @@ def test_pipeline_hands_pedestrian_candidates_to_the_refiner() -> None:
             # keeps candidates 0 and 2 (1 merged into 0), moves them a pixel, scores 0.8 and 0.4
             return np.array([0, 2]), b[[0, 2]] + 1.0, np.array([0.8, 0.4], np.float32)
 
-    out = DetectionPipeline([FakeDetector()], pedestrian_refiner=FakeRefiner(), pedestrian_conf=0.5)(
+    out = DetectionPipeline([FakeDetector()], refiners={"pedestrian": (FakeRefiner(), 0.5)})(
         np.zeros((200, 200, 3), np.uint8))
     assert out.labels == ["vehicle", "pedestrian"]
     assert np.allclose(out.boxes[1], boxes[0] + 1.0) and np.isclose(out.scores[1], 0.8)
-    assert np.allclose(out.boxes[0], boxes[3]) and "pedestrians" in out.timings_ms
+    assert np.allclose(out.boxes[0], boxes[3]) and "refiners" in out.timings_ms
 
 
 def test_refiner_bundle_loads_and_refines(tmp_path: Path) -> None:
     torch.manual_seed(0)
     path = tmp_path / "refiner.pt"
-    P.save_pedestrian_refiner(path, P.PedestrianNet(width=8), 8, {"score_power": 0.5})
-    refiner = P.PedestrianRefiner(path)
-    assert refiner.score_power == 0.5
+    P.save_refiner(path, P.RefinerNet(8, PED_HW), 8, "pedestrian", {"score_power": 0.5})
+    refiner = P.BoxRefiner(path)
+    assert refiner.score_power == 0.5 and refiner.category == "pedestrian" and refiner.model.crop_hw == PED_HW
     image = _bar_image()
     cands = np.array([[100, 50, 106, 65], [100.5, 50, 106.5, 65], [20, 20, 26, 35]], np.float32)
     kept, boxes, scores = refiner.refine(image, cands, np.array([0.9, 0.8, 0.2], np.float32))
@@ -85,61 +87,71 @@ def test_refiner_bundle_loads_and_refines(tmp_path: Path) -> None:
     empty = refiner.refine(image, np.zeros((0, 4), np.float32), np.zeros(0, np.float32))
     assert all(len(a) == 0 for a in empty)
     with pytest.raises(FileNotFoundError, match="missing.pt"):
-        P.PedestrianRefiner(tmp_path / "missing.pt")
+        P.BoxRefiner(tmp_path / "missing.pt")
     torch.save({"state_dict": {}}, tmp_path / "other.pt")
-    with pytest.raises(ValueError, match="not a pedestrian refiner bundle"):
-        P.PedestrianRefiner(tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a box refiner bundle"):
+        P.BoxRefiner(tmp_path / "other.pt")
+    sign_path = tmp_path / "sign.pt"
+    P.save_refiner(sign_path, P.RefinerNet(8, P.CROP_HW["sign"]), 8, "sign")
+    _, sign_boxes, _ = P.BoxRefiner(sign_path).refine(image, cands, np.ones(3, np.float32))
+    assert sign_boxes.shape[1] == 4
 
 
-def test_missing_refiner_weights_warn_and_keep_the_detector_threshold(tmp_path: Path) -> None:
+def test_refiners_take_over_the_thresholds_or_warn_and_leave_them(tmp_path: Path) -> None:
     from perception_nodes.detection.detector import ModelSpec, build_pipeline, save_bundle
     from perception_nodes.models.yolov5 import YOLOv5
 
     weights = tmp_path / "tiny.pt"
     save_bundle(weights, YOLOv5(nc=len(classes.ALL_CLASSES), size="n", width_multiple=0.125),
                 classes.ALL_CLASSES, "all", (64, 96))
-    spec = ModelSpec(weights, "all", 0.4, class_conf={"pedestrian": 0.5})
-    pipeline, warnings = build_pipeline([spec], (64, 96), lights=False, signs=False, pedestrians=True,
-                                        pedestrian_weights=tmp_path / "none.pt")
-    assert pipeline.pedestrian_refiner is None and any("none.pt" in w for w in warnings)
-    assert np.isclose(float(pipeline.detectors[0].conf[classes.ALL_CLASSES.index("pedestrian")]), 0.5)
-    P.save_pedestrian_refiner(tmp_path / "ok.pt", P.PedestrianNet(width=8), 8)
-    pipeline, warnings = build_pipeline([spec], (64, 96), lights=False, signs=False, pedestrians=True,
-                                        pedestrian_weights=tmp_path / "ok.pt", pedestrian_candidate_conf=0.05)
-    assert pipeline.pedestrian_refiner is not None and not warnings and pipeline.pedestrian_conf == 0.5
-    assert np.isclose(float(pipeline.detectors[0].conf[classes.ALL_CLASSES.index("pedestrian")]), 0.05)
-    assert np.isclose(float(pipeline.detectors[0].conf[classes.ALL_CLASSES.index("vehicle")]), 0.4)
+    spec = ModelSpec(weights, "all", 0.4, sign_conf=0.6, class_conf={"pedestrian": 0.5})
+    conf_of = lambda pipeline, name: float(pipeline.detectors[0].conf[classes.ALL_CLASSES.index(name)])  # noqa: E731
+    pipeline, warnings = build_pipeline([spec], (64, 96), lights=False, signs=False,
+                                        refiners=[("pedestrian", tmp_path / "none.pt", 0.05)])
+    assert not pipeline.refiners and any("none.pt" in w for w in warnings)
+    assert np.isclose(conf_of(pipeline, "pedestrian"), 0.5)
+    P.save_refiner(tmp_path / "ped.pt", P.RefinerNet(8, PED_HW), 8, "pedestrian")
+    P.save_refiner(tmp_path / "sign.pt", P.RefinerNet(8, P.CROP_HW["sign"]), 8, "sign")
+    pipeline, warnings = build_pipeline([spec], (64, 96), lights=False, signs=False,
+                                        refiners=[("pedestrian", tmp_path / "ped.pt", 0.05),
+                                                  ("sign", tmp_path / "sign.pt", 0.2)])
+    assert not warnings and pipeline.refiners["pedestrian"][1] == 0.5 and pipeline.refiners["sign"][1] == 0.6
+    assert np.isclose(conf_of(pipeline, "pedestrian"), 0.05) and np.isclose(conf_of(pipeline, "stop"), 0.2)
+    assert np.isclose(conf_of(pipeline, "vehicle"), 0.4) and pipeline.detectors[0].merge_signs
+    _, warnings = build_pipeline([spec], (64, 96), lights=False, signs=False,
+                                 refiners=[("sign", tmp_path / "ped.pt", 0.2)])
+    assert any("refines pedestrian boxes" in w for w in warnings)  # a pedestrian refiner is no sign refiner
 
 
 def test_training_collects_candidates_resumes_and_exports(tmp_path: Path) -> None:
-    from perception_nodes.training import train_pedestrians as T
+    from perception_nodes.training import train_refiner as T
 
     out = tmp_path / "run"
     args = ["--out", str(out), "--scenes", "2", "--val-scenes", "1", "--batch", "8", "--width", "8",
             "--threads", "1", "--seed", "3"]
-    T.main(args + ["--steps", "2"])
+    T.main(args + ["--steps", "2", "--category", "sign"])
     assert sorted(p.name for p in (out / "candidates").iterdir()) == ["0.npz", "1.npz", "1000000.npz"]
     assert torch.load(out / "last.pt", weights_only=True)["step"] == 2
-    T.main(args + ["--steps", "4", "--export", str(tmp_path / "r.pt")])
+    T.main(args + ["--steps", "4", "--category", "sign", "--export", str(tmp_path / "r.pt")])
     assert torch.load(out / "last.pt", weights_only=True)["step"] == 4  # resumed at 2, not restarted
     assert '"resumed": true' in (out / "log.jsonl").read_text()
     bundle = torch.load(tmp_path / "r.pt", weights_only=True)
     assert bundle["train"]["step"] == 4 and bundle["train"]["seed"] == 3
-    P.PedestrianRefiner(tmp_path / "r.pt")
+    assert P.BoxRefiner(tmp_path / "r.pt").category == "sign"
 
 
 def test_batches_and_the_iou_target_of_the_score() -> None:
-    from perception_nodes.training.train_pedestrians import frame_items, loss_of, make_batch, paired_iou
+    from perception_nodes.training.train_refiner import frame_items, loss_of, make_batch, paired_iou
 
     image = _bar_image()
     gt = np.array([[100, 50, 106, 65]], np.float32)
     cands = np.array([[100, 50, 106, 65], [20, 20, 26, 35]], np.float32)
-    items = frame_items(image, gt, cands, np.array([0.4, 0.3], np.float32))
+    items = frame_items(image, gt, cands, np.array([0.4, 0.3], np.float32), PED_HW)
     assert [i["score"] for i in items] == pytest.approx([0.4, 0.3, -1.0])
     assert np.allclose(items[0]["box"], items[0]["target"])  # in patch coordinates, same shift
     assert np.isclose(paired_iou(items[1]["box"][None], items[1]["target"][None])[0], 0.0)
-    crops, boxes, targets = make_batch(items[:2], items[2:], 32, np.random.default_rng(0))
-    assert crops.shape == (32, 3, *P.CROP_HW) and boxes.shape == targets.shape == (32, 4)
+    crops, boxes, targets = make_batch(items[:2], items[2:], 32, np.random.default_rng(0), PED_HW)
+    assert crops.shape == (32, 3, *PED_HW) and boxes.shape == targets.shape == (32, 4)
     # a network that leaves boxes where they are: the score's target is each box's own IoU
     out = torch.zeros(32, 5, requires_grad=True)
     loss, cls, box = loss_of(out, boxes, targets, 0.2, 2.0)
@@ -150,7 +162,7 @@ def test_batches_and_the_iou_target_of_the_score() -> None:
     assert fit.any() and (~fit).any() and (out.grad[~fit, 1:] == 0).all() and box > 0
 
 
-@pytest.mark.parametrize("command, script_doc", [("detector", "Train YOLOv5"), ("pedestrians", "Train the pedestrian")])
+@pytest.mark.parametrize("command, script_doc", [("detector", "Train YOLOv5"), ("refiner", "Train a box refiner")])
 def test_train_commands_pass_help_through_to_their_script(command: str, script_doc: str,
                                                           capsys: pytest.CaptureFixture) -> None:
     from perception_nodes.cli import main

@@ -1,10 +1,12 @@
-"""Second stage for pedestrians: re-score and re-fit each candidate box on an enlarged full-resolution crop.
+"""Second stage for small objects: re-score and re-fit each candidate box on an enlarged full-resolution crop.
 
-Why: most pedestrians the detector misses are 12-30 px tall. It usually has a candidate on them,
-but scored under the threshold or placed a pixel or two off — at 6 px width one pixel costs 15 %
-of the IoU (yolov5_synth.md). This small network sees each candidate's neighbourhood enlarged to
-64 x 32 px, says whether it is a pedestrian and moves the box onto it; NMS and the threshold then
-run on its scores and boxes. No rclpy.
+Why: most pedestrians the detector misses are 12-30 px tall and most signs it misses 12-15 px. It
+usually has a candidate on them, but scored under the threshold or placed a pixel or two off — at
+6 px width one pixel costs 15 % of the IoU (yolov5_synth.md). This small network sees each
+candidate's neighbourhood enlarged (pedestrians and traffic lights 64 x 32 px, signs 32 x 32), says
+how well a box fits an object there and moves the box onto it; NMS and the threshold then run on its
+scores and boxes. One network per category (refiner_pedestrian.pt, refiner_sign.pt,
+refiner_traffic_light.pt). No rclpy.
 """
 from __future__ import annotations
 
@@ -20,9 +22,9 @@ from perception_nodes.detection.letterbox import PAD_COLOUR, padded_window
 from perception_nodes.detection.nms import nms
 from perception_nodes.models.fold_bn import fold_batchnorm
 
-BUNDLE_FORMAT = "roadsense-pedestrian-refiner"
-CROP_HW = (64, 32)       # network input (H x W)
-CROP_HEIGHTS = 1.5       # the crop is this many box heights tall, half as wide, centred on the box
+BUNDLE_FORMAT = "roadsense-box-refiner"
+CROP_HW = {"pedestrian": (64, 32), "sign": (32, 32), "traffic_light": (64, 32)}  # network input (H x W) per category
+WINDOW_HEIGHTS = 1.5     # the crop window is this many box heights tall, as wide as CROP_HW's aspect
 MAX_LOG_SCALE = 1.0      # predicted size changes are clamped to e^+-1
 
 
@@ -30,38 +32,40 @@ def _block(c1: int, c2: int, stride: int) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(c1, c2, 3, stride, 1, bias=False), nn.BatchNorm2d(c2), nn.SiLU())
 
 
-class PedestrianNet(nn.Module):
-    """64x32 RGB crop -> [logit "a pedestrian is here", dx, dy, dlog w, dlog h] (see encode_deltas)."""
+class RefinerNet(nn.Module):
+    """H x W RGB crop -> [score logit (how well the re-fitted box fits an object), dx, dy, dlog w, dlog h]
+    (see encode_deltas); H and W multiples of 8."""
 
-    def __init__(self, width: int = 16) -> None:
+    def __init__(self, width: int = 16, crop_hw: tuple[int, int] = CROP_HW["pedestrian"]) -> None:
         super().__init__()
-        w = width
+        w, self.crop_hw = width, tuple(crop_hw)
         self.features = nn.Sequential(_block(3, w, 1), _block(w, 2 * w, 2), _block(2 * w, 2 * w, 1),
                                       _block(2 * w, 4 * w, 2), _block(4 * w, 4 * w, 1), _block(4 * w, 4 * w, 2))
-        # flattened, not pooled: where the person is in the crop is what the box needs
-        self.head = nn.Sequential(nn.Flatten(), nn.Linear(4 * w * (CROP_HW[0] // 8) * (CROP_HW[1] // 8), 128),
+        # flattened, not pooled: where the object is in the crop is what the box needs
+        self.head = nn.Sequential(nn.Flatten(), nn.Linear(4 * w * (crop_hw[0] // 8) * (crop_hw[1] // 8), 128),
                                   nn.SiLU(), nn.Linear(128, 5))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.head(self.features(x))
 
 
-def crop_region(box: Sequence[float]) -> tuple[float, float, float, float]:
-    """The crop window of a candidate box: CROP_HEIGHTS box heights tall, half as wide, same centre."""
+def crop_region(box: Sequence[float], crop_hw: tuple[int, int]) -> tuple[float, float, float, float]:
+    """The crop window of a candidate box: WINDOW_HEIGHTS box heights tall, crop_hw's aspect, same centre."""
     x0, y0, x1, y1 = (float(v) for v in box)
-    cx, cy, h = (x0 + x1) / 2, (y0 + y1) / 2, max(y1 - y0, 1.0) * CROP_HEIGHTS
-    return cx - h / 4, cy - h / 2, cx + h / 4, cy + h / 2
+    cx, cy, h = (x0 + x1) / 2, (y0 + y1) / 2, max(y1 - y0, 1.0) * WINDOW_HEIGHTS
+    w = h * crop_hw[1] / crop_hw[0]
+    return cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2
 
 
-def crop_candidate(image_bgr: np.ndarray, box: Sequence[float]) -> np.ndarray:
-    """CROP_HW BGR crop of the candidate's window (grey outside the image).
+def crop_candidate(image_bgr: np.ndarray, box: Sequence[float], crop_hw: tuple[int, int]) -> np.ndarray:
+    """crop_hw BGR crop of the candidate's window (grey outside the image).
 
-    Enlarging (boxes under ~43 px, nearly all candidates) is an affine warp, so the window's
+    Enlarging (pedestrians under ~43 px, signs under ~21 px: nearly all candidates) is an affine warp, so the window's
     sub-pixel position is kept: at 6 px width a pixel of offset is 15 % of the IoU. Shrinking
     cuts the whole-pixel window and area-averages it.
     """
-    xa, ya, xb, yb = crop_region(box)
-    out_h, out_w = CROP_HW
+    xa, ya, xb, yb = crop_region(box, crop_hw)
+    out_h, out_w = crop_hw
     sx, sy = out_w / (xb - xa), out_h / (yb - ya)
     if sy >= 1.0:
         # output pixel centre u maps to input x = xa + (u + 0.5) / sx - 0.5 (pixel-centre convention)
@@ -73,7 +77,7 @@ def crop_candidate(image_bgr: np.ndarray, box: Sequence[float]) -> np.ndarray:
 
 
 def crops_to_tensor(crops_bgr: np.ndarray) -> torch.Tensor:
-    """N x 64 x 32 x 3 uint8 BGR -> N x 3 x 64 x 32 float RGB in [0, 1]."""
+    """N x H x W x 3 uint8 BGR -> N x 3 x H x W float RGB in [0, 1]."""
     rgb = np.ascontiguousarray(np.asarray(crops_bgr)[..., ::-1])
     return torch.from_numpy(rgb).permute(0, 3, 1, 2).float().div_(255.0)
 
@@ -98,21 +102,22 @@ def decode_deltas(boxes: np.ndarray, deltas: np.ndarray) -> np.ndarray:
     return np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], 1).astype(np.float32)
 
 
-class PedestrianRefiner:
-    """Candidates (boxes, detector scores) -> re-fitted boxes and scores, one box per pedestrian.
+class BoxRefiner:
+    """Candidates of one category (boxes, detector scores) -> re-fitted boxes and scores, one box per object.
 
-    score = p ** score_power * detector_score ** (1 - score_power), p the network's probability;
+    score = p ** score_power * detector_score ** (1 - score_power), p the network's score;
     then NMS at `iou` over the re-fitted boxes.
     """
 
     def __init__(self, weights: str | Path, score_power: float | None = None, iou: float = 0.45) -> None:
         path = Path(weights)
         if not path.is_file():
-            raise FileNotFoundError(f"pedestrian refiner weights not found: {path}")
+            raise FileNotFoundError(f"box refiner weights not found: {path}")
         bundle = torch.load(path, map_location="cpu", weights_only=True)
         if not isinstance(bundle, dict) or bundle.get("format") != BUNDLE_FORMAT:
-            raise ValueError(f"{path}: not a pedestrian refiner bundle (format {BUNDLE_FORMAT})")
-        self.model = PedestrianNet(width=int(bundle.get("width", 16)))
+            raise ValueError(f"{path}: not a box refiner bundle (format {BUNDLE_FORMAT})")
+        self.category = str(bundle["category"])
+        self.model = RefinerNet(int(bundle["width"]), tuple(int(v) for v in bundle["crop_hw"]))
         self.model.load_state_dict({k: v.float() if v.is_floating_point() else v
                                     for k, v in bundle["state_dict"].items()}, strict=True)
         fold_batchnorm(self.model.eval())
@@ -121,11 +126,11 @@ class PedestrianRefiner:
 
     @torch.inference_mode()
     def predict(self, image_bgr: np.ndarray, boxes_xyxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(re-fitted boxes N x 4, pedestrian probabilities N) for candidate boxes."""
+        """(re-fitted boxes N x 4, the network's scores N) for candidate boxes."""
         boxes = np.asarray(boxes_xyxy, np.float32).reshape(-1, 4)
         if not len(boxes):
             return boxes, np.zeros(0, np.float32)
-        crops = np.stack([crop_candidate(image_bgr, b) for b in boxes])
+        crops = np.stack([crop_candidate(image_bgr, b, self.model.crop_hw) for b in boxes])
         out = self.model(crops_to_tensor(crops)).numpy()
         return decode_deltas(boxes, out[:, 1:]), (1.0 / (1.0 + np.exp(-out[:, 0]))).astype(np.float32)
 
@@ -141,6 +146,7 @@ class PedestrianRefiner:
         return keep, boxes[keep], score[keep]
 
 
-def save_pedestrian_refiner(path: str | Path, model: PedestrianNet, width: int, extra: dict | None = None) -> None:
+def save_refiner(path: str | Path, model: RefinerNet, width: int, category: str, extra: dict | None = None) -> None:
     sd = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
-    torch.save({"format": BUNDLE_FORMAT, "state_dict": sd, "width": width, **(extra or {})}, path)
+    torch.save({"format": BUNDLE_FORMAT, "state_dict": sd, "width": width, "category": category,
+                "crop_hw": list(model.crop_hw), **(extra or {})}, path)
