@@ -170,3 +170,26 @@ def test_train_commands_pass_help_through_to_their_script(command: str, script_d
     with pytest.raises(SystemExit) as stop:
         main(["train", command, "--help"])
     assert stop.value.code == 0 and script_doc in capsys.readouterr().out
+
+
+def test_bundled_refiners_against_the_detector_alone_on_a_val_slice() -> None:
+    """The bundled pedestrian and sign refiners against the detector alone on 30 val scenes
+    (1,000,240..269, used for no choice), each at its tuned thresholds (config/, yolov5_synth.md).
+    Measured: signs 0.986 / 0.986 and 0.955 / 0.925 (two halves, refined / alone), pedestrians 0.881 /
+    0.885 and 0.901 / 0.904 — on 120-scene val ranges the pedestrians gain 0.03-0.04, on 30 scenes the
+    gain is within noise, so pedestrians must merely not lose (a broken refiner loses far more)."""
+    from perception_nodes.detection.detector import pipeline_from_params
+    from perception_nodes.detection.evaluate import evaluate_detection
+    from perception_nodes.nodes.common import load_defaults
+
+    torch.set_num_threads(1)
+    p = {**load_defaults("detection_node"), "light_classifier": False, "traffic_light_refiner": False}
+    with_refiners, _ = pipeline_from_params(p)
+    assert {"pedestrian", "sign"} <= set(with_refiners.refiners)
+    alone, _ = pipeline_from_params({**p, "pedestrian_refiner": False, "sign_refiner": False,
+                                     "conf_pedestrians": 0.5, "conf_signs": 0.6})
+    scores = {name: evaluate_detection(pipe, 1_000_240, 30)["per_class"]
+              for name, pipe in (("refined", with_refiners), ("alone", alone))}
+    assert scores["refined"]["signs"]["f1"] > scores["alone"]["signs"]["f1"] + 0.005, scores
+    assert scores["refined"]["pedestrians"]["f1"] > scores["alone"]["pedestrians"]["f1"] - 0.02, scores
+    assert scores["refined"]["vehicles"] == scores["alone"]["vehicles"]  # other categories untouched

@@ -56,6 +56,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--export", default=None, help="write the EMA weights bundle (fp16) here at the end")
+    p.add_argument("--score-power", type=float, default=1.0, help="stored in the export: the pipeline's score is "
+                   "p ** power * detector score ** (1 - power); choose it on val scenes, then run the same command "
+                   "again with it (a finished run only exports)")
     return p.parse_args(argv)
 
 
@@ -266,7 +269,7 @@ def train(args: argparse.Namespace) -> Path:
     _log(out, {"done": True, **figures})
     if args.export:
         save_refiner(args.export, ema.ema, args.width, args.category,
-                     {"train": {"seed": args.seed, "batch": args.batch, "scenes": args.scenes,
+                     {"score_power": args.score_power, "train": {"seed": args.seed, "batch": args.batch, "scenes": args.scenes,
                                 "seed_base": args.seed_base, "candidate_conf": args.candidate_conf,
                                 "candidates": len(candidates), "labelled": len(labelled),
                                 "window_heights": WINDOW_HEIGHTS, **figures}})
