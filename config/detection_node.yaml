@@ -6,7 +6,8 @@ detection_node:
     class_set: all            # single mode: all | objects | signs
     objects_weights: ""       # two_models mode: model with classes "objects"
     signs_weights: ""         # two_models mode: model with classes "signs"
-    conf_objects: 0.45        # score threshold of vehicle / traffic_light (best summed F1 on val seeds; yolov5_synth.md)
+    conf_objects: 0.45        # score threshold of vehicles (best F1 on val seeds with lights; yolov5_synth.md)
+    conf_lights: 0.6          # score threshold of traffic lights: the light refiner's score (best F1 on val seeds; refiner_traffic_light.md)
     conf_pedestrians: 0.55    # score threshold of pedestrians: the refiner's score (best F1 on val seeds; refiner_pedestrian.md)
     iou_objects: 0.45         # NMS IoU of the objects (or the single) model
     conf_signs: 0.65          # score threshold of the signs: the refiner's score (best F1 on val seeds; refiner_sign.md)
@@ -33,5 +34,5 @@ detection_node:
     sign_candidate_conf: 0.2  # detector score a sign candidate needs; conf_signs then applies to the refiner's score
     traffic_light_refiner: true       # the same for traffic lights (refiner_traffic_light.md)
     traffic_light_refiner_weights: "" # "" = bundled perception_nodes/weights/refiner_traffic_light.pt
-    traffic_light_candidate_conf: 0.1 # detector score a light candidate needs; conf_objects then applies to the refiner's score
+    traffic_light_candidate_conf: 0.1 # detector score a light candidate needs; conf_lights then applies to the refiner's score
     hysteresis_frames: 3      # frames a new light colour must persist before it is reported; 1 = off

@@ -34,7 +34,7 @@ def tiny_weights(tmp_path: Path) -> Path:
 def detection_graph(**parameters) -> dict:
     base = {"input_width": 320, "input_height": 192, "threads": 1, "light_classifier": False,
             "sign_classifier": False,
-            "conf_objects": 0.0, "conf_pedestrians": 0.0, "conf_signs": 0.0, "max_det": 10}
+            "conf_objects": 0.0, "conf_pedestrians": 0.0, "conf_lights": 0.0, "conf_signs": 0.0, "max_det": 10}
     return {"nodes": [node("detection_node", "detection", parameters={**base, **parameters},
                            restart="never")]}
 

@@ -183,7 +183,8 @@ def test_bundled_refiners_against_the_detector_alone_on_a_val_slice() -> None:
     from perception_nodes.nodes.common import load_defaults
 
     torch.set_num_threads(1)
-    p = {**load_defaults("detection_node"), "light_classifier": False, "traffic_light_refiner": False}
+    p = {**load_defaults("detection_node"), "light_classifier": False, "traffic_light_refiner": False,
+         "conf_lights": 0.45}
     with_refiners, _ = pipeline_from_params(p)
     assert {"pedestrian", "sign"} <= set(with_refiners.refiners)
     alone, _ = pipeline_from_params({**p, "pedestrian_refiner": False, "sign_refiner": False,

@@ -318,11 +318,12 @@ def test_per_class_thresholds_from_the_node_parameters(tmp_path: Path) -> None:
     path = tmp_path / "all.pt"
     save_bundle(path, Y.YOLOv5(nc=len(names), size="n", width_multiple=0.125), names, "all", (256, 448))
     p = {**load_defaults("detection_node"), "weights": str(path), "conf_objects": 0.4, "conf_pedestrians": 0.2,
-         "conf_signs": 0.6}
+         "conf_lights": 0.3, "conf_signs": 0.6}
     (spec,) = model_specs(p)
     conf = build_detector(spec, (256, 448)).conf.tolist()
     assert conf[names.index("pedestrian")] == pytest.approx(0.2)
-    assert conf[names.index("vehicle")] == pytest.approx(0.4) == conf[names.index("traffic_light")]
+    assert conf[names.index("vehicle")] == pytest.approx(0.4)
+    assert conf[names.index("traffic_light")] == pytest.approx(0.3)
     assert conf[names.index("stop")] == pytest.approx(0.6)
     with pytest.raises(ValueError, match="signs_weights"):
         model_specs({**p, "mode": "two_models", "objects_weights": str(path), "signs_weights": ""})
@@ -381,7 +382,7 @@ def test_two_model_pipeline_and_light_classifier(tmp_path: Path) -> None:
     assert (out.light_states[lights] == classes.LIGHT_GREEN).all()
     assert (out.light_states[~lights] == classes.LIGHT_UNKNOWN).all()
     assert (out.sign_types[np.isin(out.labels, classes.SIGN_CLASSES)] > 0).all()
-    assert set(out.timings_ms) == {"pre", "net", "post", "signs", "lights"}
+    assert set(out.timings_ms) == {"pre", "net", "post", "refiners", "signs", "lights"}
 
 
 def test_eval_ignores_tiny_gt_and_scores_attributes() -> None:

@@ -22,7 +22,7 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
                     help="GT boxes more hidden than this are ignored; default 0.5, 1 = score all")
     ev.add_argument("--sweep", default="", metavar="T1,T2,...",
                     help="also score each row at these score thresholds (run on val seeds, e.g. --seed 1000000, "
-                         "to choose conf_objects / conf_pedestrians / conf_signs)")
+                         "to choose conf_objects / conf_pedestrians / conf_lights / conf_signs)")
     _add_pipeline_args(ev)
     ev.set_defaults(func=cmd_eval)
 
@@ -66,6 +66,7 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
     p.add_argument("--signs-weights", default=None)
     p.add_argument("--conf-objects", type=float, default=None, help="default: config/detection_node.yaml")
     p.add_argument("--conf-pedestrians", type=float, default=None)
+    p.add_argument("--conf-lights", type=float, default=None)
     p.add_argument("--iou-objects", type=float, default=None)
     p.add_argument("--conf-signs", type=float, default=None)
     p.add_argument("--iou-signs", type=float, default=None)
@@ -138,7 +139,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     sweep = sorted(float(v) for v in args.sweep.split(",") if v.strip())
     if sweep:  # detect at the lowest threshold once, rescore at each
-        args.conf_objects = args.conf_pedestrians = args.conf_signs = sweep[0]
+        args.conf_objects = args.conf_pedestrians = args.conf_lights = args.conf_signs = sweep[0]
     pipeline, p = build_from_args(args)
     min_h = DEFAULT_MIN_HEIGHT if args.min_height is None else args.min_height
     max_occ = DEFAULT_MAX_OCCLUSION if args.max_occlusion is None else args.max_occlusion

@@ -310,7 +310,7 @@ DEFAULT_DETECTOR_FILE = "yolov5_synth.pt"   # bundled, in perception_nodes/weigh
 
 def model_specs(p: dict[str, Any]) -> list[ModelSpec]:
     """ModelSpecs from detection_node's parameters (the node and the CLI share them)."""
-    per_class = {"pedestrian": float(p["conf_pedestrians"])}
+    per_class = {"pedestrian": float(p["conf_pedestrians"]), "traffic_light": float(p["conf_lights"])}
     if p["mode"] == "single":
         from perception_nodes.paths import WEIGHTS_DIR
 

@@ -70,7 +70,7 @@ def candidate_detectors(category: str, candidate_conf: float):
     from perception_nodes.nodes.common import load_defaults
 
     p = load_defaults("detection_node")
-    conf_key = {"pedestrian": "conf_pedestrians", "sign": "conf_signs", "traffic_light": "conf_objects"}[category]
+    conf_key = {"pedestrian": "conf_pedestrians", "sign": "conf_signs", "traffic_light": "conf_lights"}[category]
     p.update({conf_key: candidate_conf, "light_classifier": False,
               **{f"{c}_refiner": False for c in CROP_HW}})
     pipeline, _ = pipeline_from_params(p)
