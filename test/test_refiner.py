@@ -42,6 +42,9 @@ def test_crop_keeps_the_sub_pixel_position_of_small_boxes() -> None:
     assert abs(cols[0] - 8.0) <= 1 and abs(cols[-1] - 24.0) <= 1
     shifted = P.crop_candidate(image, (100.5, 50, 106.5, 65), PED_HW).mean(2)
     assert abs(np.flatnonzero(shifted[32] > 128)[0] - (cols[0] - 1.4)) <= 1  # half a pixel moves it 1.4 px
+    wider = P.crop_candidate(image, (100, 50, 106, 65), PED_HW, window_heights=2.0).mean(2)
+    wide_rows = np.flatnonzero(wider[:, 16] > 128)
+    assert abs((wide_rows[-1] - wide_rows[0]) / (rows[-1] - rows[0]) - 1.5 / 2.0) < 0.06  # a larger window
     outside = P.crop_candidate(image, (-30, -40, -20, -10), PED_HW)
     assert (outside == 114).all()  # grey off the image, as at the image border
     large = P.crop_candidate(np.full((720, 1280, 3), 60, np.uint8), (400, 100, 480, 400), PED_HW)
@@ -91,6 +94,8 @@ def test_refiner_bundle_loads_and_refines(tmp_path: Path) -> None:
     torch.save({"state_dict": {}}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="not a box refiner bundle"):
         P.BoxRefiner(tmp_path / "other.pt")
+    P.save_refiner(tmp_path / "wide.pt", P.RefinerNet(8, PED_HW, window_heights=2.0), 8, "pedestrian")
+    assert P.BoxRefiner(tmp_path / "wide.pt").model.window_heights == 2.0
     sign_path = tmp_path / "sign.pt"
     P.save_refiner(sign_path, P.RefinerNet(8, P.CROP_HW["sign"]), 8, "sign")
     _, sign_boxes, _ = P.BoxRefiner(sign_path).refine(image, cands, np.ones(3, np.float32))

@@ -24,7 +24,7 @@ from perception_nodes.models.fold_bn import fold_batchnorm
 
 BUNDLE_FORMAT = "roadsense-box-refiner"
 CROP_HW = {"pedestrian": (64, 32), "sign": (32, 32), "traffic_light": (64, 32)}  # network input (H x W) per category
-WINDOW_HEIGHTS = 1.5     # the crop window is this many box heights tall, as wide as CROP_HW's aspect
+WINDOW_HEIGHTS = 1.5     # default crop window: this many box heights tall, as wide as the crop's aspect
 MAX_LOG_SCALE = 1.0      # predicted size changes are clamped to e^+-1
 
 
@@ -36,9 +36,10 @@ class RefinerNet(nn.Module):
     """H x W RGB crop -> [score logit (how well the re-fitted box fits an object), dx, dy, dlog w, dlog h]
     (see encode_deltas); H and W multiples of 8."""
 
-    def __init__(self, width: int = 16, crop_hw: tuple[int, int] = CROP_HW["pedestrian"]) -> None:
+    def __init__(self, width: int = 16, crop_hw: tuple[int, int] = CROP_HW["pedestrian"],
+                 window_heights: float = WINDOW_HEIGHTS) -> None:
         super().__init__()
-        w, self.crop_hw = width, tuple(crop_hw)
+        w, self.crop_hw, self.window_heights = width, tuple(crop_hw), float(window_heights)
         self.features = nn.Sequential(_block(3, w, 1), _block(w, 2 * w, 2), _block(2 * w, 2 * w, 1),
                                       _block(2 * w, 4 * w, 2), _block(4 * w, 4 * w, 1), _block(4 * w, 4 * w, 2))
         # flattened, not pooled: where the object is in the crop is what the box needs
@@ -49,22 +50,24 @@ class RefinerNet(nn.Module):
         return self.head(self.features(x))
 
 
-def crop_region(box: Sequence[float], crop_hw: tuple[int, int]) -> tuple[float, float, float, float]:
-    """The crop window of a candidate box: WINDOW_HEIGHTS box heights tall, crop_hw's aspect, same centre."""
+def crop_region(box: Sequence[float], crop_hw: tuple[int, int], window_heights: float = WINDOW_HEIGHTS
+                ) -> tuple[float, float, float, float]:
+    """The crop window of a candidate box: window_heights box heights tall, crop_hw's aspect, same centre."""
     x0, y0, x1, y1 = (float(v) for v in box)
-    cx, cy, h = (x0 + x1) / 2, (y0 + y1) / 2, max(y1 - y0, 1.0) * WINDOW_HEIGHTS
+    cx, cy, h = (x0 + x1) / 2, (y0 + y1) / 2, max(y1 - y0, 1.0) * window_heights
     w = h * crop_hw[1] / crop_hw[0]
     return cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2
 
 
-def crop_candidate(image_bgr: np.ndarray, box: Sequence[float], crop_hw: tuple[int, int]) -> np.ndarray:
+def crop_candidate(image_bgr: np.ndarray, box: Sequence[float], crop_hw: tuple[int, int],
+                   window_heights: float = WINDOW_HEIGHTS) -> np.ndarray:
     """crop_hw BGR crop of the candidate's window (grey outside the image).
 
     Enlarging (pedestrians under ~43 px, signs under ~21 px: nearly all candidates) is an affine warp, so the window's
     sub-pixel position is kept: at 6 px width a pixel of offset is 15 % of the IoU. Shrinking
     cuts the whole-pixel window and area-averages it.
     """
-    xa, ya, xb, yb = crop_region(box, crop_hw)
+    xa, ya, xb, yb = crop_region(box, crop_hw, window_heights)
     out_h, out_w = crop_hw
     sx, sy = out_w / (xb - xa), out_h / (yb - ya)
     if sy >= 1.0:
@@ -117,7 +120,8 @@ class BoxRefiner:
         if not isinstance(bundle, dict) or bundle.get("format") != BUNDLE_FORMAT:
             raise ValueError(f"{path}: not a box refiner bundle (format {BUNDLE_FORMAT})")
         self.category = str(bundle["category"])
-        self.model = RefinerNet(int(bundle["width"]), tuple(int(v) for v in bundle["crop_hw"]))
+        self.model = RefinerNet(int(bundle["width"]), tuple(int(v) for v in bundle["crop_hw"]),
+                                float(bundle.get("window_heights", WINDOW_HEIGHTS)))
         self.model.load_state_dict({k: v.float() if v.is_floating_point() else v
                                     for k, v in bundle["state_dict"].items()}, strict=True)
         fold_batchnorm(self.model.eval())
@@ -130,7 +134,7 @@ class BoxRefiner:
         boxes = np.asarray(boxes_xyxy, np.float32).reshape(-1, 4)
         if not len(boxes):
             return boxes, np.zeros(0, np.float32)
-        crops = np.stack([crop_candidate(image_bgr, b, self.model.crop_hw) for b in boxes])
+        crops = np.stack([crop_candidate(image_bgr, b, self.model.crop_hw, self.model.window_heights) for b in boxes])
         out = self.model(crops_to_tensor(crops)).numpy()
         return decode_deltas(boxes, out[:, 1:]), (1.0 / (1.0 + np.exp(-out[:, 0]))).astype(np.float32)
 
@@ -149,4 +153,4 @@ class BoxRefiner:
 def save_refiner(path: str | Path, model: RefinerNet, width: int, category: str, extra: dict | None = None) -> None:
     sd = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
     torch.save({"format": BUNDLE_FORMAT, "state_dict": sd, "width": width, "category": category,
-                "crop_hw": list(model.crop_hw), **(extra or {})}, path)
+                "crop_hw": list(model.crop_hw), "window_heights": model.window_heights, **(extra or {})}, path)

@@ -32,7 +32,7 @@ from perception_nodes.detection.refiner import (
     save_refiner)
 from perception_nodes.training.train_detector import ModelEMA, _log, _save, augment
 
-CONTEXT = 2.0        # a cached neighbourhood is this many crop windows wide and tall
+CONTEXT = 2.0        # a cached neighbourhood is this many default (WINDOW_HEIGHTS) crop windows wide and tall
 VAL_SEED = 1_000_000
 MIN_LABELLED_PX = 8  # labelled objects shorter than this are neither targets nor extra samples
 
@@ -48,6 +48,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--fit-iou", type=float, default=0.2, help="boxes overlapping their object this much "
                    "learn to re-fit onto it")
     p.add_argument("--width", type=int, default=16, help="network base width")
+    p.add_argument("--window-heights", type=float, default=WINDOW_HEIGHTS,
+                   help="crop window height in box heights (at most 2: the cached neighbourhoods are 3)")
     p.add_argument("--batch", type=int, default=128)
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--steps", type=int, default=6000, help="planned steps (cosine schedule length)")
@@ -161,8 +163,8 @@ def jitter(box: np.ndarray, rng: np.random.Generator, shift: float, scale: float
     return np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], np.float32)
 
 
-def make_batch(candidates: list, labelled: list, batch: int, rng: np.random.Generator, crop_hw: tuple[int, int]
-               ) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+def make_batch(candidates: list, labelled: list, batch: int, rng: np.random.Generator, crop_hw: tuple[int, int],
+               window_heights: float = WINDOW_HEIGHTS) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
     """(crops, their boxes N x 4, the boxes of their objects N x 4, NaN for none), patch coordinates."""
     crops, boxes, targets = [], [], []
     for _ in range(batch):
@@ -174,7 +176,7 @@ def make_batch(candidates: list, labelled: list, batch: int, rng: np.random.Gene
             box = jitter(item["box"], rng, 0.03, 0.05)
         boxes.append(box)
         targets.append(item["target"])
-        crops.append(augment(crop_candidate(item["patch"], box, crop_hw), rng))
+        crops.append(augment(crop_candidate(item["patch"], box, crop_hw, window_heights), rng))
     return crops_to_tensor(np.stack(crops)), np.stack(boxes), np.stack(targets)
 
 
@@ -203,7 +205,7 @@ def validate(model: nn.Module, items: list) -> dict[str, float]:
     if not cands:
         return {}
     boxes, targets = np.stack([i["box"] for i in cands]), np.stack([i["target"] for i in cands])
-    crops = [crop_candidate(i["patch"], i["box"], model.crop_hw) for i in cands]
+    crops = [crop_candidate(i["patch"], i["box"], model.crop_hw, model.window_heights) for i in cands]
     out = model.eval()(crops_to_tensor(np.stack(crops))).numpy()
     before, after = paired_iou(boxes, targets), paired_iou(decode_deltas(boxes, out[:, 1:]), targets)
     near = before >= 0.3
@@ -225,7 +227,7 @@ def train(args: argparse.Namespace) -> Path:
     if not candidates:
         raise SystemExit(f"no {args.category} candidates in scenes {args.seed_base}..: nothing to train on")
     crop_hw = CROP_HW[args.category]
-    model = RefinerNet(args.width, crop_hw)
+    model = RefinerNet(args.width, crop_hw, args.window_heights)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=5e-4)
     ema = ModelEMA(model, decay=0.999, tau=200)
     step, elapsed = 0, 0.0
@@ -250,7 +252,7 @@ def train(args: argparse.Namespace) -> Path:
         for group in opt.param_groups:
             group["lr"] = lr
         rng = np.random.default_rng([args.seed, step])  # per step: a resumed run draws what it would have
-        crops, boxes, targets = make_batch(candidates, labelled, args.batch, rng, crop_hw)
+        crops, boxes, targets = make_batch(candidates, labelled, args.batch, rng, crop_hw, args.window_heights)
         loss, cls, box = loss_of(model.train()(crops), boxes, targets, args.fit_iou, args.box_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -272,7 +274,7 @@ def train(args: argparse.Namespace) -> Path:
                      {"score_power": args.score_power, "train": {"seed": args.seed, "batch": args.batch, "scenes": args.scenes,
                                 "seed_base": args.seed_base, "candidate_conf": args.candidate_conf,
                                 "candidates": len(candidates), "labelled": len(labelled),
-                                "window_heights": WINDOW_HEIGHTS, **figures}})
+                                **figures}})
     return ckpt_path
 
 
