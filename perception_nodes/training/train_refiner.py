@@ -45,6 +45,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed-base", type=int, default=0, help="first train scene seed")
     p.add_argument("--val-scenes", type=int, default=60, help="val scenes (seeds 1,000,000..) for the log")
     p.add_argument("--candidate-conf", type=float, default=0.05, help="detector score of a candidate")
+    p.add_argument("--detector-weights", default="", help="YOLOv5 weights whose candidates to learn from "
+                   "(default: the node's, config/detection_node.yaml); the candidates are cached in --out, so use "
+                   "a new --out for other weights")
     p.add_argument("--fit-iou", type=float, default=0.2, help="boxes overlapping their object this much "
                    "learn to re-fit onto it")
     p.add_argument("--width", type=int, default=16, help="network base width")
@@ -65,13 +68,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 # ----------------------------------------------------------------------------- candidates
-def candidate_detectors(category: str, candidate_conf: float):
+def candidate_detectors(category: str, candidate_conf: float, detector_weights: str = ""):
     """The node's default detectors, their threshold for `category` lowered to candidate_conf, no refiner
     (with the sign classifier's score merging, as the pipeline hands the refiner its candidates)."""
     from perception_nodes.detection.detector import pipeline_from_params
     from perception_nodes.nodes.common import load_defaults
 
     p = load_defaults("detection_node")
+    p["weights"] = detector_weights or p["weights"]
     conf_key = {"pedestrian": "conf_pedestrians", "sign": "conf_signs", "traffic_light": "conf_lights"}[category]
     p.update({conf_key: candidate_conf, "light_classifier": False,
               **{f"{c}_refiner": False for c in CROP_HW}})
@@ -104,7 +108,8 @@ def frame_items(image: np.ndarray, objects: np.ndarray, cand_boxes: np.ndarray, 
     return items
 
 
-def collect(out: Path, seeds: Sequence[int], category: str, candidate_conf: float) -> list[dict[str, Any]]:
+def collect(out: Path, seeds: Sequence[int], category: str, candidate_conf: float,
+            detector_weights: str = "") -> list[dict[str, Any]]:
     """Items of the given scenes, from out/candidates/SEED.npz or made (and cached) now."""
     from perception_nodes.detection.detector import Detections, of_category
     from perception_nodes.synth import CameraModel, render_scene
@@ -115,7 +120,7 @@ def collect(out: Path, seeds: Sequence[int], category: str, candidate_conf: floa
     for seed in seeds:
         path = cache / f"{seed}.npz"
         if not path.exists():
-            detectors = detectors or candidate_detectors(category, candidate_conf)
+            detectors = detectors or candidate_detectors(category, candidate_conf, detector_weights)
             frame = render_scene(seed, camera=camera)
             dets = Detections.concat([d(frame.image) for d in detectors])
             mine = np.array([of_category(n, category) for n in dets.labels], bool)
@@ -220,8 +225,10 @@ def train(args: argparse.Namespace) -> Path:
     torch.manual_seed(args.seed)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    items = collect(out, range(args.seed_base, args.seed_base + args.scenes), args.category, args.candidate_conf)
-    val_items = collect(out, range(VAL_SEED, VAL_SEED + args.val_scenes), args.category, args.candidate_conf)
+    items = collect(out, range(args.seed_base, args.seed_base + args.scenes), args.category, args.candidate_conf,
+                    args.detector_weights)
+    val_items = collect(out, range(VAL_SEED, VAL_SEED + args.val_scenes), args.category, args.candidate_conf,
+                        args.detector_weights)
     candidates = [i for i in items if i["score"] >= 0]
     labelled = [i for i in items if i["score"] < 0]
     if not candidates:
