@@ -42,6 +42,7 @@ OBJECT_CLASSES = ("vehicle", "pedestrian", "traffic_light")
 SIGN_CLASSES = SIGN_NAMES[1:]
 ALL_CLASSES = OBJECT_CLASSES + SIGN_CLASSES
 CLASS_SETS = {"objects": OBJECT_CLASSES, "signs": SIGN_CLASSES, "all": ALL_CLASSES}
+REFINER_CATEGORIES = ("pedestrian", "sign", "traffic_light")  # box refiners (detection/refiner.py); "sign" = any type
 
 
 def category_of_class(name: str) -> int:

@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from perception_nodes import classes
+
 DEFAULT_FRAMES = 200
 
 
@@ -87,10 +89,11 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
     p.add_argument("--light-weights", default=None)
     p.add_argument("--no-sign-classifier", action="store_true", help="keep the detector's own sign types")
     p.add_argument("--sign-weights", default=None)
-    for category in ("pedestrian", "sign", "traffic-light"):
-        p.add_argument(f"--no-{category}-refiner", action="store_true", help=f"keep the detector's own {category} boxes")
-        p.add_argument(f"--{category}-refiner-weights", default=None)
-        p.add_argument(f"--{category}-candidate-conf", type=float, default=None)
+    for category in classes.REFINER_CATEGORIES:
+        flag = category.replace("_", "-")
+        p.add_argument(f"--no-{flag}-refiner", action="store_true", help=f"keep the detector's own {flag} boxes")
+        p.add_argument(f"--{flag}-refiner-weights", default=None)
+        p.add_argument(f"--{flag}-candidate-conf", type=float, default=None)
     p.add_argument("--threads", type=int, default=threads)
 
 
@@ -113,9 +116,8 @@ def pipeline_params(args: argparse.Namespace) -> dict:
     p = defaults_with_flags("detection_node", args)
     p["light_classifier"] = p["light_classifier"] and not args.no_lights
     p["sign_classifier"] = p["sign_classifier"] and not args.no_sign_classifier
-    p["pedestrian_refiner"] = p["pedestrian_refiner"] and not args.no_pedestrian_refiner
-    p["sign_refiner"] = p["sign_refiner"] and not args.no_sign_refiner
-    p["traffic_light_refiner"] = p["traffic_light_refiner"] and not args.no_traffic_light_refiner
+    for category in classes.REFINER_CATEGORIES:
+        p[f"{category}_refiner"] = p[f"{category}_refiner"] and not getattr(args, f"no_{category}_refiner")
     return p
 
 

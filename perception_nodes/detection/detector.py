@@ -25,7 +25,7 @@ from perception_nodes.models.yolov5 import SIZES, YOLOv5
 BUNDLE_FORMAT = "roadsense-yolov5"
 DEFAULT_INPUT_HW = (640, 640)  # detect.py's --imgsz when the weights do not say
 SIGN_CLASSIFIER_FILE = "yolov5_synth_signs_cls.pt"
-REFINER_FILES = {c: f"refiner_{c}.pt" for c in ("pedestrian", "sign", "traffic_light")}  # bundled, per category
+REFINER_FILES = {c: f"refiner_{c}.pt" for c in classes.REFINER_CATEGORIES}  # bundled, per category
 DEPTH_BY_BOTTLENECKS = {1: 0.33, 2: 0.67, 3: 1.0}  # model.2 has round(3 * gd) bottlenecks
 
 

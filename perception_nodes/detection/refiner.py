@@ -20,16 +20,13 @@ from torch import nn
 
 from perception_nodes.detection.letterbox import PAD_COLOUR, padded_window
 from perception_nodes.detection.nms import nms
+from perception_nodes.detection.signs import conv_bn_silu, crops_to_tensor
 from perception_nodes.models.fold_bn import fold_batchnorm
 
 BUNDLE_FORMAT = "roadsense-box-refiner"
 CROP_HW = {"pedestrian": (64, 32), "sign": (32, 32), "traffic_light": (64, 32)}  # network input (H x W) per category
 WINDOW_HEIGHTS = 1.5     # default crop window: this many box heights tall, as wide as the crop's aspect
 MAX_LOG_SCALE = 1.0      # predicted size changes are clamped to e^+-1
-
-
-def _block(c1: int, c2: int, stride: int) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(c1, c2, 3, stride, 1, bias=False), nn.BatchNorm2d(c2), nn.SiLU())
 
 
 class RefinerNet(nn.Module):
@@ -39,9 +36,10 @@ class RefinerNet(nn.Module):
     def __init__(self, width: int = 16, crop_hw: tuple[int, int] = CROP_HW["pedestrian"],
                  window_heights: float = WINDOW_HEIGHTS) -> None:
         super().__init__()
-        w, self.crop_hw, self.window_heights = width, tuple(crop_hw), float(window_heights)
-        self.features = nn.Sequential(_block(3, w, 1), _block(w, 2 * w, 2), _block(2 * w, 2 * w, 1),
-                                      _block(2 * w, 4 * w, 2), _block(4 * w, 4 * w, 1), _block(4 * w, 4 * w, 2))
+        self.width, self.crop_hw, self.window_heights = width, tuple(crop_hw), float(window_heights)
+        w, layer = width, conv_bn_silu
+        self.features = nn.Sequential(layer(3, w, 1), layer(w, 2 * w, 2), layer(2 * w, 2 * w, 1),
+                                      layer(2 * w, 4 * w, 2), layer(4 * w, 4 * w, 1), layer(4 * w, 4 * w, 2))
         # flattened, not pooled: where the object is in the crop is what the box needs
         self.head = nn.Sequential(nn.Flatten(), nn.Linear(4 * w * (crop_hw[0] // 8) * (crop_hw[1] // 8), 128),
                                   nn.SiLU(), nn.Linear(128, 5))
@@ -77,12 +75,6 @@ def crop_candidate(image_bgr: np.ndarray, box: Sequence[float], crop_hw: tuple[i
                               borderMode=cv2.BORDER_CONSTANT, borderValue=PAD_COLOUR)
     window = padded_window(image_bgr, int(np.floor(xa)), int(np.floor(ya)), int(np.ceil(xb)), int(np.ceil(yb)))
     return cv2.resize(window, (out_w, out_h), interpolation=cv2.INTER_AREA)
-
-
-def crops_to_tensor(crops_bgr: np.ndarray) -> torch.Tensor:
-    """N x H x W x 3 uint8 BGR -> N x 3 x H x W float RGB in [0, 1]."""
-    rgb = np.ascontiguousarray(np.asarray(crops_bgr)[..., ::-1])
-    return torch.from_numpy(rgb).permute(0, 3, 1, 2).float().div_(255.0)
 
 
 def encode_deltas(boxes: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -150,7 +142,7 @@ class BoxRefiner:
         return keep, boxes[keep], score[keep]
 
 
-def save_refiner(path: str | Path, model: RefinerNet, width: int, category: str, extra: dict | None = None) -> None:
+def save_refiner(path: str | Path, model: RefinerNet, category: str, extra: dict | None = None) -> None:
     sd = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
-    torch.save({"format": BUNDLE_FORMAT, "state_dict": sd, "width": width, "category": category,
+    torch.save({"format": BUNDLE_FORMAT, "state_dict": sd, "width": model.width, "category": category,
                 "crop_hw": list(model.crop_hw), "window_heights": model.window_heights, **(extra or {})}, path)

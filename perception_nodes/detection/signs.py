@@ -24,7 +24,8 @@ PAD = 0.15       # box grown by this share of its size on each side before cropp
 SIGN_TYPES = np.arange(1, classes.NUM_SIGN_TYPES + 1)  # output index -> SIGN_*
 
 
-def _block(c1: int, c2: int, stride: int) -> nn.Sequential:
+def conv_bn_silu(c1: int, c2: int, stride: int) -> nn.Sequential:
+    """3x3 conv (no bias), BatchNorm, SiLU: the layer of the small second-stage networks."""
     return nn.Sequential(nn.Conv2d(c1, c2, 3, stride, 1, bias=False), nn.BatchNorm2d(c2), nn.SiLU())
 
 
@@ -34,9 +35,10 @@ class SignTypeNet(nn.Module):
     def __init__(self, n_types: int = classes.NUM_SIGN_TYPES, width: int = 32) -> None:
         super().__init__()
         w = width
-        self.features = nn.Sequential(_block(3, w, 1), _block(w, w, 1), _block(w, 2 * w, 2),
-                                      _block(2 * w, 2 * w, 1), _block(2 * w, 4 * w, 2), _block(4 * w, 4 * w, 1),
-                                      _block(4 * w, 4 * w, 2))
+        layer = conv_bn_silu
+        self.features = nn.Sequential(layer(3, w, 1), layer(w, w, 1), layer(w, 2 * w, 2),
+                                      layer(2 * w, 2 * w, 1), layer(2 * w, 4 * w, 2), layer(4 * w, 4 * w, 1),
+                                      layer(4 * w, 4 * w, 2))
         self.head = nn.Linear(4 * w, n_types)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -28,8 +28,8 @@ from torch import nn
 
 from perception_nodes.detection.letterbox import padded_window
 from perception_nodes.detection.refiner import (
-    CROP_HW, WINDOW_HEIGHTS, RefinerNet, crop_candidate, crop_region, crops_to_tensor, decode_deltas, encode_deltas,
-    save_refiner)
+    CROP_HW, WINDOW_HEIGHTS, RefinerNet, crop_candidate, crop_region, decode_deltas, encode_deltas, save_refiner)
+from perception_nodes.detection.signs import crops_to_tensor
 from perception_nodes.training.train_detector import ModelEMA, _log, _save, augment
 
 CONTEXT = 2.0        # a cached neighbourhood is this many default (WINDOW_HEIGHTS) crop windows wide and tall
@@ -277,7 +277,7 @@ def train(args: argparse.Namespace) -> Path:
                **validate(ema.ema, val_items)}
     _log(out, {"done": True, **figures})
     if args.export:
-        save_refiner(args.export, ema.ema, args.width, args.category,
+        save_refiner(args.export, ema.ema, args.category,
                      {"score_power": args.score_power, "train": {"seed": args.seed, "batch": args.batch, "scenes": args.scenes,
                                 "seed_base": args.seed_base, "candidate_conf": args.candidate_conf,
                                 "candidates": len(candidates), "labelled": len(labelled),
