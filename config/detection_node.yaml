@@ -7,10 +7,10 @@ detection_node:
     objects_weights: ""       # two_models mode: model with classes "objects"
     signs_weights: ""         # two_models mode: model with classes "signs"
     conf_objects: 0.45        # score threshold of vehicles (best F1 on val seeds with lights; yolov5_synth.md)
-    conf_lights: 0.6          # score threshold of traffic lights: the light refiner's score (best F1 on val seeds; refiner_traffic_light.md)
-    conf_pedestrians: 0.55    # score threshold of pedestrians: the refiner's score (best F1 on val seeds; refiner_pedestrian.md)
+    conf_lights: 0.45         # detector score threshold of traffic lights while no light refiner runs (best F1 on val seeds; yolov5_synth.md)
+    conf_pedestrians: 0.5     # detector score threshold of pedestrians while no pedestrian refiner runs (yolov5_synth.md)
     iou_objects: 0.45         # NMS IoU of the objects (or the single) model
-    conf_signs: 0.65          # score threshold of the signs: the refiner's score (best F1 on val seeds; refiner_sign.md)
+    conf_signs: 0.6           # detector score threshold of the signs while no sign refiner runs (yolov5_synth.md)
     iou_signs: 0.45           # NMS IoU of the signs model (two_models mode)
     input_width: 0            # letterbox target [px]; 0 = the size stored in the weights (bundled: 1280x736)
     input_height: 0           # padded to a multiple of 32
@@ -28,11 +28,14 @@ detection_node:
     sign_weights: ""          # "" = bundled perception_nodes/weights/yolov5_synth_signs_cls.pt
     pedestrian_refiner: true  # second stage: re-score and re-fit pedestrian candidates on enlarged crops (refiner_pedestrian.md)
     pedestrian_refiner_weights: ""   # "" = bundled perception_nodes/weights/refiner_pedestrian.pt
-    pedestrian_candidate_conf: 0.05  # detector score a pedestrian candidate needs; conf_pedestrians then applies to the refiner's score
+    pedestrian_candidate_conf: 0.05  # detector score a pedestrian candidate needs to reach the refiner
+    pedestrian_refiner_conf: 0.55    # threshold of the refiner's score (best F1 on val seeds; refiner_pedestrian.md)
     sign_refiner: true        # the same for traffic signs (refiner_sign.md)
     sign_refiner_weights: ""  # "" = bundled perception_nodes/weights/refiner_sign.pt
-    sign_candidate_conf: 0.2  # detector score a sign candidate needs; conf_signs then applies to the refiner's score
+    sign_candidate_conf: 0.2  # detector score a sign candidate needs to reach the refiner
+    sign_refiner_conf: 0.65   # threshold of the refiner's score (refiner_sign.md)
     traffic_light_refiner: true       # the same for traffic lights (refiner_traffic_light.md)
     traffic_light_refiner_weights: "" # "" = bundled perception_nodes/weights/refiner_traffic_light.pt
-    traffic_light_candidate_conf: 0.1 # detector score a light candidate needs; conf_lights then applies to the refiner's score
+    traffic_light_candidate_conf: 0.1 # detector score a light candidate needs to reach the refiner
+    traffic_light_refiner_conf: 0.6   # threshold of the refiner's score (refiner_traffic_light.md)
     hysteresis_frames: 3      # frames a new light colour must persist before it is reported; 1 = off

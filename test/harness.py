@@ -140,6 +140,25 @@ class Probe:
         _poll(lambda: self.node.count_publishers(topic) >= n, timeout,
               lambda: f"{topic}: {self.node.count_publishers(topic)} of {n} publisher(s)")
 
+    def set_parameters(self, node_name: str, values: dict[str, Any], timeout: float = 10.0) -> list[Any]:
+        """Set parameters of a running node through its set_parameters service (as `ros2 param set`);
+        returns one rcl_interfaces/SetParametersResult per value."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        with self._lock:
+            client = self.node.create_client(SetParameters, f"/{node_name}/set_parameters")
+        try:
+            _poll(client.service_is_ready, timeout, lambda: f"/{node_name}/set_parameters: no service")
+            request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                                        for k, v in values.items()])
+            future = client.call_async(request)
+            _poll(future.done, timeout, lambda: f"/{node_name}/set_parameters: no answer")
+            return list(future.result().results)
+        finally:
+            with self._lock:
+                self.node.destroy_client(client)
+
     def close(self) -> None:
         self._running = False
         self._thread.join(timeout=5.0)

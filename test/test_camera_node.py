@@ -188,3 +188,11 @@ def test_synthetic_source_publishes_at_the_requested_size(probe, ros_graph) -> N
     else:  # the synthetic camera's own intrinsics (fx = 1000 at 1280 px), not the FOV estimate
         assert info.k[0] == pytest.approx(250.0) and info.k[4] == pytest.approx(250.0)
         assert any("synthetic drive seed 0 320x180" in line for line in launcher.logs("camera"))
+
+
+def test_parameters_it_does_not_apply_at_run_time_are_refused(probe, ros_graph) -> None:
+    images = probe.subscribe("/camera/image_raw", Image, transform=image_summary)
+    ros_graph(camera(source="test_pattern", rate=20.0, width=64, height=48))
+    images.wait_for(1, timeout=30)
+    (result,) = probe.set_parameters("camera", {"rate": 5.0})
+    assert not result.successful and "read-only" in result.reason   # rather than accepted and ignored

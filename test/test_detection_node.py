@@ -34,9 +34,20 @@ def tiny_weights(tmp_path: Path) -> Path:
 def detection_graph(**parameters) -> dict:
     base = {"input_width": 320, "input_height": 192, "threads": 1, "light_classifier": False,
             "sign_classifier": False,
-            "conf_objects": 0.0, "conf_pedestrians": 0.0, "conf_lights": 0.0, "conf_signs": 0.0, "max_det": 10}
+            "conf_objects": 0.0, "conf_pedestrians": 0.0, "conf_lights": 0.0, "conf_signs": 0.0, "max_det": 10,
+            **{f"{c}_refiner_conf": 0.0 for c in classes.REFINER_CATEGORIES}}
     return {"nodes": [node("detection_node", "detection", parameters={**base, **parameters},
                            restart="never")]}
+
+
+def started_with_tiny_weights(probe, ros_graph, tiny_weights: Path) -> tuple:
+    """(detections collector, image publisher, launcher) of a running node, ready for frames."""
+    results = probe.subscribe("/perception/detections", DetectionArray, transform=summary)
+    pub = probe.publisher("/camera/image_raw", Image)
+    launcher = ros_graph(detection_graph(weights=str(tiny_weights)))
+    assert launcher.wait_for_log("detection", "detecting with", timeout=60), launcher.logs("detection")
+    probe.wait_for_subscribers(pub, timeout=20)
+    return results, pub, launcher
 
 
 def frame(seed: int, stamp_ns: int) -> Image:
@@ -88,11 +99,7 @@ def test_detections_keep_source_stamp_and_survive_bad_message(probe, ros_graph, 
 
 
 def test_debug_image_only_while_subscribed(probe, ros_graph, tiny_weights: Path) -> None:
-    results = probe.subscribe("/perception/detections", DetectionArray, transform=summary)
-    pub = probe.publisher("/camera/image_raw", Image)
-    launcher = ros_graph(detection_graph(weights=str(tiny_weights)))
-    assert launcher.wait_for_log("detection", "detecting with", timeout=60), launcher.logs("detection")
-    probe.wait_for_subscribers(pub, timeout=20)
+    results, pub, launcher = started_with_tiny_weights(probe, ros_graph, tiny_weights)
     pub.publish(frame(0, 1_000))
     results.wait_for(1, timeout=30)
     debug = probe.subscribe("/perception/detections/debug", Image,
@@ -105,6 +112,20 @@ def test_debug_image_only_while_subscribed(probe, ros_graph, tiny_weights: Path)
         time.sleep(0.5)
     first = debug.wait_for(1, timeout=10)[0]
     assert first[1:] == (640, 360, "bgr8") and first[0] > 1_000
+
+
+def test_thresholds_set_at_run_time_apply_to_the_next_frame(probe, ros_graph, tiny_weights: Path) -> None:
+    results, pub, launcher = started_with_tiny_weights(probe, ros_graph, tiny_weights)
+    pub.publish(frame(0, 1_000))
+    assert len(results.wait_for(1, timeout=30)[0][4]) > 0   # thresholds 0: the random network's boxes
+    everything = {"conf_objects": 1.0, **{f"{c}_refiner_conf": 1.0 for c in classes.REFINER_CATEGORIES}}
+    assert all(r.successful for r in probe.set_parameters("detection", everything))
+    pub.publish(frame(0, 2_000))
+    assert results.wait_for(2, timeout=30)[1][4] == []      # same image, nothing is that sure
+    refused = probe.set_parameters("detection", {"conf_objects": 1.5})   # outside [0, 1]
+    assert not refused[0].successful
+    assert not probe.set_parameters("detection", {"mode": "two_models"})[0].successful  # read-only
+    assert launcher.status()["detection"].exit_codes == ()
 
 
 def test_missing_weights_exit_nonzero_naming_file(ros_graph, tmp_path: Path) -> None:

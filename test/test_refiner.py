@@ -103,7 +103,7 @@ def test_refiner_bundle_loads_and_refines(tmp_path: Path) -> None:
 
 
 def test_refiners_take_over_the_thresholds_or_warn_and_leave_them(tmp_path: Path) -> None:
-    from perception_nodes.detection.detector import ModelSpec, build_pipeline, save_bundle
+    from perception_nodes.detection.detector import ModelSpec, build_pipeline, save_bundle, set_thresholds
     from perception_nodes.models.yolov5 import YOLOv5
 
     weights = tmp_path / "tiny.pt"
@@ -112,20 +112,42 @@ def test_refiners_take_over_the_thresholds_or_warn_and_leave_them(tmp_path: Path
     spec = ModelSpec(weights, "all", 0.4, sign_conf=0.6, class_conf={"pedestrian": 0.5})
     conf_of = lambda pipeline, name: float(pipeline.detectors[0].conf[classes.ALL_CLASSES.index(name)])  # noqa: E731
     pipeline, warnings = build_pipeline([spec], (64, 96), lights=False, signs=False,
-                                        refiners=[("pedestrian", tmp_path / "none.pt", 0.05)])
+                                        refiners=[("pedestrian", tmp_path / "none.pt", 0.05, 0.55)])
     assert not pipeline.refiners and any("none.pt" in w for w in warnings)
-    assert np.isclose(conf_of(pipeline, "pedestrian"), 0.5)
+    assert np.isclose(conf_of(pipeline, "pedestrian"), 0.5)   # no refiner: the detector's own threshold
     P.save_refiner(tmp_path / "ped.pt", P.RefinerNet(8, PED_HW), "pedestrian")
     P.save_refiner(tmp_path / "sign.pt", P.RefinerNet(8, P.CROP_HW["sign"]), "sign")
     pipeline, warnings = build_pipeline([spec], (64, 96), lights=False, signs=False,
-                                        refiners=[("pedestrian", tmp_path / "ped.pt", 0.05),
-                                                  ("sign", tmp_path / "sign.pt", 0.2)])
-    assert not warnings and pipeline.refiners["pedestrian"][1] == 0.5 and pipeline.refiners["sign"][1] == 0.6
+                                        refiners=[("pedestrian", tmp_path / "ped.pt", 0.05, 0.55),
+                                                  ("sign", tmp_path / "sign.pt", 0.2, 0.65)])
+    assert not warnings and pipeline.refiners["pedestrian"][1] == 0.55 and pipeline.refiners["sign"][1] == 0.65
     assert np.isclose(conf_of(pipeline, "pedestrian"), 0.05) and np.isclose(conf_of(pipeline, "stop"), 0.2)
     assert np.isclose(conf_of(pipeline, "vehicle"), 0.4) and pipeline.detectors[0].merge_signs
+    # new thresholds on the built pipeline (as the node sets them at run time)
+    set_thresholds(pipeline, [ModelSpec(weights, "all", 0.3, iou=0.5, sign_conf=0.7, class_conf={"pedestrian": 0.6})],
+                   {"pedestrian": 0.4, "sign": 0.8}, {"pedestrian": 0.1, "sign": 0.25})
+    assert pipeline.refiners["pedestrian"][1] == 0.4 and pipeline.refiners["sign"][1] == 0.8
+    assert np.isclose(conf_of(pipeline, "pedestrian"), 0.1) and np.isclose(conf_of(pipeline, "stop"), 0.25)
+    assert np.isclose(conf_of(pipeline, "vehicle"), 0.3) and pipeline.detectors[0].iou == 0.5
+    with pytest.raises(ValueError, match="2 model specs for 1 detectors"):
+        set_thresholds(pipeline, [spec, spec], {"pedestrian": 0.4, "sign": 0.8}, {"pedestrian": 0.1, "sign": 0.25})
     _, warnings = build_pipeline([spec], (64, 96), lights=False, signs=False,
-                                 refiners=[("sign", tmp_path / "ped.pt", 0.2)])
+                                 refiners=[("sign", tmp_path / "ped.pt", 0.2, 0.65)])
     assert any("refines pedestrian boxes" in w for w in warnings)  # a pedestrian refiner is no sign refiner
+
+
+def test_a_refiner_switched_off_gives_its_category_back_to_the_detector_threshold() -> None:
+    from perception_nodes.detection.detector import pipeline_from_params
+    from perception_nodes.nodes.common import load_defaults
+
+    p = {**load_defaults("detection_node"), "light_classifier": False, "sign_classifier": False}
+    names = classes.CLASS_SETS[p["class_set"]]
+    on, _ = pipeline_from_params(p)
+    off, _ = pipeline_from_params({**p, "pedestrian_refiner": False})
+    ped = names.index("pedestrian")
+    assert on.refiners["pedestrian"][1] == p["pedestrian_refiner_conf"]
+    assert np.isclose(float(on.detectors[0].conf[ped]), p["pedestrian_candidate_conf"])
+    assert "pedestrian" not in off.refiners and np.isclose(float(off.detectors[0].conf[ped]), p["conf_pedestrians"])
 
 
 def test_training_collects_candidates_resumes_and_exports(tmp_path: Path) -> None:
@@ -188,12 +210,10 @@ def test_bundled_refiners_against_the_detector_alone_on_a_val_slice() -> None:
     from perception_nodes.nodes.common import load_defaults
 
     torch.set_num_threads(1)
-    p = {**load_defaults("detection_node"), "light_classifier": False, "traffic_light_refiner": False,
-         "conf_lights": 0.45}
+    p = {**load_defaults("detection_node"), "light_classifier": False, "traffic_light_refiner": False}
     with_refiners, _ = pipeline_from_params(p)
     assert {"pedestrian", "sign"} <= set(with_refiners.refiners)
-    alone, _ = pipeline_from_params({**p, "pedestrian_refiner": False, "sign_refiner": False,
-                                     "conf_pedestrians": 0.5, "conf_signs": 0.6})
+    alone, _ = pipeline_from_params({**p, "pedestrian_refiner": False, "sign_refiner": False})
     scores = {name: evaluate_detection(pipe, 1_000_240, 30)["per_class"]
               for name, pipe in (("refined", with_refiners), ("alone", alone))}
     assert scores["refined"]["signs"]["f1"] > scores["alone"]["signs"]["f1"] + 0.005, scores

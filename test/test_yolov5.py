@@ -506,7 +506,7 @@ def test_eval_detection_cli_prints_the_table_and_the_sweep(tmp_path: Path, capsy
     assert "pedestrians" in text and "mAP50" in text and "best F1 at:" in text
     figures = json.loads(out.read_text())
     assert [pt["threshold"] for pt in figures["sweep"]["vehicles"]] == [0.1, 0.3]
-    assert figures["config"]["conf_pedestrians"] == 0.1   # detected once at the lowest threshold
+    assert figures["config"]["conf_pedestrians"] == figures["config"]["pedestrian_refiner_conf"] == 0.1  # detected once at the lowest threshold
 
 
 class _ScaleAwareModel(torch.nn.Module):

@@ -24,7 +24,7 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
                     help="GT boxes more hidden than this are ignored; default 0.5, 1 = score all")
     ev.add_argument("--sweep", default="", metavar="T1,T2,...",
                     help="also score each row at these score thresholds (run on val seeds, e.g. --seed 1000000, "
-                         "to choose conf_objects / conf_pedestrians / conf_lights / conf_signs)")
+                         "to choose conf_objects and the refiners' *_refiner_conf, or with a refiner off its conf_*)")
     _add_pipeline_args(ev)
     ev.set_defaults(func=cmd_eval)
 
@@ -94,6 +94,8 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
         p.add_argument(f"--no-{flag}-refiner", action="store_true", help=f"keep the detector's own {flag} boxes")
         p.add_argument(f"--{flag}-refiner-weights", default=None)
         p.add_argument(f"--{flag}-candidate-conf", type=float, default=None)
+        p.add_argument(f"--{flag}-refiner-conf", type=float, default=None,
+                       help=f"threshold of the {flag} refiner's score (--conf-* is the detector's, for when it is off)")
     p.add_argument("--threads", type=int, default=threads)
 
 
@@ -141,7 +143,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     sweep = sorted(float(v) for v in args.sweep.split(",") if v.strip())
     if sweep:  # detect at the lowest threshold once, rescore at each
-        args.conf_objects = args.conf_pedestrians = args.conf_lights = args.conf_signs = sweep[0]
+        for name in ("conf_objects", "conf_pedestrians", "conf_lights", "conf_signs",
+                     *(f"{c}_refiner_conf" for c in classes.REFINER_CATEGORIES)):
+            setattr(args, name, sweep[0])
     pipeline, p = build_from_args(args)
     min_h = DEFAULT_MIN_HEIGHT if args.min_height is None else args.min_height
     max_occ = DEFAULT_MAX_OCCLUSION if args.max_occlusion is None else args.max_occlusion

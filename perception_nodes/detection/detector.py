@@ -326,6 +326,12 @@ def model_specs(p: dict[str, Any]) -> list[ModelSpec]:
     raise ValueError(f"parameter mode = '{p['mode']}': expected 'single' or 'two_models'")
 
 
+def class_thresholds(spec: ModelSpec, names: Sequence[str]) -> list[float]:
+    """Score threshold of each class of the model: its override, the signs' own, or the model's."""
+    return [spec.class_conf.get(n, spec.sign_conf if (spec.sign_conf is not None and n in classes.SIGN_CLASSES)
+                                else spec.conf) for n in names]
+
+
 def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 300,
                    auto: bool = True, coarse_scale: float = 0.0, coarse_min_height: float = 0.0,
                    zoom: ZoomPass = ZoomPass()) -> YoloDetector:
@@ -336,8 +342,7 @@ def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 30
     fold_batchnorm(model)  # inference only: weights check keeps the unfolded network
     if not input_hw or min(input_hw) <= 0:  # 0: the input size the weights were made for
         input_hw = tuple(info["meta"].get("input_hw", DEFAULT_INPUT_HW))
-    conf = [spec.class_conf.get(n, spec.sign_conf if (spec.sign_conf is not None and n in classes.SIGN_CLASSES)
-                                else spec.conf) for n in names]
+    conf = class_thresholds(spec, names)
     kept = tuple(c for c in zoom.classes if c in names)  # a signs-only model has no zoom classes: no zoom
     zoom = replace(zoom, classes=kept, factor=zoom.factor if kept else 0.0)
     return YoloDetector(model, names, input_hw, conf, spec.iou, max_det, auto, coarse_scale, coarse_min_height, zoom)
@@ -473,23 +478,40 @@ def load_refiner(category: str, weights: str | Path | None = None) -> tuple[Any,
     return refiner, None
 
 
-def _hand_over(specs: Sequence[ModelSpec], category: str, candidate_conf: float) -> tuple[list[ModelSpec], float]:
-    """(specs whose threshold for the category is candidate_conf, the threshold they had), for a refiner."""
-    out, conf = [], None
+def hand_over(specs: Sequence[ModelSpec], category: str, candidate_conf: float) -> list[ModelSpec]:
+    """The specs with their threshold for the category lowered to candidate_conf, for its refiner."""
+    out = []
     for s in specs:
         names = classes.CLASS_SETS.get(s.class_set, ())
         if not any(of_category(n, category) for n in names):
             out.append(s)
         elif category != "sign":
-            conf = s.class_conf.get(category, s.conf) if conf is None else conf
             out.append(replace(s, class_conf={**s.class_conf, category: candidate_conf}))
         elif s.sign_conf is not None:  # a model of all classes: signs have their own threshold
-            conf = s.sign_conf if conf is None else conf
             out.append(replace(s, sign_conf=candidate_conf))
         else:  # the signs model
-            conf = s.conf if conf is None else conf
             out.append(replace(s, conf=candidate_conf))
-    return out, conf
+    return out
+
+
+def set_thresholds(pipeline: DetectionPipeline, specs: Sequence[ModelSpec], refiner_conf: dict[str, float],
+                   candidate_conf: dict[str, float]) -> None:
+    """New score / NMS thresholds on a built pipeline (specs in the order of its detectors): each
+    category with a refiner hands its candidates over at candidate_conf[category], and
+    refiner_conf[category] applies to the refiner's scores."""
+    for category, (refiner, _) in pipeline.refiners.items():
+        specs = hand_over(specs, category, candidate_conf[category])
+        pipeline.refiners[category] = (refiner, refiner_conf[category])
+    set_detector_thresholds(pipeline.detectors, specs)
+
+
+def set_detector_thresholds(detectors: Sequence[YoloDetector], specs: Sequence[ModelSpec]) -> None:
+    """Each detector's score and NMS thresholds from its spec (same order)."""
+    if len(specs) != len(detectors):
+        raise ValueError(f"{len(specs)} model specs for {len(detectors)} detectors")
+    for detector, spec in zip(detectors, specs):
+        detector.conf = torch.tensor(class_thresholds(spec, detector.names), dtype=torch.float32)
+        detector.iou = spec.iou
 
 
 def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_det: int = 300,
@@ -500,17 +522,18 @@ def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_de
                    ) -> tuple[DetectionPipeline, list[str]]:
     """Pipeline of the given models (+ the second stages when wanted); returns warnings to log.
 
-    refiners: (category, weights or None = bundled, candidate score) for each box refiner wanted.
+    refiners: (category, weights or None = bundled, candidate score, threshold of the refiner's score)
+    for each box refiner wanted. A category whose refiner does not load keeps the specs' threshold.
     """
     warnings: list[str] = []
     loaded: dict[str, tuple[Any, float]] = {}
-    for category, weights, candidate_conf in refiners:
+    for category, weights, candidate_conf, conf in refiners:
         if not any(of_category(n, category) for s in specs for n in classes.CLASS_SETS.get(s.class_set, ())):
             continue
         refiner, warning = load_refiner(category, weights)
         warnings += [warning] if warning else []
         if refiner is not None:
-            specs, conf = _hand_over(specs, category, candidate_conf)
+            specs = hand_over(specs, category, candidate_conf)
             loaded[category] = (refiner, conf)
     detectors = [build_detector(spec, input_hw, max_det, coarse_scale=coarse_scale,
                                 coarse_min_height=coarse_min_height, zoom=zoom) for spec in specs]
@@ -532,5 +555,12 @@ def pipeline_from_params(p: dict[str, Any]) -> tuple[DetectionPipeline, list[str
                           coarse_scale=p["coarse_scale"], coarse_min_height=p["coarse_min_height"],
                           zoom=ZoomPass(float(p["zoom_factor"]), tuple(float(v) for v in p["zoom_band"]),
                                         float(p["zoom_max_height"]), tuple(p["zoom_classes"])),
-                          refiners=[(c, p[f"{c}_refiner_weights"] or None, float(p[f"{c}_candidate_conf"]))
-                                    for c in REFINER_FILES if p[f"{c}_refiner"]])
+                          refiners=[(c, p[f"{c}_refiner_weights"] or None, float(p[f"{c}_candidate_conf"]),
+                                     float(p[f"{c}_refiner_conf"])) for c in REFINER_FILES if p[f"{c}_refiner"]])
+
+
+def thresholds_from_params(pipeline: DetectionPipeline, p: dict[str, Any]) -> None:
+    """The score / NMS thresholds of detection_node's parameters p on a pipeline built from p (whose
+    models, passes and stages stay): the node applies them when they are set at run time."""
+    set_thresholds(pipeline, model_specs(p), {c: float(p[f"{c}_refiner_conf"]) for c in REFINER_FILES},
+                   {c: float(p[f"{c}_candidate_conf"]) for c in REFINER_FILES})

@@ -81,15 +81,20 @@ def defaults_with_flags(node_name: str, args: Any) -> dict[str, Any]:
     return params
 
 
-def declare_parameters(node: Node, config_name: str, params: Sequence[Param]) -> dict[str, Any]:
-    """Declare params with descriptions / ranges, defaults from config; return their values."""
+def declare_parameters(node: Node, config_name: str, params: Sequence[Param], live: bool = False) -> dict[str, Any]:
+    """Declare params with descriptions / ranges, defaults from config; return their values.
+
+    live: the node applies the params not marked read_only when they are set at run time (its own
+    on-set callback). Without it every param is read-only, so `ros2 param set` is refused rather than
+    accepted and ignored.
+    """
     defaults = load_defaults(config_name)
     values: dict[str, Any] = {}
     for param in params:
         if param.name not in defaults:
             raise ValueError(f"config/{config_name}.yaml has no default for parameter '{param.name}'")
         default = defaults[param.name]
-        descriptor = ParameterDescriptor(description=param.description, read_only=param.read_only)
+        descriptor = ParameterDescriptor(description=param.description, read_only=param.read_only or not live)
         if param.min is not None and isinstance(default, (int, float)) and not isinstance(default, bool):
             if isinstance(default, int):
                 descriptor.integer_range = [IntegerRange(

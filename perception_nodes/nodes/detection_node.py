@@ -25,6 +25,17 @@ from perception_nodes.core.image_codec import image_to_bgr, numpy_to_image
 from perception_nodes.nodes.common import (
     FRAMES_TAKEN_TOPIC, LATEST_ONLY, RESULTS, Param, Stopwatch, declare_parameters, guarded, run_node)
 
+
+def _refiner_params(category: str) -> list[Param]:
+    name = category.replace("_", "-")
+    return [Param(f"{category}_refiner", f"re-score and re-fit {name} candidates on enlarged full-resolution "
+                  "crops (second stage); off or not loaded: the detector's own boxes and threshold", read_only=True),
+            Param(f"{category}_refiner_weights", f"weights of the {name} refiner; '' = bundled", read_only=True),
+            Param(f"{category}_candidate_conf", f"detector score a {name} candidate needs to reach the refiner",
+                  0.0, 1.0),
+            Param(f"{category}_refiner_conf", f"threshold of the {name} refiner's score", 0.0, 1.0)]
+
+
 PARAMS = [
     Param("mode", "'single': one model of class_set; 'two_models': objects_weights + signs_weights",
           read_only=True),
@@ -35,12 +46,12 @@ PARAMS = [
           "traffic_light)", read_only=True),
     Param("signs_weights", "two_models mode: weights of the 15-class traffic-sign model", read_only=True),
     Param("conf_objects", "score (obj x cls) threshold of vehicles", 0.0, 1.0),
-    Param("conf_lights", "score threshold of traffic lights (of the traffic-light refiner's score when it is on)",
+    Param("conf_lights", "detector score threshold of traffic lights (while no traffic-light refiner runs)",
           0.0, 1.0),
-    Param("conf_pedestrians", "score threshold of pedestrians (of the pedestrian refiner's score when it is on)",
+    Param("conf_pedestrians", "detector score threshold of pedestrians (while no pedestrian refiner runs)",
           0.0, 1.0),
     Param("iou_objects", "NMS IoU threshold of the objects model (or of the single model)", 0.0, 1.0),
-    Param("conf_signs", "score threshold of the traffic-sign classes (of the sign refiner's score when it is on)",
+    Param("conf_signs", "detector score threshold of the traffic-sign classes (while no sign refiner runs)",
           0.0, 1.0),
     Param("iou_signs", "NMS IoU threshold of the signs model (two_models mode)", 0.0, 1.0),
     Param("input_width", "network input width [px] (letterbox target); 0 = the size stored in the weights",
@@ -67,21 +78,7 @@ PARAMS = [
     Param("sign_classifier", "re-read each sign's type from the full-resolution crop (second stage)",
           read_only=True),
     Param("sign_weights", "weights of the sign-type classifier; '' = bundled", read_only=True),
-    Param("pedestrian_refiner", "re-score and re-fit pedestrian candidates on enlarged full-resolution crops "
-          "(second stage); conf_pedestrians then applies to its scores", read_only=True),
-    Param("pedestrian_refiner_weights", "weights of the pedestrian refiner; '' = bundled", read_only=True),
-    Param("pedestrian_candidate_conf", "detector score a pedestrian candidate needs to reach the refiner",
-          0.0, 1.0, read_only=True),
-    Param("sign_refiner", "re-score and re-fit sign candidates on enlarged full-resolution crops (second "
-          "stage); conf_signs then applies to its scores", read_only=True),
-    Param("sign_refiner_weights", "weights of the sign refiner; '' = bundled", read_only=True),
-    Param("sign_candidate_conf", "detector score a sign candidate needs to reach the refiner", 0.0, 1.0,
-          read_only=True),
-    Param("traffic_light_refiner", "re-score and re-fit traffic-light candidates on enlarged full-resolution "
-          "crops (second stage); conf_lights then applies to their scores", read_only=True),
-    Param("traffic_light_refiner_weights", "weights of the traffic-light refiner; '' = bundled", read_only=True),
-    Param("traffic_light_candidate_conf", "detector score a traffic-light candidate needs to reach the refiner",
-          0.0, 1.0, read_only=True),
+    *(param for category in classes.REFINER_CATEGORIES for param in _refiner_params(category)),
     Param("hysteresis_frames", "frames a new light colour must persist before it is reported; 1 = off",
           1, 100, read_only=True),
 ]
@@ -90,7 +87,7 @@ PARAMS = [
 class DetectionNode(Node):
     def __init__(self) -> None:
         super().__init__("detection_node")
-        self.p = declare_parameters(self, "detection_node", PARAMS)
+        self.p = declare_parameters(self, "detection_node", PARAMS, live=True)
         import torch
 
         from perception_nodes.detection.detector import model_specs, pipeline_from_params
@@ -105,6 +102,7 @@ class DetectionNode(Node):
             from perception_nodes.detection.lights import LightStateHysteresis
 
             self.hysteresis = LightStateHysteresis(self.p["hysteresis_frames"])
+        self.add_on_set_parameters_callback(self._on_set)
         self.model_name = " + ".join(str(getattr(s.weights, "name", s.weights)).split("/")[-1] for s in specs)
         self.pub = self.create_publisher(DetectionArray, "perception/detections", RESULTS)
         self.debug_pub = self.create_publisher(Image, "perception/detections/debug", RESULTS)
@@ -113,6 +111,21 @@ class DetectionNode(Node):
         self.frames = 0
         sizes = ", ".join(f"{d.input_hw[1]}x{d.input_hw[0]}" for d in self.pipeline.detectors)
         self.get_logger().info(f"detecting with {self.model_name} at input {sizes}")
+
+    def _on_set(self, params: list):
+        """Thresholds apply from the next frame on (the others are read-only)."""
+        from rcl_interfaces.msg import SetParametersResult
+
+        from perception_nodes.detection.detector import thresholds_from_params
+
+        p = {**self.p, **{q.name: q.value for q in params}}
+        try:
+            thresholds_from_params(self.pipeline, p)
+        except (ValueError, TypeError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        self.p = p
+        self.get_logger().info("thresholds now " + ", ".join(f"{q.name} {q.value}" for q in params))
+        return SetParametersResult(successful=True)
 
     @guarded("camera/image_raw")
     def _on_image(self, msg: Image) -> None:

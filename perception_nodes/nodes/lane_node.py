@@ -69,7 +69,7 @@ def points32(points: np.ndarray) -> list[Point32]:
 class LaneNode(Node):
     def __init__(self) -> None:
         super().__init__("lane_node")
-        p = declare_parameters(self, "lane_node", PARAMS)
+        p = declare_parameters(self, "lane_node", PARAMS, live=True)
         import torch  # heavy imports after the parameters are known to be valid
 
         from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS

@@ -69,17 +69,17 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 # ----------------------------------------------------------------------------- candidates
 def candidate_detectors(category: str, candidate_conf: float, detector_weights: str = ""):
-    """The node's default detectors, their threshold for `category` lowered to candidate_conf, no refiner
-    (with the sign classifier's score merging, as the pipeline hands the refiner its candidates)."""
-    from perception_nodes.detection.detector import pipeline_from_params
+    """The node's default detectors, their threshold for `category` lowered to candidate_conf as the
+    pipeline hands a refiner its candidates, no refiner (with the sign classifier's score merging)."""
+    from perception_nodes.detection.detector import (
+        hand_over, model_specs, pipeline_from_params, set_detector_thresholds)
     from perception_nodes.nodes.common import load_defaults
 
     p = load_defaults("detection_node")
-    p["weights"] = detector_weights or p["weights"]
-    conf_key = {"pedestrian": "conf_pedestrians", "sign": "conf_signs", "traffic_light": "conf_lights"}[category]
-    p.update({conf_key: candidate_conf, "light_classifier": False,
+    p.update({"weights": detector_weights or p["weights"], "light_classifier": False,
               **{f"{c}_refiner": False for c in CROP_HW}})
     pipeline, _ = pipeline_from_params(p)
+    set_detector_thresholds(pipeline.detectors, hand_over(model_specs(p), category, candidate_conf))
     return pipeline.detectors
 
 
