@@ -25,6 +25,7 @@ from torch import nn
 from perception_nodes import classes
 from perception_nodes.detection.letterbox import boxes_to_input, letterbox
 from perception_nodes.models.yolov5 import YOLOv5
+from perception_nodes.training.run_args import add_run_arguments
 
 HYP = {"box": 0.05, "obj": 1.0, "cls": 0.5, "anchor_t": 4.0, "balance": (4.0, 1.0, 0.4)}
 
@@ -399,7 +400,8 @@ class ModelEMA:
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default="runs/detector", help="run folder (checkpoints, log, cache)")
+    add_run_arguments(p, out="runs/detector", batch=8, lr=2e-3, steps=100000, max_minutes=60.0,
+                      helps={"export": "write the EMA weights bundle (fp16) here at the end"})
     p.add_argument("--class-set", default="all", choices=sorted(classes.CLASS_SETS))
     p.add_argument("--size", default="n", help="yolov5 size n/s/m (depth, width multiples)")
     p.add_argument("--width", type=float, default=None, help="override width multiple (smaller = faster)")
@@ -410,17 +412,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--train-scenes", type=int, default=2000, help="distinct training seeds (cached)")
     p.add_argument("--render-workers", type=int, default=1, help="background processes rendering frames")
     p.add_argument("--seed-base", type=int, default=0, help="first training scene seed (train split)")
-    p.add_argument("--batch", type=int, default=8)
     p.add_argument("--zoom-share", type=float, default=0.0, help="share of samples enlarged 1.6-2.4x around "
                    "small objects, the zoom pass's input (0 = the first bundles' sampling)")
     p.add_argument("--ema-tau", type=float, default=500.0, help="EMA warm-up (updates); short runs need less")
-    p.add_argument("--lr", type=float, default=2e-3)
-    p.add_argument("--steps", type=int, default=100000, help="planned steps (cosine schedule length)")
-    p.add_argument("--max-minutes", type=float, default=60.0, help="stop (and save) after this long")
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--save-every-min", type=float, default=3.0)
-    p.add_argument("--export", default=None, help="write the EMA weights bundle (fp16) here at the end")
     p.add_argument("--task", choices=("detector", "sign-classifier"), default="detector")
     p.add_argument("--frames-dir", default="runs/detector_all/frames",
                    help="sign-classifier: cached full-resolution frames (the detector run's)")

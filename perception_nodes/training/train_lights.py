@@ -33,6 +33,7 @@ from perception_nodes import classes
 from perception_nodes.detection.lights import INPUT_HW, crop_box, crops_to_tensor, flip_averaged_softmax, resize_crop
 from perception_nodes.models.regnety import RegNetY
 from perception_nodes.paths import REPO_DIR, WEIGHTS_DIR, shared_dir
+from perception_nodes.training.run_args import add_run_arguments
 
 NUM_CLASSES = len(classes.CLASSIFIER_LIGHT_STATES)
 CLASS_NAMES = tuple(classes.LIGHT_NAMES[s] for s in classes.CLASSIFIER_LIGHT_STATES)  # red yellow green off
@@ -261,10 +262,9 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser = parser or argparse.ArgumentParser(prog="perception train lights", description=__doc__,
                                                formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--npz", type=Path, default=None, help="real crops (default: the shared file)")
-    parser.add_argument("--out", type=Path, default=REPO_DIR / "runs" / "lights", help="run directory")
-    parser.add_argument("--steps", type=int, default=2500, help="optimiser steps (cosine schedule)")
-    parser.add_argument("--batch", type=int, default=64, help="crops per step (half real, half synthetic)")
-    parser.add_argument("--lr", type=float, default=2e-3)
+    add_run_arguments(parser, out=REPO_DIR / "runs" / "lights", batch=64, lr=2e-3, steps=2500, max_minutes=15.0,
+                      helps={"batch": "crops per step (real and synthetic, --synth-fraction)",
+                             "export": f"when finished, write the fp16 state-dict here (e.g. {WEIGHTS_DIR / 'regnety_lights.pt'})"})
     parser.add_argument("--weight-decay", type=float, default=0.05)
     parser.add_argument("--synth-fraction", type=float, default=0.3, help="share of synthetic crops per batch")
     parser.add_argument("--scenes", type=int, default=300,
@@ -273,13 +273,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument("--balance", type=float, default=1.0,
                         help="class share in batches ~ count ** balance (1: as in the data, 0: balanced)")
     parser.add_argument("--ema-decay", type=float, default=0.998)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--max-minutes", type=float, default=15.0, help="stop (resumable) after this long")
     parser.add_argument("--eval-every", type=int, default=250)
     parser.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint in --out")
-    parser.add_argument("--export", type=Path, default=None,
-                        help=f"when finished, write the fp16 state-dict here (e.g. {WEIGHTS_DIR / 'regnety_lights.pt'})")
     return parser
 
 
@@ -303,10 +298,10 @@ class Trainer:
 
     @property
     def checkpoint_path(self) -> Path:
-        return self.args.out / "last.pt"
+        return Path(self.args.out) / "last.pt"
 
     def save(self) -> None:
-        self.args.out.mkdir(parents=True, exist_ok=True)
+        Path(self.args.out).mkdir(parents=True, exist_ok=True)
         state = {"model": self.model.state_dict(), "ema": self.ema.state_dict(),
                  "optimiser": self.optimiser.state_dict(),
                  "step": self.step, "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
@@ -406,8 +401,8 @@ def synthetic_world_data(args: argparse.Namespace, prior: np.ndarray,
     the test-seed crops to `sets` as "scene_test"."""
     if args.scenes <= 0:
         return None
-    images, targets = cached_scene_crops(args.out / "scene_crops_train.npz", SYNTH_TRAIN_SEED, args.scenes)
-    test = cached_scene_crops(args.out / "scene_crops_test.npz", SYNTH_TEST_SEED, args.test_scenes)
+    images, targets = cached_scene_crops(Path(args.out) / "scene_crops_train.npz", SYNTH_TRAIN_SEED, args.scenes)
+    test = cached_scene_crops(Path(args.out) / "scene_crops_test.npz", SYNTH_TEST_SEED, args.test_scenes)
     if len(test[1]):
         sets["scene_test"] = test
     print(f"synthetic-world light crops: {len(targets)} train, {len(test[1])} test", flush=True)
@@ -447,8 +442,8 @@ def train(args: argparse.Namespace) -> dict:
                "n_scene_train": 0 if scenes is None else int(len(scenes[1])),
                "history": trainer.history}
     if summary["finished"] and args.export is not None:
-        summary["export"] = export_fp16(trainer.ema, args.export, sets)
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        summary["export"] = export_fp16(trainer.ema, Path(args.export), sets)
+    (Path(args.out) / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 

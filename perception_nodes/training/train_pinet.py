@@ -34,20 +34,20 @@ import torch
 
 from perception_nodes.lanes.groundtruth import lane_targets
 from perception_nodes.models.pinet import PINet, load_pinet_state_dict, read_checkpoint
+from perception_nodes.training.run_args import add_run_arguments
 
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
     p = parser or argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="runs/pinet_synth", help="run folder (checkpoints, log)")
-    p.add_argument("--seed", type=int, default=0, help="torch / numpy seed and first train-split scene seed")
+    add_run_arguments(p, out="runs/pinet_synth", batch=8, lr=1e-3, max_minutes=30.0,
+                      helps={"seed": "torch / numpy seed and first train-split scene seed",
+                             "max-minutes": "training time budget (total, over resumes)"})
     p.add_argument("--n-blocks", type=int, default=2)
     p.add_argument("--width", type=int, default=64, help="channel width (published: 128)")
     p.add_argument("--input-h", type=int, default=256)
     p.add_argument("--input-w", type=int, default=512)
     p.add_argument("--render-w", type=int, default=640, help="scene render size (camera.scaled)")
     p.add_argument("--render-h", type=int, default=360)
-    p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--pool", type=int, default=1500, help="frames kept in the in-memory pool")
     p.add_argument("--pool-init", type=int, default=48, help="frames rendered before the first step")
     p.add_argument("--render-per-step", type=float, default=0.5, help="new scenes rendered per step")
@@ -57,11 +57,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--w-alpha", type=float, default=1.0)
     p.add_argument("--w-beta", type=float, default=1.0)
     p.add_argument("--k1", type=float, default=1.0, help="push margin on squared embedding distance")
-    p.add_argument("--max-minutes", type=float, default=30.0, help="training time budget (total, over resumes)")
     p.add_argument("--max-steps", type=int, default=10**9)
     p.add_argument("--ckpt-every", type=int, default=100)
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--export", default=None, help="also write bundled weights (fp16) here at the end")
     p.add_argument("--export-only", action="store_true", help="no training: export out/last.pt to --export")
     p.add_argument("--export-threshold", type=float, default=0.96,
                    help="key-point threshold stored with the exported weights (calibrated on the val split)")

@@ -30,6 +30,7 @@ from perception_nodes.detection.letterbox import padded_window
 from perception_nodes.detection.refiner import (
     CROP_HW, WINDOW_HEIGHTS, RefinerNet, crop_candidate, crop_region, decode_deltas, encode_deltas, save_refiner)
 from perception_nodes.detection.signs import crops_to_tensor
+from perception_nodes.training.run_args import add_run_arguments
 from perception_nodes.training.train_detector import ModelEMA, _log, _save, augment
 
 CONTEXT = 2.0        # a cached neighbourhood is this many default (WINDOW_HEIGHTS) crop windows wide and tall
@@ -40,7 +41,9 @@ MIN_LABELLED_PX = 8  # labelled objects shorter than this are neither targets no
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--category", choices=tuple(CROP_HW), default="pedestrian")
-    p.add_argument("--out", default="runs/refiner_pedestrian", help="run folder (candidate cache, checkpoint, log)")
+    add_run_arguments(p, out="runs/refiner_pedestrian", batch=128, lr=2e-3, steps=6000, max_minutes=40.0,
+                      helps={"out": "run folder (candidate cache, checkpoint, log)",
+                             "export": "write the EMA weights bundle (fp16) here at the end"})
     p.add_argument("--scenes", type=int, default=1200, help="train scenes to collect candidates from")
     p.add_argument("--seed-base", type=int, default=0, help="first train scene seed")
     p.add_argument("--val-scenes", type=int, default=60, help="val scenes (seeds 1,000,000..) for the log")
@@ -53,14 +56,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--width", type=int, default=16, help="network base width")
     p.add_argument("--window-heights", type=float, default=WINDOW_HEIGHTS,
                    help="crop window height in box heights (at most 2: the cached neighbourhoods are 3)")
-    p.add_argument("--batch", type=int, default=128)
-    p.add_argument("--lr", type=float, default=2e-3)
-    p.add_argument("--steps", type=int, default=6000, help="planned steps (cosine schedule length)")
-    p.add_argument("--max-minutes", type=float, default=40.0, help="stop (and save) after this much training")
     p.add_argument("--box-weight", type=float, default=2.0)
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--export", default=None, help="write the EMA weights bundle (fp16) here at the end")
     p.add_argument("--score-power", type=float, default=1.0, help="stored in the export: the pipeline's score is "
                    "p ** power * detector score ** (1 - power); choose it on val scenes, then run the same command "
                    "again with it (a finished run only exports)")

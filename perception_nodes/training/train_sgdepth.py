@@ -28,6 +28,7 @@ import numpy as np
 
 from perception_nodes.classes import SIDEWALK, UNLABELLED, VEHICLE_TRAIN_IDS
 from perception_nodes.depth.scale import MAX_DEPTH, MIN_DEPTH, disp_to_depth
+from perception_nodes.training.run_args import add_run_arguments
 
 # torch is imported inside the functions so that `perception --help` (which registers
 # this script's arguments) stays instant.
@@ -43,25 +44,19 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="runs/sgdepth", help="run folder: checkpoint, frame cache, log")
+    add_run_arguments(p, out="runs/sgdepth", batch=8, lr=1e-3, steps=3000, max_minutes=60.0,
+                      helps={"seed": "seeds the model init, sampling and the train-scene offset"})
     p.add_argument("--width", type=int, default=32, help="encoder base width (64 = published)")
     p.add_argument("--input-size", default="288x160", help="WxH of the network input (multiples of 32)")
-    p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--steps", type=int, default=3000, help="planned steps (the LR schedule spans them)")
-    p.add_argument("--max-minutes", type=float, default=60.0)
     p.add_argument("--checkpoint-minutes", type=float, default=3.0)
     p.add_argument("--cache-frames", type=int, default=1500, help="distinct training frames (rendered once)")
     p.add_argument("--render-per-step", type=int, default=2, help="new frames rendered each step until the cache is full")
-    p.add_argument("--seed", type=int, default=0, help="seeds the model init, sampling and the train-scene offset")
-    p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seg-weight", type=float, default=1.0)
     p.add_argument("--vehicle-depth-weight", type=float, default=3.0, help="depth-loss weight of vehicle pixels")
     p.add_argument("--sidewalk-weight", type=float, default=2.0, help="cross-entropy weight of the sidewalk class")
     p.add_argument("--photometric-weight", type=float, default=0.0,
                    help="> 0 adds the original's self-supervised loss on Drive triplets")
     p.add_argument("--val-frames", type=int, default=12)
-    p.add_argument("--export", default="", help="write the bundled fp16 weights here when the run ends")
     p.add_argument("--export-only", action="store_true", help="only export --out's last.pt to --export")
     p.add_argument("--init", default="", help="start a new run from these weights (a run's last.pt or a "
                                                "bundle), e.g. to fine-tune at another --input-size")
@@ -350,6 +345,8 @@ def save_state(path: Path, model: SGDepth, opt: torch.optim.Optimizer, step: int
 
 def train(args: argparse.Namespace) -> int:
     if args.export_only:
+        if not args.export:
+            raise ValueError("--export-only needs --export PATH")
         export(Path(args.out), Path(args.export), args.calibrate_frames)
         return 0
     import torch
