@@ -7,7 +7,9 @@ Masks (lane area, sidewalk)
 Detection (vehicles, pedestrians, lights, signs)
     A detection is correct (TP) when it overlaps an unmatched ground-truth box of the same class
     with IoU >= 0.5 *and* its attribute matches (traffic-light colour; a sign's type is its class
-    name already). Per class: precision, recall, F1, accuracy = TP / (TP + FP + FN).
+    name already). A GT attribute of None is one the image does not show (a light whose lit lamp is
+    outside the frame): any attribute matches it. Per class: precision, recall, F1, accuracy =
+    TP / (TP + FP + FN).
     mAP50: VOC-style all-point area under the precision-recall curve per class, averaged over
     classes that have ground truth.
 Distance
@@ -93,7 +95,13 @@ def iou_stats(ious: Iterable[float], threshold: float = 0.5) -> dict[str, float]
 class GTBox:
     box: Box
     label: str
-    attr: Hashable = 0          # light colour (classes.LIGHT_*) for traffic lights, else 0
+    attr: Hashable = 0          # light colour (classes.LIGHT_*) for traffic lights, else 0; None: any
+
+
+def light_gt_attr(light_state: int) -> int | None:
+    """GT attribute of a traffic light: its colour, or None (any matches) for LIGHT_UNKNOWN (0), the
+    synthetic world's label of a light whose lit lamp is outside the image."""
+    return int(light_state) or None
 
 
 @dataclass(frozen=True)
@@ -138,7 +146,7 @@ def match_frame(gt: Sequence[GTBox], pred: Sequence[PredBox], iou_threshold: flo
                 best, best_iou = j, iou
         if best >= 0:
             taken[best] = True
-            if gt[best].attr == p.attr:
+            if gt[best].attr is None or gt[best].attr == p.attr:
                 tp[i] = True
                 gt_ok[best] = True
     return tp, gt_ok

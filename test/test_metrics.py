@@ -4,6 +4,7 @@ import math
 import numpy as np
 import pytest
 
+from perception_nodes import classes as C
 from perception_nodes import metrics as M
 
 
@@ -47,6 +48,15 @@ def test_detection_scores_counts_and_light_colour():
     tl = s["traffic_light"]
     assert (tl["tp"], tl["fp"], tl["fn"]) == (0, 1, 1)
     assert (s["all"]["tp"], s["all"]["fp"], s["all"]["fn"]) == (1, 2, 2)
+
+
+def test_a_colour_the_image_does_not_show_is_matched_by_any():
+    gt = [M.GTBox((50, 0, 55, 15), "traffic_light", attr=M.light_gt_attr(C.LIGHT_UNKNOWN)),
+          M.GTBox((70, 0, 75, 15), "traffic_light", attr=M.light_gt_attr(C.LIGHT_RED))]
+    pred = [M.PredBox((50, 0, 55, 15), "traffic_light", 0.9, attr=C.LIGHT_GREEN),
+            M.PredBox((70, 0, 75, 15), "traffic_light", 0.8, attr=C.LIGHT_GREEN)]
+    tl = M.detection_scores([(gt, pred)])["traffic_light"]
+    assert (tl["tp"], tl["fp"], tl["fn"]) == (1, 1, 1)   # the box counts; a visible colour must still match
 
 
 def test_class_must_match_and_one_match_per_gt():

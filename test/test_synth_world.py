@@ -215,11 +215,21 @@ def test_lights_cycle_and_drive_reports_state():
         for i in (0, 3):
             for o in d.frame(i).objects:
                 if o.kind == "traffic_light":
-                    assert o.light_state == light_state(lights[o.track_id], i / 2.0)
+                    cut = o.box[0] <= 0 or o.box[1] <= 0 or o.box[2] >= cam.width or o.box[3] >= cam.height
+                    assert o.light_state == light_state(lights[o.track_id], i / 2.0) or (
+                        cut and o.light_state == C.LIGHT_UNKNOWN)
                     checked += 1
         if checked:
             return
     pytest.fail("no drive with a traffic light")
+
+
+def test_a_light_whose_lit_lamp_is_out_of_frame_has_no_colour_label():
+    """Val scene 1,000,250: a light cut by the top edge shows its housing but not its lit lamp."""
+    lights = [o for o in render_scene(1_000_250).objects if o.kind == "traffic_light"]
+    cut = [o for o in lights if o.box[1] <= 0]
+    assert len(cut) == 1 and cut[0].light_state == C.LIGHT_UNKNOWN and cut[0].box[3] - cut[0].box[1] > 40
+    assert all(o.light_state != C.LIGHT_UNKNOWN for o in lights if o.box[1] > 0)
 
 
 def test_ego_stops_at_red_lights_and_moves_on():

@@ -66,7 +66,7 @@ def _gt_boxes(objects: list[dict]) -> tuple[list[metrics.GTBox], list[metrics.GT
     """(scored, ignored) true boxes of one frame."""
     scored, ignored = [], []
     for o in objects:
-        attr = o["light_state"] if o["category"] == CATEGORY_TRAFFIC_LIGHT else 0
+        attr = metrics.light_gt_attr(o["light_state"]) if o["category"] == CATEGORY_TRAFFIC_LIGHT else 0
         box = metrics.GTBox(tuple(o["box"]), o["label"], attr)
         small = o["box"][3] - o["box"][1] < MIN_BOX_HEIGHT_PX
         (ignored if small or o["occlusion"] > MAX_OCCLUSION else scored).append(box)

@@ -18,7 +18,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from perception_nodes import classes
+from perception_nodes import classes, metrics
 
 ROWS = {"vehicle": "vehicles", "pedestrian": "pedestrians", "traffic_light": "lights", "sign": "signs"}
 DEFAULT_MIN_HEIGHT = 12.0
@@ -71,7 +71,8 @@ def frame_records(dets: Any, objects: Sequence[Any], min_height: float, max_occl
 
     keep, ignore = split_ignored(objects, min_height, max_occlusion)
     mask = drop_on_ignored(dets, keep, ignore)
-    row_gt = [GTBox(tuple(o.box), _row_label(o.label), _attr(o.label, o.sign_type, o.light_state)) for o in keep]
+    row_gt = [GTBox(tuple(o.box), _row_label(o.label), _attr(o.label, o.sign_type, o.light_state, gt=True))
+              for o in keep]
     cls_gt = [GTBox(tuple(o.box), o.label, 0) for o in keep]
     row_pred, cls_pred = [], []
     for i in np.flatnonzero(mask):
@@ -82,9 +83,9 @@ def frame_records(dets: Any, objects: Sequence[Any], min_height: float, max_occl
     return row_gt, row_pred, cls_gt, cls_pred
 
 
-def _attr(label: str, sign_type: int, light_state: int) -> int:
+def _attr(label: str, sign_type: int, light_state: int, gt: bool = False) -> int | None:
     if label == "traffic_light":
-        return int(light_state)
+        return metrics.light_gt_attr(light_state) if gt else int(light_state)
     return int(sign_type) if label in classes.SIGN_CLASSES else 0
 
 

@@ -6,9 +6,12 @@ Out: /perception/detections (perception_msgs/DetectionArray, the source frame's 
      sgdepth_node and lane_node with follow_frames process);
      /perception/detections/debug (sensor_msgs/Image bgr8), only while someone subscribes.
 One model with all classes (mode single) or two models, objects + signs (mode two_models).
-Missing or mismatched weights: the node exits 1 with an error naming the file.
+Missing or mismatched weights: the node exits 1 with an error naming the file. The thresholds
+(conf_*, iou_*, *_candidate_conf, *_refiner_conf) may be set at run time and apply from the next
+frame; the other parameters are read-only.
 
     detection_node --ros-args -p mode:=single -p conf_objects:=0.4
+    ros2 param set /detection_node pedestrian_refiner_conf 0.6
 """
 from __future__ import annotations
 

@@ -678,16 +678,30 @@ def draw_light(ctx: Ctx, p: Prop) -> None:
     _billboard(ctx, ds + 0.05, p.lat, parts, 0, 0, C.POLE, -1, SIDE_Y)
     state = light_state(p, ctx.t)
     centre = ctx.to_cam(_local_to_world(origin, yaw, np.array([[hx, hy + 0.5, -0.1]])))[0]
+    lamp = None if state == C.LIGHT_OFF else ctx.to_cam(
+        _local_to_world(origin, yaw, np.array([[hx, hy + LAMP_HEIGHT[state], -0.3]])))
+    # the colour is labelled only where it can be seen: a lit lamp outside the frame (a light cut by
+    # the image edge) leaves the state unknown, though the light itself is labelled
+    seen = state if lamp is None or _in_image(ctx.cam, lamp[0]) else C.LIGHT_UNKNOWN
     inst = ctx.add_object(category=C.CATEGORY_TRAFFIC_LIGHT, label="traffic_light", kind="traffic_light",
-                          track_id=p.track_id, light_state=state, distance=float(centre[2]))
+                          track_id=p.track_id, light_state=seen, distance=float(centre[2]))
     tex = T.light_texture(state, int(round(ctx.amb * 20)), ctx.night)
     head = M.Box(hx - 0.17, hx + 0.17, hy, hy + 1.0, -0.28, 0.0, (28, 30, 28))
     draw_box(ctx, head, origin, yaw, C.TRAFFIC_LIGHT_ID, inst, {"rear": tex})
-    if state != C.LIGHT_OFF and ctx.dark:
-        lamp_y = {C.LIGHT_RED: 0.83, C.LIGHT_YELLOW: 0.5, C.LIGHT_GREEN: 0.17}[state]
-        pt = ctx.to_cam(_local_to_world(origin, yaw, np.array([[hx, hy + lamp_y, -0.3]])))
+    if lamp is not None and ctx.dark:
         col = {C.LIGHT_RED: (60, 60, 255), C.LIGHT_YELLOW: (40, 200, 255), C.LIGHT_GREEN: (160, 255, 80)}[state]
-        ctx.points_glow.append((pt[0], 0.25, col))
+        ctx.points_glow.append((lamp[0], 0.25, col))
+
+
+LAMP_HEIGHT = {C.LIGHT_RED: 0.83, C.LIGHT_YELLOW: 0.5, C.LIGHT_GREEN: 0.17}  # lamp centres in the 1 m head
+
+
+def _in_image(cam, point_cam: np.ndarray) -> bool:
+    """A camera-frame point in front of the camera that projects inside the image."""
+    if point_cam[2] <= 0.1:
+        return False
+    u, v = cam.project(point_cam[None])[0]
+    return 0.0 <= u < cam.width and 0.0 <= v < cam.height
 
 
 def draw_sign(ctx: Ctx, p: Prop) -> None:
