@@ -104,7 +104,7 @@ def test_debug_image_only_while_subscribed(probe, ros_graph, tiny_weights: Path)
     results.wait_for(1, timeout=30)
     debug = probe.subscribe("/perception/detections/debug", Image,
                             transform=lambda m: (stamp_to_ns(m.header.stamp), m.width, m.height, m.encoding))
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 30   # generous: discovery is slow on a loaded 2-core machine
     k = 1
     while debug.count == 0 and time.monotonic() < deadline:  # discovery of the new reader takes a moment
         pub.publish(frame(k, 1_000 + k))
