@@ -98,10 +98,10 @@ def test_perfect_run_scores_one_and_a_wrong_colour_counts(tmp_path: Path) -> Non
     assert figures["lane"]["mean_iou"] == pytest.approx(1.0) and figures["lane"]["n"] == 3
     assert figures["sidewalk"]["mean_iou"] == pytest.approx(1.0)
     det = figures["detection"]
-    assert (det["vehicle"]["tp"], det["vehicle"]["fp"], det["vehicle"]["fn"]) == (3, 0, 0)
+    assert (det["vehicles"]["tp"], det["vehicles"]["fp"], det["vehicles"]["fn"]) == (3, 0, 0)
     assert (det["signs"]["tp"], det["signs"]["f1"]) == (3, 1.0)
-    assert (det["traffic_light"]["tp"], det["traffic_light"]["fp"], det["traffic_light"]["fn"]) == (2, 1, 1)
-    assert det["pedestrian"]["tp"] == det["pedestrian"]["fp"] == det["pedestrian"]["fn"] == 0
+    assert (det["lights"]["tp"], det["lights"]["fp"], det["lights"]["fn"]) == (2, 1, 1)
+    assert det["pedestrians"]["tp"] == det["pedestrians"]["fp"] == det["pedestrians"]["fn"] == 0
     assert figures["distance"]["n"] == 3 and figures["distance"]["mean_ra"] == pytest.approx(0.9)
 
 
@@ -118,7 +118,7 @@ def test_unmatched_stamps_give_no_results(tmp_path: Path) -> None:
         frame["stamp_ns"] += 1
     figures = evaluate_results(tmp_path / "plain", gt_no_refs)  # no time references: every frame scored
     assert figures["frames_scored"] == 3 and figures["frames_with_results"] == 0 and figures["lane"]["n"] == 0
-    assert figures["detection"]["vehicle"]["fn"] == 3
+    assert figures["detection"]["vehicles"]["fn"] == 3
 
 
 def _strip_time_references(source: Path, target: Path) -> None:

@@ -8,8 +8,9 @@ when the bag has no time references); a sent frame without results counts its ob
   whose ground truth has an ego lane; sidewalk: IoU of the filled sidewalk polygons, over frames
   with a true sidewalk. "confidence" = share of frames with IoU > 0.5.
 - detection per paper row (vehicles, pedestrians, traffic lights with the right colour, signs
-  with the right type) at IoU 0.5. Ground truth smaller than MIN_BOX_HEIGHT_PX or more than
-  MAX_OCCLUSION hidden is "ignore": predictions on it count neither way.
+  with the right type) at IoU 0.5, scored exactly as `perception eval detection` scores a scene
+  (detection.evaluate.frame_records): ground truth under 12 px tall or more than 50 % hidden is
+  "don't care", predictions on it count neither way.
 - distance: RA of each valid vehicle distance whose box matches a true vehicle at IoU 0.5.
 """
 from __future__ import annotations
@@ -22,14 +23,15 @@ import numpy as np
 
 from perception_nodes import metrics
 from perception_nodes.bag.reader import BagReader
-from perception_nodes.classes import CATEGORY_TRAFFIC_LIGHT, CATEGORY_TRAFFIC_SIGN, CATEGORY_VEHICLE
+from perception_nodes.classes import CATEGORY_VEHICLE
+from perception_nodes.detection.detector import Detections, empty_detections
+from perception_nodes.detection.evaluate import (
+    DEFAULT_MAX_OCCLUSION, DEFAULT_MIN_HEIGHT, ROWS, frame_records, no_scores)
+from perception_nodes.synth.types import ObjectGT
 
 TIME_REFERENCE_TOPIC = "/bag_player/time_reference"
 RESULT_TOPICS = {"detections": "/perception/detections", "lanes": "/perception/lanes",
                  "depth_seg": "/perception/depth_seg", "objects": "/perception/objects"}
-MIN_BOX_HEIGHT_PX = 10.0
-MAX_OCCLUSION = 0.5
-PAPER_ROWS = ("vehicle", "pedestrian", "traffic_light", "signs")
 
 
 def _stamp(obj: Any) -> int:
@@ -58,43 +60,22 @@ def _points(points: Any) -> np.ndarray:
     return np.array([[p.x, p.y] for p in points], np.float64).reshape(-1, 2)
 
 
-def _row_of(label: str, category: int) -> str:
-    return "signs" if category == CATEGORY_TRAFFIC_SIGN else label
+def _truth(objects: list[dict]) -> list[ObjectGT]:
+    """A frame's recorded ground-truth objects as the synthetic world gives them."""
+    return [ObjectGT(box=tuple(o["box"]), category=int(o["category"]), label=o["label"], kind=o["kind"],
+                     sign_type=int(o["sign_type"]), light_state=int(o["light_state"]),
+                     occlusion=float(o["occlusion"]), distance_m=float(o["distance_m"]),
+                     track_id=int(o["track_id"])) for o in objects]
 
 
-def _gt_boxes(objects: list[dict]) -> tuple[list[metrics.GTBox], list[metrics.GTBox]]:
-    """(scored, ignored) true boxes of one frame."""
-    scored, ignored = [], []
-    for o in objects:
-        attr = metrics.light_gt_attr(o["light_state"]) if o["category"] == CATEGORY_TRAFFIC_LIGHT else 0
-        box = metrics.GTBox(tuple(o["box"]), o["label"], attr)
-        small = o["box"][3] - o["box"][1] < MIN_BOX_HEIGHT_PX
-        (ignored if small or o["occlusion"] > MAX_OCCLUSION else scored).append(box)
-    return scored, ignored
-
-
-def _pred_boxes(detections: Any, ignored: list[metrics.GTBox]) -> list[metrics.PredBox]:
-    preds = []
-    for d in detections.detections if detections is not None else []:
-        box = (d.x_min, d.y_min, d.x_max, d.y_max)
-        if any(g.label == d.label and metrics.box_iou(box, g.box) >= 0.5 for g in ignored):
-            continue  # a hit on an ignored object is neither TP nor FP
-        attr = int(d.light_state) if d.category == CATEGORY_TRAFFIC_LIGHT else 0
-        preds.append(metrics.PredBox(box, d.label, float(d.score), attr))
-    return preds
-
-
-def _paper_rows(per_label: dict[str, dict[str, float]], categories: dict[str, int]) -> dict[str, dict[str, float]]:
-    """Per-label counts pooled into the paper's rows (all sign types into "signs")."""
-    counts: dict[str, list[int]] = defaultdict(lambda: [0, 0, 0])
-    for label, row in per_label.items():
-        if label == "all":
-            continue
-        pooled = counts[_row_of(label, categories.get(label, -1))]
-        pooled[0] += row["tp"]
-        pooled[1] += row["fp"]
-        pooled[2] += row["fn"]
-    return {name: metrics._scores(*counts[name]) for name in PAPER_ROWS}
+def _detections(msg: Any) -> Detections:
+    """A recorded perception_msgs/DetectionArray (None: no result) as the detector's Detections."""
+    dets = msg.detections if msg is not None else []
+    if not dets:
+        return empty_detections()
+    return Detections(np.array([(d.x_min, d.y_min, d.x_max, d.y_max) for d in dets], np.float32).reshape(-1, 4),
+                      np.array([d.score for d in dets], np.float32), [str(d.label) for d in dets],
+                      np.zeros(len(dets), np.int64), np.array([d.light_state for d in dets], np.int64))
 
 
 def _distance_pairs(objects: Any, gt_objects: list[dict]) -> list[tuple[float, float]]:
@@ -115,8 +96,7 @@ def evaluate_results(path: str | Path, ground_truth: dict[str, Any]) -> dict[str
     """Accuracy figures of the results bag at `path` against a demo ground truth (load_ground_truth)."""
     shape = (int(ground_truth["camera"]["height"]), int(ground_truth["camera"]["width"]))
     results, sent = load_results(path)
-    lane_ious, sidewalk_ious, det_frames, distances = [], [], [], []
-    categories: dict[str, int] = {}
+    lane_ious, sidewalk_ious, row_frames, label_frames, distances = [], [], [], [], []
     matched = 0
     # frames never sent (a --frames N replay) are not scored; sent frames without results count as misses
     scored_frames = [gt for gt in ground_truth["frames"] if sent is None or gt["stamp_ns"] in sent]
@@ -130,18 +110,18 @@ def evaluate_results(path: str | Path, ground_truth: dict[str, Any]) -> dict[str
             pred = metrics.polygons_mask([_points(p.points) for p in result["depth_seg"].sidewalk_polygons], shape)
             truth = metrics.polygons_mask([np.array(p) for p in gt["sidewalk_polygons"]], shape)
             sidewalk_ious.append(metrics.mask_iou(pred, truth))
-        scored, ignored = _gt_boxes(gt["objects"])
-        det_frames.append((scored, _pred_boxes(result.get("detections"), ignored)))
-        categories.update({o["label"]: o["category"] for o in gt["objects"]})
-        for d in result.get("detections").detections if "detections" in result else []:
-            categories.setdefault(d.label, int(d.category))
+        row_gt, row_pred, label_gt, label_pred = frame_records(
+            _detections(result.get("detections")), _truth(gt["objects"]), DEFAULT_MIN_HEIGHT, DEFAULT_MAX_OCCLUSION)
+        row_frames.append((row_gt, row_pred))
+        label_frames.append((label_gt, label_pred))
         distances += _distance_pairs(result.get("objects"), gt["objects"])
-    per_label = metrics.detection_scores(det_frames)
+    rows = metrics.detection_scores(row_frames)
     d_true, d_pred = (np.array(v) for v in zip(*distances)) if distances else (np.zeros(0), np.zeros(0))
     return {
         "frames_gt": len(ground_truth["frames"]), "frames_scored": len(scored_frames), "frames_with_results": matched,
         "lane": metrics.iou_stats(lane_ious), "sidewalk": metrics.iou_stats(sidewalk_ious),
-        "detection": _paper_rows(per_label, categories), "detection_per_label": per_label,
+        "detection": {name: rows.get(key, no_scores()) for key, name in ROWS.items()},
+        "detection_per_label": metrics.detection_scores(label_frames),   # boxes and classes only
         "distance": metrics.distance_stats(d_true, d_pred),
     }
 

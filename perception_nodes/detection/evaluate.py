@@ -89,7 +89,7 @@ def _attr(label: str, sign_type: int, light_state: int, gt: bool = False) -> int
     return int(sign_type) if label in classes.SIGN_CLASSES else 0
 
 
-def _no_scores() -> dict[str, float]:
+def no_scores() -> dict[str, float]:
     """The figures of a row with neither ground truth nor predictions."""
     nan = float("nan")
     return {"tp": 0, "fp": 0, "fn": 0, "precision": nan, "recall": nan, "f1": nan, "accuracy": nan}
@@ -120,7 +120,7 @@ def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int 
         if progress and (k + 1) % 25 == 0:
             print(f"  {k + 1}/{frames} frames", file=sys.stderr, flush=True)
     scores = metrics.detection_scores(rows)
-    empty = _no_scores()
+    empty = no_scores()
     table = {name: scores.get(key, empty) for key, name in ROWS.items()}
     aps = metrics.map50(per_class)
     out = {"seed": seed, "frames": frames, "per_class": table, "all": scores.get("all", empty),
@@ -141,7 +141,7 @@ def threshold_sweep(rows: Sequence[tuple[list, list]], thresholds: Sequence[floa
         kept = [(gt, [p for p in pred if p.score >= threshold]) for gt, pred in rows]
         scores = metrics.detection_scores(kept)
         for key, name in ROWS.items():
-            out[name].append({"threshold": float(threshold), **scores.get(key, _no_scores())})
+            out[name].append({"threshold": float(threshold), **scores.get(key, no_scores())})
     return out
 
 
