@@ -38,4 +38,4 @@ detection_node:
     traffic_light_refiner_weights: "" # "" = bundled perception_nodes/weights/refiner_traffic_light.pt
     traffic_light_candidate_conf: 0.1 # detector score a light candidate needs to reach the refiner
     traffic_light_refiner_conf: 0.6   # threshold of the refiner's score (refiner_traffic_light.md)
-    hysteresis_frames: 3      # frames a new light colour must persist before it is reported; 1 = off
+    hysteresis_frames: 3      # frames a light's new colour must persist before it is reported (a new light: its first reading); 1 = off

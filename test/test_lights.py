@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from perception_nodes import classes, cli
-from perception_nodes.detection.lights import (DEFAULT_WEIGHTS, LightStateHysteresis, TrafficLightClassifier,
-                                               crop_box, crops_to_tensor)
+from perception_nodes.detection.lights import (DEFAULT_WEIGHTS, LightStateHysteresis, LightTracks,
+                                               TrafficLightClassifier, crop_box, crops_to_tensor)
 from perception_nodes.training import train_lights as tl
 
 torch.set_num_threads(1)
@@ -97,16 +97,16 @@ def test_preprocessing_is_rgb_imagenet_normalised() -> None:
 
 
 # -------------------------------------------------------------------------------------- hysteresis
-def test_hysteresis_new_light_waits_then_reports() -> None:
+def test_hysteresis_a_new_light_reports_its_first_reading() -> None:
     hyst = LightStateHysteresis(frames=3)
-    assert [hyst.update(["a"], [RED])[0] for _ in range(4)] == [UNKNOWN, UNKNOWN, RED, RED]
+    assert [hyst.update(["a"], [s])[0] for s in (RED, GREEN, RED)] == [RED, RED, RED]
 
 
 def test_hysteresis_ignores_flicker_and_switches_after_n() -> None:
     hyst = LightStateHysteresis(frames=3)
     observed = [RED, RED, RED, GREEN, RED, GREEN, GREEN, YELLOW, GREEN, GREEN, GREEN]
     reported = [int(hyst.update([7], [s])[0]) for s in observed]
-    assert reported == [UNKNOWN, UNKNOWN, RED, RED, RED, RED, RED, RED, RED, RED, GREEN]
+    assert reported == [RED] * 10 + [GREEN]
 
 
 def test_hysteresis_frames_one_is_immediate_and_keys_are_independent() -> None:
@@ -125,7 +125,20 @@ def test_hysteresis_forgets_lights_not_seen() -> None:
     hyst.update(["a"], [RED])
     for _ in range(3):
         hyst.update(["b"], [GREEN])
-    assert hyst.update(["a"], [RED])[0] == UNKNOWN  # forgotten: starts again
+    assert hyst.update(["a"], [GREEN])[0] == GREEN  # forgotten: a new light, not a change from red
+
+
+def test_light_tracks_follow_a_light_across_the_image() -> None:
+    tracks = LightTracks(reach=1.5, min_reach_px=8.0, max_missed=2)
+    a, b = tracks.keys(np.array([[100, 100, 110, 120], [300, 100, 310, 120]]))
+    # both drift outwards (ego approaching) by more than a 32 px grid cell over three frames
+    for dx in (12, 24, 36):
+        assert tracks.keys(np.array([[300 + dx, 96, 311 + dx, 118], [100 - dx, 96, 111 - dx, 118]])) == [b, a]
+    (c,) = tracks.keys(np.array([[600, 100, 610, 120]]))   # far from both: a new light
+    assert c not in (a, b)
+    for _ in range(3):
+        tracks.keys(np.zeros((0, 4)))
+    assert tracks.keys(np.array([[600, 100, 610, 120]])) != [c]   # not seen for 3 frames: forgotten
 
 
 def test_box_keys_quantise_centres() -> None:
@@ -204,3 +217,28 @@ def test_weights_check_reports_bad_checkpoint(tmp_path, capsys) -> None:
     assert cli.main(["weights", "check", "regnety", str(tmp_path / "bad.pt")]) == 1
     out = capsys.readouterr().out
     assert "1 key(s) missing" in out and "stem.conv.weight" in out and "FAILED" in out
+
+
+def test_the_drive_eval_holds_a_flickering_colour_with_the_node_hysteresis() -> None:
+    """A fake detector that reports every labelled light of a val drive, one frame with a wrong colour:
+    counted once (FP + FN) without hysteresis, not at all with the node's 3 frames."""
+    from perception_nodes.detection.detector import Detections
+    from perception_nodes.detection.evaluate import drive_frames, evaluate_detection
+
+    frames = [f for _, f in drive_frames(1_000_000, 1, 3)]
+    calls = iter(range(len(frames)))
+
+    def fake_pipeline(image: np.ndarray) -> Detections:
+        k = next(calls)
+        lights = [o for o in frames[k].objects if o.kind == "traffic_light" and o.light_state != UNKNOWN]
+        states = [o.light_state for o in lights]
+        if k == 1 and lights:   # one misread frame
+            states[0] = RED if states[0] != RED else GREEN
+        return Detections(np.array([o.box for o in lights], np.float32).reshape(-1, 4),
+                          np.ones(len(lights), np.float32), ["traffic_light"] * len(lights),
+                          np.zeros(len(lights), np.int64), np.array(states, np.int64))
+
+    plain = evaluate_detection(fake_pipeline, 1_000_000, 3, drives=1, hysteresis_frames=1)["per_class"]["lights"]
+    calls = iter(range(len(frames)))
+    held = evaluate_detection(fake_pipeline, 1_000_000, 3, drives=1, hysteresis_frames=3)["per_class"]["lights"]
+    assert plain["tp"] > 0 and (plain["fp"], held["fp"]) == (1, 0) and held["tp"] == plain["tp"] + 1

@@ -25,6 +25,11 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     ev.add_argument("--sweep", default="", metavar="T1,T2,...",
                     help="also score each row at these score thresholds (run on val seeds, e.g. --seed 1000000, "
                          "to choose conf_objects and the refiners' *_refiner_conf, or with a refiner off its conf_*)")
+    ev.add_argument("--drives", type=int, default=0, help="instead of independent scenes: --frames consecutive "
+                    "frames (10 fps) of each of this many drives from --seed on that show a traffic light, with the "
+                    "node's light-colour hysteresis")
+    ev.add_argument("--hysteresis-frames", type=int, default=None,
+                    help="with --drives: the node's hysteresis_frames (default: config/detection_node.yaml; 1 = off)")
     _add_pipeline_args(ev)
     ev.set_defaults(func=cmd_eval)
 
@@ -149,12 +154,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
     pipeline, p = build_from_args(args)
     min_h = DEFAULT_MIN_HEIGHT if args.min_height is None else args.min_height
     max_occ = DEFAULT_MAX_OCCLUSION if args.max_occlusion is None else args.max_occlusion
+    hysteresis = int(p["hysteresis_frames"]) if args.drives and p["light_classifier"] else 1
     figures = evaluate_detection(pipeline, args.seed, args.frames, progress=True, min_height=min_h,
-                                 max_occlusion=max_occ, sweep=sweep)
+                                 max_occlusion=max_occ, sweep=sweep, drives=args.drives, hysteresis_frames=hysteresis)
     figures["config"] = {k: v for k, v in p.items() if k != "threads"}   # the node parameters that gave the figures
     figures["config"]["network_input"] = _sizes(pipeline)
     columns, rows = table_rows(figures)
-    report.print_table(f"detection on synthetic scenes {figures['seed']}..{figures['seed'] + args.frames - 1} "
+    scenes = (f"{args.frames} frames of each of {args.drives} drives from seed {figures['seed']} on, light "
+              f"hysteresis {hysteresis} frames" if args.drives else
+              f"synthetic scenes {figures['seed']}..{figures['seed'] + args.frames - 1}")
+    report.print_table(f"detection on {scenes} "
                        f"(IoU 0.5; lights colour-correct, signs type-correct; GT under {min_h:g} px tall or "
                        f"over {max_occ:g} occluded ignored)", columns, rows)
     print(f"mAP50 = {figures['map50']:.3f}", flush=True)

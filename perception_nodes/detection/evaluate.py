@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -95,35 +95,60 @@ def no_scores() -> dict[str, float]:
     return {"tp": 0, "fp": 0, "fn": 0, "precision": nan, "recall": nan, "f1": nan, "accuracy": nan}
 
 
+def drive_frames(first_seed: int, drives: int, frames: int) -> Iterator[tuple[int, Any]]:
+    """(drive seed, frame) of `frames` consecutive 10 fps frames of each of `drives` synthetic drives:
+    the drive seeds from first_seed on whose first frame shows a traffic light at least 12 px tall
+    (the colour's temporal stage has something to do), at 1280x720."""
+    from perception_nodes.synth import CameraModel, Drive
+
+    seed, found = first_seed, 0
+    while found < drives:
+        drive = Drive(seed, CameraModel(), fps=10.0)
+        if any(o.kind == "traffic_light" and o.box[3] - o.box[1] >= 12 for o in drive.frame(0).objects):
+            found += 1
+            for frame in drive.frames(frames):
+                yield seed, frame
+        seed += 1
+
+
 def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int = 200, progress: bool = False,
                        min_height: float = DEFAULT_MIN_HEIGHT, max_occlusion: float = DEFAULT_MAX_OCCLUSION,
-                       sweep: Sequence[float] = ()) -> dict:
+                       sweep: Sequence[float] = (), drives: int = 0, hysteresis_frames: int = 1) -> dict:
     """Render scenes seed..seed+frames-1 at 1280x720, detect, and score with the paper's metrics.
 
     sweep: score thresholds at which each row is scored again (figures["sweep"]; the pipeline must
     run at or below the lowest of them), to choose the node's thresholds on validation scenes.
+    drives > 0: instead, `frames` consecutive frames of each of that many drives (drive_frames from
+    seed on), the light colours held by detection_node's temporal stage (LightSmoother) when
+    hysteresis_frames > 1, restarted for each drive.
     """
-    from perception_nodes import metrics
+    from perception_nodes.detection.lights import LightSmoother
     from perception_nodes.synth import DEFAULT_TEST_SEED, CameraModel, render_scene
 
     seed = DEFAULT_TEST_SEED if seed is None else seed
-    rows, per_class, times = [], [], []
     camera = CameraModel()
-    for k in range(frames):
-        frame = render_scene(seed + k, camera=camera)
+    source = (drive_frames(seed, drives, frames) if drives
+              else ((seed + k, render_scene(seed + k, camera=camera)) for k in range(frames)))
+    rows, per_class, times, smoother, current = [], [], [], None, None
+    for k, (scene, frame) in enumerate(source):
+        if hysteresis_frames > 1 and scene != current:   # a new drive: a new temporal stage
+            smoother, current = LightSmoother(hysteresis_frames), scene
         t0 = time.perf_counter()
         dets = pipeline(frame.image)
+        if smoother is not None:
+            smoother(dets)
         times.append((time.perf_counter() - t0) * 1e3)
         row_gt, row_pred, cls_gt, cls_pred = frame_records(dets, frame.objects, min_height, max_occlusion)
         rows.append((row_gt, row_pred))
         per_class.append((cls_gt, cls_pred))
         if progress and (k + 1) % 25 == 0:
-            print(f"  {k + 1}/{frames} frames", file=sys.stderr, flush=True)
+            print(f"  {k + 1}/{frames * max(drives, 1)} frames", file=sys.stderr, flush=True)
     scores = metrics.detection_scores(rows)
     empty = no_scores()
     table = {name: scores.get(key, empty) for key, name in ROWS.items()}
     aps = metrics.map50(per_class)
-    out = {"seed": seed, "frames": frames, "per_class": table, "all": scores.get("all", empty),
+    out = {"seed": seed, "frames": frames, "drives": drives, "hysteresis_frames": hysteresis_frames,
+           "per_class": table, "all": scores.get("all", empty),
            "map50": aps.pop("mAP"), "ap50": aps, "median_ms": float(np.median(times)) if times else 0.0,
            "min_height": min_height, "max_occlusion": max_occlusion}
     if sweep:
@@ -134,7 +159,6 @@ def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int 
 def threshold_sweep(rows: Sequence[tuple[list, list]], thresholds: Sequence[float]) -> dict[str, list[dict]]:
     """{row name: [{threshold, tp, fp, fn, precision, recall, f1, accuracy}, ...]}: the row records
     rescored keeping only predictions scoring >= each threshold (rows are matched independently)."""
-    from perception_nodes import metrics
 
     out: dict[str, list[dict]] = {name: [] for name in ROWS.values()}
     for threshold in sorted(thresholds):

@@ -113,11 +113,12 @@ class TrafficLightClassifier:
 class LightStateHysteresis:
     """Temporal hysteresis of the reported state of each light.
 
-    Each light is identified by a key: a track id the caller gives, or `box_keys(boxes)`
-    (the box centre quantised to a grid cell). Per key, the reported state changes only after
-    a different state has been observed on `frames` consecutive updates; a single flicker (one
-    misclassified frame) therefore never reaches the output. A key seen for the first time
-    reports LIGHT_UNKNOWN until its first state has won `frames` frames (frames=1 disables the
+    Each light is identified by a key: a track id the caller gives, or LightTracks.keys(boxes).
+    Per key, the reported state changes only after a different state has been observed on `frames`
+    consecutive updates; a single flicker (one misclassified frame) therefore never reaches the
+    output (frames=1 disables the hysteresis). A key seen for the first time reports its first
+    reading at once: waiting for it to win `frames` frames left every new light "unknown" for that
+    long (val drives 1 000 000..: lights' F1 0.820 against 0.889 at frames 3, 0.891 without
     hysteresis). A key not seen for more than `max_missed` updates is forgotten.
     """
 
@@ -132,7 +133,7 @@ class LightStateHysteresis:
 
     @staticmethod
     def box_keys(boxes_xyxy: np.ndarray, cell: float = 32.0) -> list[tuple[int, int]]:
-        """Keys from box centres quantised to `cell` px (a still camera / slow ego motion)."""
+        """Keys from box centres quantised to `cell` px: only for a still camera (see LightTracks)."""
         boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
         centres = (boxes[:, :2] + boxes[:, 2:]) / 2.0
         return [(int(x // cell), int(y // cell)) for x, y in centres]
@@ -151,9 +152,10 @@ class LightStateHysteresis:
         self._frame = 0
 
     def _observe(self, key: Hashable, state: int) -> int:
-        track = self._tracks.setdefault(key, [classes.LIGHT_UNKNOWN, state, 0, self._frame])
-        if track[3] < self._frame - 1 - self.max_missed:  # gap too long: a new light
-            track[:] = [classes.LIGHT_UNKNOWN, state, 0, self._frame]
+        track = self._tracks.get(key)
+        if track is None or track[3] < self._frame - 1 - self.max_missed:  # a new light (or a gap too long)
+            self._tracks[key] = [state, state, 0, self._frame]
+            return state
         track[3] = self._frame
         if state == track[0]:
             track[1], track[2] = state, 0  # the reported state holds; any challenger loses its streak
@@ -168,3 +170,60 @@ class LightStateHysteresis:
         stale = [k for k, t in self._tracks.items() if t[3] < self._frame - self.max_missed]
         for key in stale:
             del self._tracks[key]
+
+
+class LightTracks:
+    """Which light each box is, frame to frame, while the camera moves: keys for LightStateHysteresis.
+
+    A box continues the light whose last box (seen at most `max_missed` frames ago) has the nearest
+    centre within `reach` of the larger box height (at least `min_reach_px`); each light takes at most
+    one box per frame, nearest pairs first. Any other box starts a new light (a new integer key).
+    Why: lights drift across the image as the car approaches them, so a key from the box position
+    alone (box_keys) changes every few frames and the hysteresis restarts each time.
+    """
+
+    def __init__(self, reach: float = 1.5, min_reach_px: float = 8.0, max_missed: int = 10) -> None:
+        self.reach, self.min_reach_px, self.max_missed = reach, min_reach_px, max_missed
+        self._last: dict[int, tuple[np.ndarray, int]] = {}   # key -> (last box, frame it was seen)
+        self._frame = 0
+        self._next_key = 0
+
+    def keys(self, boxes_xyxy: np.ndarray) -> list[int]:
+        boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
+        self._frame += 1
+        self._last = {k: v for k, v in self._last.items() if v[1] >= self._frame - 1 - self.max_missed}
+        known = list(self._last)
+        pairs = []
+        for i, box in enumerate(boxes):
+            for key in known:
+                last = self._last[key][0]
+                gap = np.hypot(*((box[:2] + box[2:]) / 2 - (last[:2] + last[2:]) / 2))
+                height = max(box[3] - box[1], last[3] - last[1])
+                if gap <= max(self.reach * height, self.min_reach_px):
+                    pairs.append((gap, i, key))
+        out: list[int | None] = [None] * len(boxes)
+        taken = set()
+        for _, i, key in sorted(pairs):
+            if out[i] is None and key not in taken:
+                out[i] = key
+                taken.add(key)
+        for i in range(len(boxes)):
+            if out[i] is None:
+                out[i], self._next_key = self._next_key, self._next_key + 1
+            self._last[out[i]] = (boxes[i], self._frame)
+        return out
+
+
+class LightSmoother:
+    """The colour of each detected light held steady over a sequence of frames (detection_node's
+    temporal stage): LightTracks says which light a box is, LightStateHysteresis what it reports."""
+
+    def __init__(self, frames: int = 3) -> None:
+        self.tracks, self.hysteresis = LightTracks(), LightStateHysteresis(frames)
+
+    def __call__(self, dets) -> None:
+        """Replace the light_states of dets' traffic lights (detector.Detections) in place; call it on
+        every frame, with or without lights (a frame without one counts towards forgetting)."""
+        lights = np.array([n == "traffic_light" for n in dets.labels], dtype=bool)
+        keys = self.tracks.keys(dets.boxes[lights])
+        dets.light_states[lights] = self.hysteresis.update(keys, dets.light_states[lights])

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import sys
 
-import numpy as np
 from perception_msgs.msg import Detection, DetectionArray
 from rclpy.node import Node
 from sensor_msgs.msg import Image
@@ -82,8 +81,8 @@ PARAMS = [
           read_only=True),
     Param("sign_weights", "weights of the sign-type classifier; '' = bundled", read_only=True),
     *(param for category in classes.REFINER_CATEGORIES for param in _refiner_params(category)),
-    Param("hysteresis_frames", "frames a new light colour must persist before it is reported; 1 = off",
-          1, 100, read_only=True),
+    Param("hysteresis_frames", "frames a light's new colour must persist before it is reported (a new light "
+          "reports its first reading); 1 = off", 1, 100, read_only=True),
 ]
 
 
@@ -100,11 +99,11 @@ class DetectionNode(Node):
         self.pipeline, warnings = pipeline_from_params(self.p)
         for warning in warnings:
             self.get_logger().warning(warning)
-        self.hysteresis = None
+        self.smooth_lights = None
         if self.pipeline.light_classifier is not None and self.p["hysteresis_frames"] > 1:
-            from perception_nodes.detection.lights import LightStateHysteresis
+            from perception_nodes.detection.lights import LightSmoother
 
-            self.hysteresis = LightStateHysteresis(self.p["hysteresis_frames"])
+            self.smooth_lights = LightSmoother(self.p["hysteresis_frames"])
         self.add_on_set_parameters_callback(self._on_set)
         self.model_name = " + ".join(str(getattr(s.weights, "name", s.weights)).split("/")[-1] for s in specs)
         self.pub = self.create_publisher(DetectionArray, "perception/detections", RESULTS)
@@ -136,8 +135,8 @@ class DetectionNode(Node):
             image = image_to_bgr(msg)
             self.taken_pub.publish(msg.header)  # before the network: the followers start on it in parallel
             dets = self.pipeline(image)
-            if self.hysteresis is not None:
-                self._smooth_lights(dets)
+            if self.smooth_lights is not None:
+                self.smooth_lights(dets)
         out = DetectionArray(header=msg.header, model=self.model_name, processing_ms=float(sw.ms))
         out.detections = [self._to_msg(dets, i) for i in range(len(dets))]
         self.pub.publish(out)
@@ -146,12 +145,6 @@ class DetectionNode(Node):
             from perception_nodes.detection.draw import draw_detections
 
             self.debug_pub.publish(numpy_to_image(draw_detections(image, dets), "bgr8", msg.header))
-
-    def _smooth_lights(self, dets) -> None:
-        lights = np.array([n == "traffic_light" for n in dets.labels], dtype=bool)
-        if lights.any():
-            keys = self.hysteresis.box_keys(dets.boxes[lights])
-            dets.light_states[lights] = self.hysteresis.update(keys, dets.light_states[lights])
 
     @staticmethod
     def _to_msg(dets, i: int) -> Detection:
