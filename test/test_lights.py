@@ -141,11 +141,6 @@ def test_light_tracks_follow_a_light_across_the_image() -> None:
     assert tracks.keys(np.array([[600, 100, 610, 120]])) != [c]   # not seen for 3 frames: forgotten
 
 
-def test_box_keys_quantise_centres() -> None:
-    keys = LightStateHysteresis.box_keys(np.array([[0, 0, 10, 20], [2, 4, 14, 22], [40, 0, 50, 20]]), cell=32)
-    assert keys[0] == keys[1] == (0, 0) and keys[2] == (1, 0)
-
-
 # ------------------------------------------------------------------------------- data and training
 def test_labels_encoding() -> None:
     assert tl.labels_to_indices(np.array(["red", "yellow", "green", "off"])).tolist() == [0, 1, 2, 3]

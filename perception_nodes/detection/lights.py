@@ -131,13 +131,6 @@ class LightStateHysteresis:
         self._tracks: dict[Hashable, list[int]] = {}
         self._frame = 0
 
-    @staticmethod
-    def box_keys(boxes_xyxy: np.ndarray, cell: float = 32.0) -> list[tuple[int, int]]:
-        """Keys from box centres quantised to `cell` px: only for a still camera (see LightTracks)."""
-        boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
-        centres = (boxes[:, :2] + boxes[:, 2:]) / 2.0
-        return [(int(x // cell), int(y // cell)) for x, y in centres]
-
     def update(self, keys: Sequence[Hashable], states: Sequence[int]) -> np.ndarray:
         """Feed this frame's observed states; returns the reported state per key (int64)."""
         if len(keys) != len(states):
@@ -179,7 +172,8 @@ class LightTracks:
     centre within `reach` of the larger box height (at least `min_reach_px`); each light takes at most
     one box per frame, nearest pairs first. Any other box starts a new light (a new integer key).
     Why: lights drift across the image as the car approaches them, so a key from the box position
-    alone (box_keys) changes every few frames and the hysteresis restarts each time.
+    alone (the box centre's 32 px grid cell, as before) changed every few frames and restarted the
+    hysteresis each time: lights' F1 on val drives 0.522 instead of 0.889.
     """
 
     def __init__(self, reach: float = 1.5, min_reach_px: float = 8.0, max_missed: int = 10) -> None:
