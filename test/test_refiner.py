@@ -9,6 +9,7 @@ import torch
 
 from perception_nodes import classes
 from perception_nodes.detection import refiner as P
+from perception_nodes.models.box_refiner import RefinerNet
 
 PED_HW = P.CROP_HW["pedestrian"]
 
@@ -79,7 +80,7 @@ def test_pipeline_hands_a_categorys_candidates_to_its_refiner() -> None:
 def test_refiner_bundle_loads_and_refines(tmp_path: Path) -> None:
     torch.manual_seed(0)
     path = tmp_path / "refiner.pt"
-    P.save_refiner(path, P.RefinerNet(8, PED_HW), "pedestrian", {"score_power": 0.5})
+    P.save_refiner(path, RefinerNet(8, PED_HW), "pedestrian", {"score_power": 0.5})
     refiner = P.BoxRefiner(path)
     assert refiner.score_power == 0.5 and refiner.category == "pedestrian" and refiner.model.crop_hw == PED_HW
     image = _bar_image()
@@ -94,10 +95,10 @@ def test_refiner_bundle_loads_and_refines(tmp_path: Path) -> None:
     torch.save({"state_dict": {}}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="not a box refiner bundle"):
         P.BoxRefiner(tmp_path / "other.pt")
-    P.save_refiner(tmp_path / "wide.pt", P.RefinerNet(8, PED_HW, window_heights=2.0), "pedestrian")
+    P.save_refiner(tmp_path / "wide.pt", RefinerNet(8, PED_HW, window_heights=2.0), "pedestrian")
     assert P.BoxRefiner(tmp_path / "wide.pt").model.window_heights == 2.0
     sign_path = tmp_path / "sign.pt"
-    P.save_refiner(sign_path, P.RefinerNet(8, P.CROP_HW["sign"]), "sign")
+    P.save_refiner(sign_path, RefinerNet(8, P.CROP_HW["sign"]), "sign")
     _, sign_boxes, _ = P.BoxRefiner(sign_path).refine(image, cands, np.ones(3, np.float32))
     assert sign_boxes.shape[1] == 4
 
@@ -115,8 +116,8 @@ def test_refiners_take_over_the_thresholds_or_warn_and_leave_them(tmp_path: Path
                                         refiners=[("pedestrian", tmp_path / "none.pt", 0.05, 0.55)])
     assert not pipeline.refiners and any("none.pt" in w for w in warnings)
     assert np.isclose(conf_of(pipeline, "pedestrian"), 0.5)   # no refiner: the detector's own threshold
-    P.save_refiner(tmp_path / "ped.pt", P.RefinerNet(8, PED_HW), "pedestrian")
-    P.save_refiner(tmp_path / "sign.pt", P.RefinerNet(8, P.CROP_HW["sign"]), "sign")
+    P.save_refiner(tmp_path / "ped.pt", RefinerNet(8, PED_HW), "pedestrian")
+    P.save_refiner(tmp_path / "sign.pt", RefinerNet(8, P.CROP_HW["sign"]), "sign")
     pipeline, warnings = build_pipeline([spec], (64, 96), lights=False, signs=False,
                                         refiners=[("pedestrian", tmp_path / "ped.pt", 0.05, 0.55),
                                                   ("sign", tmp_path / "sign.pt", 0.2, 0.65)])

@@ -418,7 +418,8 @@ def test_eval_ignores_tiny_gt_and_scores_attributes() -> None:
 def test_sign_retyping_and_type_agnostic_dedup(tmp_path: Path) -> None:
     from perception_nodes import classes
     from perception_nodes.detection.detector import DetectionPipeline, Detections
-    from perception_nodes.detection.signs import SignTypeClassifier, SignTypeNet, save_sign_classifier
+    from perception_nodes.detection.signs import SignTypeClassifier, save_sign_classifier
+    from perception_nodes.models.sign_type import SignTypeNet
 
     boxes = np.array([[10, 10, 30, 30], [11, 10, 31, 30], [100, 100, 150, 150]], np.float32)
 

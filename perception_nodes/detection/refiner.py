@@ -16,36 +16,16 @@ from typing import Sequence
 import cv2
 import numpy as np
 import torch
-from torch import nn
 
 from perception_nodes.detection.letterbox import PAD_COLOUR, padded_window
 from perception_nodes.detection.nms import nms
-from perception_nodes.detection.signs import conv_bn_silu, crops_to_tensor
+from perception_nodes.detection.signs import crops_to_tensor
+from perception_nodes.models.box_refiner import WINDOW_HEIGHTS, RefinerNet
 from perception_nodes.models.fold_bn import fold_batchnorm
 
 BUNDLE_FORMAT = "roadsense-box-refiner"
 CROP_HW = {"pedestrian": (64, 32), "sign": (32, 32), "traffic_light": (64, 32)}  # network input (H x W) per category
-WINDOW_HEIGHTS = 1.5     # default crop window: this many box heights tall, as wide as the crop's aspect
 MAX_LOG_SCALE = 1.0      # predicted size changes are clamped to e^+-1
-
-
-class RefinerNet(nn.Module):
-    """H x W RGB crop -> [score logit (how well the re-fitted box fits an object), dx, dy, dlog w, dlog h]
-    (see encode_deltas); H and W multiples of 8."""
-
-    def __init__(self, width: int = 16, crop_hw: tuple[int, int] = CROP_HW["pedestrian"],
-                 window_heights: float = WINDOW_HEIGHTS) -> None:
-        super().__init__()
-        self.width, self.crop_hw, self.window_heights = width, tuple(crop_hw), float(window_heights)
-        w, layer = width, conv_bn_silu
-        self.features = nn.Sequential(layer(3, w, 1), layer(w, 2 * w, 2), layer(2 * w, 2 * w, 1),
-                                      layer(2 * w, 4 * w, 2), layer(4 * w, 4 * w, 1), layer(4 * w, 4 * w, 2))
-        # flattened, not pooled: where the object is in the crop is what the box needs
-        self.head = nn.Sequential(nn.Flatten(), nn.Linear(4 * w * (crop_hw[0] // 8) * (crop_hw[1] // 8), 128),
-                                  nn.SiLU(), nn.Linear(128, 5))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.head(self.features(x))
 
 
 def crop_region(box: Sequence[float], crop_hw: tuple[int, int], window_heights: float = WINDOW_HEIGHTS

@@ -541,8 +541,9 @@ def _jitter_box(box: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def train_sign_classifier(args: argparse.Namespace) -> Path:
-    """Train detection.signs.SignTypeNet on rendered sign crops + renderer-texture crops."""
-    from perception_nodes.detection.signs import SignTypeNet, crop_sign, crops_to_tensor, save_sign_classifier
+    """Train models.sign_type.SignTypeNet on rendered sign crops + renderer-texture crops."""
+    from perception_nodes.detection.signs import crop_sign, crops_to_tensor, save_sign_classifier
+    from perception_nodes.models.sign_type import SignTypeNet
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)

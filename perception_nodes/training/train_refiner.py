@@ -1,4 +1,4 @@
-"""Train a box refiner (detection.refiner.RefinerNet) for pedestrians or signs on the detector's own candidates.
+"""Train a box refiner (models.box_refiner.RefinerNet) for pedestrians or signs on the detector's own candidates.
 
     python -m perception_nodes.training.train_refiner --category pedestrian --out runs/refiner_pedestrian \\
         --scenes 1200 --max-minutes 30 --export perception_nodes/weights/refiner_pedestrian.pt
@@ -28,8 +28,9 @@ from torch import nn
 
 from perception_nodes.detection.letterbox import padded_window
 from perception_nodes.detection.refiner import (
-    CROP_HW, WINDOW_HEIGHTS, RefinerNet, crop_candidate, crop_region, decode_deltas, encode_deltas, save_refiner)
+    CROP_HW, crop_candidate, crop_region, decode_deltas, encode_deltas, save_refiner)
 from perception_nodes.detection.signs import crops_to_tensor
+from perception_nodes.models.box_refiner import WINDOW_HEIGHTS, RefinerNet
 from perception_nodes.training.run_args import add_run_arguments
 from perception_nodes.training.train_detector import ModelEMA, _log, _save, augment
 
