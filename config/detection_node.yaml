@@ -29,7 +29,7 @@ detection_node:
     pedestrian_refiner: true  # second stage: re-score and re-fit pedestrian candidates on enlarged crops (refiner_pedestrian.md)
     pedestrian_refiner_weights: ""   # "" = bundled perception_nodes/weights/refiner_pedestrian.pt
     pedestrian_candidate_conf: 0.05  # detector score a pedestrian candidate needs to reach the refiner
-    pedestrian_refiner_conf: 0.55    # threshold of the refiner's score (best F1 on val seeds; refiner_pedestrian.md)
+    pedestrian_refiner_conf: 0.45    # threshold of the refiner's score (middle of the best-F1 plateau on val seeds; refiner_pedestrian.md)
     sign_refiner: true        # the same for traffic signs (refiner_sign.md)
     sign_refiner_weights: ""  # "" = bundled perception_nodes/weights/refiner_sign.pt
     sign_candidate_conf: 0.2  # detector score a sign candidate needs to reach the refiner

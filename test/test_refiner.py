@@ -203,9 +203,9 @@ def test_train_commands_pass_help_through_to_their_script(command: str, script_d
 def test_bundled_refiners_against_the_detector_alone_on_a_val_slice() -> None:
     """The bundled pedestrian and sign refiners against the detector alone on 30 val scenes
     (1,000,240..269, used for no choice), each at its tuned thresholds (config/, yolov5_synth.md).
-    Measured: signs 0.986 / 0.986 and 0.955 / 0.925 (two halves, refined / alone), pedestrians 0.881 /
-    0.885 and 0.901 / 0.904 — on 120-scene val ranges the pedestrians gain 0.03-0.04, on 30 scenes the
-    gain is within noise, so pedestrians must merely not lose (a broken refiner loses far more)."""
+    Measured (refined / alone): signs 0.971 / 0.956, pedestrians 0.926 / 0.896 (the first pedestrian
+    refiner gained less here: 0.881 / 0.885 and 0.901 / 0.904 on two halves). On 30 scenes a gain is
+    near the noise, so pedestrians must merely not lose (a broken refiner loses far more)."""
     from perception_nodes.detection.detector import pipeline_from_params
     from perception_nodes.detection.evaluate import evaluate_detection
     from perception_nodes.nodes.common import load_defaults
