@@ -183,6 +183,7 @@ class LightTracks:
         self._next_key = 0
 
     def keys(self, boxes_xyxy: np.ndarray) -> list[int]:
+        """One key per box of this frame (call it on every frame, also with no boxes)."""
         boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
         self._frame += 1
         self._last = {k: v for k, v in self._last.items() if v[1] >= self._frame - 1 - self.max_missed}
