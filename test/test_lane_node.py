@@ -141,6 +141,17 @@ def test_static_roi_when_no_segmentation_arrives(probe, ros_graph, tiny_weights:
     assert roi.shape == (4, 2) and roi[:, 1].min() == pytest.approx(0.6 * (H - 1), abs=1)
 
 
+def test_post_processing_parameters_apply_at_run_time(probe, ros_graph, tiny_weights: Path) -> None:
+    launcher, results, images, _ = start(probe, ros_graph, tiny_weights, roi_timeout_s=0.3,
+                                         static_roi_top_y=0.6)
+    images.publish(synthetic_frame(T0))
+    assert results.wait_for(1, timeout=30)[0][3][:, 1].min() == pytest.approx(0.6 * (H - 1), abs=1)
+    assert probe.set_parameters("lane", {"static_roi_top_y": 0.7})[0].successful
+    images.publish(synthetic_frame(T0 + 100_000_000))
+    assert results.wait_for(2, timeout=30)[1][3][:, 1].min() == pytest.approx(0.7 * (H - 1), abs=1)
+    assert not probe.set_parameters("lane", {"n_blocks": 2})[0].successful   # shapes the network: read-only
+
+
 def test_bad_messages_are_dropped_and_the_node_lives_on(probe, ros_graph, tiny_weights: Path) -> None:
     launcher, results, images, segs = start(probe, ros_graph, tiny_weights, roi_timeout_s=0.3)
     bad = synthetic_frame(T0 + 1)
