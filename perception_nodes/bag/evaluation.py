@@ -62,10 +62,7 @@ def _points(points: Any) -> np.ndarray:
 
 def _truth(objects: list[dict]) -> list[ObjectGT]:
     """A frame's recorded ground-truth objects as the synthetic world gives them."""
-    return [ObjectGT(box=tuple(o["box"]), category=int(o["category"]), label=o["label"], kind=o["kind"],
-                     sign_type=int(o["sign_type"]), light_state=int(o["light_state"]),
-                     occlusion=float(o["occlusion"]), distance_m=float(o["distance_m"]),
-                     track_id=int(o["track_id"])) for o in objects]
+    return [ObjectGT(**{**o, "box": tuple(o["box"])}) for o in objects]   # demo.frame_ground_truth wrote its fields
 
 
 def _detections(msg: Any) -> Detections:

@@ -19,6 +19,7 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 
 from perception_nodes import classes, metrics
+from perception_nodes.metrics import GTBox, PredBox
 
 ROWS = {"vehicle": "vehicles", "pedestrian": "pedestrians", "traffic_light": "lights", "sign": "signs"}
 DEFAULT_MIN_HEIGHT = 12.0
@@ -67,7 +68,6 @@ def drop_on_ignored(dets: Any, keep: Sequence[Any], ignore: Sequence[Any]) -> np
 
 def frame_records(dets: Any, objects: Sequence[Any], min_height: float, max_occlusion: float):
     """(row GT, row preds, class GT, class preds) as metrics.GTBox / PredBox lists."""
-    from perception_nodes.metrics import GTBox, PredBox
 
     keep, ignore = split_ignored(objects, min_height, max_occlusion)
     mask = drop_on_ignored(dets, keep, ignore)

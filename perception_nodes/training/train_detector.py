@@ -440,14 +440,10 @@ def train(args: argparse.Namespace) -> Path:
     model = YOLOv5(nc=len(names), size=args.size, width_multiple=args.width)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=5e-4)
     ema = ModelEMA(model, tau=args.ema_tau)
-    step, elapsed = 0, 0.0
     ckpt_path = out / "last.pt"
-    if ckpt_path.exists():  # resume: weights, optimiser, EMA, step and time spent so far
-        ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-        model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        ema.ema.load_state_dict(ck["ema"])
-        ema.updates, step, elapsed = ck["ema_updates"], ck["step"], ck["elapsed_s"]
+    resumed = ckpt_path.exists()
+    step, elapsed = _resume(ckpt_path, model, opt, ema)
+    if resumed:  # weights, optimiser, EMA, step and time spent so far
         _log(out, {"resumed": True, "step": step, "elapsed_s": elapsed})
     loss_fn = YoloLoss(model, input_hw)
     store = FrameStore(out / "frames", names)
@@ -625,6 +621,19 @@ def _save(path: Path, model: nn.Module, opt: torch.optim.Optimizer, ema: ModelEM
     torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "ema": ema.ema.state_dict(),
                 "ema_updates": ema.updates, "step": step, "elapsed_s": elapsed}, tmp)
     tmp.replace(path)  # atomic: a kill mid-save never corrupts the resumable checkpoint
+
+
+def _resume(path: Path, model: nn.Module, opt: torch.optim.Optimizer, ema: ModelEMA) -> tuple[int, float]:
+    """Load a _save checkpoint at path into model, optimiser and EMA; (step, seconds trained), (0, 0.0)
+    without one."""
+    if not path.exists():
+        return 0, 0.0
+    ck = torch.load(path, map_location="cpu", weights_only=True)
+    model.load_state_dict(ck["model"])
+    opt.load_state_dict(ck["optimizer"])
+    ema.ema.load_state_dict(ck["ema"])
+    ema.updates = ck["ema_updates"]
+    return ck["step"], ck["elapsed_s"]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

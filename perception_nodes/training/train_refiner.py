@@ -32,7 +32,7 @@ from perception_nodes.detection.refiner import (
 from perception_nodes.detection.signs import crops_to_tensor
 from perception_nodes.models.box_refiner import WINDOW_HEIGHTS, RefinerNet
 from perception_nodes.training.run_args import add_run_arguments
-from perception_nodes.training.train_detector import ModelEMA, _log, _save, augment
+from perception_nodes.training.train_detector import ModelEMA, _log, _resume, _save, augment
 
 CONTEXT = 2.0        # a cached neighbourhood is this many default (WINDOW_HEIGHTS) crop windows wide and tall
 VAL_SEED = 1_000_000
@@ -234,14 +234,10 @@ def train(args: argparse.Namespace) -> Path:
     model = RefinerNet(args.width, crop_hw, args.window_heights)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=5e-4)
     ema = ModelEMA(model, decay=0.999, tau=200)
-    step, elapsed = 0, 0.0
     ckpt_path = out / "last.pt"
-    if ckpt_path.exists():
-        ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-        model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        ema.ema.load_state_dict(ck["ema"])
-        ema.updates, step, elapsed = ck["ema_updates"], ck["step"], ck["elapsed_s"]
+    resumed = ckpt_path.exists()
+    step, elapsed = _resume(ckpt_path, model, opt, ema)
+    if resumed:
         _log(out, {"resumed": True, "step": step, "elapsed_s": elapsed})
     else:
         _log(out, {"candidates": len(candidates), "labelled": len(labelled), "val_items": len(val_items)})
