@@ -415,6 +415,24 @@ def test_eval_ignores_tiny_gt_and_scores_attributes() -> None:
     assert scores["all"]["tp"] == 4 and scores["all"]["fp"] == 0 and scores["all"]["fn"] == 0
 
 
+def test_eval_box_on_the_visible_part_of_an_ignored_object_is_no_false_positive() -> None:
+    from perception_nodes import classes
+    from perception_nodes.detection.detector import Detections
+    from perception_nodes.detection.evaluate import frame_records
+    from perception_nodes.synth import ObjectGT
+
+    # a person 70 % behind a car: the GT box is the whole silhouette, the detector sees the top third
+    hidden = ObjectGT((100, 100, 130, 200), classes.CATEGORY_PEDESTRIAN, "pedestrian", "pedestrian", occlusion=0.7)
+    dets = Detections(np.array([[100, 100, 130, 135],     # on the visible part: IoU 0.35, all of it inside
+                                [115, 100, 145, 135],     # half of it inside the hidden person's box
+                                [126, 100, 160, 135]],    # mostly outside: a false positive
+                               np.float32),
+                      np.array([0.9, 0.8, 0.7], np.float32), ["pedestrian"] * 3, np.zeros(3, np.int64))
+    row_gt, row_pred, _, _ = frame_records(dets, [hidden], min_height=12, max_occlusion=0.5)
+    assert row_gt == []
+    assert [p.box for p in row_pred] == [(126.0, 100.0, 160.0, 135.0)]
+
+
 def test_sign_retyping_and_type_agnostic_dedup(tmp_path: Path) -> None:
     from perception_nodes import classes
     from perception_nodes.detection.detector import DetectionPipeline, Detections

@@ -7,8 +7,11 @@ detector classes.
 
 Evaluable ground truth: the world labels everything with >= 4 visible pixels, down to 2-px
 lights 200 m away. As in KITTI / COCO "don't care" regions, a GT box shorter than `min_height`
-px or more than `max_occlusion` hidden is ignored: it is no FN, and a prediction on it (IoU >= 0.5,
-same category) is no FP. `min_height=0, max_occlusion=1` scores every labelled object.
+px or more than `max_occlusion` hidden is ignored: it is no FN, and a prediction on it is no FP.
+"On it" is the Caltech / CityPersons pedestrian protocol's rule for ignored boxes: at least half of
+the prediction's area inside the ignored box (same category). The ground-truth box of a hidden object
+is its whole silhouette, so a box on the visible part of a person two-thirds behind a car overlaps it
+by IoU ~0.3 but lies wholly inside it. `min_height=0, max_occlusion=1` scores every labelled object.
 """
 from __future__ import annotations
 
@@ -24,20 +27,35 @@ from perception_nodes.metrics import GTBox, PredBox
 ROWS = {"vehicle": "vehicles", "pedestrian": "pedestrians", "traffic_light": "lights", "sign": "signs"}
 DEFAULT_MIN_HEIGHT = 12.0
 DEFAULT_MAX_OCCLUSION = 0.5
+IGNORED_OVERLAP = 0.5    # share of a prediction's area inside an ignored GT box that puts it "on" that box
 
 
 def _row_label(label: str) -> str:
     return "sign" if label in classes.SIGN_CLASSES else label
 
 
+def _area(boxes: np.ndarray) -> np.ndarray:
+    return (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+
+
+def _intersection_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    return np.clip(rb - lt, 0, None).prod(-1)
+
+
 def _iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     if not len(a) or not len(b):
         return np.zeros((len(a), len(b)))
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.clip(rb - lt, 0, None).prod(-1)
-    area = lambda x: (x[:, 2] - x[:, 0]) * (x[:, 3] - x[:, 1])  # noqa: E731
-    return inter / np.maximum(area(a)[:, None] + area(b)[None, :] - inter, 1e-9)
+    inter = _intersection_matrix(a, b)
+    return inter / np.maximum(_area(a)[:, None] + _area(b)[None, :] - inter, 1e-9)
+
+
+def ioa_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Share of each box of a (rows) inside each box of b (columns): intersection / area of a."""
+    if not len(a) or not len(b):
+        return np.zeros((len(a), len(b)))
+    return _intersection_matrix(a, b) / np.maximum(_area(a), 1e-9)[:, None]
 
 
 def split_ignored(objects: Sequence[Any], min_height: float, max_occlusion: float) -> tuple[list, list]:
@@ -50,7 +68,8 @@ def split_ignored(objects: Sequence[Any], min_height: float, max_occlusion: floa
 
 
 def drop_on_ignored(dets: Any, keep: Sequence[Any], ignore: Sequence[Any]) -> np.ndarray:
-    """Mask of predictions to score: those on an ignored GT (and on no evaluable one) are dropped."""
+    """Mask of predictions to score: those on an ignored GT (at least half inside it) and on no evaluable
+    one (IoU >= 0.5) are dropped."""
     n = len(dets)
     mask = np.ones(n, bool)
     if not n or not ignore:
@@ -60,8 +79,9 @@ def drop_on_ignored(dets: Any, keep: Sequence[Any], ignore: Sequence[Any]) -> np
         sel = np.flatnonzero(cats == cat)
         ign = np.array([o.box for o in ignore if o.category == cat], np.float64).reshape(-1, 4)
         kept = np.array([o.box for o in keep if o.category == cat], np.float64).reshape(-1, 4)
-        on_ignored = _iou_matrix(dets.boxes[sel].astype(np.float64), ign).max(1, initial=0) >= 0.5
-        on_kept = _iou_matrix(dets.boxes[sel].astype(np.float64), kept).max(1, initial=0) >= 0.5
+        boxes = dets.boxes[sel].astype(np.float64)
+        on_ignored = ioa_matrix(boxes, ign).max(1, initial=0) >= IGNORED_OVERLAP
+        on_kept = _iou_matrix(boxes, kept).max(1, initial=0) >= 0.5
         mask[sel[on_ignored & ~on_kept]] = False
     return mask
 
