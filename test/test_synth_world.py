@@ -232,6 +232,30 @@ def test_a_light_whose_lit_lamp_is_out_of_frame_has_no_colour_label():
     assert all(o.light_state != C.LIGHT_UNKNOWN for o in lights if o.box[1] > 0)
 
 
+def test_truncation_is_the_share_of_the_object_outside_the_image():
+    from perception_nodes.synth.raster import Canvas, Face
+
+    cam = CameraModel()
+    canvas = Canvas(cam)
+    # 2 m x 2 m squares 10 m ahead (200 x 200 px): one centred, one with its left half beyond x = 0
+    for inst, x_px in ((0, 640.0), (1, 0.0)):
+        x = (x_px - cam.cx) / cam.fx * 10.0
+        outline = np.array([[x - 1, -1, 10], [x + 1, -1, 10], [x + 1, 1, 10], [x - 1, 1, 10]], np.float64)
+        canvas.draw(Face(outline, (0, 0, 255), C.CAR, inst))
+    assert canvas.truncation(0) == 0.0
+    assert canvas.truncation(1) == pytest.approx(0.5, abs=0.01)
+    assert canvas.truncation(7) == 0.0     # never drawn
+
+
+def test_objects_cut_by_the_frame_report_their_truncation():
+    """Val scene 1,000,019: a person at the right edge, 1 px of him in the image."""
+    objects = render_scene(1_000_019).objects
+    edge = [o for o in objects if o.kind == "person" and o.box[2] >= 1280 and o.box[2] - o.box[0] <= 2]
+    assert len(edge) == 1 and edge[0].truncation > 0.8
+    inside = [o for o in objects if 0 < o.box[0] and o.box[2] < 1280 and 0 < o.box[1] and o.box[3] < 720]
+    assert inside and all(o.truncation == 0.0 for o in inside)
+
+
 def test_ego_stops_at_red_lights_and_moves_on():
     from perception_nodes.synth.render import light_state
 

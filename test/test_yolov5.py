@@ -433,6 +433,22 @@ def test_eval_box_on_the_visible_part_of_an_ignored_object_is_no_false_positive(
     assert [p.box for p in row_pred] == [(126.0, 100.0, 160.0, 135.0)]
 
 
+def test_eval_ignores_objects_mostly_outside_the_image() -> None:
+    from perception_nodes import classes
+    from perception_nodes.detection.detector import Detections
+    from perception_nodes.detection.evaluate import frame_records
+    from perception_nodes.synth import ObjectGT
+
+    cut = ObjectGT((1270, 300, 1280, 380), classes.CATEGORY_PEDESTRIAN, "pedestrian", "person", truncation=0.7)
+    half = ObjectGT((0, 300, 20, 380), classes.CATEGORY_PEDESTRIAN, "pedestrian", "person", truncation=0.4)
+    dets = Detections(np.array([[1268, 300, 1280, 380]], np.float32), np.array([0.9], np.float32),
+                      ["pedestrian"], np.zeros(1, np.int64))
+    row_gt, row_pred, _, _ = frame_records(dets, [cut, half], min_height=12, max_occlusion=0.5)
+    assert [g.box for g in row_gt] == [half.box] and row_pred == []   # the box on the cut person: no FP
+    row_gt, row_pred, _, _ = frame_records(dets, [cut, half], 12, 0.5, max_truncation=1.0)
+    assert len(row_gt) == 2 and len(row_pred) == 1
+
+
 def test_sign_retyping_and_type_agnostic_dedup(tmp_path: Path) -> None:
     from perception_nodes import classes
     from perception_nodes.detection.detector import DetectionPipeline, Detections

@@ -145,7 +145,8 @@ def frame_ground_truth(frame: Any, index: int, stamp_ns: int, segment: str) -> d
         "objects": [{"track_id": int(o.track_id), "label": o.label, "kind": o.kind, "category": int(o.category),
                      "box": _r(o.box), "distance_m": round(float(o.distance_m), 2),
                      "light_state": int(o.light_state), "sign_type": int(o.sign_type),
-                     "occlusion": round(float(o.occlusion), 2)} for o in frame.objects],
+                     "occlusion": round(float(o.occlusion), 2), "truncation": round(float(o.truncation), 2)}
+                    for o in frame.objects],
         "lanes": [{"position": int(lane.position), "marking": lane.marking, "points_px": _r(lane.points_px)}
                   for lane in frame.lanes],
         "ego_lane_polygon": _r(frame.ego_lane_polygon),

@@ -9,8 +9,8 @@ when the bag has no time references); a sent frame without results counts its ob
   with a true sidewalk. "confidence" = share of frames with IoU > 0.5.
 - detection per paper row (vehicles, pedestrians, traffic lights with the right colour, signs
   with the right type) at IoU 0.5, scored exactly as `perception eval detection` scores a scene
-  (detection.evaluate.frame_records): ground truth under 12 px tall or more than 50 % hidden is
-  "don't care", predictions on it count neither way.
+  (detection.evaluate.frame_records): ground truth under 12 px tall, more than 50 % hidden or
+  more than half outside the image is "don't care", predictions on it count neither way.
 - distance: RA of each valid vehicle distance whose box matches a true vehicle at IoU 0.5.
 """
 from __future__ import annotations

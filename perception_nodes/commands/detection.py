@@ -22,6 +22,9 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
                     help="GT boxes shorter than this [px] are ignored (don't care); default 12, 0 = score all")
     ev.add_argument("--max-occlusion", type=float, default=None,
                     help="GT boxes more hidden than this are ignored; default 0.5, 1 = score all")
+    ev.add_argument("--max-truncation", type=float, default=None,
+                    help="GT objects more than this share outside the image are ignored (KITTI 'hard'); "
+                         "default 0.5, 1 = score all")
     ev.add_argument("--sweep", default="", metavar="T1,T2,...",
                     help="also score each row at these score thresholds (run on val seeds, e.g. --seed 1000000, "
                          "to choose conf_objects and the refiners' *_refiner_conf, or with a refiner off its conf_*)")
@@ -144,7 +147,7 @@ def build_from_args(args: argparse.Namespace):
 def cmd_eval(args: argparse.Namespace) -> int:
     from perception_nodes import report
     from perception_nodes.detection.evaluate import (
-        DEFAULT_MAX_OCCLUSION, DEFAULT_MIN_HEIGHT, evaluate_detection, table_rows)
+        DEFAULT_MAX_OCCLUSION, DEFAULT_MAX_TRUNCATION, DEFAULT_MIN_HEIGHT, evaluate_detection, table_rows)
 
     sweep = sorted(float(v) for v in args.sweep.split(",") if v.strip())
     if sweep:  # detect at the lowest threshold once, rescore at each
@@ -154,9 +157,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     pipeline, p = build_from_args(args)
     min_h = DEFAULT_MIN_HEIGHT if args.min_height is None else args.min_height
     max_occ = DEFAULT_MAX_OCCLUSION if args.max_occlusion is None else args.max_occlusion
+    max_trunc = DEFAULT_MAX_TRUNCATION if args.max_truncation is None else args.max_truncation
     hysteresis = int(p["hysteresis_frames"]) if args.drives and p["light_classifier"] else 1
     figures = evaluate_detection(pipeline, args.seed, args.frames, progress=True, min_height=min_h,
-                                 max_occlusion=max_occ, sweep=sweep, drives=args.drives, hysteresis_frames=hysteresis)
+                                 max_occlusion=max_occ, max_truncation=max_trunc, sweep=sweep, drives=args.drives, hysteresis_frames=hysteresis)
     figures["config"] = {k: v for k, v in p.items() if k != "threads"}   # the node parameters that gave the figures
     figures["config"]["network_input"] = _sizes(pipeline)
     columns, rows = table_rows(figures)
@@ -165,7 +169,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
               f"synthetic scenes {figures['seed']}..{figures['seed'] + args.frames - 1}")
     report.print_table(f"detection on {scenes} "
                        f"(IoU 0.5; lights colour-correct, signs type-correct; GT under {min_h:g} px tall or "
-                       f"over {max_occ:g} occluded ignored)", columns, rows)
+                       f"over {max_occ:g} occluded or {max_trunc:g} truncated ignored)", columns, rows)
     print(f"mAP50 = {figures['map50']:.3f}", flush=True)
     if sweep:
         _print_sweep(figures["sweep"])

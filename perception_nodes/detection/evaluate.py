@@ -6,12 +6,14 @@ accuracy = TP / (TP + FP + FN) at IoU 0.5 (perception_nodes.metrics), plus mAP50
 detector classes.
 
 Evaluable ground truth: the world labels everything with >= 4 visible pixels, down to 2-px
-lights 200 m away. As in KITTI / COCO "don't care" regions, a GT box shorter than `min_height`
-px or more than `max_occlusion` hidden is ignored: it is no FN, and a prediction on it is no FP.
+lights 200 m away. As in KITTI's difficulty levels and "don't care" regions, a GT box shorter than
+`min_height` px, more than `max_occlusion` hidden or more than `max_truncation` outside the image
+(KITTI "hard": 0.5) is ignored: it is no FN, and a prediction on it is no FP.
 "On it" is the Caltech / CityPersons pedestrian protocol's rule for ignored boxes: at least half of
 the prediction's area inside the ignored box (same category). The ground-truth box of a hidden object
 is its whole silhouette, so a box on the visible part of a person two-thirds behind a car overlaps it
-by IoU ~0.3 but lies wholly inside it. `min_height=0, max_occlusion=1` scores every labelled object.
+by IoU ~0.3 but lies wholly inside it. `min_height=0, max_occlusion=1, max_truncation=1` scores every
+labelled object.
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ from perception_nodes.metrics import GTBox, PredBox
 ROWS = {"vehicle": "vehicles", "pedestrian": "pedestrians", "traffic_light": "lights", "sign": "signs"}
 DEFAULT_MIN_HEIGHT = 12.0
 DEFAULT_MAX_OCCLUSION = 0.5
+DEFAULT_MAX_TRUNCATION = 0.5
 IGNORED_OVERLAP = 0.5    # share of a prediction's area inside an ignored GT box that puts it "on" that box
 
 
@@ -58,12 +61,14 @@ def ioa_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return _intersection_matrix(a, b) / np.maximum(_area(a), 1e-9)[:, None]
 
 
-def split_ignored(objects: Sequence[Any], min_height: float, max_occlusion: float) -> tuple[list, list]:
+def split_ignored(objects: Sequence[Any], min_height: float, max_occlusion: float,
+                  max_truncation: float = DEFAULT_MAX_TRUNCATION) -> tuple[list, list]:
     """(evaluable, ignored) ground-truth objects."""
     keep, ignore = [], []
     for obj in objects:
         small = obj.box[3] - obj.box[1] < min_height
-        (ignore if small or obj.occlusion > max_occlusion else keep).append(obj)
+        hard = obj.occlusion > max_occlusion or obj.truncation > max_truncation
+        (ignore if small or hard else keep).append(obj)
     return keep, ignore
 
 
@@ -86,10 +91,11 @@ def drop_on_ignored(dets: Any, keep: Sequence[Any], ignore: Sequence[Any]) -> np
     return mask
 
 
-def frame_records(dets: Any, objects: Sequence[Any], min_height: float, max_occlusion: float):
+def frame_records(dets: Any, objects: Sequence[Any], min_height: float, max_occlusion: float,
+                  max_truncation: float = DEFAULT_MAX_TRUNCATION):
     """(row GT, row preds, class GT, class preds) as metrics.GTBox / PredBox lists."""
 
-    keep, ignore = split_ignored(objects, min_height, max_occlusion)
+    keep, ignore = split_ignored(objects, min_height, max_occlusion, max_truncation)
     mask = drop_on_ignored(dets, keep, ignore)
     row_gt = [GTBox(tuple(o.box), _row_label(o.label), _attr(o.label, o.sign_type, o.light_state, gt=True))
               for o in keep]
@@ -133,6 +139,7 @@ def drive_frames(first_seed: int, drives: int, frames: int) -> Iterator[tuple[in
 
 def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int = 200, progress: bool = False,
                        min_height: float = DEFAULT_MIN_HEIGHT, max_occlusion: float = DEFAULT_MAX_OCCLUSION,
+                       max_truncation: float = DEFAULT_MAX_TRUNCATION,
                        sweep: Sequence[float] = (), drives: int = 0, hysteresis_frames: int = 1) -> dict:
     """Render scenes seed..seed+frames-1 at 1280x720, detect, and score with the paper's metrics.
 
@@ -158,7 +165,8 @@ def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int 
         if smoother is not None:
             smoother(dets)
         times.append((time.perf_counter() - t0) * 1e3)
-        row_gt, row_pred, cls_gt, cls_pred = frame_records(dets, frame.objects, min_height, max_occlusion)
+        row_gt, row_pred, cls_gt, cls_pred = frame_records(dets, frame.objects, min_height, max_occlusion,
+                                                           max_truncation)
         rows.append((row_gt, row_pred))
         per_class.append((cls_gt, cls_pred))
         if progress and (k + 1) % 25 == 0:
@@ -170,7 +178,7 @@ def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int 
     out = {"seed": seed, "frames": frames, "drives": drives, "hysteresis_frames": hysteresis_frames,
            "per_class": table, "all": scores.get("all", empty),
            "map50": aps.pop("mAP"), "ap50": aps, "median_ms": float(np.median(times)) if times else 0.0,
-           "min_height": min_height, "max_occlusion": max_occlusion}
+           "min_height": min_height, "max_occlusion": max_occlusion, "max_truncation": max_truncation}
     if sweep:
         out["sweep"] = threshold_sweep(rows, sweep)
     return out

@@ -74,6 +74,8 @@ class Canvas:
         self.xn = ((np.arange(w) - cam.cx) / cam.fx).astype(np.float32)
         self.yn = ((np.arange(h) - cam.cy) / cam.fy).astype(np.float32)
         self.silhouettes: dict[int, list[tuple[int, int, np.ndarray]]] = {}
+        # per instance: projected extent of every face drawn, before clipping to the image (truncation)
+        self.extents: dict[int, list[float]] = {}
 
     @property
     def cls(self) -> np.ndarray:
@@ -152,6 +154,8 @@ class Canvas:
         uv = self._project(outline)
         if len(uv) < 3:
             return
+        if face.inst >= 0:
+            self._extend(face.inst, uv)
         roi = self._roi(uv)
         if roi is None:
             return
@@ -261,6 +265,27 @@ class Canvas:
         if not mask.any():
             return None, None
         return mask, rgb
+
+    def _extend(self, inst: int, uv: np.ndarray) -> None:
+        lx, ly = uv.min(axis=0).tolist()
+        hx, hy = uv.max(axis=0).tolist()
+        e = self.extents.get(inst)
+        self.extents[inst] = [lx, ly, hx, hy] if e is None else [min(e[0], lx), min(e[1], ly), max(e[2], hx), max(e[3], hy)]
+
+    def truncation(self, inst: int) -> float:
+        """Share of the object's projected extent outside the image (KITTI's truncation; 0 = all inside).
+
+        The extent is the box around every face outline drawn for it, so it is larger than the silhouette
+        where a face's texture is transparent at its edges; as a share of that box the cut part is right
+        for an object cut by the frame and 0 for one inside it."""
+        e = self.extents.get(inst)
+        if e is None:
+            return 0.0
+        lx, ly, hx, hy = e
+        area = max(hx - lx, 1e-9) * max(hy - ly, 1e-9)
+        w, h = self.cam.width, self.cam.height
+        inside = max(min(hx, w) - max(lx, 0.0), 0.0) * max(min(hy, h) - max(ly, 0.0), 0.0)
+        return float(min(max(1.0 - inside / area, 0.0), 1.0))
 
     def object_stats(self, inst: int) -> tuple[tuple[float, float, float, float], float, int] | None:
         """Tight box of the unoccluded silhouette (in image), occlusion share, visible pixels."""

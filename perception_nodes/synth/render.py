@@ -929,7 +929,8 @@ def objects_gt(ctx: Ctx) -> list[ObjectGT]:
             dist = float(ctx.canvas.depth[(ctx.canvas.label >> 8) == inst + 1].min())
         out.append(ObjectGT(box=box, category=info["category"], label=info["label"], kind=info["kind"],
                             sign_type=info.get("sign_type", 0), light_state=info.get("light_state", 0),
-                            occlusion=float(occ), distance_m=float(dist), track_id=int(info["track_id"])))
+                            occlusion=float(occ), distance_m=float(dist), track_id=int(info["track_id"]),
+                            truncation=ctx.canvas.truncation(inst)))
     return out
 
 

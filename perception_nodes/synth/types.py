@@ -28,6 +28,7 @@ class ObjectGT:
     occlusion: float = 0.0
     distance_m: float = 0.0
     track_id: int = -1
+    truncation: float = 0.0                   # share of the object outside the image (KITTI's truncation)
 
 
 @dataclass
