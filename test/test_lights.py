@@ -157,6 +157,21 @@ def test_split_is_stratified_disjoint_and_fixed() -> None:
     np.testing.assert_array_equal(val, tl.split_indices(targets)[1])
 
 
+def test_cross_validation_folds_partition_the_training_split_only() -> None:
+    targets = np.repeat(np.arange(4), [50, 10, 30, 5])
+    train, val = tl.split_indices(targets)
+    folds = [tl.fold_indices(train, targets, 3, k) for k in range(3)]
+    held = [f[1] for f in folds]
+    np.testing.assert_array_equal(np.sort(np.concatenate(held)), train)   # each training crop held out once
+    for rest, fold in folds:
+        assert len(np.intersect1d(rest, fold)) == 0 and len(np.intersect1d(fold, val)) == 0
+        np.testing.assert_array_equal(np.union1d(rest, fold), train)
+        assert all(abs(c - n / 3) <= 1 for c, n in zip(np.bincount(targets[fold], minlength=4),
+                                                       np.bincount(targets[train], minlength=4)))
+    with pytest.raises(ValueError, match="--fold 3"):
+        tl.fold_indices(train, targets, 3, 3)
+
+
 def test_synthetic_crops_deterministic_and_augment_shape() -> None:
     a = tl.render_light_crop(np.random.default_rng(3), 0)
     b = tl.render_light_crop(np.random.default_rng(3), 0)

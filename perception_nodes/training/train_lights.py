@@ -88,6 +88,19 @@ def split_indices(targets: np.ndarray, val_fraction: float = VAL_FRACTION,
     return np.sort(np.concatenate(train)), np.sort(np.concatenate(val))
 
 
+def fold_indices(train_idx: np.ndarray, targets: np.ndarray, folds: int, fold: int,
+                 seed: int = SPLIT_SEED) -> tuple[np.ndarray, np.ndarray]:
+    """Fold `fold` of `folds` of the training split, stratified: per class a seeded permutation of its
+    training crops, dealt out to the folds in turn. Returns sorted (rest, fold) indices into the file,
+    so a recipe can be compared by cross-validation without touching the validation split."""
+    if not 0 <= fold < folds:
+        raise ValueError(f"--fold {fold}: expected 0 <= fold < --folds {folds}")
+    rng = np.random.default_rng(seed + 1)
+    held = [rng.permutation(train_idx[targets[train_idx] == cls])[fold::folds] for cls in range(NUM_CLASSES)]
+    held = np.sort(np.concatenate(held))
+    return np.setdiff1d(train_idx, held), held
+
+
 # ------------------------------------------------------------------------------ synthetic crops
 # Lit lamp colours, RGB ranges (low, high) per channel.
 LIT_RGB = {
@@ -275,6 +288,10 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument("--ema-decay", type=float, default=0.998)
     parser.add_argument("--eval-every", type=int, default=250)
     parser.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint in --out")
+    parser.add_argument("--folds", type=int, default=0,
+                        help="cross-validation on the training split: hold out fold --fold of this many "
+                             "(evaluated as real_fold) and leave the validation split out of every figure")
+    parser.add_argument("--fold", type=int, default=0, help="the held-out fold (0 .. --folds - 1)")
     return parser
 
 
@@ -415,10 +432,14 @@ def train(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     images, targets = load_crops(args.npz or default_real_npz())
     train_idx, val_idx = split_indices(targets)
+    if args.folds:
+        train_idx, held_idx = fold_indices(train_idx, targets, args.folds, args.fold)
+        sets = {"real_fold": (images[held_idx], targets[held_idx])}
+    else:
+        sets = {"real_val": (images[val_idx], targets[val_idx])}
+    sets["synth_test"] = synthetic_set(100, SYNTH_TEST_SEED)
     prior = class_prior(targets[train_idx], args.balance)
     real = make_pool(images[train_idx], targets[train_idx], prior)
-    sets = {"real_val": (images[val_idx], targets[val_idx]),
-            "synth_test": synthetic_set(100, SYNTH_TEST_SEED)}
     scenes = synthetic_world_data(args, prior, sets)
     trainer = Trainer(args)
     trainer.prior = prior
@@ -439,6 +460,7 @@ def train(args: argparse.Namespace) -> dict:
     summary = {"step": trainer.step, "steps": args.steps, "finished": trainer.step >= args.steps,
                "train_minutes": trainer.train_seconds / 60, "seed": args.seed,
                "n_train_real": int(len(train_idx)), "n_val_real": int(len(val_idx)),
+               "folds": args.folds, "fold": args.fold,
                "n_scene_train": 0 if scenes is None else int(len(scenes[1])),
                "history": trainer.history}
     if summary["finished"] and args.export is not None:
