@@ -449,6 +449,42 @@ def test_eval_ignores_objects_mostly_outside_the_image() -> None:
     assert len(row_gt) == 2 and len(row_pred) == 1
 
 
+def test_eval_errors_name_what_went_wrong_and_add_up_to_the_table() -> None:
+    from perception_nodes import classes
+    from perception_nodes.detection.detector import Detections
+    from perception_nodes.detection.evaluate import error_counts, frame_errors, frame_records, split_ignored
+    from perception_nodes.metrics import detection_scores
+    from perception_nodes.synth import ObjectGT
+
+    person = lambda box: ObjectGT(box, classes.CATEGORY_PEDESTRIAN, "pedestrian", "person")  # noqa: E731
+    gt = [person((100, 100, 120, 160)), person((300, 100, 320, 160)), person((500, 100, 520, 160)),
+          ObjectGT((700, 100, 720, 150), classes.CATEGORY_TRAFFIC_LIGHT, "traffic_light", "traffic_light",
+                   light_state=classes.LIGHT_RED)]
+    dets = Detections(np.array([[100, 100, 120, 160],    # found
+                                [101, 100, 121, 160],    # a second box on the same person
+                                [310, 100, 330, 160],    # off the second person (IoU 1/3)
+                                [900, 100, 920, 160],    # nobody there
+                                [700, 100, 720, 150]],   # the light, wrong colour
+                               np.float32), np.array([0.9, 0.8, 0.7, 0.6, 0.9], np.float32),
+                      ["pedestrian"] * 4 + ["traffic_light"], np.zeros(5, np.int64))
+    dets.light_states[4] = classes.LIGHT_GREEN
+    row_gt, row_pred, _, _ = frame_records(dets, gt, 12, 0.5)
+    keep, _ = split_ignored(gt, 12, 0.5)
+    errors = frame_errors(keep, row_gt, row_pred, scene=7)
+    found = sorted((e["row"], e["error"], e["reason"]) for e in errors)
+    assert found == [("lights", "false positive", "wrong colour / type"), ("lights", "miss", "wrong colour / type"),
+                     ("pedestrians", "false positive", "background"), ("pedestrians", "false positive", "box off"),
+                     ("pedestrians", "false positive", "duplicate"), ("pedestrians", "miss", "box off"),
+                     ("pedestrians", "miss", "no box")]
+    assert all(e["scene"] == 7 for e in errors)
+    off = next(e for e in errors if e["error"] == "miss" and e["reason"] == "box off")
+    assert off["box"] == [300.0, 100.0, 320.0, 160.0] and abs(off["best_iou"] - 1 / 3) < 1e-3 and off["score"] == 0.7
+    scores, counts = detection_scores([(row_gt, row_pred)]), error_counts(errors)
+    for key, row in (("pedestrian", "pedestrians"), ("traffic_light", "lights")):
+        assert sum(n for c, n in counts[row].items() if c.startswith("miss")) == scores[key]["fn"]
+        assert sum(n for c, n in counts[row].items() if c.startswith("false positive")) == scores[key]["fp"]
+
+
 def test_sign_retyping_and_type_agnostic_dedup(tmp_path: Path) -> None:
     from perception_nodes import classes
     from perception_nodes.detection.detector import DetectionPipeline, Detections
@@ -536,10 +572,14 @@ def test_eval_detection_cli_prints_the_table_and_the_sweep(tmp_path: Path, capsy
     out = tmp_path / "det.json"
     assert main(["eval", "detection", "--frames", "1", "--weights", str(weights), "--input-width", "320",
                  "--input-height", "192", "--no-lights", "--no-sign-classifier", "--threads", "1",
-                 "--sweep", "0.3,0.1", "--json", str(out)]) == 0
+                 "--sweep", "0.3,0.1", "--json", str(out), "--errors", str(tmp_path / "errors.json")]) == 0
     text = capsys.readouterr().out
-    assert "pedestrians" in text and "mAP50" in text and "best F1 at:" in text
+    assert "pedestrians" in text and "mAP50" in text and "best F1 at:" in text and "errors by cause" in text
     figures = json.loads(out.read_text())
+    errors = json.loads((tmp_path / "errors.json").read_text())
+    misses = sum(1 for e in errors["errors"] if e["error"] == "miss")   # an untrained network: all missed
+    assert misses == sum(r["fn"] for r in figures["per_class"].values()) > 0 and "errors" not in figures
+    assert errors["run"]["max_truncation"] == 0.5
     assert [pt["threshold"] for pt in figures["sweep"]["vehicles"]] == [0.1, 0.3]
     assert figures["config"]["conf_pedestrians"] == figures["config"]["pedestrian_refiner_conf"] == 0.1  # detected once at the lowest threshold
 

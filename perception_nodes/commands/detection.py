@@ -25,6 +25,9 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     ev.add_argument("--max-truncation", type=float, default=None,
                     help="GT objects more than this share outside the image are ignored (KITTI 'hard'); "
                          "default 0.5, 1 = score all")
+    ev.add_argument("--errors", default=None, metavar="FILE",
+                    help="write every miss and false positive (scene, row, box, size, occlusion, truncation, best "
+                         "IoU, score, what went wrong) to this JSON file and print their counts by cause")
     ev.add_argument("--sweep", default="", metavar="T1,T2,...",
                     help="also score each row at these score thresholds (run on val seeds, e.g. --seed 1000000, "
                          "to choose conf_objects and the refiners' *_refiner_conf, or with a refiner off its conf_*)")
@@ -160,7 +163,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     max_trunc = DEFAULT_MAX_TRUNCATION if args.max_truncation is None else args.max_truncation
     hysteresis = int(p["hysteresis_frames"]) if args.drives and p["light_classifier"] else 1
     figures = evaluate_detection(pipeline, args.seed, args.frames, progress=True, min_height=min_h,
-                                 max_occlusion=max_occ, max_truncation=max_trunc, sweep=sweep, drives=args.drives, hysteresis_frames=hysteresis)
+                                 max_occlusion=max_occ, max_truncation=max_trunc, sweep=sweep, drives=args.drives,
+                                 hysteresis_frames=hysteresis, errors=args.errors is not None)
     figures["config"] = {k: v for k, v in p.items() if k != "threads"}   # the node parameters that gave the figures
     figures["config"]["network_input"] = _sizes(pipeline)
     columns, rows = table_rows(figures)
@@ -173,8 +177,22 @@ def cmd_eval(args: argparse.Namespace) -> int:
     print(f"mAP50 = {figures['map50']:.3f}", flush=True)
     if sweep:
         _print_sweep(figures["sweep"])
+    if args.errors is not None:
+        _write_errors(args.errors, figures.pop("errors"), figures)
     report.write_json(args.json, figures)
     return 0
+
+
+def _write_errors(path: str, errors: list[dict], figures: dict) -> None:
+    """The misses and false positives to a JSON file, and their counts by cause on stdout."""
+    from perception_nodes import report
+    from perception_nodes.detection.evaluate import error_counts
+
+    counts = error_counts(errors)
+    report.print_table("errors by cause (at the pipeline's thresholds)", ["row", "cause", "count"],
+                       [[row, cause, n] for row, by_cause in counts.items() for cause, n in sorted(by_cause.items())])
+    run = {k: figures[k] for k in ("seed", "frames", "drives", "min_height", "max_occlusion", "max_truncation")}
+    report.write_json(path, {"run": run, "counts": counts, "errors": errors})
 
 
 def _print_sweep(sweep: dict) -> None:

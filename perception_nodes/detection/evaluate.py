@@ -109,6 +109,70 @@ def frame_records(dets: Any, objects: Sequence[Any], min_height: float, max_occl
     return row_gt, row_pred, cls_gt, cls_pred
 
 
+NEAR_MISS_IOU = 0.1   # a box overlapping an object at least this much (below 0.5) is "off" it, not elsewhere
+
+
+def frame_errors(keep: Sequence[Any], row_gt: Sequence[GTBox], row_pred: Sequence[PredBox], **where: Any
+                 ) -> list[dict[str, Any]]:
+    """The frame's misses and false positives, one record each (starting with `where`, e.g. the scene),
+    with what went wrong.
+
+    keep: the evaluable objects in row_gt's order (split_ignored). A miss is "no box" (nothing of its row
+    overlaps it), "box off" (best IoU under 0.5), "wrong colour / type" or "box taken by another object"; a
+    false positive is "wrong colour / type", "duplicate" (its object already matched), "box off" or
+    "background".
+    """
+    _, gt_ok = metrics.match_frame(row_gt, row_pred)
+    iou = _iou_matrix(np.array([g.box for g in row_gt], np.float64).reshape(-1, 4),
+                      np.array([p.box for p in row_pred], np.float64).reshape(-1, 4))
+    iou *= np.array([[g.label == p.label for p in row_pred] for g in row_gt], bool).reshape(iou.shape)
+    matched = set()   # predictions that are true positives
+    for i, ok in enumerate(gt_ok):
+        if ok:
+            matched.add(int(iou[i].argmax()))
+    out = []
+    for i, (obj, g) in enumerate(zip(keep, row_gt)):
+        if gt_ok[i]:
+            continue
+        j = int(iou[i].argmax()) if iou.shape[1] else -1
+        best = float(iou[i, j]) if j >= 0 else 0.0
+        if best < NEAR_MISS_IOU:
+            reason = "no box"
+        elif best < 0.5:
+            reason = "box off"
+        else:
+            reason = "wrong colour / type" if g.attr is not None and row_pred[j].attr != g.attr \
+                else "box taken by another object"
+        out.append({**where, "row": ROWS[g.label], "error": "miss", "reason": reason,
+                    "box": [round(float(v), 1) for v in g.box], "height": float(g.box[3] - g.box[1]),
+                    "occlusion": round(float(obj.occlusion), 3), "truncation": round(float(obj.truncation), 3),
+                    "distance_m": round(float(obj.distance_m), 2), "best_iou": round(best, 3),
+                    "score": round(float(row_pred[j].score), 3) if best > 0 else None})
+    for j, pred in enumerate(row_pred):
+        if j in matched:
+            continue
+        i = int(iou[:, j].argmax()) if iou.shape[0] else -1
+        best = float(iou[i, j]) if i >= 0 else 0.0
+        if best >= 0.5:
+            reason = ("wrong colour / type" if row_gt[i].attr is not None and pred.attr != row_gt[i].attr
+                      else "duplicate")
+        else:
+            reason = "box off" if best >= NEAR_MISS_IOU else "background"
+        out.append({**where, "row": ROWS[pred.label], "error": "false positive", "reason": reason,
+                    "box": [round(float(v), 1) for v in pred.box], "height": round(float(pred.box[3] - pred.box[1]), 1),
+                    "best_iou": round(best, 3), "score": round(float(pred.score), 3)})
+    return out
+
+
+def error_counts(errors: Sequence[dict[str, Any]]) -> dict[str, dict[str, int]]:
+    """{row: {"miss: <reason>" | "false positive: <reason>": count}}, rows in table order."""
+    out: dict[str, dict[str, int]] = {name: {} for name in ROWS.values()}
+    for e in errors:
+        key = f"{e['error']}: {e['reason']}"
+        out[e["row"]][key] = out[e["row"]].get(key, 0) + 1
+    return out
+
+
 def _attr(label: str, sign_type: int, light_state: int, gt: bool = False) -> int | None:
     if label == "traffic_light":
         return metrics.light_gt_attr(light_state) if gt else int(light_state)
@@ -140,7 +204,8 @@ def drive_frames(first_seed: int, drives: int, frames: int) -> Iterator[tuple[in
 def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int = 200, progress: bool = False,
                        min_height: float = DEFAULT_MIN_HEIGHT, max_occlusion: float = DEFAULT_MAX_OCCLUSION,
                        max_truncation: float = DEFAULT_MAX_TRUNCATION,
-                       sweep: Sequence[float] = (), drives: int = 0, hysteresis_frames: int = 1) -> dict:
+                       sweep: Sequence[float] = (), drives: int = 0, hysteresis_frames: int = 1,
+                       errors: bool = False) -> dict:
     """Render scenes seed..seed+frames-1 at 1280x720, detect, and score with the paper's metrics.
 
     sweep: score thresholds at which each row is scored again (figures["sweep"]; the pipeline must
@@ -148,6 +213,7 @@ def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int 
     drives > 0: instead, `frames` consecutive frames of each of that many drives (drive_frames from
     seed on), the light colours held by detection_node's temporal stage (LightSmoother) when
     hysteresis_frames > 1, restarted for each drive.
+    errors: also list every miss and false positive (figures["errors"], frame_errors).
     """
     from perception_nodes.detection.lights import LightSmoother
     from perception_nodes.synth import DEFAULT_TEST_SEED, CameraModel, render_scene
@@ -156,7 +222,7 @@ def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int 
     camera = CameraModel()
     source = (drive_frames(seed, drives, frames) if drives
               else ((seed + k, render_scene(seed + k, camera=camera)) for k in range(frames)))
-    rows, per_class, times, smoother, current = [], [], [], None, None
+    rows, per_class, times, smoother, current, error_list = [], [], [], None, None, []
     for k, (scene, frame) in enumerate(source):
         if hysteresis_frames > 1 and scene != current:   # a new drive: a new temporal stage
             smoother, current = LightSmoother(hysteresis_frames), scene
@@ -169,6 +235,9 @@ def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int 
                                                            max_truncation)
         rows.append((row_gt, row_pred))
         per_class.append((cls_gt, cls_pred))
+        if errors:
+            keep, _ = split_ignored(frame.objects, min_height, max_occlusion, max_truncation)
+            error_list += frame_errors(keep, row_gt, row_pred, scene=scene, frame=k if drives else 0)
         if progress and (k + 1) % 25 == 0:
             print(f"  {k + 1}/{frames * max(drives, 1)} frames", file=sys.stderr, flush=True)
     scores = metrics.detection_scores(rows)
@@ -181,6 +250,8 @@ def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int 
            "min_height": min_height, "max_occlusion": max_occlusion, "max_truncation": max_truncation}
     if sweep:
         out["sweep"] = threshold_sweep(rows, sweep)
+    if errors:
+        out["errors"] = error_list
     return out
 
 
