@@ -485,6 +485,21 @@ def test_eval_errors_name_what_went_wrong_and_add_up_to_the_table() -> None:
         assert sum(n for c, n in counts[row].items() if c.startswith("false positive")) == scores[key]["fp"]
 
 
+def test_eval_errors_list_the_duplicate_not_the_box_that_matched() -> None:
+    from perception_nodes import classes
+    from perception_nodes.detection.detector import Detections
+    from perception_nodes.detection.evaluate import frame_errors, frame_records, split_ignored
+    from perception_nodes.synth import ObjectGT
+
+    gt = [ObjectGT((100, 100, 120, 160), classes.CATEGORY_PEDESTRIAN, "pedestrian", "person")]
+    # the surer box matches (greedy by score) though the other one fits better
+    dets = Detections(np.array([[100, 100, 120, 150], [100, 100, 120, 160]], np.float32),
+                      np.array([0.9, 0.5], np.float32), ["pedestrian"] * 2, np.zeros(2, np.int64))
+    row_gt, row_pred, _, _ = frame_records(dets, gt, 12, 0.5)
+    errors = frame_errors(split_ignored(gt, 12, 0.5)[0], row_gt, row_pred)
+    assert [(e["reason"], e["score"]) for e in errors] == [("duplicate", 0.5)]
+
+
 def test_sign_retyping_and_type_agnostic_dedup(tmp_path: Path) -> None:
     from perception_nodes import classes
     from perception_nodes.detection.detector import DetectionPipeline, Detections

@@ -122,14 +122,10 @@ def frame_errors(keep: Sequence[Any], row_gt: Sequence[GTBox], row_pred: Sequenc
     false positive is "wrong colour / type", "duplicate" (its object already matched), "box off" or
     "background".
     """
-    _, gt_ok = metrics.match_frame(row_gt, row_pred)
+    tp, gt_ok = metrics.match_frame(row_gt, row_pred)
     iou = _iou_matrix(np.array([g.box for g in row_gt], np.float64).reshape(-1, 4),
                       np.array([p.box for p in row_pred], np.float64).reshape(-1, 4))
     iou *= np.array([[g.label == p.label for p in row_pred] for g in row_gt], bool).reshape(iou.shape)
-    matched = set()   # predictions that are true positives
-    for i, ok in enumerate(gt_ok):
-        if ok:
-            matched.add(int(iou[i].argmax()))
     out = []
     for i, (obj, g) in enumerate(zip(keep, row_gt)):
         if gt_ok[i]:
@@ -149,7 +145,7 @@ def frame_errors(keep: Sequence[Any], row_gt: Sequence[GTBox], row_pred: Sequenc
                     "distance_m": round(float(obj.distance_m), 2), "best_iou": round(best, 3),
                     "score": round(float(row_pred[j].score), 3) if best > 0 else None})
     for j, pred in enumerate(row_pred):
-        if j in matched:
+        if tp[j]:
             continue
         i = int(iou[:, j].argmax()) if iou.shape[0] else -1
         best = float(iou[i, j]) if i >= 0 else 0.0
