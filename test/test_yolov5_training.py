@@ -1,6 +1,7 @@
 """YOLOv5 training loss: anchor matching (ratio 4.0, neighbour cells), CIoU, a learning step."""
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -100,3 +101,76 @@ def test_pasted_objects_drop_the_targets_they_hide() -> None:
     assert labels.tolist() == [1, 2]      # 75 % of the first box is under the pasted sign
     kept, labels = _uncovered(boxes, np.array([0, 1, 2]), np.array([56, 50, 70, 70], np.float32))
     assert labels.tolist() == [0, 1, 2]   # 40 % hidden stays
+
+
+# ----------------------------------------------------------------------------- runs: batches, devices, resume
+TINY_RUN = ["--class-set", "objects", "--width", "0.125", "--input-w", "128", "--input-h", "96", "--batch", "2",
+            "--train-scenes", "2", "--render-workers", "0", "--threads", "1", "--save-every-min", "100"]
+
+
+@pytest.fixture(scope="module")
+def frame_store(tmp_path_factory: pytest.TempPathFactory):
+    from perception_nodes import classes
+    from perception_nodes.training.train_detector import FrameStore
+
+    store = FrameStore(tmp_path_factory.mktemp("frames"), classes.CLASS_SETS["objects"])
+    for seed in (0, 1):
+        store.render(seed)
+    return store
+
+
+def test_loader_workers_make_the_trainers_own_batches(frame_store) -> None:
+    from perception_nodes.training.train_detector import batches
+
+    args = (frame_store, [0, 1], 3, 5, (96, 128), 7)
+    own = [next(it) for it in [batches(*args)] for _ in range(3)]
+    loaded = batches(*args, workers=2)
+    for images, targets in own:
+        images_w, targets_w = next(loaded)
+        assert images.shape == (3, 3, 96, 128) and torch.equal(images, images_w) and torch.equal(targets, targets_w)
+    later = next(batches(frame_store, [0, 1], 3, 6, (96, 128), 7))  # batch of step 6 = the second one above
+    assert torch.equal(later[0], own[1][0])
+
+
+def test_a_short_run_renders_its_frames_resumes_and_exports(tmp_path) -> None:
+    from perception_nodes.detection.detector import load_yolov5
+    from perception_nodes.training.train_detector import main
+
+    out = tmp_path / "run"
+    assert main(TINY_RUN + ["--out", str(out), "--steps", "2", "--amp"]) == 0
+    assert sorted(p.name for p in (out / "frames").iterdir()) == ["0.npz", "1.npz"]  # no render workers
+    assert torch.load(out / "last.pt", weights_only=True)["step"] == 2
+    assert main(TINY_RUN + ["--out", str(out), "--steps", "3", "--loader-workers", "1",
+                            "--export", str(tmp_path / "w.pt")]) == 0
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log if r.get("resumed")] == [2]
+    model, weights = load_yolov5(tmp_path / "w.pt")
+    assert weights["meta"]["train"]["steps"] == 3 and model.width_multiple == 0.125
+
+
+def test_device_names() -> None:
+    from perception_nodes.training.run_args import resolve_device
+
+    assert resolve_device("cpu") == torch.device("cpu")
+    assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+    with pytest.raises(ValueError, match="only cpu and cuda"):
+        resolve_device("meta")
+    with pytest.raises(ValueError, match="not a device name"):
+        resolve_device("gpu0")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="sees no CUDA GPU"):
+            resolve_device("cuda")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU here (the loss on a GPU is checked where one is)")
+def test_the_loss_on_the_gpu_equals_the_loss_on_the_cpu() -> None:
+    torch.manual_seed(0)
+    model = YOLOv5(nc=3, width_multiple=0.125).train()
+    hw = (96, 96)
+    x = torch.rand(2, 3, *hw)
+    t = torch.tensor([[0, 0, 0.3, 0.4, 0.2, 0.3], [1, 2, 0.6, 0.6, 0.1, 0.1]])
+    cpu_loss, cpu_parts = YoloLoss(model, hw)(model(x), t)
+    gpu_model = model.cuda()
+    gpu_loss, gpu_parts = YoloLoss(gpu_model, hw)(gpu_model(x.cuda()), t.cuda())
+    assert gpu_loss.item() == pytest.approx(cpu_loss.item(), rel=1e-3)
+    assert torch.allclose(gpu_parts.cpu(), cpu_parts, rtol=1e-3, atol=1e-5)

@@ -428,7 +428,8 @@ class DetectionPipeline:
 def save_bundle(path: str | Path, model: YOLOv5, names: Sequence[str], class_set: str,
                 input_hw: tuple[int, int], extra: dict[str, Any] | None = None) -> None:
     """Our weights file: fp16 state dict + what the network needs to be rebuilt (weights_only-safe)."""
-    sd = OrderedDict((k, v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items())
+    sd = OrderedDict((k, v.detach().cpu().half() if v.is_floating_point() else v.detach().cpu())
+                     for k, v in model.state_dict().items())
     bundle = {"format": BUNDLE_FORMAT, "state_dict": sd, "names": list(names), "class_set": class_set,
               "depth_multiple": model.depth_multiple, "width_multiple": model.width_multiple,
               "input_hw": list(input_hw)}

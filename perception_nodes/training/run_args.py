@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import torch
+
 HELP = {
     "out": "run folder (checkpoint, log, caches); an existing run in it is resumed",
     "batch": "samples per step",
@@ -13,13 +15,14 @@ HELP = {
     "threads": "torch CPU threads",
     "seed": "seeds the model's initialisation and the sampling",
     "export": "when the run ends, write the bundled (fp16) weights here",
+    "device": "cpu, cuda, cuda:N, or auto (cuda when torch sees a GPU, else cpu)",
 }
 
 
 def add_run_arguments(p: argparse.ArgumentParser, *, out: str | Path, batch: int, lr: float, max_minutes: float,
-                      steps: int | None = None, helps: dict[str, str] | None = None) -> None:
-    """--out, --batch, --lr, [--steps,] --max-minutes, --threads, --seed and --export, with this script's
-    defaults; helps replaces the shared help text of some of them. --out and --export stay strings
+                      steps: int | None = None, helps: dict[str, str] | None = None, device: bool = False) -> None:
+    """--out, --batch, --lr, [--steps,] --max-minutes, --threads, --seed, --export [and --device], with this
+    script's defaults; helps replaces the shared help text of some of them. --out and --export stay strings
     (run arguments are stored in checkpoints that load with weights_only)."""
     text = {**HELP, **(helps or {})}
     p.add_argument("--out", default=str(out), help=text["out"])
@@ -31,3 +34,24 @@ def add_run_arguments(p: argparse.ArgumentParser, *, out: str | Path, batch: int
     p.add_argument("--threads", type=int, default=1, help=text["threads"])
     p.add_argument("--seed", type=int, default=0, help=text["seed"])
     p.add_argument("--export", default=None, help=text["export"])
+    if device:
+        p.add_argument("--device", default="cpu", help=text["device"])
+
+
+def resolve_device(name: str) -> torch.device:
+    """The torch device for a --device value; a clear error where the GPU asked for is not there."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except RuntimeError as error:
+        raise ValueError(f"--device {name!r}: not a device name (cpu, cuda, cuda:N or auto): {error}") from None
+    if device.type not in ("cpu", "cuda"):
+        raise ValueError(f"--device {name!r}: only cpu and cuda are supported")
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"--device {name!r}: this torch sees no CUDA GPU (torch.cuda.is_available() is False; "
+                             f"torch {torch.__version__}, built for CUDA {torch.version.cuda})")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise ValueError(f"--device {name!r}: only {torch.cuda.device_count()} CUDA device(s) here")
+    return device

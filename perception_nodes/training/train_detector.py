@@ -9,6 +9,7 @@ within 4.0, each also assigned to the 2 nearest neighbour cells (offset 0.5).
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import random
@@ -25,7 +26,7 @@ from torch import nn
 from perception_nodes import classes
 from perception_nodes.detection.letterbox import boxes_to_input, letterbox
 from perception_nodes.models.yolov5 import YOLOv5
-from perception_nodes.training.run_args import add_run_arguments
+from perception_nodes.training.run_args import add_run_arguments, resolve_device
 
 HYP = {"box": 0.05, "obj": 1.0, "cls": 0.5, "anchor_t": 4.0, "balance": (4.0, 1.0, 0.4)}
 
@@ -67,11 +68,12 @@ class YoloLoss:
 
     def __call__(self, preds: list[torch.Tensor], targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """preds: raw (bs, na, ny, nx, no) per level; targets (n, 6) [image, class, x, y, w, h] normalised."""
-        lbox, lobj, lcls = (torch.zeros(()) for _ in range(3))
-        tcls, tbox, indices, anchors = self.build_targets(preds, targets)
+        device = preds[0].device
+        lbox, lobj, lcls = (torch.zeros((), device=device) for _ in range(3))
+        tcls, tbox, indices, anchors = self.build_targets(preds, targets.to(device))
         for i, pi in enumerate(preds):
             b, a, gj, gi = indices[i]
-            tobj = torch.zeros(pi.shape[:4], dtype=pi.dtype)
+            tobj = torch.zeros(pi.shape[:4], dtype=pi.dtype, device=device)
             if b.shape[0]:
                 ps = pi[b, a, gj, gi]
                 pxy = ps[:, :2].sigmoid() * 2 - 0.5
@@ -81,7 +83,7 @@ class YoloLoss:
                 tobj[b, a, gj, gi] = iou.detach().clamp(0).to(tobj.dtype)
                 if self.nc > 1:
                     t = torch.zeros_like(ps[:, 5:])
-                    t[torch.arange(len(b)), tcls[i]] = 1.0
+                    t[torch.arange(len(b), device=device), tcls[i]] = 1.0
                     lcls = lcls + self.bce(ps[:, 5:], t)
             lobj = lobj + self.bce(pi[..., 4], tobj) * self.hyp["balance"][i]
         bs = preds[0].shape[0]
@@ -89,16 +91,16 @@ class YoloLoss:
         return parts.sum() * bs, parts.detach()
 
     def build_targets(self, preds: list[torch.Tensor], targets: torch.Tensor):
-        na, nt = self.na, targets.shape[0]
+        na, nt, device = self.na, targets.shape[0], targets.device
         tcls, tbox, indices, anch = [], [], [], []
-        gain = torch.ones(7)
-        ai = torch.arange(na, dtype=torch.float32).view(na, 1).repeat(1, nt)
+        gain = torch.ones(7, device=device)
+        ai = torch.arange(na, dtype=torch.float32, device=device).view(na, 1).repeat(1, nt)
         targets = torch.cat((targets.repeat(na, 1, 1), ai[..., None]), 2)  # (na, nt, 7)
         g = 0.5
-        off = torch.tensor([[0, 0], [1, 0], [0, 1], [-1, 0], [0, -1]], dtype=torch.float32) * g
+        off = torch.tensor([[0, 0], [1, 0], [0, 1], [-1, 0], [0, -1]], dtype=torch.float32, device=device) * g
         for i in range(self.nl):
-            anchors, shape = self.anchors[i], preds[i].shape
-            gain[2:6] = torch.tensor(shape, dtype=torch.float32)[[3, 2, 3, 2]]
+            anchors, shape = self.anchors[i].to(device), preds[i].shape
+            gain[2:6] = torch.tensor(shape, dtype=torch.float32, device=device)[[3, 2, 3, 2]]
             t = targets * gain
             if nt:
                 r = t[..., 4:6] / anchors[:, None]
@@ -356,24 +358,64 @@ def augment(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.clip(image.astype(np.float32) * gain + bias, 0, 255).astype(np.uint8)
 
 
-def batches(store: FrameStore, seeds: Sequence[int], batch: int, step: int, input_hw: tuple[int, int],
-            rng_seed: int, min_frames: int = 8, zoom_share: float = 0.0) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
-    """Batches of random crops from the frames rendered so far (seeded per step)."""
-    while True:
-        ready = store.available(seeds)
-        while len(ready) < min(min_frames, len(seeds)):
+class StepBatches(torch.utils.data.Dataset):
+    """Step -> that step's batch of random crops from the frames rendered so far.
+
+    A batch depends only on (rng_seed, step) and the frames on disk, so loader worker processes
+    (`batches(workers=N)`) hand the trainer the same batches it would make itself.
+    """
+
+    def __init__(self, store: FrameStore, seeds: Sequence[int], batch: int, input_hw: tuple[int, int],
+                 rng_seed: int, min_frames: int = 8, zoom_share: float = 0.0) -> None:
+        self.store, self.seeds, self.batch, self.input_hw = store, list(seeds), batch, input_hw
+        self.rng_seed, self.min_frames, self.zoom_share = rng_seed, min_frames, zoom_share
+
+    def __len__(self) -> int:
+        return 2 ** 62  # one batch per step, however many steps the run takes
+
+    def __getitem__(self, step: int) -> tuple[torch.Tensor, torch.Tensor]:
+        ready = self.store.available(self.seeds)
+        while len(ready) < min(self.min_frames, len(self.seeds)):
             time.sleep(1.0)
-            ready = store.available(seeds)
-        rng = np.random.default_rng([rng_seed, step])
+            ready = self.store.available(self.seeds)
+        rng = np.random.default_rng([self.rng_seed, step])
         images, targets = [], []
-        for k in range(batch):
-            image, boxes, labels = store.load(int(ready[int(rng.integers(len(ready)))]))
-            out, t = make_sample(image, boxes, labels, input_hw, store.names, rng, zoom_share=zoom_share)
+        for k in range(self.batch):
+            image, boxes, labels = self.store.load(int(ready[int(rng.integers(len(ready)))]))
+            out, t = make_sample(image, boxes, labels, self.input_hw, self.store.names, rng, zoom_share=self.zoom_share)
             images.append(augment(out, rng)[:, :, ::-1].transpose(2, 0, 1))  # BGR -> RGB, CHW
             targets.append(np.concatenate((np.full((len(t), 1), k, np.float32), t), 1))
-        yield (torch.from_numpy(np.ascontiguousarray(np.stack(images))).float().div_(255.0),
-               torch.from_numpy(np.concatenate(targets)).reshape(-1, 6))
-        step += 1
+        return (torch.from_numpy(np.ascontiguousarray(np.stack(images))).float().div_(255.0),
+                torch.from_numpy(np.concatenate(targets)).reshape(-1, 6))
+
+
+class _StepsFrom(torch.utils.data.Sampler):
+    """step, step + 1, ... without end."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def __iter__(self) -> Iterator[int]:
+        return itertools.count(self.step)
+
+
+def _loader_worker_init(_: int) -> None:
+    torch.set_num_threads(1)  # each worker makes whole batches: parallelism is across workers
+    cv2.setNumThreads(1)
+
+
+def batches(store: FrameStore, seeds: Sequence[int], batch: int, step: int, input_hw: tuple[int, int],
+            rng_seed: int, min_frames: int = 8, zoom_share: float = 0.0, workers: int = 0,
+            pin_memory: bool = False) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+    """The batches of steps step, step + 1, ... (StepBatches), made here or by `workers` processes."""
+    dataset = StepBatches(store, seeds, batch, input_hw, rng_seed, min_frames, zoom_share)
+    if workers <= 0:
+        return (dataset[s] for s in itertools.count(step))
+    loader = torch.utils.data.DataLoader(dataset, batch_size=None, sampler=_StepsFrom(step), num_workers=workers,
+                                         worker_init_fn=_loader_worker_init, prefetch_factor=4,
+                                         persistent_workers=True, pin_memory=pin_memory,
+                                         multiprocessing_context="spawn")  # a fork of a trainer mid-run can hang
+    return iter(loader)
 
 
 # ----------------------------------------------------------------------------- training
@@ -400,8 +442,12 @@ class ModelEMA:
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_run_arguments(p, out="runs/detector", batch=8, lr=2e-3, steps=100000, max_minutes=60.0,
+    add_run_arguments(p, out="runs/detector", batch=8, lr=2e-3, steps=100000, max_minutes=60.0, device=True,
                       helps={"export": "write the EMA weights bundle (fp16) here at the end"})
+    p.add_argument("--loader-workers", type=int, default=0, help="processes making the batches (0: the trainer "
+                   "itself); the batches are the same either way")
+    p.add_argument("--amp", action="store_true", help="forward pass in bfloat16 autocast (for GPUs; the loss, "
+                   "optimiser and weights stay float32)")
     p.add_argument("--class-set", default="all", choices=sorted(classes.CLASS_SETS))
     p.add_argument("--size", default="n", help="yolov5 size n/s/m (depth, width multiples)")
     p.add_argument("--width", type=float, default=None, help="override width multiple (smaller = faster)")
@@ -430,6 +476,7 @@ def _log(out: Path, record: dict) -> None:
 
 
 def train(args: argparse.Namespace) -> Path:
+    device = resolve_device(args.device)
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     random.seed(args.seed)
@@ -437,7 +484,9 @@ def train(args: argparse.Namespace) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     names = classes.CLASS_SETS[args.class_set]
     input_hw = (args.input_h, args.input_w)
-    model = YOLOv5(nc=len(names), size=args.size, width_multiple=args.width)
+    model = YOLOv5(nc=len(names), size=args.size, width_multiple=args.width).to(device)
+    if device.type == "cuda":
+        torch.backends.cudnn.benchmark = True  # one input size all run long
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=5e-4)
     ema = ModelEMA(model, tau=args.ema_tau)
     ckpt_path = out / "last.pt"
@@ -448,9 +497,16 @@ def train(args: argparse.Namespace) -> Path:
     loss_fn = YoloLoss(model, input_hw)
     store = FrameStore(out / "frames", names)
     seeds = list(range(args.seed_base, args.seed_base + args.train_scenes))
+    if args.render_workers <= 0:  # no one else will render them: the trainer does, before its first step
+        missing = [seed for seed in seeds if not store.path(seed).exists()]
+        if missing:
+            _log(out, {"rendering": len(missing)})
+        for seed in missing:
+            store.render(seed)
     workers = _start_render_workers(store, names, seeds, args.render_workers)
     budget_s = args.max_minutes * 60.0
-    data = batches(store, seeds, args.batch, step, input_hw, args.seed, zoom_share=args.zoom_share)
+    data = batches(store, seeds, args.batch, step, input_hw, args.seed, zoom_share=args.zoom_share,
+                   workers=args.loader_workers, pin_memory=device.type == "cuda")
     model.train()
     start, last_save, ema_loss = time.time() - elapsed, time.time(), None
     while True:
@@ -463,7 +519,10 @@ def train(args: argparse.Namespace) -> Path:
         for group in opt.param_groups:
             group["lr"] = lr
         images, targets = next(data)
-        loss, parts = loss_fn(model(images), targets)
+        images, targets = images.to(device, non_blocking=True), targets.to(device, non_blocking=True)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.amp):
+            preds = model(images)
+        loss, parts = loss_fn([pred.float() for pred in preds], targets)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
@@ -480,6 +539,7 @@ def train(args: argparse.Namespace) -> Path:
             last_save = time.time()
     for worker in workers:
         worker.terminate()
+    del data  # stops the loader workers
     _save(ckpt_path, model, opt, ema, step, time.time() - start)
     _log(out, {"done": True, "step": step, "elapsed_s": round(time.time() - start, 1)})
     if args.export:
