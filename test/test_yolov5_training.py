@@ -132,6 +132,25 @@ def test_loader_workers_make_the_trainers_own_batches(frame_store) -> None:
     assert torch.equal(later[0], own[1][0])
 
 
+def test_the_training_bench_times_each_worker_count_in_turn(frame_store) -> None:
+    from perception_nodes.training.train_detector import bench_training
+
+    records = bench_training(frame_store, [0, 1], [0, 1], steps=2, rounds=2, warmup=1, batch=2, width=0.125,
+                             input_hw=(96, 128))
+    assert [(r["round"], r["loader_workers"]) for r in records] == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    for r in records:
+        assert 0 <= r["data_wait_ms_per_step"] <= r["ms_per_step"]
+        assert r["crops_per_s"] == pytest.approx(2 * 1e3 / r["ms_per_step"])
+
+
+def test_the_training_bench_refuses_bad_worker_counts(capsys) -> None:
+    from perception_nodes.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["bench", "detector-training", "--loader-workers", "0,-1"])
+    assert "expected comma-separated counts >= 0" in capsys.readouterr().err
+
+
 def test_a_short_run_renders_its_frames_resumes_and_exports(tmp_path) -> None:
     from perception_nodes.detection.detector import load_yolov5
     from perception_nodes.training.train_detector import main

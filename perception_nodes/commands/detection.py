@@ -59,8 +59,33 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     be.add_argument("--json", default=None)
     _add_pipeline_args(be, threads=2)
     be.set_defaults(func=cmd_bench)
+    bt = groups["bench"].add_parser(
+        "detector-training", help="detector training speed: ms per step with each loader worker count, "
+        "alternated in one run (the bundle's crop size, model width and sampling)")
+    bt.add_argument("--loader-workers", type=_counts, default=[0, 1], help="comma-separated counts to compare")
+    bt.add_argument("--steps", type=int, default=40, help="timed steps per count and round")
+    bt.add_argument("--rounds", type=int, default=2, help="times each count is measured, alternating")
+    bt.add_argument("--scenes", type=int, default=32, help="train scenes to sample from (rendered once)")
+    bt.add_argument("--frames-dir", default="runs/bench_training/frames", help="cache of the rendered scenes")
+    bt.add_argument("--batch", type=int, default=8)
+    bt.add_argument("--width", type=float, default=0.1875, help="YOLOv5 width multiple")
+    bt.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
+    bt.add_argument("--amp", action="store_true", help="bfloat16 forward pass, as train detector --amp")
+    bt.add_argument("--threads", type=int, default=1, help="torch threads of the training process")
+    bt.add_argument("--json", default=None)
+    bt.set_defaults(func=cmd_bench_training)
 
     _register_check(groups["weights check"])
+
+
+def _counts(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if not values or min(values) < 0:
+        raise argparse.ArgumentTypeError(f"'{text}': expected comma-separated counts >= 0, e.g. 0,1,4")
+    return values
 
 
 def _fractions(text: str) -> list[float]:
@@ -263,6 +288,28 @@ def cmd_bench(args: argparse.Namespace) -> int:
     figures["batchnorm_folding"] = folding_gain(unfolded, pipeline.detectors[0].preprocess(images[0])[0])
     print(f"full-resolution pass: {describe_gain(figures['batchnorm_folding'])}")
     report.write_json(args.json, figures)
+    return 0
+
+
+def cmd_bench_training(args: argparse.Namespace) -> int:
+    import torch
+
+    from perception_nodes import report
+    from perception_nodes.training.train_detector import FrameStore, bench_training
+
+    torch.set_num_threads(args.threads)
+    store = FrameStore(Path(args.frames_dir), classes.CLASS_SETS["all"])
+    records = bench_training(store, range(args.scenes), args.loader_workers, args.steps, rounds=args.rounds,
+                             device=args.device, amp=args.amp, batch=args.batch, width=args.width)
+    base = {r["round"]: r["ms_per_step"] for r in records if r["loader_workers"] == args.loader_workers[0]}
+    rows = [[r["round"] + 1, r["loader_workers"], r["ms_per_step"], r["data_wait_ms_per_step"], r["crops_per_s"],
+             base[r["round"]] / r["ms_per_step"]] for r in records]
+    report.print_table(f"detector training on {args.device}{' (bf16 forward)' if args.amp else ''}, batch "
+                       f"{args.batch} of 448x256 crops, width {args.width}, {args.threads} torch thread(s), "
+                       f"{args.steps} steps each",
+                       ["round", "loader workers", "ms / step", "waiting for data ms / step", "crops / s",
+                        f"speed vs {args.loader_workers[0]} workers"], rows)
+    report.write_json(args.json, {"device": args.device, "amp": args.amp, "threads": args.threads, "records": records})
     return 0
 
 

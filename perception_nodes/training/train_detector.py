@@ -440,6 +440,20 @@ class ModelEMA:
                 v.copy_(msd[k])
 
 
+def train_step(model: nn.Module, loss_fn: YoloLoss, opt: torch.optim.Optimizer, images: torch.Tensor,
+               targets: torch.Tensor, device: torch.device, amp: bool) -> torch.Tensor:
+    """One optimiser step on a batch; returns the (box, obj, cls) loss parts."""
+    images, targets = images.to(device, non_blocking=True), targets.to(device, non_blocking=True)
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
+        preds = model(images)
+    loss, parts = loss_fn([pred.float() for pred in preds], targets)  # the loss in float32 either way
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+    opt.step()
+    return parts
+
+
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_run_arguments(p, out="runs/detector", batch=8, lr=2e-3, steps=100000, max_minutes=60.0, device=True,
@@ -518,15 +532,7 @@ def train(args: argparse.Namespace) -> Path:
         lr *= min(1.0, (step + 1) / 300)  # warm-up
         for group in opt.param_groups:
             group["lr"] = lr
-        images, targets = next(data)
-        images, targets = images.to(device, non_blocking=True), targets.to(device, non_blocking=True)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.amp):
-            preds = model(images)
-        loss, parts = loss_fn([pred.float() for pred in preds], targets)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-        opt.step()
+        parts = train_step(model, loss_fn, opt, *next(data), device, args.amp)
         ema.update(model)
         step += 1
         ema_loss = parts if ema_loss is None else 0.98 * ema_loss + 0.02 * parts
@@ -550,6 +556,50 @@ def train(args: argparse.Namespace) -> Path:
                                "crop_hw": list(input_hw), "frames": len(store.available(seeds)),
                                "minutes": round((time.time() - start) / 60, 1)}})
     return ckpt_path
+
+
+def bench_training(store: FrameStore, seeds: Sequence[int], loader_workers: Sequence[int], steps: int,
+                   rounds: int = 2, warmup: int = 5, device: str = "cpu", amp: bool = False, batch: int = 8,
+                   width: float | None = 0.1875, input_hw: tuple[int, int] = (256, 448), zoom_share: float = 0.25,
+                   seed: int = 0) -> list[dict]:
+    """Time training steps (batch making + optimiser step) with each loader worker count, alternated.
+
+    Renders the seeds missing from the store first. Per round and worker count: `warmup` untimed steps
+    (worker start-up), then `steps` timed ones. Returns one record per (round, workers).
+    """
+    torch_device = resolve_device(device)
+    for s in seeds:
+        store.render(int(s))
+    torch.manual_seed(seed)
+    model = YOLOv5(nc=len(store.names), size="n", width_multiple=width).to(torch_device).train()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    loss_fn = YoloLoss(model, input_hw)
+    records = []
+    for round_ in range(rounds):
+        for workers in loader_workers:
+            data = batches(store, seeds, batch, 0, input_hw, seed, zoom_share=zoom_share, workers=workers,
+                           pin_memory=torch_device.type == "cuda")
+            for _ in range(warmup):
+                train_step(model, loss_fn, opt, *next(data), torch_device, amp)
+            _synchronize(torch_device)
+            waited, start = 0.0, time.perf_counter()
+            for _ in range(steps):
+                t = time.perf_counter()
+                images, targets = next(data)
+                waited += time.perf_counter() - t
+                train_step(model, loss_fn, opt, images, targets, torch_device, amp)
+            _synchronize(torch_device)
+            total = time.perf_counter() - start
+            del data  # stops this configuration's workers before the next one starts
+            records.append({"round": round_, "loader_workers": workers, "steps": steps, "batch": batch,
+                            "ms_per_step": 1e3 * total / steps, "data_wait_ms_per_step": 1e3 * waited / steps,
+                            "crops_per_s": steps * batch / total})
+    return records
+
+
+def _synchronize(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
 
 
 # ----------------------------------------------------------------------------- sign-type classifier
