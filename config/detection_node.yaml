@@ -21,6 +21,10 @@ detection_node:
     zoom_band: [0.25, 0.32, 0.75, 0.68]   # x0, y0, x1, y1 as image fractions (around the horizon)
     zoom_max_height: 48.0     # zoom-pass boxes this tall or taller [px] are dropped
     zoom_classes: [vehicle, pedestrian]
+    far_zoom_factor: 3.0      # a second, stronger zoom over a thin strip at the horizon for the farthest pedestrians; <= 1 = off (val: yolov5_synth.md)
+    far_zoom_band: [0.35, 0.41, 0.72, 0.51]  # x0, y0, x1, y1 as image fractions
+    far_zoom_max_height: 30.0 # far-zoom boxes this tall or taller [px] are dropped
+    far_zoom_classes: [pedestrian]
     threads: 2                # torch CPU threads
     light_classifier: true    # colour of traffic lights by the RegNetY classifier
     light_weights: ""         # "" = bundled perception_nodes/weights/regnety_lights.pt
@@ -29,7 +33,7 @@ detection_node:
     pedestrian_refiner: true  # second stage: re-score and re-fit pedestrian candidates on enlarged crops (refiner_pedestrian.md)
     pedestrian_refiner_weights: ""   # "" = bundled perception_nodes/weights/refiner_pedestrian.pt
     pedestrian_candidate_conf: 0.05  # detector score a pedestrian candidate needs to reach the refiner
-    pedestrian_refiner_conf: 0.45    # threshold of the refiner's score (middle of the best-F1 plateau on val seeds; refiner_pedestrian.md)
+    pedestrian_refiner_conf: 0.5     # threshold of the refiner's score (best F1 on both val ranges with the far zoom; yolov5_synth.md)
     sign_refiner: true        # the same for traffic signs (refiner_sign.md)
     sign_refiner_weights: ""  # "" = bundled perception_nodes/weights/refiner_sign.pt
     sign_candidate_conf: 0.2  # detector score a sign candidate needs to reach the refiner

@@ -635,6 +635,9 @@ class _ZoomAwareModel(torch.nn.Module):
     nc = 2
 
     def forward(self, x: torch.Tensor):
+        if x.shape[-2:] == (224, 768):  # the 3x strip of the second pass (256x72 -> 768x216, padded)
+            return torch.tensor([[[300.0, 100.0, 9.0, 30.0, 0.9, 0.0, 1.0],     # a "stop" 3 x 10 px at (612, 320)
+                                  [450.0, 100.0, 9.0, 30.0, 0.9, 1.0, 0.0]]]), None  # not this pass's class
         if x.shape[-2:] != (544, 1280):
             return torch.zeros((1, 0, 7)), None
         rows = [[600.0, 262.0, 12.0, 40.0, 0.9, 1.0, 0.0],    # pedestrian 6 x 20 px at (620, 355) original
@@ -661,6 +664,21 @@ def test_zoom_pass_finds_small_objects_in_the_band_only() -> None:
         ZoomPass(2.0, (0.5, 0.3, 0.4, 0.6))
 
 
+def test_two_zoom_passes_each_report_their_own_classes_from_their_own_band() -> None:
+    from perception_nodes.detection.detector import ZoomPass
+
+    first = ZoomPass(2.0, (0.25, 0.32, 0.75, 0.68), max_height=48.0, classes=("pedestrian",))
+    strip = ZoomPass(3.0, (0.4, 0.4, 0.6, 0.5), max_height=30.0, classes=("stop",))
+    assert strip.pixels((720, 1280)) == (512, 288, 768, 360)
+    det = YoloDetector(_ZoomAwareModel(), ["pedestrian", "stop"], (736, 1280), conf=0.25, zoom=[first, strip])
+    out = det(np.zeros((720, 1280, 3), np.uint8))
+    assert sorted(out.labels) == ["pedestrian", "stop"]
+    stop = out.boxes[out.labels.index("stop")]
+    assert stop.tolist() == pytest.approx([610.5, 315.0, 613.5, 325.0])  # (100 - 4 px padding) / 3 + 288 = 320
+    off = YoloDetector(_ZoomAwareModel(), ["pedestrian", "stop"], (736, 1280), zoom=[first, ZoomPass(1.0)])
+    assert len(off.zooms) == 1  # a factor <= 1 is no pass
+
+
 def test_zoom_pass_skips_a_tiny_image_and_a_model_without_its_classes(tmp_path: Path) -> None:
     from perception_nodes import classes
     from perception_nodes.detection.detector import ZoomPass
@@ -671,4 +689,4 @@ def test_zoom_pass_skips_a_tiny_image_and_a_model_without_its_classes(tmp_path: 
     names = classes.CLASS_SETS["signs"]
     path = tmp_path / "signs.pt"
     save_bundle(path, Y.YOLOv5(nc=len(names), size="n", width_multiple=0.125), names, "signs", (256, 448))
-    assert build_detector(ModelSpec(path, "signs"), (256, 448), zoom=ZoomPass(2.0)).zoom.factor == 0.0
+    assert build_detector(ModelSpec(path, "signs"), (256, 448), zoom=[ZoomPass(2.0), ZoomPass(3.0)]).zooms == ()

@@ -121,6 +121,13 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
                    metavar="C1,C2", help="classes the zoom pass reports")
     p.add_argument("--zoom-band", type=_fractions, default=None, metavar="X0,Y0,X1,Y1",
                    help="the band the zoom pass magnifies, as fractions of the image")
+    p.add_argument("--far-zoom-factor", type=float, default=None, help="a second, stronger zoom over a thin "
+                   "strip at the horizon for the farthest pedestrians; <= 1 = off")
+    p.add_argument("--far-zoom-max-height", type=float, default=None)
+    p.add_argument("--far-zoom-classes", type=lambda t: [c for c in t.split(",") if c], default=None,
+                   metavar="C1,C2", help="classes the far zoom reports")
+    p.add_argument("--far-zoom-band", type=_fractions, default=None, metavar="X0,Y0,X1,Y1",
+                   help="the strip the far zoom magnifies, as fractions of the image")
     p.add_argument("--no-lights", action="store_true", help="skip the colour classifier")
     p.add_argument("--light-weights", default=None)
     p.add_argument("--no-sign-classifier", action="store_true", help="keep the detector's own sign types")

@@ -194,7 +194,7 @@ class YoloDetector:
     def __init__(self, model: YOLOv5, names: Sequence[str], input_hw: tuple[int, int] = (384, 640),
                  conf: float | Sequence[float] = 0.25, iou: float = 0.45, max_det: int = 300,
                  auto: bool = True, coarse_scale: float = 0.0, coarse_min_height: float = 0.0,
-                 zoom: ZoomPass = ZoomPass()) -> None:
+                 zoom: ZoomPass | Sequence[ZoomPass] = ZoomPass()) -> None:
         if len(names) != model.nc:
             raise ValueError(f"{len(names)} class names for a {model.nc}-class model")
         if not 0.0 <= coarse_scale < 1.0:
@@ -202,12 +202,15 @@ class YoloDetector:
         self.model, self.names = model.eval(), list(names)
         self.input_hw, self.iou, self.max_det, self.auto = tuple(input_hw), iou, max_det, auto
         self.coarse_scale, self.coarse_min_height = coarse_scale, coarse_min_height
-        unknown = sorted(set(zoom.classes) - set(self.names)) if zoom.factor > 1 else []
-        if unknown:
-            raise ValueError(f"zoom classes {unknown} are not classes of this model ({', '.join(self.names)})")
-        self.zoom = zoom
-        # class columns the zoom pass does not report: zeroed in its predictions
-        self._not_zoomed = torch.tensor([n not in zoom.classes for n in self.names], dtype=torch.bool)
+        zooms = (zoom,) if isinstance(zoom, ZoomPass) else tuple(zoom)
+        self.zooms = tuple(z for z in zooms if z.factor > 1)  # the magnified passes that run
+        for z in self.zooms:
+            unknown = sorted(set(z.classes) - set(self.names))
+            if unknown:
+                raise ValueError(f"zoom classes {unknown} are not classes of this model ({', '.join(self.names)})")
+        # per pass, the class columns it does not report: zeroed in its predictions
+        self._not_zoomed = [torch.tensor([n not in z.classes for n in self.names], dtype=torch.bool)
+                            for z in self.zooms]
         self.conf = torch.as_tensor(conf, dtype=torch.float32).expand(model.nc).clone()
         # with a sign-type classifier downstream, a box's "sign" score is the summed probability
         # of the 15 types (their split would otherwise hide a sure sign of an unsure type)
@@ -241,10 +244,11 @@ class YoloDetector:
         timings["net"] += (time.perf_counter() - t1) * 1e3
         return pred
 
-    def _zoom_predict(self, image_bgr: np.ndarray, timings: dict[str, float]) -> torch.Tensor:
-        """Raw predictions of the zoom pass (original-image xywh), only those it is meant for."""
-        x0, y0, x1, y1 = self.zoom.pixels(image_bgr.shape[:2])
-        f = self.zoom.factor
+    def _zoom_predict(self, image_bgr: np.ndarray, zoom: ZoomPass, not_zoomed: torch.Tensor,
+                      timings: dict[str, float]) -> torch.Tensor:
+        """Raw predictions of a zoom pass (original-image xywh), only those it is meant for."""
+        x0, y0, x1, y1 = zoom.pixels(image_bgr.shape[:2])
+        f = zoom.factor
         if x1 <= x0 or y1 <= y0:  # an image too small for a band
             return torch.zeros((0, 5 + len(self.names)))
         band = cv2.resize(image_bgr[y0:y1, x0:x1], None, fx=f, fy=f, interpolation=cv2.INTER_LINEAR)
@@ -255,8 +259,8 @@ class YoloDetector:
         half_w, half_h, m = pred[:, 2] / 2, pred[:, 3] / 2, BAND_MARGIN_PX
         clear = ((pred[:, 0] - half_w > x0 + m) & (pred[:, 0] + half_w < x1 - m)
                  & (pred[:, 1] - half_h > y0 + m) & (pred[:, 1] + half_h < y1 - m))
-        pred = pred[clear & (pred[:, 3] < self.zoom.max_height)]
-        pred[:, 5:][:, self._not_zoomed] = 0.0  # its other classes stay with the full-resolution pass
+        pred = pred[clear & (pred[:, 3] < zoom.max_height)]
+        pred[:, 5:][:, not_zoomed] = 0.0  # its other classes stay with the full-resolution pass
         return pred
 
     def __call__(self, image_bgr: np.ndarray) -> Detections:
@@ -265,8 +269,8 @@ class YoloDetector:
         if self.coarse_scale > 0:
             coarse = self._predict(image_bgr, self.coarse_hw(), timings)
             pred = torch.cat((pred, coarse[coarse[:, 3] >= self.coarse_min_height]))
-        if self.zoom.factor > 1:
-            pred = torch.cat((pred, self._zoom_predict(image_bgr, timings)))
+        for zoom, not_zoomed in zip(self.zooms, self._not_zoomed):
+            pred = torch.cat((pred, self._zoom_predict(image_bgr, zoom, not_zoomed, timings)))
         pred = pred.unsqueeze(0)
         if self.merge_signs and len(self._sign_cols) > 1:
             pred = merge_sign_scores(pred, self._sign_cols)
@@ -334,7 +338,7 @@ def class_thresholds(spec: ModelSpec, names: Sequence[str]) -> list[float]:
 
 def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 300,
                    auto: bool = True, coarse_scale: float = 0.0, coarse_min_height: float = 0.0,
-                   zoom: ZoomPass = ZoomPass()) -> YoloDetector:
+                   zoom: ZoomPass | Sequence[ZoomPass] = ZoomPass()) -> YoloDetector:
     if spec.class_set not in classes.CLASS_SETS:
         raise ValueError(f"unknown class set '{spec.class_set}' (known: {', '.join(classes.CLASS_SETS)})")
     names = classes.CLASS_SETS[spec.class_set]
@@ -343,9 +347,11 @@ def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 30
     if not input_hw or min(input_hw) <= 0:  # 0: the input size the weights were made for
         input_hw = tuple(info["meta"].get("input_hw", DEFAULT_INPUT_HW))
     conf = class_thresholds(spec, names)
-    kept = tuple(c for c in zoom.classes if c in names)  # a signs-only model has no zoom classes: no zoom
-    zoom = replace(zoom, classes=kept, factor=zoom.factor if kept else 0.0)
-    return YoloDetector(model, names, input_hw, conf, spec.iou, max_det, auto, coarse_scale, coarse_min_height, zoom)
+    zooms = []
+    for z in (zoom,) if isinstance(zoom, ZoomPass) else zoom:
+        kept = tuple(c for c in z.classes if c in names)  # a signs-only model has no zoom classes: no zoom
+        zooms.append(replace(z, classes=kept, factor=z.factor if kept else 0.0))
+    return YoloDetector(model, names, input_hw, conf, spec.iou, max_det, auto, coarse_scale, coarse_min_height, zooms)
 
 
 class DetectionPipeline:
@@ -518,7 +524,8 @@ def set_detector_thresholds(detectors: Sequence[YoloDetector], specs: Sequence[M
 def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_det: int = 300,
                    lights: bool = True, light_weights: str | Path | None = None,
                    signs: bool = True, sign_weights: str | Path | None = None,
-                   coarse_scale: float = 0.0, coarse_min_height: float = 0.0, zoom: ZoomPass = ZoomPass(),
+                   coarse_scale: float = 0.0, coarse_min_height: float = 0.0,
+                   zoom: ZoomPass | Sequence[ZoomPass] = ZoomPass(),
                    refiners: Sequence[tuple[str, str | Path | None, float]] = ()
                    ) -> tuple[DetectionPipeline, list[str]]:
     """Pipeline of the given models (+ the second stages when wanted); returns warnings to log.
@@ -554,10 +561,15 @@ def pipeline_from_params(p: dict[str, Any]) -> tuple[DetectionPipeline, list[str
                           lights=p["light_classifier"], light_weights=p["light_weights"] or None,
                           signs=p["sign_classifier"], sign_weights=p["sign_weights"] or None,
                           coarse_scale=p["coarse_scale"], coarse_min_height=p["coarse_min_height"],
-                          zoom=ZoomPass(float(p["zoom_factor"]), tuple(float(v) for v in p["zoom_band"]),
-                                        float(p["zoom_max_height"]), tuple(p["zoom_classes"])),
+                          zoom=[zoom_from_params(p, "zoom"), zoom_from_params(p, "far_zoom")],
                           refiners=[(c, p[f"{c}_refiner_weights"] or None, float(p[f"{c}_candidate_conf"]),
                                      float(p[f"{c}_refiner_conf"])) for c in REFINER_FILES if p[f"{c}_refiner"]])
+
+
+def zoom_from_params(p: dict[str, Any], prefix: str) -> ZoomPass:
+    """The ZoomPass of parameters PREFIX_factor, _band, _max_height, _classes (zoom, far_zoom)."""
+    return ZoomPass(float(p[f"{prefix}_factor"]), tuple(float(v) for v in p[f"{prefix}_band"]),
+                    float(p[f"{prefix}_max_height"]), tuple(p[f"{prefix}_classes"]))
 
 
 def thresholds_from_params(pipeline: DetectionPipeline, p: dict[str, Any]) -> None:

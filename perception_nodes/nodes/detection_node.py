@@ -73,6 +73,13 @@ PARAMS = [
           1.0, 4096.0, read_only=True),
     Param("zoom_classes", "classes the zoom pass reports (the others come from the full-resolution pass)",
           read_only=True),
+    Param("far_zoom_factor", "a second, stronger zoom over far_zoom_band, a thin strip at the horizon, for the "
+          "farthest pedestrians; <= 1 = off", 0.0, 6.0, read_only=True),
+    Param("far_zoom_band", "the strip the far zoom magnifies: [x0, y0, x1, y1] as fractions of the image",
+          read_only=True),
+    Param("far_zoom_max_height", "far-zoom boxes at least this tall [px, original image] are dropped",
+          1.0, 4096.0, read_only=True),
+    Param("far_zoom_classes", "classes the far zoom reports", read_only=True),
     Param("threads", "torch CPU threads", 1, 64, read_only=True),
     Param("light_classifier", "classify the colour of traffic lights (RegNetY); off: LIGHT_UNKNOWN",
           read_only=True),
