@@ -160,6 +160,8 @@ class ZoomPass:
     The band is cut out, enlarged `factor` times and detected on; its boxes (in original pixels)
     shorter than `max_height`, of `classes`, and clear of the band's border join the other passes'
     before NMS. The full-resolution pass sees a 100 m pedestrian 5 px wide; the zoom sees it 10 px wide.
+    A detector runs any number of them (the defaults: the horizon band at 2x, and a thin strip at the
+    horizon at 3x for the farthest pedestrians).
     """
 
     factor: float = 0.0                                           # <= 1: off
