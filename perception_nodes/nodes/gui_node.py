@@ -159,14 +159,16 @@ class GuiNode(Node):
                 missing=frame.missing, info=self._info(frame, scene_msg), style=self.style)
         self.counts["rendered"] += 1
         self.counts["partial"] += int(bool(frame.missing))
-        if self.pub.get_subscription_count() > 0:
-            self.pub.publish(numpy_to_image(hud, "bgr8", header))
+        # video and live page before the topic: a HUD seen on the topic is in the MP4 too (a Ctrl-C that
+        # raised KeyboardInterrupt between publishing and writing left the last published frame out)
         self._write_video(hud)
         if self.live is not None:
             latency = {s.stage: float(s.latency_ms) for s in scene_msg.latency} if scene_msg is not None else {}
             latency["render"] = sw.ms
             self.live.update(hud, scene_state(scene_from_msg(scene_msg) if scene_msg is not None else None,
                                               frame.stamp_ns, frame.missing, latency))
+        if self.pub.get_subscription_count() > 0:
+            self.pub.publish(numpy_to_image(hud, "bgr8", header))
 
     @staticmethod
     def _info(frame: MatchedFrame, scene: Scene | None) -> str:
