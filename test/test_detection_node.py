@@ -111,7 +111,9 @@ def test_debug_image_only_while_subscribed(probe, ros_graph, tiny_weights: Path)
         k += 1
         time.sleep(0.5)
     first = debug.wait_for(1, timeout=10)[0]
-    assert first[1:] == (640, 360, "bgr8") and first[0] > 1_000
+    # frame 0's own debug image may come too: the node checks for readers after publishing its results,
+    # and on a loaded machine this reader can be discovered in between
+    assert first[1:] == (640, 360, "bgr8") and first[0] >= 1_000
 
 
 def test_thresholds_set_at_run_time_apply_to_the_next_frame(probe, ros_graph, tiny_weights: Path) -> None:
