@@ -88,6 +88,16 @@ def _counts(text: str) -> list[int]:
     return values
 
 
+def _add_zoom_args(p: argparse.ArgumentParser, prefix: str, factor_help: str, name: str, region: str) -> None:
+    """--PREFIX-factor, -max-height, -classes, -band: the flags of one ZoomPass (detector.zoom_from_params)."""
+    p.add_argument(f"--{prefix}-factor", type=float, default=None, help=factor_help)
+    p.add_argument(f"--{prefix}-max-height", type=float, default=None)
+    p.add_argument(f"--{prefix}-classes", type=lambda t: [c for c in t.split(",") if c], default=None,
+                   metavar="C1,C2", help=f"classes {name} reports")
+    p.add_argument(f"--{prefix}-band", type=_fractions, default=None, metavar="X0,Y0,X1,Y1",
+                   help=f"the {region} {name} magnifies, as fractions of the image")
+
+
 def _fractions(text: str) -> list[float]:
     values = [float(v) for v in text.split(",")]
     if len(values) != 4:
@@ -114,20 +124,10 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
                    "input size for near, large objects; 0 = off (default: config/detection_node.yaml)")
     p.add_argument("--coarse-min-height", type=float, default=None, help="coarse boxes shorter than this "
                    "[px] are dropped")
-    p.add_argument("--zoom-factor", type=float, default=None, help="magnified pass over the horizon band for "
-                   "far, small objects; <= 1 = off (default: config/detection_node.yaml)")
-    p.add_argument("--zoom-max-height", type=float, default=None)
-    p.add_argument("--zoom-classes", type=lambda t: [c for c in t.split(",") if c], default=None,
-                   metavar="C1,C2", help="classes the zoom pass reports")
-    p.add_argument("--zoom-band", type=_fractions, default=None, metavar="X0,Y0,X1,Y1",
-                   help="the band the zoom pass magnifies, as fractions of the image")
-    p.add_argument("--far-zoom-factor", type=float, default=None, help="a second, stronger zoom over a thin "
-                   "strip at the horizon for the farthest pedestrians; <= 1 = off")
-    p.add_argument("--far-zoom-max-height", type=float, default=None)
-    p.add_argument("--far-zoom-classes", type=lambda t: [c for c in t.split(",") if c], default=None,
-                   metavar="C1,C2", help="classes the far zoom reports")
-    p.add_argument("--far-zoom-band", type=_fractions, default=None, metavar="X0,Y0,X1,Y1",
-                   help="the strip the far zoom magnifies, as fractions of the image")
+    _add_zoom_args(p, "zoom", "magnified pass over the horizon band for far, small objects; <= 1 = off "
+                   "(default: config/detection_node.yaml)", "the zoom pass", "band")
+    _add_zoom_args(p, "far-zoom", "a second, stronger zoom over a thin strip at the horizon for the farthest "
+                   "pedestrians; <= 1 = off", "the far zoom", "strip")
     p.add_argument("--no-lights", action="store_true", help="skip the colour classifier")
     p.add_argument("--light-weights", default=None)
     p.add_argument("--no-sign-classifier", action="store_true", help="keep the detector's own sign types")

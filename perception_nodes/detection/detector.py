@@ -180,6 +180,11 @@ class ZoomPass:
         return int(round(x0 * w)), int(round(y0 * h)), int(round(x1 * w)), int(round(y1 * h))
 
 
+def as_passes(zoom: ZoomPass | Sequence[ZoomPass]) -> tuple[ZoomPass, ...]:
+    """One zoom pass or several, as a tuple."""
+    return (zoom,) if isinstance(zoom, ZoomPass) else tuple(zoom)
+
+
 BAND_MARGIN_PX = 2.0  # a zoom box closer than this to the band's border is a cut object
 MAX_STRIDE = 32       # the network's largest stride: every input side must be a multiple of it
 
@@ -204,8 +209,7 @@ class YoloDetector:
         self.model, self.names = model.eval(), list(names)
         self.input_hw, self.iou, self.max_det, self.auto = tuple(input_hw), iou, max_det, auto
         self.coarse_scale, self.coarse_min_height = coarse_scale, coarse_min_height
-        zooms = (zoom,) if isinstance(zoom, ZoomPass) else tuple(zoom)
-        self.zooms = tuple(z for z in zooms if z.factor > 1)  # the magnified passes that run
+        self.zooms = tuple(z for z in as_passes(zoom) if z.factor > 1)  # the magnified passes that run
         for z in self.zooms:
             unknown = sorted(set(z.classes) - set(self.names))
             if unknown:
@@ -350,7 +354,7 @@ def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 30
         input_hw = tuple(info["meta"].get("input_hw", DEFAULT_INPUT_HW))
     conf = class_thresholds(spec, names)
     zooms = []
-    for z in (zoom,) if isinstance(zoom, ZoomPass) else zoom:
+    for z in as_passes(zoom):
         kept = tuple(c for c in z.classes if c in names)  # a signs-only model has no zoom classes: no zoom
         zooms.append(replace(z, classes=kept, factor=z.factor if kept else 0.0))
     return YoloDetector(model, names, input_hw, conf, spec.iou, max_det, auto, coarse_scale, coarse_min_height, zooms)
