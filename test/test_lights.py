@@ -180,6 +180,25 @@ def test_synthetic_crops_deterministic_and_augment_shape() -> None:
     assert out.shape == (56, 28, 3) and out.dtype == np.uint8
 
 
+def test_augment_and_classifier_follow_the_input_size_of_the_weight_file(tmp_path) -> None:
+    out = tl.augment(tl.render_light_crop(np.random.default_rng(3), 0), np.random.default_rng(0), (112, 56))
+    assert out.shape == (112, 56, 3)
+    model = tl.RegNetY(num_classes=4)
+    state = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
+    torch.save({"state_dict": state, "input_hw": [112, 56]}, tmp_path / "big.pt")
+    big = TrafficLightClassifier(tmp_path / "big.pt")
+    assert big.model.input_hw == (112, 56)
+    seen = []
+    big.model.register_forward_pre_hook(lambda _m, inputs: seen.append(tuple(inputs[0].shape[-2:])))
+    image = np.zeros((200, 200, 3), np.uint8)
+    states, _ = big.classify(image, np.array([[10, 10, 30, 60]]))
+    assert seen == [(112, 56)] and states[0] in (RED, YELLOW, GREEN, OFF)
+    assert tl.predict(big.model, image[None, :32, :32]).shape == (1, 4) and seen[-1] == (112, 56)
+    torch.save({"state_dict": state, "input_hw": [112]}, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="input_hw must be"):
+        TrafficLightClassifier(tmp_path / "bad.pt")
+
+
 def test_synthetic_test_crops_accuracy(classifier: TrafficLightClassifier) -> None:
     images, targets = tl.synthetic_set(25, tl.SYNTH_TEST_SEED + 500)
     predicted = tl.predict(classifier.model, images).argmax(1)

@@ -62,13 +62,29 @@ def crop_box(image_bgr: np.ndarray, box_xyxy: Sequence[float], pad: float) -> np
     return image_bgr[ya:yb, xa:xb]
 
 
+def classifier_input_hw(checkpoint: object) -> tuple[int, int]:
+    """The crop size a weight file was trained at: its "input_hw" entry, else INPUT_HW (a plain state-dict)."""
+    hw = checkpoint.get("input_hw") if isinstance(checkpoint, dict) else None
+    if hw is None:
+        return INPUT_HW
+    if len(hw) != 2 or min(int(v) for v in hw) < 8:
+        raise ValueError(f"input_hw must be [height, width] of at least 8 px, got {hw!r}")
+    return int(hw[0]), int(hw[1])
+
+
 def load_classifier(weights_path: str | Path | None = None, device: str = "cpu") -> RegNetY:
-    """RegNetY with 4 outputs, strictly loaded from a plain state-dict (fp16 or fp32), in eval mode."""
+    """RegNetY with 4 outputs, strictly loaded from a state-dict (fp16 or fp32), in eval mode.
+
+    The file is a plain state-dict or {"state_dict": ..., "input_hw": [H, W]}; the model's `input_hw`
+    attribute is the crop size to resize to (classifier_input_hw).
+    """
     path = Path(weights_path) if weights_path is not None else DEFAULT_WEIGHTS
     if not path.is_file():
         raise FileNotFoundError(f"traffic-light weights not found: {path}")
+    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     model = RegNetY(num_classes=len(STATES))
-    load_strict(model, extract_state_dict(torch.load(path, map_location="cpu", weights_only=True)))
+    load_strict(model, extract_state_dict(checkpoint))
+    model.input_hw = classifier_input_hw(checkpoint)
     return model.to(device).eval()
 
 
@@ -96,7 +112,7 @@ class TrafficLightClassifier:
         for i, box in enumerate(boxes):
             crop = crop_box(image_bgr, box, self.pad)
             if crop is not None:
-                crops.append(resize_crop(crop))
+                crops.append(resize_crop(crop, self.model.input_hw))
                 kept.append(i)
         if crops:
             probs = self.probabilities(np.stack(crops))
@@ -106,7 +122,7 @@ class TrafficLightClassifier:
 
     @torch.inference_mode()
     def probabilities(self, crops_bgr: np.ndarray) -> np.ndarray:
-        """Softmax over the 4 classifier outputs for N x 56 x 28 x 3 BGR crops (order STATES)."""
+        """Softmax over the 4 classifier outputs for N x H x W x 3 BGR crops at self.model.input_hw (order STATES)."""
         return flip_averaged_softmax(self.model, crops_to_tensor(crops_bgr).to(self.device)).cpu().numpy()
 
 

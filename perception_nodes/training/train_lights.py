@@ -1,4 +1,4 @@
-"""Train the traffic-light colour classifier (RegNetY-200MF, 56x28 input) on real + synthetic crops.
+"""Train the traffic-light colour classifier (RegNetY-200MF, 56x28 input by default) on real + synthetic crops.
 
 Data:
 - real: ../shared/realdata/traffic_light_crops_train.npz (`images_bgr` N x 32 x 32 x 3 uint8 BGR,
@@ -165,10 +165,10 @@ def render_light_crop(rng: np.random.Generator, cls: int, size_hw: tuple[int, in
 
 
 def synthetic_set(n_per_class: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """A fixed set of synthetic crops (resized to the classifier input) and their indices."""
+    """A fixed set of rendered synthetic crops (64x32, predict resizes them) and their indices."""
     rng = np.random.default_rng(seed)
     targets = np.repeat(np.arange(NUM_CLASSES), n_per_class)
-    images = np.stack([resize_crop(render_light_crop(rng, int(c))) for c in targets])
+    images = np.stack([render_light_crop(rng, int(c)) for c in targets])
     return images, targets
 
 
@@ -213,11 +213,14 @@ def cached_scene_crops(cache: Path, first_seed: int, n_scenes: int) -> tuple[np.
 
 
 # ------------------------------------------------------------------------------- augmentation
-def augment(image_bgr: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """A random, hue-preserving view of a crop at the classifier's input size (uint8 BGR)."""
-    out_h, out_w = INPUT_HW
+DISTANT_MAX_HEIGHT = 56  # px: the "distant light" augmentation keeps at most this much detail
+
+
+def augment(image_bgr: np.ndarray, rng: np.random.Generator, out_hw: tuple[int, int] = INPUT_HW) -> np.ndarray:
+    """A random, hue-preserving view of a crop at the classifier's input size out_hw (uint8 BGR)."""
+    out_h, out_w = out_hw
     h, w = image_bgr.shape[:2]
-    # Scale / aspect / shift jitter in one affine warp from the source crop to 56x28.
+    # Scale / aspect / shift jitter in one affine warp from the source crop to out_hw.
     sx, sy = out_w / w * rng.uniform(0.85, 1.15), out_h / h * rng.uniform(0.85, 1.15)
     tx = out_w / 2 - sx * w / 2 + rng.uniform(-0.08, 0.08) * out_w
     ty = out_h / 2 - sy * h / 2 + rng.uniform(-0.08, 0.08) * out_h
@@ -227,7 +230,7 @@ def augment(image_bgr: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     if rng.random() < 0.5:
         image = image[:, ::-1]
     if rng.random() < 0.3:  # a distant light: lose resolution, then back up
-        small_h = int(rng.integers(10, out_h))
+        small_h = int(rng.integers(10, min(out_h, DISTANT_MAX_HEIGHT)))
         small = cv2.resize(image, (max(4, small_h // 2), small_h), interpolation=cv2.INTER_AREA)
         image = cv2.resize(small, (out_w, out_h), interpolation=cv2.INTER_LINEAR)
     return _colour_jitter(np.ascontiguousarray(image), rng)
@@ -249,9 +252,10 @@ def _colour_jitter(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 # --------------------------------------------------------------------------------- evaluation
 @torch.inference_mode()
 def predict(model: torch.nn.Module, images_bgr: np.ndarray, batch: int = 256) -> np.ndarray:
-    """Softmax probabilities for crops of any size (each resized to the classifier input)."""
+    """Softmax probabilities for crops of any size (each resized to the model's input_hw, else INPUT_HW)."""
     model.eval()
-    resized = np.stack([resize_crop(im) for im in images_bgr])
+    input_hw = getattr(model, "input_hw", INPUT_HW)
+    resized = np.stack([resize_crop(im, input_hw) for im in images_bgr])
     device = next(model.parameters()).device
     dtype = next(model.parameters()).dtype
     out = [flip_averaged_softmax(model, crops_to_tensor(resized[i:i + batch]).to(device, dtype)).cpu()
@@ -285,6 +289,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument("--test-scenes", type=int, default=100, help="synthetic-world test scenes for eval")
     parser.add_argument("--balance", type=float, default=1.0,
                         help="class share in batches ~ count ** balance (1: as in the data, 0: balanced)")
+    parser.add_argument("--label-smoothing", type=float, default=0.05)
     parser.add_argument("--ema-decay", type=float, default=0.998)
     parser.add_argument("--eval-every", type=int, default=250)
     parser.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint in --out")
@@ -292,6 +297,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                         help="cross-validation on the training split: hold out fold --fold of this many "
                              "(evaluated as real_fold) and leave the validation split out of every figure")
     parser.add_argument("--fold", type=int, default=0, help="the held-out fold (0 .. --folds - 1)")
+    parser.add_argument("--input-hw", type=int, nargs=2, default=list(INPUT_HW), metavar=("H", "W"),
+                        help="classifier input size; crops are resized to it (stored in the exported file)")
     return parser
 
 
@@ -302,6 +309,7 @@ class Trainer:
         self.args = args
         torch.manual_seed(args.seed)
         self.model = RegNetY(num_classes=NUM_CLASSES)
+        self.model.input_hw = tuple(args.input_hw)
         # An exponential moving average of the weights generalises better from 659 real crops
         # than the last iterate; it is what gets evaluated and exported.
         self.ema = copy.deepcopy(self.model).eval()
@@ -383,11 +391,11 @@ def make_batch(trainer: Trainer, real: Pool, scenes: Pool | None) -> tuple[torch
         if pool is not None and count:
             images, targets, probs = pool
             picks = rng.choice(len(images), size=count, p=probs)
-            crops += [augment(images[i], rng) for i in picks]
+            crops += [augment(images[i], rng, trainer.model.input_hw) for i in picks]
             labels += targets[picks].tolist()
     for _ in range(n_synth - n_scene):
         cls = int(rng.choice(NUM_CLASSES, p=trainer.prior))
-        crops.append(augment(render_light_crop(rng, cls), rng))
+        crops.append(augment(render_light_crop(rng, cls), rng, trainer.model.input_hw))
         labels.append(cls)
     return crops_to_tensor(np.stack(crops)), torch.tensor(labels, dtype=torch.long)
 
@@ -406,9 +414,10 @@ def export_fp16(model: RegNetY, path: Path, sets: dict[str, tuple[np.ndarray, np
     fp32 = evaluate_sets(model, sets)
     state = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(state, path)
+    torch.save({"state_dict": state, "input_hw": list(model.input_hw)}, path)
     reloaded = RegNetY(num_classes=NUM_CLASSES)
     reloaded.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
+    reloaded.input_hw = model.input_hw
     return {"fp32": fp32, "fp16": evaluate_sets(reloaded, sets), "path": str(path)}
 
 
@@ -473,7 +482,7 @@ def run_step(trainer: Trainer, x: torch.Tensor, y: torch.Tensor) -> float:
     trainer.model.train()
     for group in trainer.optimiser.param_groups:
         group["lr"] = trainer.learning_rate()
-    loss = F.cross_entropy(trainer.model(x), y, label_smoothing=0.05)
+    loss = F.cross_entropy(trainer.model(x), y, label_smoothing=trainer.args.label_smoothing)
     trainer.optimiser.zero_grad(set_to_none=True)
     loss.backward()
     trainer.optimiser.step()
