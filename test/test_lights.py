@@ -233,7 +233,8 @@ def test_weights_check_runs_raw_network(tmp_path, classifier: TrafficLightClassi
     args = ["weights", "check", "regnety", str(DEFAULT_WEIGHTS), "--input", str(tmp_path / "in.pt"),
             "--save-outputs", str(tmp_path / "out.pt")]
     assert cli.main(args) == 0
-    assert "strict load: OK" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "strict load: OK" in out and "resizes crops to 56x28" in out
     logits = torch.load(tmp_path / "out.pt")["logits"]
     with torch.inference_mode():
         torch.testing.assert_close(logits, classifier.model(x))

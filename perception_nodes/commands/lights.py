@@ -96,14 +96,18 @@ def _train(args: argparse.Namespace) -> int:
 def _check(args: argparse.Namespace) -> int:
     import torch
 
+    from perception_nodes.detection.lights import classifier_input_hw
     from perception_nodes.models.regnety import RegNetY, compare_state_dict, extract_state_dict, load_strict
 
     if not args.checkpoint.is_file():
         raise FileNotFoundError(f"checkpoint not found: {args.checkpoint}")
-    state = extract_state_dict(torch.load(args.checkpoint, map_location="cpu", weights_only=True))
+    checkpoint = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
+    state = extract_state_dict(checkpoint)
     model = RegNetY(num_classes=args.num_classes)
     missing, unexpected, misshaped = compare_state_dict(model, state)
-    print(f"{args.checkpoint}: {len(state)} tensors; RegNetY-200MF expects {len(model.state_dict())}")
+    height, width = classifier_input_hw(checkpoint)
+    print(f"{args.checkpoint}: {len(state)} tensors; RegNetY-200MF expects {len(model.state_dict())}; "
+          f"the light classifier resizes crops to {height}x{width} (H x W) for it")
     _print_keys("missing from the checkpoint", missing)
     _print_keys("unexpected in the checkpoint (not in our network)", unexpected)
     _print_keys("present but with the wrong shape", misshaped)
