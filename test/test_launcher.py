@@ -160,8 +160,10 @@ def test_stop_escalates_and_leaves_no_process_behind() -> None:
     groups = launcher.spawned_pids()
     assert len(processes_in_groups(groups)) == 4  # three nodes + the sleep child
     started = time.monotonic()
-    launcher.stop(sigint_timeout_s=0.5, sigterm_timeout_s=0.5)
-    assert time.monotonic() - started < 5.0
+    # 2 s for SIGINT: the well-behaved parent must be seen to exit on it even on a loaded machine
+    # (0.5 s once was not enough in CI, and the parent then got the SIGTERM too).
+    launcher.stop(sigint_timeout_s=2.0, sigterm_timeout_s=0.5)
+    assert time.monotonic() - started < 7.0
     assert processes_in_groups(groups) == []
     assert {s.state for s in launcher.status().values()} == {STOPPED}
     assert "SIGTERM to stubborn, deaf" in out.getvalue() and "SIGKILL to deaf" in out.getvalue()
