@@ -141,7 +141,18 @@ def test_sigkilled_ros_node_is_restarted_and_publishes_again(probe, ros_graph) -
     images.wait_for(before + 3, timeout=30)  # the restarted process publishes
 
 
-def test_stop_escalates_and_leaves_no_process_behind() -> None:
+@pytest.fixture(params=["sigint_default", "sigint_ignored"])
+def launcher_sigint(request):
+    """Run the launcher with SIGINT as usual, and as a shell's background job has it: ignored, which
+    every node would inherit unless the launcher gives them the default back."""
+    before = signal.getsignal(signal.SIGINT)
+    if request.param == "sigint_ignored":
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    yield request.param
+    signal.signal(signal.SIGINT, before)
+
+
+def test_stop_escalates_and_leaves_no_process_behind(launcher_sigint) -> None:
     # a well-behaved node with a child, one that ignores SIGINT, one that ignores SIGINT and SIGTERM
     with_child = program("""
         import subprocess, time
@@ -160,10 +171,8 @@ def test_stop_escalates_and_leaves_no_process_behind() -> None:
     groups = launcher.spawned_pids()
     assert len(processes_in_groups(groups)) == 4  # three nodes + the sleep child
     started = time.monotonic()
-    # 2 s for SIGINT: the well-behaved parent must be seen to exit on it even on a loaded machine
-    # (0.5 s once was not enough in CI, and the parent then got the SIGTERM too).
-    launcher.stop(sigint_timeout_s=2.0, sigterm_timeout_s=0.5)
-    assert time.monotonic() - started < 7.0
+    launcher.stop(sigint_timeout_s=0.5, sigterm_timeout_s=0.5)
+    assert time.monotonic() - started < 5.0
     assert processes_in_groups(groups) == []
     assert {s.state for s in launcher.status().values()} == {STOPPED}
     assert "SIGTERM to stubborn, deaf" in out.getvalue() and "SIGKILL to deaf" in out.getvalue()

@@ -241,6 +241,10 @@ except OSError:  # not glibc Linux: no parent-death signal, stop() still cleans 
 
 
 def _child_setup() -> None:
+    # A launcher started in the background by a shell (`perception run &`, a CI script) inherits
+    # SIGINT ignored, and so would every node: stop()'s SIGINT, the graceful step in which nodes
+    # flush their files, would be lost. Each node gets the default disposition back.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
     # If the supervising thread dies without stop() (launcher SIGKILLed), the kernel sends
     # SIGTERM to the node, so a hard-killed launcher leaves no orphan behind.
     if _LIBC is not None:
