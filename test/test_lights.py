@@ -194,9 +194,16 @@ def test_augment_and_classifier_follow_the_input_size_of_the_weight_file(tmp_pat
     states, _ = big.classify(image, np.array([[10, 10, 30, 60]]))
     assert seen == [(112, 56)] and states[0] in (RED, YELLOW, GREEN, OFF)
     assert tl.predict(big.model, image[None, :32, :32]).shape == (1, 4) and seen[-1] == (112, 56)
-    torch.save({"state_dict": state, "input_hw": [112]}, tmp_path / "bad.pt")
-    with pytest.raises(ValueError, match="input_hw must be"):
-        TrafficLightClassifier(tmp_path / "bad.pt")
+    for bad in ([112], [8, 8]):
+        torch.save({"state_dict": state, "input_hw": bad}, tmp_path / "bad.pt")
+        with pytest.raises(ValueError, match="input_hw must be"):
+            TrafficLightClassifier(tmp_path / "bad.pt")
+
+
+def test_train_lights_refuses_a_too_small_input_size(capsys) -> None:
+    with pytest.raises(SystemExit):
+        tl.main(["--input-hw", "8", "8", "--steps", "1"])
+    assert "--input-hw 8 8: each side must be at least 16 px" in capsys.readouterr().err
 
 
 def test_synthetic_test_crops_accuracy(classifier: TrafficLightClassifier) -> None:

@@ -20,6 +20,7 @@ from perception_nodes.paths import WEIGHTS_DIR
 
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "regnety_lights.pt"
 INPUT_HW = (56, 28)  # a vertical light: twice as tall as wide
+MIN_INPUT_SIDE = 16  # px: below this the network's stride-32 stages see a single padded pixel
 STATES = np.array(classes.CLASSIFIER_LIGHT_STATES, dtype=np.int64)  # classifier index -> LIGHT_*
 
 
@@ -67,8 +68,8 @@ def classifier_input_hw(checkpoint: object) -> tuple[int, int]:
     hw = checkpoint.get("input_hw") if isinstance(checkpoint, dict) else None
     if hw is None:
         return INPUT_HW
-    if len(hw) != 2 or min(int(v) for v in hw) < 8:
-        raise ValueError(f"input_hw must be [height, width] of at least 8 px, got {hw!r}")
+    if len(hw) != 2 or min(int(v) for v in hw) < MIN_INPUT_SIDE:
+        raise ValueError(f"input_hw must be [height, width] of at least {MIN_INPUT_SIDE} px, got {hw!r}")
     return int(hw[0]), int(hw[1])
 
 

@@ -30,7 +30,8 @@ import torch
 import torch.nn.functional as F
 
 from perception_nodes import classes
-from perception_nodes.detection.lights import INPUT_HW, crop_box, crops_to_tensor, flip_averaged_softmax, resize_crop
+from perception_nodes.detection.lights import (INPUT_HW, MIN_INPUT_SIDE, crop_box, crops_to_tensor,
+                                               flip_averaged_softmax, resize_crop)
 from perception_nodes.models.regnety import RegNetY
 from perception_nodes.paths import REPO_DIR, WEIGHTS_DIR, shared_dir
 from perception_nodes.training.run_args import add_run_arguments
@@ -502,7 +503,10 @@ def log_eval(trainer: Trainer, sets: dict[str, tuple[np.ndarray, np.ndarray]]) -
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if min(args.input_hw) < MIN_INPUT_SIDE:
+        parser.error(f"--input-hw {args.input_hw[0]} {args.input_hw[1]}: each side must be at least {MIN_INPUT_SIDE} px")
     summary = train(args)
     state = "finished" if summary["finished"] else "stopped (time box); run again to resume"
     print(f"{state} at step {summary['step']} after {summary['train_minutes']:.1f} min of training", flush=True)
