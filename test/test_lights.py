@@ -200,6 +200,16 @@ def test_augment_and_classifier_follow_the_input_size_of_the_weight_file(tmp_pat
             TrafficLightClassifier(tmp_path / "bad.pt")
 
 
+def test_export_writes_fp16_with_the_input_size_and_scores_the_reloaded_file(tmp_path) -> None:
+    model = tl.RegNetY(num_classes=4).eval()
+    model.input_hw = (64, 32)
+    figures = tl.export_fp16(model, tmp_path / "w.pt", {"synth": tl.synthetic_set(4, 7)})
+    saved = torch.load(tmp_path / "w.pt")
+    assert saved["input_hw"] == [64, 32]
+    assert all(v.dtype == torch.float16 for v in saved["state_dict"].values() if v.is_floating_point())
+    assert figures["fp16"]["synth"]["n"] == 16 and figures["fp32"]["synth"]["n"] == 16
+
+
 def test_train_lights_refuses_a_too_small_input_size(capsys) -> None:
     with pytest.raises(SystemExit):
         tl.main(["--input-hw", "8", "8", "--steps", "1"])

@@ -31,7 +31,7 @@ import torch.nn.functional as F
 
 from perception_nodes import classes
 from perception_nodes.detection.lights import (INPUT_HW, MIN_INPUT_SIDE, crop_box, crops_to_tensor,
-                                               flip_averaged_softmax, resize_crop)
+                                               flip_averaged_softmax, load_classifier, resize_crop)
 from perception_nodes.models.regnety import RegNetY
 from perception_nodes.paths import REPO_DIR, WEIGHTS_DIR, shared_dir
 from perception_nodes.training.run_args import add_run_arguments
@@ -416,9 +416,7 @@ def export_fp16(model: RegNetY, path: Path, sets: dict[str, tuple[np.ndarray, np
     state = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"state_dict": state, "input_hw": list(model.input_hw)}, path)
-    reloaded = RegNetY(num_classes=NUM_CLASSES)
-    reloaded.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
-    reloaded.input_hw = model.input_hw
+    reloaded = load_classifier(path)  # the file as the node reads it: fp16 cast back, input_hw from the file
     return {"fp32": fp32, "fp16": evaluate_sets(reloaded, sets), "path": str(path)}
 
 
@@ -506,7 +504,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if min(args.input_hw) < MIN_INPUT_SIDE:
-        parser.error(f"--input-hw {args.input_hw[0]} {args.input_hw[1]}: each side must be at least {MIN_INPUT_SIDE} px")
+        height, width = args.input_hw
+        parser.error(f"--input-hw {height} {width}: each side must be at least {MIN_INPUT_SIDE} px")
     summary = train(args)
     state = "finished" if summary["finished"] else "stopped (time box); run again to resume"
     print(f"{state} at step {summary['step']} after {summary['train_minutes']:.1f} min of training", flush=True)
