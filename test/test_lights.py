@@ -11,6 +11,7 @@ import torch
 from perception_nodes import classes, cli
 from perception_nodes.detection.lights import (DEFAULT_WEIGHTS, LightStateHysteresis, LightTracks,
                                                TrafficLightClassifier, crop_box, crops_to_tensor)
+from perception_nodes.models.regnety import extract_state_dict
 from perception_nodes.training import train_lights as tl
 
 torch.set_num_threads(1)
@@ -216,6 +217,58 @@ def test_train_lights_refuses_a_too_small_input_size(capsys) -> None:
     assert "--input-hw 8 8: each side must be at least 16 px" in capsys.readouterr().err
 
 
+@pytest.fixture(scope="module")
+def fold_runs(tmp_path_factory) -> tuple:
+    """40 rendered crops in the real-crops format, and folds 0 and 1 of a --folds 2 cross-validation on
+    them (2 steps each, exported): (npz, images, targets, run dirs)."""
+    tmp = tmp_path_factory.mktemp("folds")
+    images, targets = tl.synthetic_set(10, 11)
+    npz = tmp / "crops.npz"
+    np.savez(npz, images_bgr=images, labels=np.array([tl.CLASS_NAMES[t] for t in targets]))
+    runs = []
+    for fold in (0, 1):
+        out = tmp / f"fold{fold}"
+        assert tl.main(["--npz", str(npz), "--folds", "2", "--fold", str(fold), "--steps", "2", "--scenes", "0",
+                        "--batch", "8", "--seed", str(fold), "--out", str(out),
+                        "--export", str(out / "w.pt")]) == 0
+        runs.append(out)
+    return npz, images, targets, runs
+
+
+def test_drop_suspects_leaves_out_what_the_held_out_model_calls_another_colour(tmp_path, fold_runs) -> None:
+    npz, images, targets, runs = fold_runs
+    split_idx, _ = tl.split_indices(targets)
+    probs = tl.out_of_fold_probabilities(runs, images, targets, split_idx)
+    for fold, run in enumerate(runs):  # each crop is scored by the one model that never trained on it
+        _, held = tl.fold_indices(split_idx, targets, 2, fold)
+        rows = np.searchsorted(split_idx, held)
+        np.testing.assert_allclose(probs[rows], tl.predict(tl.load_classifier(run / "w.pt"), images[held]))
+    wrong = split_idx[probs.argmax(1) != targets[split_idx]]
+    assert 0 < len(wrong) < len(split_idx)  # two steps of training: some right, some wrong
+    out = tmp_path / "cleaned"
+    tl.main(["--npz", str(npz), "--steps", "1", "--scenes", "0", "--batch", "8", "--out", str(out),
+             "--drop-suspects", *map(str, runs), "--suspect-confidence", "0"])
+    summary = json.loads((out / "summary.json").read_text())
+    assert [d["index"] for d in summary["dropped_real"]] == wrong.tolist()
+    assert summary["n_train_real"] == len(split_idx) - len(wrong)
+    assert tl.confident_mislabels(np.array([[0.9, 0.1], [0.6, 0.4], [0.2, 0.8]]), np.array([1, 1, 1]),
+                                  0.8).tolist() == [True, False, False]
+
+
+def test_drop_suspects_refuses_an_incomplete_or_foreign_cross_validation(tmp_path, fold_runs) -> None:
+    _, images, targets, runs = fold_runs
+    split_idx, _ = tl.split_indices(targets)
+    cases = {"need folds 0 .. K-1 of one --folds K cross-validation, got fold 0 of 2": [runs[0]],
+             "fold 0 is given twice": [runs[0], runs[0]],
+             "no summary.json": [runs[0], tmp_path]}
+    for message, dirs in cases.items():
+        with pytest.raises(ValueError, match=message):
+            tl.out_of_fold_probabilities(dirs, images, targets, split_idx)
+    more, more_targets = tl.synthetic_set(12, 11)
+    with pytest.raises(ValueError, match="trained on 16 real crops, fold 0 of 2 .* has 20 .another file"):
+        tl.out_of_fold_probabilities(runs, more, more_targets, tl.split_indices(more_targets)[0])
+
+
 def test_synthetic_test_crops_accuracy(classifier: TrafficLightClassifier) -> None:
     images, targets = tl.synthetic_set(25, tl.SYNTH_TEST_SEED + 500)
     predicted = tl.predict(classifier.model, images).argmax(1)
@@ -233,14 +286,8 @@ def _eval_real_val(tmp_path) -> dict:
     return figures
 
 
-def test_real_validation_split_no_regression(tmp_path) -> None:
-    assert _eval_real_val(tmp_path)["accuracy"] >= 0.935  # the bundled weights measure 0.939
-
-
-@pytest.mark.xfail(strict=True, reason="target not yet met: bundled weights measure 0.939 on the real "
-                                       "val split (see perception_nodes/weights/regnety_lights.md)")
 def test_real_validation_split_reaches_target(tmp_path) -> None:
-    assert _eval_real_val(tmp_path)["accuracy"] >= 0.95
+    assert _eval_real_val(tmp_path)["accuracy"] >= 0.95  # the bundled weights measure 0.952 (157 of 165)
 
 
 # ------------------------------------------------------------------------------------------- CLI
@@ -258,7 +305,7 @@ def test_weights_check_runs_raw_network(tmp_path, classifier: TrafficLightClassi
 
 
 def test_weights_check_reports_bad_checkpoint(tmp_path, capsys) -> None:
-    state = torch.load(DEFAULT_WEIGHTS)
+    state = extract_state_dict(torch.load(DEFAULT_WEIGHTS))
     del state["stem.conv.weight"]
     torch.save(state, tmp_path / "bad.pt")
     assert cli.main(["weights", "check", "regnety", str(tmp_path / "bad.pt")]) == 1

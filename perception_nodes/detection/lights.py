@@ -43,7 +43,7 @@ def flip_averaged_softmax(model: torch.nn.Module, batch: torch.Tensor) -> torch.
     """Softmax of the model on N x 3 x H x W crops, averaged with their mirror images.
 
     Why: a light's colour does not change in a mirror, so two views are a free ensemble (on the real
-    validation crops: 0.933 -> 0.939 with the previous weights, regnety_lights.md).
+    validation crops: 0.933 -> 0.939 with lights_v4, regnety_lights.md).
     """
     both = model(torch.cat([batch, batch.flip(-1)])).float().softmax(1)
     return (both[:len(batch)] + both[len(batch):]) / 2

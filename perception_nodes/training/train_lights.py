@@ -12,6 +12,10 @@ classes follow the real training split's shares (--balance 1; 0.5 measured no be
 Augmentation: scale / shift / aspect jitter, left-right flips, resolution loss, saturation /
 brightness / gamma jitter in HSV that keeps the hue (so a red stays red), blur and noise.
 
+Label noise: --drop-suspects RUN_DIR... leaves out the training crops that the models of a finished
+--folds K cross-validation call another colour, out of fold, with probability >= --suspect-confidence
+(the bundled weights were trained so; regnety_lights.md has the commands).
+
 Seeded, resumable (runs/lights/last.pt holds model, optimiser, step and RNG states) and
 time-boxed (--max-minutes); run it again with the same arguments to continue.
 """
@@ -300,6 +304,13 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument("--fold", type=int, default=0, help="the held-out fold (0 .. --folds - 1)")
     parser.add_argument("--input-hw", type=int, nargs=2, default=list(INPUT_HW), metavar=("H", "W"),
                         help="classifier input size; crops are resized to it (stored in the exported file)")
+    parser.add_argument("--drop-suspects", type=Path, nargs="+", default=None, metavar="RUN_DIR",
+                        help="the run directories of one finished, exported --folds K cross-validation "
+                             "(folds 0 .. K-1): leave out the training crops that the run holding them out "
+                             "calls another colour with probability >= --suspect-confidence (likely "
+                             "mislabelled). With --folds the held-out fold keeps all its crops")
+    parser.add_argument("--suspect-confidence", type=float, default=0.8,
+                        help="with --drop-suspects: the out-of-fold probability of the other colour")
     return parser
 
 
@@ -420,6 +431,62 @@ def export_fp16(model: RegNetY, path: Path, sets: dict[str, tuple[np.ndarray, np
     return {"fp32": fp32, "fp16": evaluate_sets(reloaded, sets), "path": str(path)}
 
 
+def out_of_fold_probabilities(run_dirs: Sequence[Path], images: np.ndarray, targets: np.ndarray,
+                              split_idx: np.ndarray) -> np.ndarray:
+    """Softmax of each training-split crop (rows in split_idx order) from the exported model of the
+    cross-validation run that held it out. run_dirs: folds 0 .. K-1 of one --folds K, each once."""
+    probs = np.zeros((len(targets), NUM_CLASSES))
+    folds_of = {}
+    for run_dir in map(Path, run_dirs):
+        summary_path = run_dir / "summary.json"
+        if not summary_path.is_file():
+            raise ValueError(f"--drop-suspects {run_dir}: no summary.json (not a finished training run)")
+        summary = json.loads(summary_path.read_text())
+        if not summary.get("folds") or not summary.get("finished") or "export" not in summary:
+            raise ValueError(f"--drop-suspects {run_dir}: expected a finished --folds K run with --export "
+                             f"(folds {summary.get('folds')}, finished {summary.get('finished')}, "
+                             f"exported {'export' in summary})")
+        folds, fold = int(summary["folds"]), int(summary["fold"])
+        rest, held = fold_indices(split_idx, targets, folds, fold)
+        if summary.get("n_train_real") != len(rest):
+            raise ValueError(f"--drop-suspects {run_dir}: it trained on {summary.get('n_train_real')} real crops, "
+                             f"fold {fold} of {folds} of this file's training split has {len(rest)} (another file?)")
+        if fold in folds_of:
+            raise ValueError(f"--drop-suspects: fold {fold} is given twice ({run_dir})")
+        folds_of[fold] = folds
+        weights = Path(summary["export"]["path"])
+        if not weights.is_file():
+            raise ValueError(f"--drop-suspects {run_dir}: its exported weights {weights} are missing")
+        probs[held] = predict(load_classifier(weights), images[held])
+    fold_counts = set(folds_of.values())
+    if len(fold_counts) != 1 or sorted(folds_of) != list(range(fold_counts.pop())):
+        raise ValueError(f"--drop-suspects: need folds 0 .. K-1 of one --folds K cross-validation, got "
+                         + ", ".join(f"fold {f} of {k}" for f, k in sorted(folds_of.items())))
+    return probs[split_idx]
+
+
+def confident_mislabels(probs: np.ndarray, targets: np.ndarray, confidence: float) -> np.ndarray:
+    """Mask of crops whose predicted class is not their label and has probability >= confidence."""
+    return (probs.argmax(1) != targets) & (probs.max(1) >= confidence)
+
+
+def suspect_crops(run_dirs: Sequence[Path], images: np.ndarray, targets: np.ndarray, split_idx: np.ndarray,
+                  confidence: float) -> list[dict]:
+    """The training-split crops that their out-of-fold model confidently calls another class: a
+    label-noise filter (a crop of 32x32 px that the held-out model is sure is another colour is
+    more often mislabelled than hard). Returns index, label, predicted class and probability."""
+    probs = out_of_fold_probabilities(run_dirs, images, targets, split_idx)
+    labels = targets[split_idx]
+    mask = confident_mislabels(probs, labels, confidence)
+    dropped = [{"index": int(split_idx[j]), "label": CLASS_NAMES[labels[j]],
+                "predicted": CLASS_NAMES[int(probs[j].argmax())], "p": round(float(probs[j].max()), 3)}
+               for j in np.flatnonzero(mask)]
+    by_label = ", ".join(f"{name} {sum(d['label'] == name for d in dropped)}" for name in CLASS_NAMES)
+    print(f"left out {len(dropped)} of {len(split_idx)} training crops called another colour out of fold "
+          f"with p >= {confidence} ({by_label})", flush=True)
+    return dropped
+
+
 def synthetic_world_data(args: argparse.Namespace, prior: np.ndarray,
                          sets: dict[str, tuple[np.ndarray, np.ndarray]]) -> Pool | None:
     """The training pool of synthetic-world light crops (None without one of every class); adds
@@ -439,12 +506,17 @@ def synthetic_world_data(args: argparse.Namespace, prior: np.ndarray,
 def train(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     images, targets = load_crops(args.npz or default_real_npz())
-    train_idx, val_idx = split_indices(targets)
+    split_idx, val_idx = split_indices(targets)
+    train_idx = split_idx
     if args.folds:
-        train_idx, held_idx = fold_indices(train_idx, targets, args.folds, args.fold)
+        train_idx, held_idx = fold_indices(split_idx, targets, args.folds, args.fold)
         sets = {"real_fold": (images[held_idx], targets[held_idx])}
     else:
         sets = {"real_val": (images[val_idx], targets[val_idx])}
+    dropped = []
+    if args.drop_suspects:
+        dropped = suspect_crops(args.drop_suspects, images, targets, split_idx, args.suspect_confidence)
+        train_idx = np.setdiff1d(train_idx, [d["index"] for d in dropped])
     sets["synth_test"] = synthetic_set(100, SYNTH_TEST_SEED)
     prior = class_prior(targets[train_idx], args.balance)
     real = make_pool(images[train_idx], targets[train_idx], prior)
@@ -469,7 +541,7 @@ def train(args: argparse.Namespace) -> dict:
                "train_minutes": trainer.train_seconds / 60, "seed": args.seed,
                "n_train_real": int(len(train_idx)), "n_val_real": int(len(val_idx)),
                "folds": args.folds, "fold": args.fold,
-               "n_scene_train": 0 if scenes is None else int(len(scenes[1])),
+               "n_scene_train": 0 if scenes is None else int(len(scenes[1])), "dropped_real": dropped,
                "history": trainer.history}
     if summary["finished"] and args.export is not None:
         summary["export"] = export_fp16(trainer.ema, Path(args.export), sets)
