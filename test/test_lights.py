@@ -215,6 +215,9 @@ def test_train_lights_refuses_a_too_small_input_size(capsys) -> None:
     with pytest.raises(SystemExit):
         tl.main(["--input-hw", "8", "8", "--steps", "1"])
     assert "--input-hw 8 8: each side must be at least 16 px" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        tl.main(["--suspect-confidence", "1.5", "--steps", "1"])
+    assert "--suspect-confidence 1.5: expected a probability in [0, 1]" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")
@@ -245,12 +248,17 @@ def test_drop_suspects_leaves_out_what_the_held_out_model_calls_another_colour(t
         np.testing.assert_allclose(probs[rows], tl.predict(tl.load_classifier(run / "w.pt"), images[held]))
     wrong = split_idx[probs.argmax(1) != targets[split_idx]]
     assert 0 < len(wrong) < len(split_idx)  # two steps of training: some right, some wrong
-    out = tmp_path / "cleaned"
-    tl.main(["--npz", str(npz), "--steps", "1", "--scenes", "0", "--batch", "8", "--out", str(out),
+    out = tmp_path / "cleaned"  # fold 1 again, trained without the suspects; its held-out fold keeps them all
+    tl.main(["--npz", str(npz), "--folds", "2", "--fold", "1", "--steps", "1", "--scenes", "0", "--batch", "8",
+             "--out", str(out), "--export", str(out / "w.pt"),
              "--drop-suspects", *map(str, runs), "--suspect-confidence", "0"])
     summary = json.loads((out / "summary.json").read_text())
     assert [d["index"] for d in summary["dropped_real"]] == wrong.tolist()
-    assert summary["n_train_real"] == len(split_idx) - len(wrong)
+    rest, held = tl.fold_indices(split_idx, targets, 2, 1)
+    assert summary["n_train_real"] == len(np.setdiff1d(rest, wrong))
+    assert summary["export"]["fp32"]["real_fold"]["n"] == len(held)
+    with pytest.raises(ValueError, match="itself trained with --drop-suspects"):
+        tl.out_of_fold_probabilities([runs[0], out], images, targets, split_idx)
     assert tl.confident_mislabels(np.array([[0.9, 0.1], [0.6, 0.4], [0.2, 0.8]]), np.array([1, 1, 1]),
                                   0.8).tolist() == [True, False, False]
 

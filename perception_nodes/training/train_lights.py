@@ -446,6 +446,9 @@ def out_of_fold_probabilities(run_dirs: Sequence[Path], images: np.ndarray, targ
             raise ValueError(f"--drop-suspects {run_dir}: expected a finished --folds K run with --export "
                              f"(folds {summary.get('folds')}, finished {summary.get('finished')}, "
                              f"exported {'export' in summary})")
+        if summary.get("dropped_real"):
+            raise ValueError(f"--drop-suspects {run_dir}: it was itself trained with --drop-suspects; "
+                             "the suspects must come from runs on every crop of their folds")
         folds, fold = int(summary["folds"]), int(summary["fold"])
         rest, held = fold_indices(split_idx, targets, folds, fold)
         if summary.get("n_train_real") != len(rest):
@@ -578,6 +581,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if min(args.input_hw) < MIN_INPUT_SIDE:
         height, width = args.input_hw
         parser.error(f"--input-hw {height} {width}: each side must be at least {MIN_INPUT_SIDE} px")
+    if not 0.0 <= args.suspect_confidence <= 1.0:
+        parser.error(f"--suspect-confidence {args.suspect_confidence}: expected a probability in [0, 1]")
     summary = train(args)
     state = "finished" if summary["finished"] else "stopped (time box); run again to resume"
     print(f"{state} at step {summary['step']} after {summary['train_minutes']:.1f} min of training", flush=True)
