@@ -294,9 +294,12 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument("--test-scenes", type=int, default=100, help="synthetic-world test scenes for eval")
     parser.add_argument("--balance", type=float, default=1.0,
                         help="class share in batches ~ count ** balance (1: as in the data, 0: balanced)")
-    parser.add_argument("--label-smoothing", type=float, default=0.05)
-    parser.add_argument("--ema-decay", type=float, default=0.998)
-    parser.add_argument("--eval-every", type=int, default=250)
+    parser.add_argument("--label-smoothing", type=float, default=0.05,
+                        help="cross-entropy label smoothing, 0 .. 1 (default 0.05)")
+    parser.add_argument("--ema-decay", type=float, default=0.998,
+                        help="decay of the weights' moving average that is evaluated and exported (default 0.998)")
+    parser.add_argument("--eval-every", type=int, default=250,
+                        help="steps between evaluations of the held-out sets (default 250)")
     parser.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint in --out")
     parser.add_argument("--folds", type=int, default=0,
                         help="cross-validation on the training split: hold out fold --fold of this many "
@@ -310,7 +313,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                              "calls another colour with probability >= --suspect-confidence (likely "
                              "mislabelled). With --folds the held-out fold keeps all its crops")
     parser.add_argument("--suspect-confidence", type=float, default=0.8,
-                        help="with --drop-suspects: the out-of-fold probability of the other colour")
+                        help="with --drop-suspects: the out-of-fold probability of the other colour, "
+                             "0 .. 1 (default 0.8)")
     return parser
 
 
