@@ -125,7 +125,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from perception_nodes import report
     from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
     from perception_nodes.depth.preprocess import preprocess
-    from perception_nodes.models.fold_bn import describe_gain, folding_gain
+    from perception_nodes.models.fold_bn import describe_gain, inference_gain
     from perception_nodes.models.sgdepth import load_sgdepth
     from perception_nodes.nodes.common import load_defaults
     from perception_nodes.synth import CameraModel, render_scene
@@ -156,8 +156,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
                        f"median of {args.frames} frames",
                        ["module", "pre+net ms", "post ms", "total ms", "FPS"], rows)
     unfolded, _ = load_sgdepth(args.weights or DEFAULT_WEIGHTS)
-    figures["batchnorm_folding"] = folding_gain(unfolded, preprocess(images[0], size))
-    print(describe_gain(figures["batchnorm_folding"]))
+    figures["inference_gain"] = inference_gain(unfolded, preprocess(images[0], size))
+    print(describe_gain(figures["inference_gain"]))
     report.write_json(args.json, figures)
     return 0
 

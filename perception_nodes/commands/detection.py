@@ -266,7 +266,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     from perception_nodes import report
     from perception_nodes.detection.detector import load_yolov5, model_specs
-    from perception_nodes.models.fold_bn import describe_gain, folding_gain
+    from perception_nodes.models.fold_bn import describe_gain, inference_gain
     from perception_nodes.synth import DEFAULT_TEST_SEED, CameraModel, render_scene
 
     pipeline, p = build_from_args(args)
@@ -292,8 +292,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     report.print_table(f"detection module at {figures['input']} ({figures['network_input']} network input, "
                        f"{args.threads} threads)", ["stage", "median ms"], rows)
     unfolded, _ = load_yolov5(model_specs(p)[0].weights)
-    figures["batchnorm_folding"] = folding_gain(unfolded, pipeline.detectors[0].preprocess(images[0])[0])
-    print(f"full-resolution pass: {describe_gain(figures['batchnorm_folding'])}")
+    figures["inference_gain"] = inference_gain(unfolded, pipeline.detectors[0].preprocess(images[0])[0])
+    print(f"full-resolution pass: {describe_gain(figures['inference_gain'])}")
     report.write_json(args.json, figures)
     return 0
 

@@ -20,7 +20,7 @@ from perception_nodes.depth.preprocess import (DEFAULT_INPUT_SIZE, PUBLISHED_INP
 from perception_nodes.depth.scale import GroundPlaneScaler, Intrinsics, disp_to_depth
 from perception_nodes.classes import ROAD, SIDEWALK
 from perception_nodes.depth.segpost import SegPostConfig, SegPostResult, clean_road_mask, postprocess_segmentation
-from perception_nodes.models.fold_bn import fold_batchnorm
+from perception_nodes.models.fold_bn import prepare_for_inference
 from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig, load_sgdepth
 from perception_nodes.paths import WEIGHTS_DIR
 
@@ -95,7 +95,7 @@ class DepthSegPipeline:
     @classmethod
     def from_weights(cls, path: str | Path = DEFAULT_WEIGHTS, cfg: PipelineConfig = PipelineConfig()) -> "DepthSegPipeline":
         model, report = load_sgdepth(path)
-        fold_batchnorm(model)
+        prepare_for_inference(model)
         meta = report.meta
         if not all(cfg.input_size):  # the size it was trained at: stored in our bundles, known for the release
             published = model.config == SGDepthConfig()

@@ -19,7 +19,7 @@ from perception_nodes import classes
 from perception_nodes.detection.converter import convert_official, is_official_checkpoint
 from perception_nodes.detection.letterbox import letterbox, to_tensor
 from perception_nodes.detection.nms import nms, non_max_suppression
-from perception_nodes.models.fold_bn import fold_batchnorm
+from perception_nodes.models.fold_bn import prepare_for_inference
 from perception_nodes.models.yolov5 import SIZES, YOLOv5
 
 BUNDLE_FORMAT = "roadsense-yolov5"
@@ -349,7 +349,7 @@ def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 30
         raise ValueError(f"unknown class set '{spec.class_set}' (known: {', '.join(classes.CLASS_SETS)})")
     names = classes.CLASS_SETS[spec.class_set]
     model, info = load_yolov5(spec.weights, expected_names=names)
-    fold_batchnorm(model)  # inference only: weights check keeps the unfolded network
+    prepare_for_inference(model)  # inference only: weights check keeps the unfolded network
     if not input_hw or min(input_hw) <= 0:  # 0: the input size the weights were made for
         input_hw = tuple(info["meta"].get("input_hw", DEFAULT_INPUT_HW))
     conf = class_thresholds(spec, names)

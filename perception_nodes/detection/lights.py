@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from perception_nodes import classes
-from perception_nodes.models.fold_bn import fold_batchnorm
+from perception_nodes.models.fold_bn import prepare_for_inference
 from perception_nodes.models.regnety import IMAGENET_MEAN, IMAGENET_STD, RegNetY, extract_state_dict, load_strict
 from perception_nodes.paths import WEIGHTS_DIR
 
@@ -96,7 +96,7 @@ class TrafficLightClassifier:
                  pad: float = 0.08) -> None:
         self.device = torch.device(device)
         self.model = load_classifier(weights_path, device)
-        fold_batchnorm(self.model)
+        prepare_for_inference(self.model)
         self.pad = pad
 
     def classify(self, image_bgr: np.ndarray, boxes_xyxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

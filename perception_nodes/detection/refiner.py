@@ -21,7 +21,7 @@ from perception_nodes.detection.letterbox import PAD_COLOUR, padded_window
 from perception_nodes.detection.nms import nms
 from perception_nodes.detection.signs import crops_to_tensor
 from perception_nodes.models.box_refiner import WINDOW_HEIGHTS, RefinerNet
-from perception_nodes.models.fold_bn import fold_batchnorm
+from perception_nodes.models.fold_bn import prepare_for_inference
 
 BUNDLE_FORMAT = "roadsense-box-refiner"
 CROP_HW = {"pedestrian": (64, 32), "sign": (32, 32), "traffic_light": (64, 32)}  # network input (H x W) per category
@@ -96,7 +96,7 @@ class BoxRefiner:
                                 float(bundle.get("window_heights", WINDOW_HEIGHTS)))
         self.model.load_state_dict({k: v.float() if v.is_floating_point() else v
                                     for k, v in bundle["state_dict"].items()}, strict=True)
-        fold_batchnorm(self.model.eval())
+        prepare_for_inference(self.model)
         self.score_power = float(bundle.get("score_power", 1.0) if score_power is None else score_power)
         self.iou = iou
 

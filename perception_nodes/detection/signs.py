@@ -16,7 +16,7 @@ import torch
 
 from perception_nodes import classes
 from perception_nodes.detection.letterbox import padded_window
-from perception_nodes.models.fold_bn import fold_batchnorm
+from perception_nodes.models.fold_bn import prepare_for_inference
 from perception_nodes.models.sign_type import SignTypeNet
 
 CROP = 32        # classifier input (square, px)
@@ -51,7 +51,7 @@ class SignTypeClassifier:
         self.model = SignTypeNet(width=int(bundle.get("width", 32)))
         self.model.load_state_dict({k: v.float() if v.is_floating_point() else v
                                     for k, v in bundle["state_dict"].items()}, strict=True)
-        fold_batchnorm(self.model)
+        prepare_for_inference(self.model)
 
     @torch.inference_mode()
     def classify(self, image_bgr: np.ndarray, boxes_xyxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -16,7 +16,7 @@ from perception_nodes.lanes.ego import EgoLane, ego_lane
 from perception_nodes.lanes.postprocess import (MIN_POINTS, THRESHOLD_INSTANCE, THRESHOLD_POINT, RawLane,
                                                 fit_polyline, postprocess)
 from perception_nodes.lanes.roi import Roi, road_roi, static_trapezoid
-from perception_nodes.models.fold_bn import fold_batchnorm
+from perception_nodes.models.fold_bn import prepare_for_inference
 from perception_nodes.models.pinet import INPUT_HW, PINet, build_from_checkpoint
 
 
@@ -116,7 +116,7 @@ class LaneDetector:
     @classmethod
     def from_weights(cls, path: str, n_blocks: int | None = None, cfg: LaneConfig | None = None) -> "LaneDetector":
         model, config = build_from_checkpoint(path, n_blocks)
-        fold_batchnorm(model)
+        prepare_for_inference(model)
         cfg = cfg or LaneConfig()
         # our weights may carry a calibrated key-point threshold (published ones: the original 0.96)
         cfg.threshold_point = float(config.get("threshold_point", cfg.threshold_point))

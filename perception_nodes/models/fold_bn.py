@@ -1,9 +1,14 @@
-"""Folding BatchNorm into the convolution before it, for inference (upstream YOLOv5's `fuse()`).
+"""Preparing a network for inference: BatchNorm folded into the convolution before it (upstream
+YOLOv5's `fuse()`), and the weights in channels-last (NHWC) memory format.
 
 In eval mode a BatchNorm2d is a per-channel affine map, so conv -> BN equals one conv with scaled
 weights and a bias: the same outputs (to float rounding) for one op less per layer. The pairs are
 found on a torch.fx trace of the model; the model itself is changed in place (its class, attributes
 and forward stay), each folded BN becoming an Identity.
+
+Channels-last weights make torch's CPU (oneDNN) convolutions run in NHWC, which for these small-channel
+networks is markedly faster than NCHW (the benches print the ratio); inputs may stay NCHW, the first
+convolution converts them. Outputs are the same to float rounding.
 """
 from __future__ import annotations
 
@@ -46,6 +51,14 @@ def fold_batchnorm(model: nn.Module) -> int:
     return folded
 
 
+def prepare_for_inference(model: nn.Module) -> int:
+    """Fold the BatchNorms (eval mode, `fold_batchnorm`) and put the weights in channels-last format;
+    returns how many BatchNorms were folded. Only for inference."""
+    folded = fold_batchnorm(model)
+    model.to(memory_format=torch.channels_last)
+    return folded
+
+
 @torch.no_grad()
 def _fold_into(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> None:
     scale = torch.rsqrt(bn.running_var + bn.eps)
@@ -62,15 +75,17 @@ def _replace_module(model: nn.Module, dotted: str, new: nn.Module) -> None:
     setattr(model.get_submodule(parent_name) if parent_name else model, child, new)
 
 
-def folding_gain(model: nn.Module, example: Any, runs: int = 7) -> dict[str, float]:
-    """Median forward time [ms] of `model` (unfolded) and of a folded copy, timed alternately on the
-    same input after one warm-up round, side by side in one run."""
+def inference_gain(model: nn.Module, example: Any, runs: int = 7) -> dict[str, float]:
+    """Median forward time [ms] of `model` as given (unfolded, NCHW), of a folded copy, and of a copy
+    prepared as the pipelines run it (folded, channels-last), timed alternately on the same input
+    after one warm-up round, side by side in one run."""
     folded = copy.deepcopy(model)
     layers = fold_batchnorm(folded)
-    times: dict[str, list[float]] = {"folded": [], "unfolded": []}
+    deployed = copy.deepcopy(folded).to(memory_format=torch.channels_last)
+    times: dict[str, list[float]] = {"deployed": [], "folded": [], "unfolded": []}
     with torch.inference_mode():
         for k in range(runs + 1):
-            for name, net in (("folded", folded), ("unfolded", model.eval())):
+            for name, net in (("deployed", deployed), ("folded", folded), ("unfolded", model.eval())):
                 start = time.perf_counter()
                 net(example)
                 if k:
@@ -79,6 +94,7 @@ def folding_gain(model: nn.Module, example: Any, runs: int = 7) -> dict[str, flo
 
 
 def describe_gain(gain: dict[str, float]) -> str:
-    return (f"network with BatchNorm folded ({gain['layers_folded']} layers) {gain['folded_ms']:.1f} ms, unfolded "
-            f"{gain['unfolded_ms']:.1f} ms: unfolded / folded {gain['unfolded_ms'] / gain['folded_ms']:.2f} "
-            f"(median of {gain['runs']} alternating runs)")
+    return (f"network as the pipeline runs it (BatchNorm folded in {gain['layers_folded']} layers, channels-last) "
+            f"{gain['deployed_ms']:.1f} ms; folded only {gain['folded_ms']:.1f} ms; unfolded {gain['unfolded_ms']:.1f} ms: "
+            f"folded / deployed {gain['folded_ms'] / gain['deployed_ms']:.2f}, unfolded / deployed "
+            f"{gain['unfolded_ms'] / gain['deployed_ms']:.2f} (median of {gain['runs']} alternating runs)")
