@@ -61,7 +61,8 @@ def test_every_bundled_network_prepared_for_inference_is_channels_last_with_the_
     from perception_nodes.paths import WEIGHTS_DIR
 
     x = torch.rand(2, 3, 128, 256, generator=torch.Generator().manual_seed(0))
-    networks = {"yolov5": load_yolov5(WEIGHTS_DIR / "yolov5_synth.pt")[0], "sgdepth": load_sgdepth(WEIGHTS_DIR / "sgdepth_synth.pt")[0],
+    networks = {"yolov5": load_yolov5(WEIGHTS_DIR / "yolov5_synth.pt")[0],
+                "sgdepth": load_sgdepth(WEIGHTS_DIR / "sgdepth_synth.pt")[0],
                 "pinet": build_from_checkpoint(str(WEIGHTS_DIR / "pinet_synth.pt"), None)[0],
                 "regnety": load_classifier()}
     for name, model in networks.items():

@@ -79,9 +79,9 @@ def inference_gain(model: nn.Module, example: Any, runs: int = 7) -> dict[str, f
     """Median forward time [ms] of `model` as given (unfolded, NCHW), of a folded copy, and of a copy
     prepared as the pipelines run it (folded, channels-last), timed alternately on the same input
     after one warm-up round, side by side in one run."""
-    folded = copy.deepcopy(model)
-    layers = fold_batchnorm(folded)
-    deployed = copy.deepcopy(folded).to(memory_format=torch.channels_last)
+    folded, deployed = copy.deepcopy(model), copy.deepcopy(model)
+    fold_batchnorm(folded)
+    layers = prepare_for_inference(deployed)
     times: dict[str, list[float]] = {"deployed": [], "folded": [], "unfolded": []}
     with torch.inference_mode():
         for k in range(runs + 1):
@@ -95,6 +95,6 @@ def inference_gain(model: nn.Module, example: Any, runs: int = 7) -> dict[str, f
 
 def describe_gain(gain: dict[str, float]) -> str:
     return (f"network as the pipeline runs it (BatchNorm folded in {gain['layers_folded']} layers, channels-last) "
-            f"{gain['deployed_ms']:.1f} ms; folded only {gain['folded_ms']:.1f} ms; unfolded {gain['unfolded_ms']:.1f} ms: "
-            f"folded / deployed {gain['folded_ms'] / gain['deployed_ms']:.2f}, unfolded / deployed "
+            f"{gain['deployed_ms']:.1f} ms; folded only {gain['folded_ms']:.1f} ms; "
+            f"unfolded {gain['unfolded_ms']:.1f} ms: folded / deployed {gain['folded_ms'] / gain['deployed_ms']:.2f}, unfolded / deployed "
             f"{gain['unfolded_ms'] / gain['deployed_ms']:.2f} (median of {gain['runs']} alternating runs)")
