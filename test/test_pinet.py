@@ -271,7 +271,7 @@ def test_preprocess_is_bgr_over_255_and_rejects_bad_images():
 
 # ---------------------------------------------------------------- CLI
 
-def test_weights_check_cli_runs_the_network_and_saves_last_block(tmp_path, capsys):
+def test_weights_check_cli_runs_the_network_and_saves_every_block(tmp_path, capsys):
     from perception_nodes.cli import main
 
     model = PINet(n_blocks=2, width=16)
@@ -283,13 +283,73 @@ def test_weights_check_cli_runs_the_network_and_saves_last_block(tmp_path, capsy
     assert "loads strictly" in capsys.readouterr().out
     saved = torch.load(out, weights_only=True)
     with torch.no_grad():
-        expected = model.eval()(x)[0][-1]
-    for name, tensor in zip(("confidence", "offset", "instance"), expected):
-        assert torch.allclose(saved[name], tensor, atol=1e-6)
+        results, features = model.eval()(x)
+    assert sorted(saved) == sorted(["confidence", "offset", "instance", "resizing"]
+                                   + [f"block{i}.{k}" for i in (1, 2)
+                                      for k in ("confidence", "offset", "instance", "feature")])
+    for name, last, first in zip(("confidence", "offset", "instance"), results[-1], results[0]):
+        assert torch.allclose(saved[name], last, atol=1e-6)
+        assert torch.allclose(saved[f"block2.{name}"], last, atol=1e-6)
+        assert torch.allclose(saved[f"block1.{name}"], first, atol=1e-6)
+    assert torch.allclose(saved["block1.feature"], features[0], atol=1e-6)
     bad = {k: v for k, v in model.state_dict().items() if "re3" not in k}
     torch.save(bad, ckpt)
     assert main(["weights", "check", "pinet", str(ckpt)]) == 1
     assert "missing key(s) (layer1.re3.weight" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------- the original's forward pass
+
+REFERENCE = shared_dir() / "compat" / "reference" / "pinet"
+
+
+def reference_files() -> tuple[str, str, str]:
+    files = [REFERENCE / name for name in ("pinet_culane_random.pkl", "pinet_input.pt", "pinet_outputs.pt")]
+    absent = [str(f) for f in files if not f.is_file()]
+    if absent:
+        pytest.skip(f"PINet reference fixtures absent ({', '.join(absent)}): ../shared not beside the repo")
+    return tuple(str(f) for f in files)
+
+
+def test_forward_pass_reproduces_the_original_code_on_every_key(capsys):
+    from perception_nodes.cli import main
+
+    ckpt, inp, ref = reference_files()
+    assert main(["weights", "check", "pinet", ckpt, "--input", inp, "--reference", ref]) == 0
+    out = capsys.readouterr().out
+    assert "reference check: 20 of 20 key(s) within atol=0.0001, rtol=0.0001" in out
+    assert "FAIL" not in out
+
+
+def test_cut_network_keeps_the_original_semantics_of_its_blocks():
+    from perception_nodes.models.pinet import named_outputs
+    from perception_nodes.models.reference import compare_outputs
+
+    ckpt, inp, ref = reference_files()
+    model, _ = build_from_checkpoint(ckpt, n_blocks=2)
+    reference = torch.load(ref, weights_only=True)
+    kept = {k: v for k, v in reference.items() if k.startswith(("block1.", "block2.", "resizing"))}
+    with torch.no_grad():
+        rows = compare_outputs(named_outputs(model, torch.load(inp, weights_only=True)), kept, 1e-4, 1e-4)
+    assert len(rows) == 9 and all(r.ok for r in rows), [r for r in rows if not r.ok]
+
+
+def test_reference_check_fails_when_a_block1_batchnorm_variance_is_off(tmp_path, capsys):
+    """So that the check can fail: one BatchNorm's running variance in block 1 scaled by 1.1."""
+    from perception_nodes.cli import main
+
+    ckpt, inp, ref = reference_files()
+    state = torch.load(ckpt, weights_only=True)
+    key = "layer1.layer1.down2.conv2.cbr_unit.1.running_var"
+    state[key] = state[key] * 1.1
+    bad = tmp_path / "perturbed.pkl"
+    torch.save(state, bad)
+    assert main(["weights", "check", "pinet", str(bad), "--input", inp, "--reference", ref]) == 1
+    lines = capsys.readouterr().out.splitlines()
+    failed = {line.split()[0] for line in lines if "FAIL (over tolerance)" in line}
+    assert {"block1.confidence", "block1.feature", "confidence"} <= failed
+    assert "resizing" not in failed  # the stem comes before the perturbed layer
+    assert any("FAILED" in line for line in lines)
 
 
 def test_bundled_weights_reach_the_lane_target_on_a_test_slice():

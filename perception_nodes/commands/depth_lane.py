@@ -8,6 +8,8 @@ import argparse
 import time
 from typing import Any
 
+from perception_nodes.commands.weights_check import add_reference_arguments
+
 DEFAULT_TEST_SEED = 2_000_000
 
 
@@ -49,8 +51,8 @@ def register(groups: dict[str, Any]) -> None:
 def _register_check(sub: argparse._SubParsersAction) -> None:
     sg = sub.add_parser("sgdepth", help="SGDepth model.pth (published layout) or ours")
     sg.add_argument("checkpoint")
-    sg.add_argument("--input", default=None, help="a saved input tensor (N,3,H,W normalised RGB, as the original feeds it)")
-    sg.add_argument("--save-outputs", default=None, help="save disp_0..disp_3, segmentation_logits_0 here")
+    add_reference_arguments(sg, input_help="a saved input tensor (N,3,H,W normalised RGB, as the original feeds it)",
+                            saves_help="save disp_0..disp_3, segmentation_logits_0 here")
     sg.set_defaults(func=cmd_weights_check)
 
 
@@ -163,8 +165,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_weights_check(args: argparse.Namespace) -> int:
-    import torch
 
+    from perception_nodes.commands.weights_check import run_input_checks
     from perception_nodes.models.sgdepth import OUTPUT_KEYS, SGDepth, compare_state_dict, read_checkpoint
 
     state_dict, config, _ = read_checkpoint(args.checkpoint)
@@ -178,16 +180,5 @@ def cmd_weights_check(args: argparse.Namespace) -> int:
     print("loads strictly (every inference key present with the right shape)")
     model.load_state_dict({k: v.float() if v.is_floating_point() else v
                            for k, v in state_dict.items() if k not in result.skipped})
-    if args.input:
-        x = torch.load(args.input, map_location="cpu", weights_only=True)
-        if isinstance(x, dict):
-            x = x.get("input", next(iter(x.values())))
-        with torch.inference_mode():
-            out = model.eval()(x.float())
-        outputs = {k: out[k] for k in OUTPUT_KEYS}
-        for key, value in outputs.items():
-            print(f"  {key}: {list(value.shape)} min {value.min():.4f} max {value.max():.4f}")
-        if args.save_outputs:
-            torch.save(outputs, args.save_outputs)
-            print(f"wrote {args.save_outputs}")
-    return 0
+    model.eval()
+    return run_input_checks(args, lambda x: {k: v for k, v in model(x).items() if k in OUTPUT_KEYS})

@@ -5,6 +5,7 @@ import argparse
 from pathlib import Path
 
 from perception_nodes import classes
+from perception_nodes.commands.weights_check import add_reference_arguments
 
 DEFAULT_FRAMES = 200
 
@@ -149,8 +150,8 @@ def _register_check(sub: argparse._SubParsersAction) -> None:
                                     "the file runs). With --input, runs the network in eval mode and saves "
                                     "{'pred': [1, N, 5+nc]} (before NMS) to --save-outputs.")
     yc.add_argument("checkpoint")
-    yc.add_argument("--input", default=None, help="saved input tensor [1,3,H,W] RGB in [0,1] (letterboxed)")
-    yc.add_argument("--save-outputs", default=None, help="where to save {'pred': tensor}")
+    add_reference_arguments(yc, input_help="saved input tensor [1,3,H,W] RGB in [0,1] (letterboxed)",
+                            saves_help="where to save {'pred': tensor}")
     yc.set_defaults(func=cmd_weights_check)
 
 
@@ -182,7 +183,12 @@ def build_from_args(args: argparse.Namespace):
 def cmd_eval(args: argparse.Namespace) -> int:
     from perception_nodes import report
     from perception_nodes.detection.evaluate import (
-        DEFAULT_MAX_OCCLUSION, DEFAULT_MAX_TRUNCATION, DEFAULT_MIN_HEIGHT, evaluate_detection, table_rows)
+        DEFAULT_MAX_OCCLUSION,
+        DEFAULT_MAX_TRUNCATION,
+        DEFAULT_MIN_HEIGHT,
+        evaluate_detection,
+        table_rows,
+    )
 
     sweep = sorted(float(v) for v in args.sweep.split(",") if v.strip())
     if sweep:  # detect at the lowest threshold once, rescore at each
@@ -321,8 +327,8 @@ def cmd_bench_training(args: argparse.Namespace) -> int:
 
 
 def cmd_weights_check(args: argparse.Namespace) -> int:
-    import torch
 
+    from perception_nodes.commands.weights_check import run_input_checks
     from perception_nodes.detection.detector import read_weights, strict_load_report
     from perception_nodes.models.yolov5 import YOLOv5
 
@@ -339,15 +345,4 @@ def cmd_weights_check(args: argparse.Namespace) -> int:
     model.load_state_dict(info["state_dict"], strict=True)
     n_params = sum(t.numel() for t in model.parameters())
     print(f"loads strictly: every key present, none unexpected, every shape matches ({n_params:,} parameters)")
-    if args.input:
-        x = torch.load(args.input, map_location="cpu", weights_only=True)
-        if isinstance(x, dict):
-            x = next(iter(x.values()))
-        with torch.inference_mode():
-            pred = model.eval()(x.float())[0]
-        print(f"ran on input {tuple(x.shape)}: pred {tuple(pred.shape)}")
-        if args.save_outputs:
-            Path(args.save_outputs).parent.mkdir(parents=True, exist_ok=True)
-            torch.save({"pred": pred.clone()}, args.save_outputs)
-            print(f"saved {args.save_outputs}")
-    return 0
+    return run_input_checks(args, lambda x: {"pred": model.eval()(x)[0]})

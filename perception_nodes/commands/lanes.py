@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from perception_nodes.commands.weights_check import add_reference_arguments
+
 
 def register(groups: dict) -> None:
     # the training script owns its options: pass everything after `lane` through (prefix "+" so
@@ -69,10 +71,11 @@ def _register_check(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("pinet", help="PINet, CULane .pkl layout (or our .pt)")
     parser.add_argument("checkpoint", type=Path, help="<epoch>_<loss>_lane_detection_network.pkl or ours")
     parser.add_argument("--n-blocks", type=int, default=None, help="cut to N blocks (default: all)")
-    parser.add_argument("--input", type=Path, default=None,
-                        help="saved input tensor N x 3 x 256 x 512 (BGR / 255, as the original feeds it)")
-    parser.add_argument("--save-outputs", type=Path, default=None,
-                        help="save {'confidence', 'offset', 'instance'} of the last block here")
+    add_reference_arguments(parser, input_help="saved input tensor N x 3 x 256 x 512 (BGR / 255, as the original "
+                                               "feeds it)",
+                            saves_help="save every block's outputs under the reference's key names "
+                                       "(block{i}.confidence / .offset / .instance / .feature, resizing) and "
+                                       "the last block's confidence / offset / instance")
     parser.set_defaults(func=_check)
 
 
@@ -83,9 +86,9 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    import torch
 
-    from perception_nodes.models.pinet import PINet, check_state_dict, infer_config, read_checkpoint
+    from perception_nodes.commands.weights_check import run_input_checks
+    from perception_nodes.models.pinet import PINet, check_state_dict, infer_config, named_outputs, read_checkpoint
 
     if not args.checkpoint.is_file():
         raise FileNotFoundError(f"checkpoint {args.checkpoint} does not exist")
@@ -106,21 +109,7 @@ def _check(args: argparse.Namespace) -> int:
     print(f"loads strictly into PINet(n_blocks={n_blocks}, width={config['width']}): every key present with "
           f"its shape, nothing unexpected; {len(kept)} entries, {n_params:,} parameters"
           + (f"; {len(cut)} entries of the cut-off blocks not used" if cut else ""))
-    if args.input is None:
-        return 0
-    x = torch.load(args.input, map_location="cpu", weights_only=True)
-    if not isinstance(x, torch.Tensor):
-        raise ValueError(f"{args.input}: expected a tensor N x 3 x H x W, got {type(x).__name__}")
-    with torch.inference_mode():
-        results, _ = model.eval()(x.float())
-    confidence, offset, instance = results[-1]
-    print(f"ran on {tuple(x.shape)}: confidence {tuple(confidence.shape)} (max {confidence.max():.4f}), "
-          f"offset {tuple(offset.shape)}, instance {tuple(instance.shape)}")
-    if args.save_outputs:
-        args.save_outputs.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"confidence": confidence, "offset": offset, "instance": instance}, args.save_outputs)
-        print(f"saved outputs of the last block to {args.save_outputs}")
-    return 0
+    return run_input_checks(args, lambda x: named_outputs(model.eval(), x))
 
 
 def _bench_frames(seed: int, n: int) -> list:

@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from perception_nodes.commands.weights_check import add_reference_arguments
+
 
 def register(groups: dict) -> None:
     _register_eval(groups["eval"])
@@ -48,9 +50,8 @@ def _register_check(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("regnety", help="RegNetY-200MF (timm regnety_002 layout, 4 classes)")
     parser.add_argument("checkpoint", type=Path, help="a state-dict .pt (plain or under 'state_dict'/'model')")
     parser.add_argument("--num-classes", type=int, default=4)
-    parser.add_argument("--input", type=Path, default=None, help="a saved input tensor N x 3 x H x W (.pt)")
-    parser.add_argument("--save-outputs", type=Path, default=None,
-                        help="save the raw network's output as {'logits': tensor} here")
+    add_reference_arguments(parser, input_help="a saved input tensor N x 3 x H x W (.pt)",
+                            saves_help="save the raw network's output as {'logits': tensor} here")
     parser.set_defaults(func=_check)
 
 
@@ -96,6 +97,7 @@ def _train(args: argparse.Namespace) -> int:
 def _check(args: argparse.Namespace) -> int:
     import torch
 
+    from perception_nodes.commands.weights_check import run_input_checks
     from perception_nodes.detection.lights import classifier_input_hw
     from perception_nodes.models.regnety import RegNetY, compare_state_dict, extract_state_dict, load_strict
 
@@ -116,9 +118,7 @@ def _check(args: argparse.Namespace) -> int:
         return 1
     load_strict(model, state)
     print("strict load: OK (every key and shape matches)")
-    if args.input is not None:
-        return _run_raw(model.eval(), args.input, args.save_outputs)
-    return 0
+    return run_input_checks(args, lambda x: {"logits": model.eval()(x)})
 
 
 def _print_keys(what: str, keys: list[str], limit: int = 20) -> None:
@@ -127,24 +127,6 @@ def _print_keys(what: str, keys: list[str], limit: int = 20) -> None:
         print(f"    {key}")
     if len(keys) > limit:
         print(f"    ... and {len(keys) - limit} more")
-
-
-def _run_raw(model, input_path: Path, save_path: Path | None) -> int:
-    import torch
-
-    x = torch.load(input_path, map_location="cpu", weights_only=True)
-    if isinstance(x, dict):  # accept {'input': tensor} as well as a bare tensor
-        x = next(iter(x.values()))
-    if not torch.is_tensor(x) or x.ndim != 4 or x.shape[1] != 3:
-        raise ValueError(f"{input_path}: expected an N x 3 x H x W tensor")
-    with torch.inference_mode():
-        logits = model(x.float())
-    print(f"ran on input {list(x.shape)}: logits {list(logits.shape)}")
-    if save_path is not None:
-        save_path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"logits": logits.clone()}, save_path)
-        print(f"wrote {save_path}")
-    return 0
 
 
 def _bench(args: argparse.Namespace) -> int:

@@ -41,7 +41,7 @@ class ConvBnPrelu(nn.Module):
 
 
 class Bottleneck(nn.Module):
-    """Same-resolution residual bottleneck (1x1 -> 3x3 -> 1x1) + identity, then PReLU."""
+    """Same-resolution bottleneck (1x1 -> 3x3 -> 1x1), no identity; PReLU after unless residual=True."""
 
     def __init__(self, cin: int, cout: int) -> None:
         super().__init__()
@@ -51,8 +51,9 @@ class Bottleneck(nn.Module):
         self.conv3 = nn.Conv2d(mid, cout, 1)  # a bare conv here (key conv3.weight, no cbr_unit)
         self.prelu = nn.PReLU()
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.prelu(self.conv3(self.conv2(self.conv1(x))) + x)
+    def forward(self, x: torch.Tensor, residual: bool = False) -> torch.Tensor:
+        out = self.conv3(self.conv2(self.conv1(x)))  # the original adds no identity here
+        return out if residual else self.prelu(out)
 
 
 class BottleneckDown(nn.Module):
@@ -72,7 +73,10 @@ class BottleneckDown(nn.Module):
 
 
 class BottleneckUp(nn.Module):
-    """x2 up bottleneck: transposed 3x3 s2 (+BN+PReLU) -> 3x3 -> 1x1, then PReLU."""
+    """x2 up bottleneck: transposed 3x3 s2 (+BN+PReLU) -> 3x3 -> 1x1; conv3's output as is.
+
+    `prelu` is in the published state dict but the original's forward never applies it here.
+    """
 
     def __init__(self, cin: int, cout: int) -> None:
         super().__init__()
@@ -83,7 +87,7 @@ class BottleneckUp(nn.Module):
         self.prelu = nn.PReLU()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.prelu(self.conv3(self.conv2(self.conv1(x))))
+        return self.conv3(self.conv2(self.conv1(x)))
 
 
 class Output(nn.Module):
@@ -100,7 +104,11 @@ class Output(nn.Module):
 
 
 class HourglassSame(nn.Module):
-    """Four downs, four same-resolution bottlenecks, four ups with stride-2 skip branches."""
+    """Four downs, four same-resolution bottlenecks, four ups, each up fed a stride-2 skip branch.
+
+    residual1 reads down3's output and residual4 the hourglass input (so residual4 has cin inputs);
+    bn .. bn4 / prelu sit between the stages, none after up4.
+    """
 
     def __init__(self, cin: int, cout: int) -> None:
         super().__init__()
@@ -116,10 +124,10 @@ class HourglassSame(nn.Module):
         self.up2 = BottleneckUp(cout, cout)
         self.up3 = BottleneckUp(cout, cout)
         self.up4 = BottleneckUp(cout, cout)
-        self.residual1 = BottleneckDown(cin, cout)
+        self.residual1 = BottleneckDown(cout, cout)
         self.residual2 = BottleneckDown(cout, cout)
         self.residual3 = BottleneckDown(cout, cout)
-        self.residual4 = BottleneckDown(cout, cout)
+        self.residual4 = BottleneckDown(cin, cout)
         self.bn = nn.BatchNorm2d(cout)
         self.bn1 = nn.BatchNorm2d(cout)
         self.bn2 = nn.BatchNorm2d(cout)
@@ -132,14 +140,13 @@ class HourglassSame(nn.Module):
         d2 = self.down2(d1)
         d3 = self.down3(d2)
         d4 = self.down4(d3)
-        feature = self.same2(self.same1(d4))  # the bottleneck features returned beside the results
-        out = self.same4(self.same3(feature))
-        # skip branches: a stride-2 bottleneck of the level above, added before each up
-        out = self.up1(self.prelu(self.bn(out + self.residual4(d3, residual=True))))
-        out = self.up2(self.prelu(self.bn1(out + self.residual3(d2, residual=True))))
-        out = self.up3(self.prelu(self.bn2(out + self.residual2(d1, residual=True))))
-        out = self.up4(self.prelu(self.bn3(out + self.residual1(x, residual=True))))
-        return self.prelu(self.bn4(out)), feature
+        feature = self.same2(self.same1(d4), residual=True)  # returned beside the results
+        out = self.same4(self.same3(self.prelu(self.bn(feature))), residual=True)
+        out = self.up1(self.prelu(self.bn1(out + self.residual1(d3, residual=True))))
+        out = self.up2(self.prelu(self.bn2(out + self.residual2(d2, residual=True))))
+        out = self.up3(self.prelu(self.bn3(out + self.residual3(d1, residual=True))))
+        out = self.up4(self.prelu(self.bn4(out + self.residual4(x, residual=True))))
+        return out, feature
 
 
 class HourglassBlock(nn.Module):
@@ -191,6 +198,11 @@ class ResizeLayer(nn.Module):
         return self.conv3(out)
 
 
+def check_input(x: torch.Tensor) -> None:
+    if x.ndim != 4 or x.shape[1] != 3 or x.shape[2] % 128 or x.shape[3] % 128:
+        raise ValueError(f"PINet input must be Nx3xHxW with H, W multiples of 128, got {tuple(x.shape)}")
+
+
 class PINet(nn.Module):
     """lane_detection_network: stem + n_blocks hourglass blocks (layer1..layerN)."""
 
@@ -210,8 +222,7 @@ class PINet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> tuple[Results, list[torch.Tensor]]:
         """x: Nx3xHxW BGR in [0, 1], H and W multiples of 128. Returns (results, features) per block."""
-        if x.ndim != 4 or x.shape[1] != 3 or x.shape[2] % 128 or x.shape[3] % 128:
-            raise ValueError(f"PINet input must be Nx3xHxW with H, W multiples of 128, got {tuple(x.shape)}")
+        check_input(x)
         out = self.resizing(x)
         results: Results = []
         features: list[torch.Tensor] = []
@@ -220,6 +231,22 @@ class PINet(nn.Module):
             results.append(result)
             features.append(feature)
         return results, features
+
+
+OUTPUT_NAMES = ("confidence", "offset", "instance")
+
+
+def named_outputs(model: PINet, x: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Every output under the reference's key names: `resizing` (the stem), `block{i}.confidence` /
+    `.offset` / `.instance` / `.feature` for each block, and the last block's three without a prefix."""
+    check_input(x)
+    out = model.resizing(x)
+    named = {"resizing": out}
+    for i, block in enumerate(model.blocks(), 1):
+        result, out, feature = block(out)
+        named.update({f"block{i}.{name}": t for name, t in zip(OUTPUT_NAMES, result)})
+        named[f"block{i}.feature"] = feature
+    return {**dict(zip(OUTPUT_NAMES, result)), **named}
 
 
 def load_pinet_state_dict(model: PINet, state: Mapping[str, torch.Tensor]) -> list[str]:
