@@ -9,8 +9,8 @@ import importlib
 from pathlib import Path
 from typing import Any
 
-from perception_nodes.datasets.types import (DONT_CARE, OTHER_CLASS, TASKS, BoxLabel, Dataset, DatasetError, Intrinsics,
-                                             LabelledFrame)
+from perception_nodes.datasets.types import (DONT_CARE, OTHER_CLASS, TASKS, BoxLabel, Dataset, DatasetError,
+                                             Intrinsics, LabelledFrame)
 
 # format name -> (module, reader function, what it reads)
 FORMATS: dict[str, tuple[str, str, str]] = {
@@ -26,8 +26,8 @@ FORMATS: dict[str, tuple[str, str, str]] = {
     "camvid": ("camvid", "read", "CamVid: the 12-class SegNet masks"),
 }
 
-__all__ = ["DONT_CARE", "FORMATS", "OTHER_CLASS", "TASKS", "BoxLabel", "Dataset", "DatasetError", "Intrinsics", "LabelledFrame",
-           "read_dataset"]
+__all__ = ["DONT_CARE", "FORMATS", "OTHER_CLASS", "TASKS", "BoxLabel", "Dataset", "DatasetError", "Intrinsics",
+           "LabelledFrame", "read_dataset"]
 
 
 def read_dataset(format_name: str, path: Path | str, **options: Any) -> Dataset:
