@@ -18,6 +18,7 @@ GROUPS = {
     "eval": "evaluate with the paper's metrics (prints a table; --json FILE)",
     "bench": "measure speed (prints a table; --json FILE)",
     "weights": "inspect and check checkpoints against our networks",
+    "datasets": "real datasets in their own formats: what a folder holds, how its classes map onto ours",
 }
 COMMAND_MODULES = (
     "perception_nodes.commands.launch",
@@ -28,6 +29,7 @@ COMMAND_MODULES = (
     "perception_nodes.commands.lights",
     "perception_nodes.commands.fusion",
     "perception_nodes.commands.graph",
+    "perception_nodes.commands.datasets",
 )
 
 

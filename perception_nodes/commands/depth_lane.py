@@ -8,6 +8,7 @@ import argparse
 import time
 from typing import Any
 
+from perception_nodes.commands.datasets import add_dataset_argument
 from perception_nodes.commands.weights_check import add_reference_arguments
 
 DEFAULT_TEST_SEED = 2_000_000
@@ -16,7 +17,9 @@ DEFAULT_TEST_SEED = 2_000_000
 def register(groups: dict[str, Any]) -> None:
     ev = groups["eval"].add_parser("segmentation", help="lane / sidewalk IoU and depth AbsRel on the synthetic test split")
     ev.add_argument("--seed", type=int, default=DEFAULT_TEST_SEED, help="first scene seed (test split by default)")
-    ev.add_argument("--frames", type=int, default=50)
+    ev.add_argument("--frames", type=int, default=None,
+                    help="scenes to score (default 50; with --dataset: every labelled frame)")
+    add_dataset_argument(ev, "road / sidewalk IoU and Cityscapes' per-class IoU")
     ev.add_argument("--weights", default="", help="SGDepth weights (default: the bundled file)")
     ev.add_argument("--lane-weights", default="", help="PINet weights for the lane part (default: bundled)")
     ev.add_argument("--no-lanes", action="store_true", help="skip the lane part")
@@ -64,6 +67,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     start = time.monotonic()
     cfg = pipeline_config(defaults_with_flags("sgdepth_node", args), scale_method="fixed")
+    if args.dataset is not None:
+        return _eval_dataset(args, cfg)
+    args.frames = 50 if args.frames is None else args.frames
     figures = evaluate_depth_seg(args.seed, args.frames, args.weights or None, threads=args.threads, progress=True,
                                  cfg=cfg)
     figures.update(_lane_figures(args, cfg))
@@ -89,6 +95,34 @@ def cmd_eval(args: argparse.Namespace) -> int:
     report.print_table(f"Depth (metric, no median scaling, gt < 80 m; {figures['vehicles_scored']} vehicles)",
                        ["scale method", "AbsRel", "delta<1.25", "AbsRel vehicle px", "vehicle median err",
                         "vehicles within 10%"], depth_rows)
+    report.write_json(args.json, figures)
+    return 0
+
+
+def _eval_dataset(args: argparse.Namespace, cfg) -> int:
+    """`eval segmentation --dataset FORMAT PATH`: the paper's road / sidewalk IoU and per-class IoU."""
+    import torch
+
+    from perception_nodes import report
+    from perception_nodes.commands.datasets import load_dataset
+    from perception_nodes.depth.evaluate import evaluate_segmentation_dataset
+    from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline
+
+    dataset = load_dataset(args, "segmentation")
+    torch.set_num_threads(args.threads)
+    pipeline = DepthSegPipeline.from_weights(args.weights or DEFAULT_WEIGHTS, cfg)
+    figures = evaluate_segmentation_dataset(pipeline, dataset, args.frames, progress=True)
+    report.print_table(f"Segmentation on {figures['frames']} {dataset.format} frames of {dataset.root} (labelled "
+                       f"pixels only; sidewalk: the {figures['sidewalk_frames']} frames with one, "
+                       f"{figures['no_sidewalk_correct_share']:.2f} of the {figures['no_sidewalk_frames']} others "
+                       "predicted without)", ["mask", "mean IoU", "share IoU>0.5"], [
+        ["sidewalk (paper: closed, hulls)", figures["sidewalk_iou"], figures["sidewalk_iou_share_gt_0_5"]],
+        ["sidewalk (raw network mask)", figures["sidewalk_mask_iou"], figures["sidewalk_mask_iou_share_gt_0_5"]],
+        ["road (clean mask)", figures["road_iou"], figures["road_iou_share_gt_0_5"]]])
+    report.print_table(f"Per-class IoU over the dataset (Cityscapes' metric; mean over the "
+                       f"{len(figures['classes_present'])} classes the labels have: "
+                       f"{figures['mean_iou_present_classes']:.3f})", ["class", "IoU"],
+                       [[name, figures["class_iou"][name]] for name in figures["classes_present"]])
     report.write_json(args.json, figures)
     return 0
 

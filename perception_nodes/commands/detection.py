@@ -5,6 +5,7 @@ import argparse
 from pathlib import Path
 
 from perception_nodes import classes
+from perception_nodes.commands.datasets import add_dataset_argument
 from perception_nodes.commands.weights_check import add_reference_arguments
 
 DEFAULT_FRAMES = 200
@@ -17,10 +18,13 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
                     "counts only with the right colour (from the classifier), a sign only with the right "
                     "type; plus mAP50 of the detector classes. Scenes seed .. seed+frames-1 at 1280x720.")
     ev.add_argument("--seed", type=int, default=None, help="first scene seed (default: the test split's)")
-    ev.add_argument("--frames", type=int, default=DEFAULT_FRAMES)
+    ev.add_argument("--frames", type=int, default=None,
+                    help=f"scenes to score (default {DEFAULT_FRAMES}; with --dataset: every labelled frame)")
+    add_dataset_argument(ev, "score the pipeline")
     ev.add_argument("--json", default=None, help="also write the figures here")
     ev.add_argument("--min-height", type=float, default=None,
-                    help="GT boxes shorter than this [px] are ignored (don't care); default 12, 0 = score all")
+                    help="GT boxes shorter than this [px] are ignored (don't care); default 12 (synthetic) / 25 "
+                         "(--dataset: KITTI moderate), 0 = score all")
     ev.add_argument("--max-occlusion", type=float, default=None,
                     help="GT boxes more hidden than this are ignored; default 0.5, 1 = score all")
     ev.add_argument("--max-truncation", type=float, default=None,
@@ -195,6 +199,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
         for name in ("conf_objects", "conf_pedestrians", "conf_lights", "conf_signs",
                      *(f"{c}_refiner_conf" for c in classes.REFINER_CATEGORIES)):
             setattr(args, name, sweep[0])
+    if args.dataset is not None:
+        return _eval_dataset(args)
+    args.frames = DEFAULT_FRAMES if args.frames is None else args.frames
     pipeline, p = build_from_args(args)
     min_h = DEFAULT_MIN_HEIGHT if args.min_height is None else args.min_height
     max_occ = DEFAULT_MAX_OCCLUSION if args.max_occlusion is None else args.max_occlusion
@@ -221,6 +228,56 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval_dataset(args: argparse.Namespace) -> int:
+    """`eval detection --dataset FORMAT PATH`: the paper's table on real frames (+ KITTI AP on KITTI)."""
+    from perception_nodes import report
+    from perception_nodes.commands.datasets import load_dataset
+    from perception_nodes.detection.evaluate import (
+        DATASET_MIN_HEIGHT,
+        DEFAULT_MAX_OCCLUSION,
+        DEFAULT_MAX_TRUNCATION,
+        evaluate_detection_dataset,
+        table_rows,
+    )
+
+    if args.sweep or args.drives:
+        raise ValueError("--sweep and --drives score synthetic scenes; they do not apply with --dataset")
+    dataset = load_dataset(args, "detection")
+    pipeline, p = build_from_args(args)
+    min_h = DATASET_MIN_HEIGHT if args.min_height is None else args.min_height
+    max_occ = DEFAULT_MAX_OCCLUSION if args.max_occlusion is None else args.max_occlusion
+    max_trunc = DEFAULT_MAX_TRUNCATION if args.max_truncation is None else args.max_truncation
+    figures = evaluate_detection_dataset(pipeline, dataset, args.frames, progress=True, min_height=min_h,
+                                         max_occlusion=max_occ, max_truncation=max_trunc,
+                                         errors=args.errors is not None)
+    raw = figures.pop("raw")
+    figures["config"] = {k: v for k, v in p.items() if k != "threads"}
+    columns, rows = table_rows(figures)
+    report.print_table(f"detection on {figures['frames']} {dataset.format} frames of {dataset.root} (IoU 0.5; "
+                       f"GT under {min_h:g} px tall or over {max_occ:g} occluded or {max_trunc:g} truncated, and "
+                       "don't-care regions, ignored)", columns, rows)
+    print(f"mAP50 = {figures['map50']:.3f} (of the boxes the pipeline reports at its thresholds)", flush=True)
+    if figures["rows_not_labelled"]:
+        print(f"not scored: {', '.join(figures['rows_not_labelled'])} ({dataset.format} does not label them; "
+              f"{figures['predictions_not_scored']} such predictions)", flush=True)
+    if dataset.format == "kitti":
+        figures["kitti_ap"] = _kitti_ap(raw)
+        report.print_table("KITTI 2D AP (R40; the benchmark's IoU: 0.7 cars, 0.5 pedestrians; its difficulties)",
+                           ["class", "easy", "moderate", "hard"],
+                           [[name, ap["easy"], ap["moderate"], ap["hard"]] for name, ap in figures["kitti_ap"].items()])
+    if args.errors is not None:
+        _write_errors(args.errors, figures.pop("errors"), figures)
+    report.write_json(args.json, figures)
+    return 0
+
+
+def _kitti_ap(raw: list) -> dict[str, dict[str, float]]:
+    from perception_nodes.detection.kitti_ap import kitti_ap
+
+    return {name: kitti_ap(raw, category) for name, category in
+            (("vehicles (Car)", classes.CATEGORY_VEHICLE), ("pedestrians (Pedestrian)", classes.CATEGORY_PEDESTRIAN))}
+
+
 def _write_errors(path: str, errors: list[dict], figures: dict) -> None:
     """The misses and false positives to a JSON file, and their counts by cause on stdout."""
     from perception_nodes import report
@@ -229,7 +286,8 @@ def _write_errors(path: str, errors: list[dict], figures: dict) -> None:
     counts = error_counts(errors)
     report.print_table("errors by cause (at the pipeline's thresholds)", ["row", "cause", "count"],
                        [[row, cause, n] for row, by_cause in counts.items() for cause, n in sorted(by_cause.items())])
-    run = {k: figures[k] for k in ("seed", "frames", "drives", "min_height", "max_occlusion", "max_truncation")}
+    run = {k: figures[k] for k in ("seed", "dataset", "root", "frames", "drives", "min_height", "max_occlusion",
+                                   "max_truncation") if k in figures}
     report.write_json(path, {"run": run, "counts": counts, "errors": errors})
 
 

@@ -6,6 +6,8 @@ import dataclasses
 import math
 from pathlib import Path
 
+from perception_nodes.commands.datasets import add_dataset_argument
+
 
 def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p = groups["eval"].add_parser(
@@ -13,11 +15,19 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
         description="Hierarchical distance vs the median baseline, mask on / off, from the ground-truth depth "
                     "and from the bundled SGDepth, for vehicles whose box is >= --min-area px^2 at 1280x720.")
     p.add_argument("--seed", type=int, default=None, help="first scene seed (default: the test split's first)")
-    p.add_argument("--frames", type=int, default=100, help="scenes to render (seed .. seed + frames - 1)")
+    p.add_argument("--frames", type=int, default=None, help="scenes to render (seed .. seed + frames - 1; default "
+                   "100; with --dataset: every labelled frame)")
     p.add_argument("--depth", choices=("gt", "sgdepth", "both"), default="both", help="depth source(s)")
     p.add_argument("--weights", default="", help="SGDepth weights (default: the bundled sgdepth_synth.pt)")
     p.add_argument("--min-area", type=float, default=6000.0, help="box area threshold at 1280x720 [px^2]")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    add_dataset_argument(p, "score SGDepth's distances to the labelled vehicles (KITTI 3D boxes; the frame's "
+                            "calibration as intrinsics)")
+    p.add_argument("--scale-method", choices=("fixed", "ground_plane"), default=None,
+                   help="with --dataset: SGDepth's metric scale (default: config/sgdepth_node.yaml's)")
+    p.add_argument("--camera-height", type=float, default=None,
+                   help="with --dataset: the camera's height above the road [m] for the ground-plane scale "
+                        "(default: config/sgdepth_node.yaml's camera_height_m; KITTI's camera: 1.65)")
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     p.set_defaults(func=eval_distance)
 
@@ -58,6 +68,9 @@ def eval_distance(args: argparse.Namespace) -> int:
     from perception_nodes.report import print_table, write_json
     from perception_nodes.synth import DEFAULT_TEST_SEED, render_scene
 
+    if args.dataset is not None:
+        return _eval_distance_dataset(args)
+    args.frames = 100 if args.frames is None else args.frames
     seed = DEFAULT_TEST_SEED if args.seed is None else args.seed
     if args.frames < 1:
         raise ValueError("--frames must be at least 1")
@@ -89,6 +102,50 @@ def eval_distance(args: argparse.Namespace) -> int:
     print(f"the node's default (config/distance_node.yaml): {default_row}", flush=True)
     write_json(args.json, {"seed": seed, "frames": args.frames, "min_area": args.min_area, "sources": notes,
                            "config": dataclasses.asdict(base), "node_default": default_row, "results": results})
+    return 0
+
+
+def _eval_distance_dataset(args: argparse.Namespace) -> int:
+    """`eval distance --dataset FORMAT PATH`: SGDepth's distances against a real dataset's 3D boxes."""
+    import torch
+
+    from perception_nodes.commands.datasets import load_dataset
+    from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
+    from perception_nodes.depth.scale import Intrinsics
+    from perception_nodes.fusion.evaluate import evaluate_distance_dataset, variant_name, variants
+    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.nodes.distance_node import fusion_config
+    from perception_nodes.report import print_table, write_json
+
+    dataset = load_dataset(args, "distance")
+    torch.set_num_threads(args.threads)
+    depth_p = load_defaults("sgdepth_node")
+    overrides = {k: v for k, v in (("scale_method", args.scale_method), ("camera_height_m", args.camera_height))
+                 if v is not None}
+    cfg = pipeline_config(depth_p, **overrides)
+    weights = Path(args.weights) if args.weights else DEFAULT_WEIGHTS
+    pipeline = DepthSegPipeline.from_weights(weights, cfg)
+
+    def source(image, frame):
+        k = frame.intrinsics
+        own = Intrinsics(k.fx, k.fy, k.cx, k.cy, image.shape[1], image.shape[0]) if k else None
+        out = pipeline(image, intrinsics=own)
+        return out.depth, out.class_ids
+
+    node_p = load_defaults("distance_node")
+    results = evaluate_distance_dataset(dataset, source, args.frames, args.min_area, fusion_config(node_p).distance)
+    rows = [[method, "on" if mask else "off", "yes" if ex else "no", results[name]["mean_ra"],
+             results[name]["share_correct"], results[name]["count"], results[name]["invalid"]]
+            for name, method, mask, ex in variants()]
+    print_table(f"distance on {dataset.format} {dataset.root}: SGDepth ({weights.name}, scale {cfg.scale_method}, "
+                f"camera height {cfg.camera_height_m:g} m), vehicles with box >= {args.min_area:.0f} px^2 at "
+                "1280x720 (scaled to the image)", ["method", "mask", "excl. occluders", "mean RA", "share RA>0.8",
+                                                   "count", "invalid"], rows)
+    default_row = variant_name(node_p["method"], bool(node_p["use_mask"]), bool(node_p["exclude_occluders"]))
+    print(f"the node's default (config/distance_node.yaml): {default_row}", flush=True)
+    write_json(args.json, {"dataset": dataset.format, "root": str(dataset.root), "weights": str(weights),
+                           "depth_config": dataclasses.asdict(cfg), "min_area": args.min_area,
+                           "node_default": default_row, "results": results})
     return 0
 
 

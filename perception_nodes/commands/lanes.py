@@ -1,7 +1,8 @@
 """CLI for the lane module (PINet).
 
 perception train lane [training options; see `perception train lane --help`]
-perception eval lane [--seed S --frames N] [--weights PT] [--roi gt|static] [--json FILE]
+perception eval lane [--seed S --frames N | --dataset FORMAT PATH] [--weights PT] [--roi gt|static|sgdepth]
+                    [--json FILE]
 perception bench lane [--weights PT] [--frames N] [--threads T] [--n-blocks N] [--json FILE]
 perception weights check pinet CHECKPOINT [--n-blocks N] [--input T.pt --save-outputs O.pt]
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from perception_nodes.commands.datasets import add_dataset_argument
 from perception_nodes.commands.weights_check import add_reference_arguments
 
 
@@ -35,10 +37,14 @@ def register(groups: dict) -> None:
     ev = groups["eval"].add_parser(
         "lane", help="lane IoU (ego-lane area inside the ROI vs the true ego lane) on synthetic test scenes")
     ev.add_argument("--seed", type=int, default=2_000_000, help="first scene (default: the test split's first)")
-    ev.add_argument("--frames", type=int, default=200)
+    ev.add_argument("--frames", type=int, default=None,
+                    help="scenes to score (default 200; with --dataset: every labelled frame)")
+    add_dataset_argument(ev, "lane IoU, TuSimple accuracy / FP / FN and CULane F1")
     ev.add_argument("--weights", type=Path, default=None, help="default: the bundled pinet_synth.pt")
-    ev.add_argument("--roi", choices=("gt", "static"), default="gt",
-                    help="ROI from the scene's true road mask (gt) or the static trapezoid")
+    ev.add_argument("--roi", choices=("gt", "static", "sgdepth"), default=None,
+                    help="ROI from the scene's true road mask (gt, the default on synthetic scenes), the static "
+                         "trapezoid, or the bundled SGDepth's road mask as in the graph (sgdepth, the default "
+                         "with --dataset)")
     ev.add_argument("--n-blocks", type=int, default=None)
     ev.add_argument("--threshold", type=float, default=None,
                     help="key-point threshold (default: the weights' own; published: 0.96)")
@@ -52,9 +58,14 @@ def _eval(args: argparse.Namespace) -> int:
     from perception_nodes import report
     from perception_nodes.lanes.evaluate import evaluate_lanes
 
-    figures = evaluate_lanes(args.seed, args.frames, str(args.weights) if args.weights else None, roi=args.roi,
-                             n_blocks=args.n_blocks, threads=args.threads, threshold_point=args.threshold,
-                             progress=True)
+    if args.dataset is not None:
+        return _eval_dataset(args)
+    args.frames = 200 if args.frames is None else args.frames
+    args.roi = args.roi or "gt"
+    segmenter = _sgdepth_segmenter(args.threads) if args.roi == "sgdepth" else None
+    figures = evaluate_lanes(args.seed, args.frames, str(args.weights) if args.weights else None,
+                             roi="gt" if segmenter else args.roi, segmenter=segmenter, n_blocks=args.n_blocks,
+                             threads=args.threads, threshold_point=args.threshold, progress=True)
     title = (f"lanes: synthetic scenes {args.seed}..{args.seed + args.frames - 1} at 1280x720, ROI {args.roi} "
              f"({figures['lane_unmarked_frames']} unmarked)")
     report.print_table(title, ["metric", "value"], [
@@ -64,6 +75,47 @@ def _eval(args: argparse.Namespace) -> int:
         ["lone line min confidence", figures["lane_lone_line_min_confidence"]],
         ["module ms (mean)", figures["lane_ms_mean"]]])
     report.write_json(args.json, figures)  # with the per-frame IoUs ("lane_ious")
+    return 0
+
+
+def _sgdepth_segmenter(threads: int):
+    """bgr -> class ids of the bundled SGDepth with sgdepth_node's configuration (the graph's ROI source)."""
+    import torch
+
+    from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
+    from perception_nodes.nodes.common import load_defaults
+
+    torch.set_num_threads(threads)
+    pipeline = DepthSegPipeline.from_weights(DEFAULT_WEIGHTS, pipeline_config(load_defaults("sgdepth_node")))
+    return lambda bgr: pipeline(bgr).class_ids
+
+
+def _eval_dataset(args: argparse.Namespace) -> int:
+    """`eval lane --dataset FORMAT PATH`: lane IoU and the benchmark's own metrics on real frames."""
+    import torch
+
+    from perception_nodes import report
+    from perception_nodes.commands.datasets import load_dataset
+    from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS, evaluate_lanes_dataset
+    from perception_nodes.lanes.pipeline import LaneDetector
+
+    if args.roi == "gt":
+        raise ValueError("--roi gt needs the synthetic world's road mask; with --dataset use sgdepth or static")
+    dataset = load_dataset(args, "lanes")
+    torch.set_num_threads(args.threads)
+    detector = LaneDetector.from_weights(str(args.weights or BUNDLED_WEIGHTS), args.n_blocks)
+    if args.threshold is not None:
+        detector.cfg.threshold_point = args.threshold
+    segmenter = None if args.roi == "static" else _sgdepth_segmenter(args.threads)
+    figures = evaluate_lanes_dataset(detector, dataset, args.frames, segmenter, progress=True)
+    rows = [["lane IoU (mean)", figures["lane_iou"]], ["share of frames IoU > 0.5", figures["lane_share_iou_gt_0_5"]]]
+    rows += [[f"CULane {k} (30 px lanes, IoU 0.5)", figures["culane"][k]] for k in ("precision", "recall", "f1")]
+    if figures["tusimple"]:
+        rows += [[f"TuSimple {k}", figures["tusimple"][k]] for k in ("accuracy", "fp", "fn")]
+    rows += [["frames", figures["frames"]], ["module ms (mean)", figures["lane_ms_mean"]]]
+    report.print_table(f"lanes on {figures['frames']} {dataset.format} frames of {dataset.root}, ROI {figures['roi']}",
+                       ["metric", "value"], rows)
+    report.write_json(args.json, figures)
     return 0
 
 

@@ -95,7 +95,7 @@ def evaluate_depth_seg(seed: int, frames: int, weights: str | Path | None = None
         frame = render_scene(seed + i, camera=camera)
         result = pipeline(frame.image)
         size = (frame.image.shape[1], frame.image.shape[0])
-        _score_masks(acc, result, frame, size)
+        _score_masks(acc, result, frame.class_ids, size)
         k = pipeline.intrinsics(size).scaled(*result.rel_depth.shape[::-1])
         gp_factor, ok = GroundPlaneScaler(pipeline.cfg.camera_height_m, fallback=pipeline.fixed_factor).factor(
             result.rel_depth, result.fit_road, k)
@@ -119,14 +119,18 @@ def evaluate_depth_seg(seed: int, frames: int, weights: str | Path | None = None
     return _summary(acc, seed, frames, fitted, pipeline.fixed_factor)
 
 
-def _score_masks(acc: _Accumulator, result, frame, size: tuple[int, int]) -> None:
+def _score_masks(acc: _Accumulator, result, class_ids: np.ndarray, size: tuple[int, int],
+                 valid: np.ndarray | None = None) -> None:
     """Sidewalk (paper: filled hulls, as the published polygons; also the raw mask) and road IoU at source
-    resolution."""
+    resolution; `valid`: the labelled pixels, where a real dataset has void ones (both masks cut to it)."""
     def up(mask: np.ndarray) -> np.ndarray:
-        return cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool)
+        mask = cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool)
+        return mask if valid is None else mask & valid
 
-    truth_sw, truth_road = frame.class_ids == SIDEWALK, frame.class_ids == ROAD
+    truth_sw, truth_road = class_ids == SIDEWALK, class_ids == ROAD
     hulls = polygons_mask(result.seg.sidewalk_polygons, (size[1], size[0]))  # as published, at source size
+    if valid is not None:
+        hulls &= valid
     if truth_sw.any():  # IoU over frames that have a sidewalk; the others score false alarms
         acc.add("sidewalk_iou", mask_iou(hulls, truth_sw))
         extent = "large" if truth_sw.mean() >= SMALL_SIDEWALK_SHARE else "small"
@@ -157,6 +161,77 @@ def _summary(acc: _Accumulator, seed: int, frames: int, fitted: int, fixed_facto
             out[f"depth_{name}_{metric}"] = acc.mean(f"{name}_{metric}")
         out[f"depth_{name}_vehicles_within_10pct"] = 1.0 - acc.share_above(f"{name}_vehicle_median_err", 0.10)
     out["vehicles_scored"] = len(acc.values.get("fixed_vehicle_median_err", []))
+    return out
+
+
+CITYSCAPES_CLASSES = 19  # train ids 0..18; the network's 20th channel is unused
+
+
+def confusion_matrix(pred: np.ndarray, truth: np.ndarray, n: int = CITYSCAPES_CLASSES) -> np.ndarray:
+    """(n + 1) x (n + 1) counts [true class, predicted class] over the labelled pixels; row n gathers the
+    pixels labelled as none of our classes (datasets.OTHER_CLASS), column n those predicted as none (the
+    network's unused channel); void (255) is left out."""
+    truth = truth.astype(np.int64).ravel()
+    pred = pred.astype(np.int64).ravel()
+    labelled = truth != 255
+    truth = np.where(truth[labelled] < n, truth[labelled], n)
+    pred = np.where(pred[labelled] < n, pred[labelled], n)  # the unused 20th channel: "none of these"
+    return np.bincount(truth * (n + 1) + pred, minlength=(n + 1) * (n + 1)).reshape(n + 1, n + 1)
+
+
+def class_ious(confusion: np.ndarray) -> np.ndarray:
+    """Cityscapes' per-class IoU = TP / (TP + FP + FN) over a dataset's confusion; NaN for a class that
+    neither the truth nor the prediction has."""
+    n = confusion.shape[0] - 1
+    tp = np.diag(confusion)[:n].astype(np.float64)
+    fp = confusion[:, :n].sum(0) - tp
+    fn = confusion[:n].sum(1) - tp
+    union = tp + fp + fn
+    return np.where(union > 0, tp / np.maximum(union, 1), np.nan)
+
+
+def evaluate_segmentation_dataset(pipeline, dataset, frames: int | None = None, progress: bool = False) -> dict:
+    """The paper's road / sidewalk IoU and Cityscapes' per-class IoU on a real labelled dataset.
+
+    Per frame, at the label's resolution and over its labelled pixels (void left out): sidewalk IoU of
+    the published polygons (as the synthetic eval; frames without a true sidewalk score false alarms),
+    road IoU of the clean road mask. Per class: the network's class ids upsampled (nearest) to the label,
+    accumulated into one confusion matrix over the dataset. The frame's intrinsics, where the dataset
+    has them, go to the depth scale.
+    """
+    from perception_nodes.classes import CITYSCAPES_TRAIN_IDS
+    from perception_nodes.depth.scale import Intrinsics
+
+    labelled = [f for f in dataset.frames if f.class_ids_reader is not None][:frames]
+    acc = _Accumulator()
+    confusion = np.zeros((CITYSCAPES_CLASSES + 1, CITYSCAPES_CLASSES + 1), np.int64)
+    for k, frame in enumerate(labelled):
+        image, truth = frame.image(), frame.class_ids()
+        size = (image.shape[1], image.shape[0])
+        if truth.shape != image.shape[:2]:
+            raise ValueError(f"{frame.name}: label {truth.shape[1]}x{truth.shape[0]} is not the image's "
+                             f"{size[0]}x{size[1]}")
+        k_frame = frame.intrinsics
+        intrinsics = (Intrinsics(k_frame.fx, k_frame.fy, k_frame.cx, k_frame.cy, *size) if k_frame else None)
+        result = pipeline(image, intrinsics=intrinsics)
+        _score_masks(acc, result, truth, size, valid=truth != 255)
+        confusion += confusion_matrix(cv2.resize(result.class_ids, size, interpolation=cv2.INTER_NEAREST), truth)
+        acc.add("ms", result.processing_ms)
+        if progress and (k + 1) % 5 == 0:
+            print(f"  {k + 1}/{len(labelled)} frames: road IoU {acc.mean('road_iou'):.3f}", flush=True)
+    ious = class_ious(confusion)
+    names = sorted(CITYSCAPES_TRAIN_IDS, key=CITYSCAPES_TRAIN_IDS.get)
+    present = confusion[:CITYSCAPES_CLASSES].sum(1) > 0
+    out = {"dataset": dataset.format, "root": str(dataset.root), "frames": len(labelled),
+           "sgdepth_ms_mean": acc.mean("ms"), "sidewalk_frames": len(acc.values.get("sidewalk_iou", [])),
+           "no_sidewalk_frames": len(acc.values.get("no_sidewalk_correct", [])),
+           "no_sidewalk_correct_share": acc.mean("no_sidewalk_correct"),
+           "class_iou": {name: float(ious[i]) for i, name in enumerate(names)},
+           "mean_iou_present_classes": float(np.nanmean(ious[present])) if present.any() else float("nan"),
+           "classes_present": [names[i] for i in np.flatnonzero(present)]}
+    for key in ("sidewalk_iou", "sidewalk_mask_iou", "road_iou"):
+        out[key] = acc.mean(key)
+        out[f"{key}_share_gt_0_5"] = acc.share_above(key, 0.5)
     return out
 
 

@@ -135,7 +135,9 @@ class DepthSegPipeline:
             return (disp[0] + disp[1].flip(-1)) / 2, (logits[0] + logits[1].flip(-1)) / 2
         return disp[0], logits[0]  # a fresh output tensor: infer() may shift the sidewalk logit in place
 
-    def __call__(self, bgr: np.ndarray) -> DepthSegOutput:
+    def __call__(self, bgr: np.ndarray, intrinsics: Intrinsics | None = None) -> DepthSegOutput:
+        """intrinsics: the frame's own (e.g. a dataset's calibration), for the ground-plane scale; default
+        the configured ones."""
         start = time.perf_counter()
         source_size = (bgr.shape[1], bgr.shape[0])
         disp, ids, margins = self.infer(bgr)
@@ -149,20 +151,20 @@ class DepthSegPipeline:
         road, sidewalk = (cv2.resize(m, mask_size, interpolation=cv2.INTER_LINEAR) > 0 for m in margins)
         seg = postprocess_segmentation(road, sidewalk, source_size, self.seg_cfg)
         fit_road = seg.road_mask if mask_size == size else clean_road_mask(class_ids == ROAD, self.seg_cfg)
-        method, factor = self._scale(rel_depth, fit_road, source_size, size)
+        method, factor = self._scale(rel_depth, fit_road, intrinsics or self.intrinsics(source_size), size)
         depth = (rel_depth * factor).astype(np.float32)
         end = time.perf_counter()
         return DepthSegOutput(depth, class_ids, rel_depth, method, factor, seg, fit_road, (end - start) * 1e3,
                               {"network_ms": (t_net - start) * 1e3, "post_ms": (end - t_net) * 1e3})
 
-    def _scale(self, rel_depth: np.ndarray, road: np.ndarray, source_size: tuple[int, int],
+    def _scale(self, rel_depth: np.ndarray, road: np.ndarray, intrinsics: Intrinsics,
                size: tuple[int, int]) -> tuple[int, float]:
         method = self.cfg.scale_method
         if method == "relative":
             return SCALE_RELATIVE, 1.0
         if method == "fixed":
             return SCALE_FIXED_FACTOR, self.fixed_factor
-        k = self.intrinsics(source_size).scaled(*size)
+        k = intrinsics.scaled(*size)
         factor, fitted = self.scaler.factor(rel_depth, road, k)
         return (SCALE_GROUND_PLANE, factor) if fitted else (SCALE_FIXED_FACTOR, self.fixed_factor)
 

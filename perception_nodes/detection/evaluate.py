@@ -24,6 +24,7 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 
 from perception_nodes import classes, metrics
+from perception_nodes.datasets.types import DONT_CARE
 from perception_nodes.metrics import GTBox, PredBox
 
 ROWS = {"vehicle": "vehicles", "pedestrian": "pedestrians", "traffic_light": "lights", "sign": "signs"}
@@ -31,6 +32,8 @@ DEFAULT_MIN_HEIGHT = 12.0
 DEFAULT_MAX_OCCLUSION = 0.5
 DEFAULT_MAX_TRUNCATION = 0.5
 IGNORED_OVERLAP = 0.5    # share of a prediction's area inside an ignored GT box that puts it "on" that box
+EVERY_CATEGORY = -1      # the category of a don't-care region that ignores predictions of any category
+DATASET_MIN_HEIGHT = 25.0  # real datasets: KITTI "moderate"'s 25 px (with occlusion level <= 1, truncation 0.5)
 
 
 def _row_label(label: str) -> str:
@@ -68,13 +71,13 @@ def split_ignored(objects: Sequence[Any], min_height: float, max_occlusion: floa
     for obj in objects:
         small = obj.box[3] - obj.box[1] < min_height
         hard = obj.occlusion > max_occlusion or obj.truncation > max_truncation
-        (ignore if small or hard else keep).append(obj)
+        (ignore if small or hard or obj.label == DONT_CARE else keep).append(obj)
     return keep, ignore
 
 
 def drop_on_ignored(dets: Any, keep: Sequence[Any], ignore: Sequence[Any]) -> np.ndarray:
     """Mask of predictions to score: those on an ignored GT (at least half inside it) and on no evaluable
-    one (IoU >= 0.5) are dropped."""
+    one (IoU >= 0.5) are dropped. A don't-care region of category -1 (KITTI DontCare) covers every category."""
     n = len(dets)
     mask = np.ones(n, bool)
     if not n or not ignore:
@@ -82,7 +85,7 @@ def drop_on_ignored(dets: Any, keep: Sequence[Any], ignore: Sequence[Any]) -> np
     cats = dets.categories
     for cat in set(int(c) for c in cats):
         sel = np.flatnonzero(cats == cat)
-        ign = np.array([o.box for o in ignore if o.category == cat], np.float64).reshape(-1, 4)
+        ign = np.array([o.box for o in ignore if o.category in (cat, EVERY_CATEGORY)], np.float64).reshape(-1, 4)
         kept = np.array([o.box for o in keep if o.category == cat], np.float64).reshape(-1, 4)
         boxes = dets.boxes[sel].astype(np.float64)
         on_ignored = ioa_matrix(boxes, ign).max(1, initial=0) >= IGNORED_OVERLAP
@@ -246,6 +249,58 @@ def evaluate_detection(pipeline: Callable, seed: int | None = None, frames: int 
            "min_height": min_height, "max_occlusion": max_occlusion, "max_truncation": max_truncation}
     if sweep:
         out["sweep"] = threshold_sweep(rows, sweep)
+    if errors:
+        out["errors"] = error_list
+    return out
+
+
+def labelled_rows(dataset: Any) -> list[str]:
+    """The table rows (ROWS keys) a real dataset labels: those its class map sends some class to."""
+    mapped = {_row_label(ours) for ours in dataset.class_map.values() if ours and ours != DONT_CARE}
+    return [row for row in ROWS if row in mapped]
+
+
+def evaluate_detection_dataset(pipeline: Callable, dataset: Any, frames: int | None = None, progress: bool = False,
+                               min_height: float = DATASET_MIN_HEIGHT, max_occlusion: float = DEFAULT_MAX_OCCLUSION,
+                               max_truncation: float = DEFAULT_MAX_TRUNCATION, errors: bool = False) -> dict:
+    """The paper's detection table on a real dataset (datasets.read_dataset), scored as evaluate_detection.
+
+    Only the rows the dataset labels are scored (KITTI has no lights or signs: a light the pipeline
+    reports there is neither right nor wrong); predictions of the other rows are counted, not scored.
+    Don't-care regions and ground truth under min_height / over max_occlusion / max_truncation are
+    ignored by the same rule as the synthetic eval. figures["raw"] keeps every frame's predictions
+    (boxes, scores, categories) for a benchmark's own metric (KITTI AP).
+    """
+    labelled = [f for f in dataset.frames if f.objects is not None][:frames]
+    scored = set(labelled_rows(dataset))
+    rows, per_class, times, error_list, raw, unscored = [], [], [], [], [], 0
+    for k, frame in enumerate(labelled):
+        image = frame.image()
+        t0 = time.perf_counter()
+        dets = pipeline(image)
+        times.append((time.perf_counter() - t0) * 1e3)
+        row_gt, row_pred, cls_gt, cls_pred = frame_records(dets, frame.objects, min_height, max_occlusion,
+                                                           max_truncation)
+        unscored += sum(p.label not in scored for p in row_pred)
+        keep_pred = [i for i, p in enumerate(row_pred) if p.label in scored]
+        row_pred, cls_pred = [row_pred[i] for i in keep_pred], [cls_pred[i] for i in keep_pred]
+        rows.append((row_gt, row_pred))
+        per_class.append((cls_gt, cls_pred))
+        raw.append((frame.objects, np.asarray(dets.boxes, np.float64).reshape(-1, 4),
+                    np.asarray(dets.scores, np.float64), np.asarray(dets.categories, np.int64)))
+        if errors:
+            keep, _ = split_ignored(frame.objects, min_height, max_occlusion, max_truncation)
+            error_list += frame_errors(keep, row_gt, row_pred, frame=frame.name)
+        if progress and (k + 1) % 10 == 0:
+            print(f"  {k + 1}/{len(labelled)} frames", file=sys.stderr, flush=True)
+    scores = metrics.detection_scores(rows)
+    table = {name: scores.get(key, no_scores()) for key, name in ROWS.items() if key in scored}
+    aps = metrics.map50(per_class)
+    out = {"dataset": dataset.format, "root": str(dataset.root), "frames": len(labelled), "per_class": table,
+           "all": scores.get("all", no_scores()), "map50": aps.pop("mAP"), "ap50": aps,
+           "rows_not_labelled": [ROWS[r] for r in ROWS if r not in scored], "predictions_not_scored": unscored,
+           "median_ms": float(np.median(times)) if times else 0.0, "min_height": min_height,
+           "max_occlusion": max_occlusion, "max_truncation": max_truncation, "raw": raw}
     if errors:
         out["errors"] = error_list
     return out

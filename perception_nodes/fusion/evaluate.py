@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Callable, Iterable
 
 import numpy as np
@@ -82,6 +83,24 @@ def evaluate_distance(frames: Iterable, sources: dict[str, DepthSource], min_are
             depth, class_ids = source(frame)
             score_frame(frame, depth, class_ids, scores[src], base, min_area)
     return {src: {name: s.figures() for name, s in rows.items()} for src, rows in scores.items()}
+
+
+def evaluate_distance_dataset(dataset, source: Callable, frames: int | None = None, min_area: float = PAPER_AREA,
+                              base: DistanceConfig = DistanceConfig()) -> dict[str, dict[str, float]]:
+    """{variant: {mean_ra, share_correct, count}} on a real dataset's vehicles with a 3D distance (KITTI's
+    boxes: the camera z of the nearest face's centre, as the synthetic world's distance_m).
+
+    source(image, frame) -> (depth [m], class ids) at any resolution. Don't-care regions are left out;
+    the paper's area rule applies, scaled to the image's pixel count.
+    """
+    scores = {v[0]: Scores() for v in variants()}
+    labelled = [f for f in dataset.frames if f.objects is not None][:frames]
+    for frame in labelled:
+        image = frame.image()
+        view = SimpleNamespace(image=image, objects=[o for o in frame.objects if not o.dont_care])
+        depth, class_ids = source(image, frame)
+        score_frame(view, depth, class_ids, scores, base, min_area)
+    return {name: s.figures() for name, s in scores.items()}
 
 
 def ground_truth_source(frame) -> tuple[np.ndarray, np.ndarray]:

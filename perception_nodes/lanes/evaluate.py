@@ -97,6 +97,46 @@ def evaluate_lanes(seed: int, frames: int, weights: str | None = None, *,
     }
 
 
+def evaluate_lanes_dataset(detector, dataset, frames: int | None = None,
+                           segmenter: Callable[[np.ndarray], np.ndarray] | None = None,
+                           progress: bool = False) -> dict:
+    """The paper's lane IoU and the benchmarks' own metrics on a real lane dataset.
+
+    Lane IoU: the ego lane between the detected lines inside the ROI against the ego lane between the
+    labelled lines inside the same ROI (both lines labelled; a frame where neither side has an ego lane
+    counts 1, as the synthetic eval). TuSimple accuracy / FP / FN where the frames carry TuSimple's
+    h_samples; CULane F1 (30 px wide lanes, IoU 0.5) on every dataset. The predicted lanes are what
+    lane_node publishes: clipped to the ROI (SGDepth's road mask via `segmenter`, else the static trapezoid).
+    """
+    from perception_nodes.lanes.benchmarks import culane_scores, tusimple_scores
+    from perception_nodes.lanes.ego import ego_lane
+
+    labelled = [f for f in dataset.frames if f.lanes is not None][:frames]
+    ious, culane, tusimple, ms = [], [], [], []
+    for k, frame in enumerate(labelled):
+        image = frame.image()
+        result = detector.detect(image, segmenter(image) if segmenter is not None else None)
+        predicted = [line.points for line in result.lines]
+        truth = ego_lane(list(frame.lanes), result.roi, road_edge=False)
+        ious.append(mask_iou(result.ego.mask, truth.mask))
+        culane.append((predicted, list(frame.lanes), image.shape[:2]))
+        if "tusimple" in frame.meta:
+            tusimple.append((predicted, frame.meta["tusimple"]))
+        ms.append(result.timings_ms["total_ms"])
+        if progress and (k + 1) % 20 == 0:
+            print(f"  {k + 1}/{len(labelled)} frames, mean IoU so far {np.mean(ious):.3f}", flush=True)
+    arr = np.asarray(ious, np.float64)
+    out = {"dataset": dataset.format, "root": str(dataset.root), "frames": len(labelled),
+           "roi": "segmenter" if segmenter is not None else "static",
+           "lane_iou": float(arr.mean()) if len(arr) else float("nan"),
+           "lane_share_iou_gt_0_5": float((arr > 0.5).mean()) if len(arr) else float("nan"),
+           "culane": culane_scores(culane) if culane else {},
+           "tusimple": tusimple_scores(tusimple) if tusimple else {},
+           "lane_ms_mean": float(np.mean(ms)) if ms else float("nan"),
+           "lane_threshold_point": detector.cfg.threshold_point, "lane_min_points": detector.cfg.min_points}
+    return out
+
+
 def sweep_postprocess(seed: int, frames: int, weights: str, variants: dict[str, dict], *, threads: int = 1,
                       width: int = 1280, height: int = 720) -> dict[str, float]:
     """Mean lane IoU per post-processing variant (LaneConfig field overrides), each scene rendered and
