@@ -1,0 +1,131 @@
+"""CamVid reader, the 12-class SegNet release: `<split>/*.png` images, `<split>annot/*.png` masks.
+
+Format
+    <root>/train/0001TP_006690.png        the image (480x360 in the SegNet release)
+    <root>/trainannot/0001TP_006690.png   the mask, one class index 0..11 per pixel
+    splits: train, val, test (option `split`, default "train"), or option `list_file`: a SegNet list,
+    lines "/SegNet/CamVid/train/x.png /SegNet/CamVid/trainannot/x.png" (image, mask); everything up to
+    and including "CamVid/" is dropped and the rest resolved under the root (relative to the root or
+    absolute; a relative list file is looked up under the root first).
+Frames: every mask of the split (sorted by name) with its image of the same name (a mask without its
+image is an error), named by the file stem. The mask is read when LabelledFrame.class_ids() is called:
+its size must equal the image's and its values be 0..11. CamVid has no camera intrinsics (None).
+
+Class table: SegNet index, CamVid class -> our train id (classes.CITYSCAPES_TRAIN_IDS)
+     0 Sky         sky (10)              6 SignSymbol  traffic_sign (7)
+     1 Building    building (2)          7 Fence       fence (4)
+     2 Pole        pole (5)              8 Car         car (13)
+     3 Road        road (0)              9 Pedestrian  person (11)
+     4 Pavement    sidewalk (1)         10 Bicyclist   bicycle (18)
+     5 Tree        vegetation (8)       11 Unlabelled  void (255)
+(SegNet's Bicyclist covers rider and bicycle together; it maps to bicycle.)
+"""
+from __future__ import annotations
+
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from perception_nodes.classes import CITYSCAPES_TRAIN_IDS, UNLABELLED
+from perception_nodes.datasets.cityscapes import read_label_png
+from perception_nodes.datasets.types import Dataset, DatasetError, LabelledFrame
+
+SEGNET_CLASSES = ("Sky", "Building", "Pole", "Road", "Pavement", "Tree", "SignSymbol", "Fence", "Car",
+                  "Pedestrian", "Bicyclist", "Unlabelled")
+# CamVid (SegNet) class -> our train-id name ("" = void, 255)
+CLASS_MAP: dict[str, str] = {
+    "Sky": "sky", "Building": "building", "Pole": "pole", "Road": "road", "Pavement": "sidewalk",
+    "Tree": "vegetation", "SignSymbol": "traffic_sign", "Fence": "fence", "Car": "car", "Pedestrian": "person",
+    "Bicyclist": "bicycle", "Unlabelled": "",
+}
+SPLITS = ("train", "val", "test")
+
+
+def segnet_lut() -> np.ndarray:
+    """256-entry table: a SegNet mask value -> our train id; -1 (invalid) above 11."""
+    lut = np.full(256, -1, np.int16)
+    for index, name in enumerate(SEGNET_CLASSES):
+        ours = CLASS_MAP[name]
+        lut[index] = CITYSCAPES_TRAIN_IDS[ours] if ours else UNLABELLED
+    return lut
+
+
+_LUT = segnet_lut()
+
+
+def read(path: Path, split: str = "train", list_file: str | Path | None = None, **options: Any) -> Dataset:
+    """The CamVid frames of `split` (or of the SegNet `list_file`) under the root `path`."""
+    if options:
+        raise TypeError(f"camvid.read: unknown options {sorted(options)}")
+    root = Path(path)
+    if not root.is_dir():
+        raise DatasetError(root, "is not a folder (expected the CamVid root with train/, trainannot/, ...)")
+    if list_file is None:
+        pairs = _split_pairs(root, split)
+        notes = [f"split '{split}'"]
+        labelled = {image for image, _ in pairs}
+        unlabelled = sum(image not in labelled for image in (root / split).glob("*.png"))
+        if unlabelled:
+            notes.append(f"{unlabelled} image(s) in {split}/ without a mask in {split}annot/: not frames")
+    else:
+        list_path = _list_path(root, Path(list_file))
+        pairs = _listed(root, list_path)
+        notes = [f"frames from the list file {list_path}"]
+    notes.append("CamVid has no camera intrinsics: intrinsics None")
+    frames = [_frame(image, mask) for image, mask in pairs]
+    return Dataset("camvid", root, frames, ("segmentation",), dict(CLASS_MAP), notes)
+
+
+def _split_pairs(root: Path, split: str) -> list[tuple[Path, Path]]:
+    if split not in SPLITS:
+        raise ValueError(f"camvid split must be one of {SPLITS}, got '{split}'")
+    masks_dir = root / f"{split}annot"
+    if not masks_dir.is_dir():
+        raise DatasetError(masks_dir, f"does not exist (expected the '{split}' masks folder)")
+    pairs = []
+    for mask in sorted(masks_dir.glob("*.png")):
+        image = root / split / mask.name
+        if not image.is_file():
+            raise DatasetError(mask, f"its image {image} does not exist")
+        pairs.append((image, mask))
+    return pairs
+
+
+def _list_path(root: Path, list_file: Path) -> Path:
+    if not list_file.is_absolute() and (root / list_file).is_file():
+        return root / list_file
+    if not list_file.is_file():
+        raise DatasetError(list_file, f"list file does not exist (nor under {root})")
+    return list_file
+
+
+def _under_root(root: Path, listed: str) -> Path:
+    """A SegNet list path ("/SegNet/CamVid/train/x.png") under our root ("<root>/train/x.png")."""
+    marker = "CamVid/"
+    rest = listed[listed.index(marker) + len(marker):] if marker in listed else listed
+    return root / rest.lstrip("/")
+
+
+def _listed(root: Path, list_path: Path) -> list[tuple[Path, Path]]:
+    pairs = []
+    for line_no, text in enumerate(list_path.read_text().splitlines(), start=1):
+        tokens = text.split()
+        if not tokens:
+            continue
+        if len(tokens) != 2:
+            raise DatasetError(list_path, f"{len(tokens)} path(s) (expected 'image_path mask_path')", line_no)
+        image, mask = (_under_root(root, token) for token in tokens)
+        if not mask.is_file():
+            raise DatasetError(list_path, f"listed mask {mask} does not exist", line_no)
+        if not image.is_file():
+            raise DatasetError(list_path, f"listed image {image} does not exist (its mask is {mask})", line_no)
+        pairs.append((image, mask))
+    return pairs
+
+
+def _frame(image: Path, mask: Path) -> LabelledFrame:
+    reader = partial(read_label_png, mask, image, _LUT, "SegNet CamVid class indices 0..11")
+    return LabelledFrame(name=mask.stem, image_path=image, class_ids_reader=reader,
+                         meta={"split": image.parent.name, "label_file": str(mask)})
