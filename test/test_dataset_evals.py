@@ -171,3 +171,36 @@ def test_eval_detection_and_distance_on_real_kitti_frames(shared_dir, tmp_path, 
     assert set(figures["kitti_ap"]) == {"vehicles (Car)", "pedestrians (Pedestrian)"}
     assert main(["eval", "distance", "--dataset", "kitti", str(root), "--frames", "2"]) == 0
     assert "distance on kitti" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------- datasets check
+
+def test_datasets_check_counts_a_folder_and_names_a_bad_line(tmp_path, capsys):
+    from perception_nodes.cli import main
+
+    root = tmp_path / "kitti"
+    for folder in ("image_2", "label_2"):
+        (root / folder).mkdir(parents=True)
+    cv2.imwrite(str(root / "image_2" / "000000.png"), np.zeros((375, 1242, 3), np.uint8))
+    (root / "label_2" / "000000.txt").write_text(
+        "Car 0.00 0 -1.5 100.0 150.0 300.0 300.0 1.5 1.6 4.0 -2.0 1.7 15.0 -1.6\n"
+        "DontCare -1 -1 -10 500.0 160.0 540.0 180.0 -1 -1 -1 -1000 -1000 -1000 -10\n")
+    assert main(["datasets", "check", "kitti", str(root), "--json", str(tmp_path / "c.json")]) == 0
+    out = capsys.readouterr().out
+    assert "1242x375 (1)" in out and "0 problem(s) found" in out
+    assert any(line.split()[:3] == ["Car", "vehicle", "1"] for line in out.splitlines())
+    (root / "label_2" / "000000.txt").write_text("Car 0.00 0 -1.5 100.0 150.0\n")
+    assert main(["datasets", "check", "kitti", str(root)]) == 2
+    assert "000000.txt:1" in capsys.readouterr().err
+
+
+def test_datasets_check_reports_an_unreadable_image(tmp_path, capsys):
+    from perception_nodes.cli import main
+
+    root = tmp_path / "kitti"
+    for folder in ("image_2", "label_2"):
+        (root / folder).mkdir(parents=True)
+    (root / "image_2" / "000000.png").write_bytes(b"not a png")
+    (root / "label_2" / "000000.txt").write_text("Car 0.00 0 -1.5 100.0 150.0 300.0 300.0 1.5 1.6 4.0 -2.0 1.7 15.0 -1.6\n")
+    assert main(["datasets", "check", "kitti", str(root)]) == 1
+    assert "000000.png: not a readable image" in capsys.readouterr().out
