@@ -1,10 +1,21 @@
-"""Train YOLOv5 on the synthetic world (rendered on the fly): seeded, resumable, time-boxed.
+"""Train YOLOv5 on the synthetic world (rendered on the fly), optionally mixed with real labels: seeded,
+resumable, time-boxed.
 
 Loss = upstream yolov5 ComputeLoss (v6/v7): CIoU box loss, BCE objectness (target = IoU)
 with level balance 4 / 1 / 0.4, BCE class; targets matched to anchors whose w/h ratio is
 within 4.0, each also assigned to the 2 nearest neighbour cells (offset 0.5).
 
     python -m perception_nodes.training.train_detector --out runs/detector --max-minutes 60
+
+Fine-tuning on real labels: --data FORMAT:PATH[,...] (e.g. kitti:../shared/realdata/training/...) makes
+each batch sample a real frame with probability --real-share (default 0.5), drawn from the step's own
+rng (batches stay a function of (seed, step), with or without loader workers); a real frame goes
+through the same crops (make_sample: letterbox / native / shrunk / zoomed, grey padding where the
+crop is larger than the image) and photometric jitter. Its DontCare regions and the classes it does
+not map to ours are not targets. --init-weights starts a new run from a bundle (detector.save_bundle,
+e.g. perception_nodes/weights/yolov5_synth.pt) of the same class set and network size. The data, the
+share and the init are recorded in the checkpoint (a resume with other --data is refused) and in the
+exported bundle's "train" meta.
 """
 from __future__ import annotations
 
@@ -24,8 +35,10 @@ import torch
 from torch import nn
 
 from perception_nodes import classes
+from perception_nodes.datasets import LabelledFrame
 from perception_nodes.detection.letterbox import boxes_to_input, letterbox
 from perception_nodes.models.yolov5 import YOLOv5
+from perception_nodes.training import real_data
 from perception_nodes.training.run_args import add_run_arguments, resolve_device
 
 HYP = {"box": 0.05, "obj": 1.0, "cls": 0.5, "anchor_t": 4.0, "balance": (4.0, 1.0, 0.4)}
@@ -362,13 +375,18 @@ class StepBatches(torch.utils.data.Dataset):
     """Step -> that step's batch of random crops from the frames rendered so far.
 
     A batch depends only on (rng_seed, step) and the frames on disk, so loader worker processes
-    (`batches(workers=N)`) hand the trainer the same batches it would make itself.
+    (`batches(workers=N)`) hand the trainer the same batches it would make itself. With real frames,
+    each sample is one of them with probability real_share (a draw of the same rng); without, no
+    extra draw is made, so the batches of synthetic-only runs stay what they were.
     """
 
     def __init__(self, store: FrameStore, seeds: Sequence[int], batch: int, input_hw: tuple[int, int],
-                 rng_seed: int, min_frames: int = 8, zoom_share: float = 0.0) -> None:
+                 rng_seed: int, min_frames: int = 8, zoom_share: float = 0.0,
+                 real: Sequence[LabelledFrame] | None = None, real_share: float = 0.0) -> None:
         self.store, self.seeds, self.batch, self.input_hw = store, list(seeds), batch, input_hw
         self.rng_seed, self.min_frames, self.zoom_share = rng_seed, min_frames, zoom_share
+        self.real, self.real_share = list(real or ()), float(real_share)
+        self.images = real_data.ArrayCache(128 << 20)  # decoded real images: a JPEG decode costs more than its crops
 
     def __len__(self) -> int:
         return 2 ** 62  # one batch per step, however many steps the run takes
@@ -381,7 +399,11 @@ class StepBatches(torch.utils.data.Dataset):
         rng = np.random.default_rng([self.rng_seed, step])
         images, targets = [], []
         for k in range(self.batch):
-            image, boxes, labels = self.store.load(int(ready[int(rng.integers(len(ready)))]))
+            if self.real and rng.random() < self.real_share:
+                frame = self.real[int(rng.integers(len(self.real)))]
+                image, boxes, labels = real_data.detection_sample(frame, self.store.names, self.images)
+            else:
+                image, boxes, labels = self.store.load(int(ready[int(rng.integers(len(ready)))]))
             out, t = make_sample(image, boxes, labels, self.input_hw, self.store.names, rng, zoom_share=self.zoom_share)
             images.append(augment(out, rng)[:, :, ::-1].transpose(2, 0, 1))  # BGR -> RGB, CHW
             targets.append(np.concatenate((np.full((len(t), 1), k, np.float32), t), 1))
@@ -406,9 +428,10 @@ def _loader_worker_init(_: int) -> None:
 
 def batches(store: FrameStore, seeds: Sequence[int], batch: int, step: int, input_hw: tuple[int, int],
             rng_seed: int, min_frames: int = 8, zoom_share: float = 0.0, workers: int = 0,
-            pin_memory: bool = False) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+            pin_memory: bool = False, real: Sequence[LabelledFrame] | None = None,
+            real_share: float = 0.0) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
     """The batches of steps step, step + 1, ... (StepBatches), made here or by `workers` processes."""
-    dataset = StepBatches(store, seeds, batch, input_hw, rng_seed, min_frames, zoom_share)
+    dataset = StepBatches(store, seeds, batch, input_hw, rng_seed, min_frames, zoom_share, real, real_share)
     if workers <= 0:
         return (dataset[s] for s in itertools.count(step))
     loader = torch.utils.data.DataLoader(dataset, batch_size=None, sampler=_StepsFrom(step), num_workers=workers,
@@ -480,6 +503,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--frames-dir", default="runs/detector_all/frames",
                    help="sign-classifier: cached full-resolution frames (the detector run's)")
     p.add_argument("--sign-width", type=int, default=16, help="sign-classifier base width")
+    real_data.add_data_arguments(p, "detection", "a real sample is cropped and jittered as a synthetic one, its "
+                                 "DontCare regions and unmapped classes are no targets")
+    p.add_argument("--init-weights", default=None,
+                   help="start a new run from this bundle (detector.save_bundle, e.g. "
+                        "perception_nodes/weights/yolov5_synth.pt): same class set, --size and --width; "
+                        "fresh optimiser, the EMA starts from it; ignored when out/last.pt exists")
     return p.parse_args(argv)
 
 
@@ -498,13 +527,28 @@ def train(args: argparse.Namespace) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     names = classes.CLASS_SETS[args.class_set]
     input_hw = (args.input_h, args.input_w)
-    model = YOLOv5(nc=len(names), size=args.size, width_multiple=args.width).to(device)
+    model = YOLOv5(nc=len(names), size=args.size, width_multiple=args.width)
+    ckpt_path = out / "last.pt"
+    real = real_data.real_data_from_args(args, "detection")
+    resumed = ckpt_path.exists()
+    run: dict = _recorded_run(ckpt_path) if resumed else {}
+    if resumed:
+        real_data.check_resume(run.get("real_data"), real, ckpt_path)
+        if args.init_weights:
+            _log(out, {"init_weights_ignored": args.init_weights, "reason": f"{ckpt_path} exists: resuming it"})
+    else:
+        run = _run_record(real, _load_init(Path(args.init_weights), model, names, args) if args.init_weights
+                          else None)
+    if real is not None:
+        _log(out, {"real_data": real.sources, "real_share": real.share})
+        labelled = {obj.label for frame in real.frames for obj in frame.objects or ()}
+        if set(names) - labelled:  # said once: such objects in a real frame are trained as background
+            _log(out, {"real_data_note": f"the real frames label none of {sorted(set(names) - labelled)}"})
+    model = model.to(device)
     if device.type == "cuda":
         torch.backends.cudnn.benchmark = True  # one input size all run long
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=5e-4)
     ema = ModelEMA(model, tau=args.ema_tau)
-    ckpt_path = out / "last.pt"
-    resumed = ckpt_path.exists()
     step, elapsed = _resume(ckpt_path, model, opt, ema)
     if resumed:  # weights, optimiser, EMA, step and time spent so far
         _log(out, {"resumed": True, "step": step, "elapsed_s": elapsed})
@@ -520,7 +564,8 @@ def train(args: argparse.Namespace) -> Path:
     workers = _start_render_workers(store, names, seeds, args.render_workers)
     budget_s = args.max_minutes * 60.0
     data = batches(store, seeds, args.batch, step, input_hw, args.seed, zoom_share=args.zoom_share,
-                   workers=args.loader_workers, pin_memory=device.type == "cuda")
+                   workers=args.loader_workers, pin_memory=device.type == "cuda",
+                   real=real.frames if real else None, real_share=real.share if real else 0.0)
     model.train()
     start, last_save, ema_loss = time.time() - elapsed, time.time(), None
     while True:
@@ -541,12 +586,12 @@ def train(args: argparse.Namespace) -> Path:
                        "box": round(float(ema_loss[0]), 4), "obj": round(float(ema_loss[1]), 4),
                        "cls": round(float(ema_loss[2]), 4), "s_per_step": round(elapsed / max(step, 1), 3)})
         if time.time() - last_save > args.save_every_min * 60:
-            _save(ckpt_path, model, opt, ema, step, time.time() - start)
+            _save(ckpt_path, model, opt, ema, step, time.time() - start, run)
             last_save = time.time()
     for worker in workers:
         worker.terminate()
     del data  # stops the loader workers
-    _save(ckpt_path, model, opt, ema, step, time.time() - start)
+    _save(ckpt_path, model, opt, ema, step, time.time() - start, run)
     _log(out, {"done": True, "step": step, "elapsed_s": round(time.time() - start, 1)})
     if args.export:
         from perception_nodes.detection.detector import save_bundle
@@ -554,8 +599,41 @@ def train(args: argparse.Namespace) -> Path:
         save_bundle(args.export, ema.ema, names, args.class_set, (args.infer_h, args.infer_w),
                     {"train": {"steps": step, "batch": args.batch, "seed": args.seed,
                                "crop_hw": list(input_hw), "frames": len(store.available(seeds)),
-                               "minutes": round((time.time() - start) / 60, 1)}})
+                               "minutes": round((time.time() - start) / 60, 1), **run}})
     return ckpt_path
+
+
+def _run_record(real: real_data.RealData | None, init: dict | None) -> dict:
+    """What a run records beside its weights (only what it has: synthetic-only checkpoints stay as they were)."""
+    return {**({"real_data": real.record()} if real is not None else {}), **({"init": init} if init else {})}
+
+
+def _recorded_run(path: Path) -> dict:
+    """The real_data / init record of a _save checkpoint ({} for one saved without them)."""
+    ck = torch.load(path, map_location="cpu", weights_only=True)
+    return {k: ck[k] for k in ("real_data", "init") if k in ck}
+
+
+def _load_init(path: Path, model: YOLOv5, names: Sequence[str], args: argparse.Namespace) -> dict:
+    """Load a save_bundle file into model (strictly); refuse another class set or network size.
+
+    Returns its provenance for the checkpoint and the exported meta."""
+    from perception_nodes.detection.detector import WeightsError, read_weights, strict_load_report
+
+    try:
+        info = read_weights(path)
+    except (FileNotFoundError, WeightsError) as error:
+        raise ValueError(f"--init-weights: {error}") from None
+    if info["names"] is None or list(info["names"]) != list(names):
+        raise ValueError(f"--init-weights {path}: its classes {info['names']} are not those of --class-set "
+                         f"{args.class_set} {list(names)} (a bundle of the same class set is needed)")
+    problems = strict_load_report(model, info["state_dict"])
+    if problems:
+        raise ValueError(f"--init-weights {path} (depth {info['depth']}, width {info['width']}) does not fit this "
+                         f"network (--size {args.size} --width {args.width}: depth {model.depth_multiple}, width "
+                         f"{model.width_multiple}); {len(problems)} problem(s): " + "; ".join(problems[:3]))
+    model.load_state_dict(info["state_dict"], strict=True)
+    return {"from": str(path), "train": info["meta"].get("train", {})}
 
 
 def bench_training(store: FrameStore, seeds: Sequence[int], loader_workers: Sequence[int], steps: int,
@@ -726,10 +804,11 @@ def _start_render_workers(store: FrameStore, names: Sequence[str], seeds: Sequen
 
 
 def _save(path: Path, model: nn.Module, opt: torch.optim.Optimizer, ema: ModelEMA, step: int,
-          elapsed: float) -> None:
+          elapsed: float, run: dict | None = None) -> None:
+    """run: the run's real_data / init record (plain values), kept beside the weights when given."""
     tmp = path.with_suffix(".tmp")
     torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "ema": ema.ema.state_dict(),
-                "ema_updates": ema.updates, "step": step, "elapsed_s": elapsed}, tmp)
+                "ema_updates": ema.updates, "step": step, "elapsed_s": elapsed, **(run or {})}, tmp)
     tmp.replace(path)  # atomic: a kill mid-save never corrupts the resumable checkpoint
 
 

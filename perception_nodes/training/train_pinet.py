@@ -18,6 +18,13 @@ model, optimiser, step, trained seconds, the next scene seed and RNG states; rer
 command resumes. The learning rate drops x0.1 for the last 15 % of the time budget.
 --init-weights starts a new run (own budget, fresh optimiser) from exported weights, e.g. the bundled ones;
 the export's meta then keeps the earlier run's steps and minutes under 'init'.
+
+Real lanes: --data FORMAT:PATH[,...] (e.g. culane:/data/CULane, tusimple:/data/TuSimple/train_set) makes
+each batch sample a real frame with probability --real-share (default 0.5): the image resized to the
+input (INTER_AREA, as inference) with its lane polylines scaled alike, then the same flip / brightness
+augmentation and lane_targets rasterisation. The datasets (format, path, frames) and the share are
+recorded in the checkpoint's meta (a resume with other --data is refused) and in the export's meta
+under 'real_data'. Without --data the batches are exactly those of earlier versions (resumes replay).
 """
 from __future__ import annotations
 
@@ -34,6 +41,7 @@ import torch
 
 from perception_nodes.lanes.groundtruth import lane_targets
 from perception_nodes.models.pinet import PINet, load_pinet_state_dict, read_checkpoint
+from perception_nodes.training import real_data
 from perception_nodes.training.run_args import add_run_arguments
 
 
@@ -71,6 +79,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--init-weights", default=None,
                    help="start a new run from these bundled weights (same config; fresh optimiser); "
                         "ignored when out/last.pt exists")
+    real_data.add_data_arguments(p, "lanes", "a real sample is resized to the input with its lanes, then flipped / "
+                                 "brightened as a synthetic one")
     return p
 
 
@@ -119,9 +129,12 @@ def embedding_losses(instance: torch.Tensor, ids: torch.Tensor, k1: float) -> tu
 # ---------------------------------------------------------------- data
 
 class ScenePool:
-    """Rendered train scenes kept as JPEG + lane polylines in input pixels; refreshed round-robin."""
+    """Rendered train scenes kept as JPEG + lane polylines in input pixels; refreshed round-robin.
 
-    def __init__(self, args: argparse.Namespace, next_seed: int) -> None:
+    With `real`, each batch sample is one of its frames with probability real.share (resized to the
+    input, kept in a bounded cache); without, the batches draw exactly as they always did."""
+
+    def __init__(self, args: argparse.Namespace, next_seed: int, real: real_data.RealData | None = None) -> None:
         from perception_nodes.synth import CameraModel, SPLITS
 
         self.args = args
@@ -131,6 +144,8 @@ class ScenePool:
         self.items: list[tuple[bytes, list[np.ndarray]]] = []
         self._write = 0
         self.render_s = 0.0
+        self.real = real
+        self.real_items = real_data.ArrayCache(128 << 20)  # (image, lanes) at input size, by frame index
 
     def render_one(self) -> None:
         from perception_nodes.synth import render_scene
@@ -153,12 +168,39 @@ class ScenePool:
             self._write += 1
         self.render_s += time.perf_counter() - t0
 
+    def _synthetic(self, index: int) -> tuple[np.ndarray, list[np.ndarray]]:
+        jpg, lanes = self.items[index]
+        return cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR), lanes
+
+    def _real(self, index: int) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Real frame `index` at the input size, its lanes scaled alike (cached: do not write into them)."""
+        a = self.args
+
+        def make() -> tuple[np.ndarray, list[np.ndarray]]:
+            image, lanes = real_data.lane_sample(self.real.frames[index])
+            scale = np.array([a.input_w / image.shape[1], a.input_h / image.shape[0]])
+            # INTER_AREA whatever the source size, as render_one and inference resize
+            return (cv2.resize(image, (a.input_w, a.input_h), interpolation=cv2.INTER_AREA),
+                    [lane * scale for lane in lanes])
+
+        return self.real_items.get(index, make)
+
+    def _picks(self, rng: np.random.Generator, size: int) -> list[tuple[np.ndarray, list[np.ndarray]]]:
+        """The batch's (image, lanes at input size); without real frames the draws of earlier versions."""
+        if self.real is None:
+            return [self._synthetic(index) for index in rng.integers(0, len(self.items), size)]
+        picks = []
+        for _ in range(size):
+            if rng.random() < self.real.share:
+                picks.append(self._real(int(rng.integers(len(self.real.frames)))))
+            else:
+                picks.append(self._synthetic(int(rng.integers(len(self.items)))))
+        return picks
+
     def batch(self, rng: np.random.Generator, size: int) -> tuple[torch.Tensor, ...]:
         a = self.args
         images, confs, offs, idss = [], [], [], []
-        for index in rng.integers(0, len(self.items), size):
-            jpg, lanes = self.items[index]
-            image = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
+        for image, lanes in self._picks(rng, size):
             if rng.random() < 0.5:  # horizontal flip: mirror the image and the polylines
                 image = image[:, ::-1]
                 lanes = [np.stack([a.input_w - 1 - l[:, 0], l[:, 1]], 1) for l in lanes]
@@ -197,6 +239,8 @@ def export_weights(run_ckpt: Path, out: Path, fp16: bool = True, threshold_point
             "fp16": fp16}
     if "init" in ckpt["meta"]:  # this run continued an earlier export: keep its history
         meta["init"] = ckpt["meta"]["init"]
+    if "real_data" in ckpt["meta"]:  # trained with --data: the datasets and the share
+        meta["real_data"] = ckpt["meta"]["real_data"]
     out.parent.mkdir(parents=True, exist_ok=True)
     post = {"threshold_point": float(threshold_point), "min_points": int(min_points),
             "lone_line_min_confidence": float(lone_line_min_confidence)}
@@ -225,6 +269,7 @@ def train(args: argparse.Namespace) -> int:
         print(f"exported {out / 'last.pt'} to {args.export}", flush=True)
         return 0
     out.mkdir(parents=True, exist_ok=True)
+    real = real_data.real_data_from_args(args, "lanes")
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     model = PINet(n_blocks=args.n_blocks, width=args.width)
@@ -235,6 +280,7 @@ def train(args: argparse.Namespace) -> int:
         ckpt = torch.load(last, map_location="cpu", weights_only=False)
         if ckpt["config"] != model_config(args):
             raise ValueError(f"{last} was trained with {ckpt['config']}, not {model_config(args)}")
+        real_data.check_resume(ckpt["meta"].get("real_data"), real, last)
         model.load_state_dict(ckpt["state_dict"])
         opt.load_state_dict(ckpt["optimizer"])
         step, trained_s, next_seed = ckpt["step"], ckpt["trained_s"], ckpt["next_seed"]
@@ -245,7 +291,9 @@ def train(args: argparse.Namespace) -> int:
     elif args.init_weights:
         init = load_init_weights(Path(args.init_weights), model, model_config(args))
         print(f"started from {args.init_weights} ({init})", flush=True)
-    pool = ScenePool(args, next_seed)
+    if real is not None:
+        print(f"real frames: {real.sources}, share {real.share}", flush=True)
+    pool = ScenePool(args, next_seed, real)
     for _ in range(args.pool_init):
         pool.render_one()
     weights = {"exist": args.w_exist, "nonexist": args.w_nonexist, "offset": args.w_offset,
@@ -258,7 +306,8 @@ def train(args: argparse.Namespace) -> int:
         return {"step": step, "trained_s": trained_s, "next_seed": pool.next_seed, "config": model_config(args),
                 "torch_rng": torch.get_rng_state(), "numpy_rng": rng.bit_generator.state,
                 "meta": {"seed": args.seed, "args": vars(args), "scenes_rendered": pool.next_seed - args.seed * 1000,
-                         **({"init": init} if init else {})}}
+                         **({"init": init} if init else {}),
+                         **({"real_data": real.record()} if real is not None else {})}}
 
     while trained_s < budget_s and step < args.max_steps:
         t0 = time.perf_counter()

@@ -12,6 +12,15 @@ frames per step (so training starts at once and later epochs reuse frames); the 
 the optimiser and the RNG states are checkpointed every --checkpoint-minutes, and a rerun with the
 same --out resumes. The run stops at --steps or --max-minutes, whichever first.
 
+Real segmentation labels: --data FORMAT:PATH[,...] (e.g. camvid:../shared/realdata/training/camvid_segnet/CamVid,
+cityscapes:...) makes each batch sample a real frame with probability --real-share (default 0.5): the
+image and its train ids resized to the input size (the image as inference resizes it, the ids nearest),
+flipped and jittered as the rendered ones. Real frames have no depth ground truth: on them only the
+segmentation loss applies (the depth loss is masked out; the photometric loss runs on its own Drive
+triplets, never on them). The datasets (format, path, frames) and the share are recorded in the
+checkpoint (a resume with other --data is refused) and in the export's meta under 'real_data'.
+Without --data the batches are exactly those of earlier versions, so existing runs resume unchanged.
+
     python -m perception_nodes.training.train_sgdepth --out runs/sgdepth --max-minutes 60
 """
 from __future__ import annotations
@@ -22,13 +31,19 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
 from perception_nodes.classes import SIDEWALK, UNLABELLED, VEHICLE_TRAIN_IDS
 from perception_nodes.depth.scale import MAX_DEPTH, MIN_DEPTH, disp_to_depth
+from perception_nodes.training import real_data
 from perception_nodes.training.run_args import add_run_arguments
+
+if TYPE_CHECKING:  # annotations only: the imports below stay inside the functions
+    import torch
+
+    from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig
 
 # torch is imported inside the functions so that `perception --help` (which registers
 # this script's arguments) stays instant.
@@ -61,6 +76,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--init", default="", help="start a new run from these weights (a run's last.pt or a "
                                                "bundle), e.g. to fine-tune at another --input-size")
     p.add_argument("--calibrate-frames", type=int, default=20, help="val scenes for the fixed depth factor")
+    real_data.add_data_arguments(p, "segmentation", "a real sample is resized to the input and trains the "
+                                 "segmentation loss only (no depth ground truth: its depth loss is masked out)")
 
 
 # ---------------------------------------------------------------- data
@@ -124,6 +141,47 @@ class FrameCache:
         self.meta_path.write_text(json.dumps({"key": [self.capacity, w, h, self.seed_base], "filled": self.filled}))
 
 
+class RealSegFrames:
+    """Real segmentation frames at the training input size (image BGR, train ids), kept in a bounded cache."""
+
+    def __init__(self, real: real_data.RealData, size: tuple[int, int], max_bytes: int = 64 << 20) -> None:
+        self.real, self.size = real, size
+        self.cache = real_data.ArrayCache(max_bytes)
+
+    def __len__(self) -> int:
+        return len(self.real.frames)
+
+    def item(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frame `index` resized (cached: do not write into it)."""
+        def make() -> tuple[np.ndarray, np.ndarray]:
+            import cv2
+
+            from perception_nodes.depth.preprocess import resize_bgr
+            image, ids = real_data.segmentation_sample(self.real.frames[index])
+            return resize_bgr(image, self.size), cv2.resize(ids, self.size, interpolation=cv2.INTER_NEAREST)
+
+        return self.cache.get(index, make)
+
+
+def mixed_batch(cache: FrameCache, real: RealSegFrames, batch: int, share: float,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(images, depth, ids, has_depth (N,) bool): each sample real with probability share, else a cached render.
+
+    Real samples get a placeholder depth of 1 m (any finite value: has_depth masks them out of the loss)."""
+    is_real = rng.random(batch) < share
+    n_synth = int((~is_real).sum())
+    idx = np.sort(rng.choice(cache.filled, size=n_synth, replace=cache.filled < n_synth))
+    picks = rng.integers(0, len(real), int(is_real.sum()))
+    w, h = cache.size
+    images = np.empty((batch, h, w, 3), np.uint8)
+    depth = np.ones((batch, h, w), np.float32)
+    ids = np.empty((batch, h, w), np.uint8)
+    images[~is_real], depth[~is_real], ids[~is_real] = cache.images[idx], cache.depth[idx], cache.ids[idx]
+    for slot, index in zip(np.flatnonzero(is_real), picks):
+        images[slot], ids[slot] = real.item(int(index))
+    return images, depth, ids, ~is_real
+
+
 def to_batch(images: np.ndarray, depth: np.ndarray, ids: np.ndarray,
              rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Augment (h-flip, brightness / contrast) and convert: (N,3,H,W) input, (N,H,W) depth, (N,H,W) ids."""
@@ -146,10 +204,12 @@ def to_batch(images: np.ndarray, depth: np.ndarray, ids: np.ndarray,
 # ---------------------------------------------------------------- losses
 
 def depth_loss(outputs: dict[str, torch.Tensor], gt: torch.Tensor, ids: torch.Tensor | None = None,
-               vehicle_weight: float = 1.0) -> torch.Tensor:
+               vehicle_weight: float = 1.0, has_depth: torch.Tensor | None = None) -> torch.Tensor:
     """Mean over scales of log-L1 to the metric depth; sky (inf) is pulled to max depth.
 
     Vehicle pixels can be weighted up: the distance to vehicles is read from this depth downstream.
+    has_depth (N,) bool: only those samples count (real frames have no depth ground truth); the
+    loss is then the mean over their pixels, 0 when there are none.
     """
     import torch
     import torch.nn.functional as F
@@ -159,6 +219,10 @@ def depth_loss(outputs: dict[str, torch.Tensor], gt: torch.Tensor, ids: torch.Te
     weight = torch.ones_like(gt)
     if ids is not None and vehicle_weight != 1.0:
         weight = weight + (vehicle_weight - 1.0) * torch.isin(ids, torch.tensor(VEHICLE_TRAIN_IDS)).float()
+    if has_depth is not None:
+        if not bool(has_depth.any()):
+            return torch.zeros(())
+        weight = weight * has_depth.to(weight.dtype)[:, None, None]
     weight = weight / weight.mean()
     total = 0.0
     for r in range(4):
@@ -333,13 +397,16 @@ def progress_of(step: int, elapsed_s: float, args: argparse.Namespace) -> float:
 
 
 def save_state(path: Path, model: SGDepth, opt: torch.optim.Optimizer, step: int, elapsed: float,
-               rng: np.random.Generator, args: argparse.Namespace, history: list) -> None:
+               rng: np.random.Generator, args: argparse.Namespace, history: list,
+               real_record: dict | None = None) -> None:
+    """real_record: RealData.record() of a run with --data, saved as 'real_data' (absent otherwise, as before)."""
     import torch
 
     tmp = path.with_suffix(".tmp")
     torch.save({"model": model.state_dict(), "config": model.config.to_dict(), "opt": opt.state_dict(),
                 "step": step, "elapsed_s": elapsed, "rng": rng.bit_generator.state,
-                "torch_rng": torch.get_rng_state(), "args": vars(args), "history": history}, tmp)
+                "torch_rng": torch.get_rng_state(), "args": vars(args), "history": history,
+                **({"real_data": real_record} if real_record else {})}, tmp)
     tmp.replace(path)  # atomic: a kill mid-write never leaves a broken checkpoint
 
 
@@ -358,6 +425,8 @@ def train(args: argparse.Namespace) -> int:
     size = check_input_size(tuple(int(v) for v in args.input_size.lower().split("x")))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    real = real_data.real_data_from_args(args, "segmentation")
+    record = real.record() if real is not None else None
     torch.manual_seed(args.seed)
     cfg = SGDepthConfig.slim(args.width)
     if args.photometric_weight > 0:
@@ -369,6 +438,7 @@ def train(args: argparse.Namespace) -> int:
     ckpt_path = out / "last.pt"
     if ckpt_path.exists():
         state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        real_data.check_resume(state.get("real_data"), real, ckpt_path)
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["opt"])
         step, elapsed, history = state["step"], state["elapsed_s"], state.get("history", [])
@@ -379,6 +449,9 @@ def train(args: argparse.Namespace) -> int:
         model.load_state_dict(initial_weights(Path(args.init), cfg))
         log(out, f"initialised from {args.init}")
     cache = FrameCache(out / "cache", args.cache_frames, size, TRAIN_SEED_BASE + args.seed * 100_000)
+    real_frames = RealSegFrames(real, size) if real is not None else None
+    if real is not None:
+        log(out, f"real frames: {real.sources}, share {real.share}")
     from perception_nodes.synth import CameraModel, render_scene
     val_cam = CameraModel().scaled(*size)
     val_frames = [render_scene(VAL_SEED_BASE + i, camera=val_cam) for i in range(args.val_frames)]
@@ -393,13 +466,20 @@ def train(args: argparse.Namespace) -> int:
     cache.render_more(max(args.batch - cache.filled, 0))
     while step < args.steps and (time.monotonic() - start) < args.max_minutes * 60:
         cache.render_more(args.render_per_step)
-        idx = np.sort(rng.choice(cache.filled, size=args.batch, replace=cache.filled < args.batch))
-        x, gt, ids = to_batch(cache.images[idx], cache.depth[idx].astype(np.float32), cache.ids[idx], rng)
+        has_depth = None
+        if real_frames is None:  # the synthetic-only draws, unchanged: existing runs replay their batches
+            idx = np.sort(rng.choice(cache.filled, size=args.batch, replace=cache.filled < args.batch))
+            x, gt, ids = to_batch(cache.images[idx], cache.depth[idx].astype(np.float32), cache.ids[idx], rng)
+        else:
+            images, depth, seg_ids, synthetic = mixed_batch(cache, real_frames, args.batch, real.share, rng)
+            x, gt, ids = to_batch(images, depth, seg_ids, rng)
+            has_depth = torch.from_numpy(synthetic)
         lr = lr_at(progress_of(step, time.monotonic() - start, args), args.lr)
         for group in opt.param_groups:
             group["lr"] = lr
         outputs = model(x)
-        l_depth, l_seg = depth_loss(outputs, gt, ids, args.vehicle_depth_weight), seg_loss(outputs, ids, args.sidewalk_weight)
+        l_depth = depth_loss(outputs, gt, ids, args.vehicle_depth_weight, has_depth)
+        l_seg = seg_loss(outputs, ids, args.sidewalk_weight)
         loss = l_depth + args.seg_weight * l_seg
         if photometric is not None:
             loss = loss + args.photometric_weight * photometric(model, rng)
@@ -416,12 +496,12 @@ def train(args: argparse.Namespace) -> int:
             history.append({"step": step, **quick_val(model, val_frames, size)})
             log(out, f"val {history[-1]}")
             cache.save()
-            save_state(ckpt_path, model, opt, step, time.monotonic() - start, rng, args, history)
+            save_state(ckpt_path, model, opt, step, time.monotonic() - start, rng, args, history, record)
             last_ckpt = time.monotonic()
     elapsed = time.monotonic() - start
     history.append({"step": step, **quick_val(model, val_frames, size)})
     cache.save()
-    save_state(ckpt_path, model, opt, step, elapsed, rng, args, history)
+    save_state(ckpt_path, model, opt, step, elapsed, rng, args, history, record)
     log(out, f"stopped at step {step} after {elapsed / 60:.1f} min; val {history[-1]}")
     if args.export:
         export(out, Path(args.export), args.calibrate_frames)
@@ -467,7 +547,8 @@ def export(run_dir: Path, path: Path, calibrate_frames: int = 20) -> None:
             "input_size": size, "train_frames": min(a["cache_frames"], state["step"] * a["render_per_step"] + a["batch"]),
             "fixed_scale_factor": factor, "calibration": f"median of per-frame median(gt/pred), val scenes "
                                                         f"{VAL_SEED_BASE + 1000}..+{calibrate_frames}",
-            "args": a, "val_history": state.get("history", [])}
+            "args": a, "val_history": state.get("history", []),
+            **({"real_data": state["real_data"]} if "real_data" in state else {})}
     save_checkpoint(model.eval(), path, half=True, meta=meta)
     log(run_dir, f"exported {path} (fixed factor {factor:.4f})")
 
