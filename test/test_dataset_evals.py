@@ -204,3 +204,54 @@ def test_datasets_check_reports_an_unreadable_image(tmp_path, capsys):
     (root / "label_2" / "000000.txt").write_text("Car 0.00 0 -1.5 100.0 150.0 300.0 300.0 1.5 1.6 4.0 -2.0 1.7 15.0 -1.6\n")
     assert main(["datasets", "check", "kitti", str(root)]) == 1
     assert "000000.png: not a readable image" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------- KITTI raw depth
+
+def _kitti_raw_drive(tmp_path: Path, depth: np.ndarray, suffix: str = ".npz") -> Path:
+    drive = tmp_path / "2011_09_26" / "2011_09_26_drive_0001_sync"
+    (drive / "image_02" / "data").mkdir(parents=True)
+    (drive / "proj_depth" / "velodyne" / "image_02").mkdir(parents=True)
+    for stem in ("0000000000", "0000000001"):
+        cv2.imwrite(str(drive / "image_02" / "data" / f"{stem}.png"), np.full((40, 120, 3), 80, np.uint8))
+    np.savez(drive / "proj_depth" / "velodyne" / "image_02" / f"0000000000{suffix}", velodyne_depth=depth)
+    (tmp_path / "2011_09_26" / "calib_cam_to_cam.txt").write_text(
+        "S_rect_02: 1.242000e+03 3.750000e+02\n"
+        "P_rect_02: 7.2e+02 0 6.0e+02 4.4e+01 0 7.1e+02 1.7e+02 2.1e-01 0 0 1 2.7e-03\n")
+    return tmp_path
+
+
+def test_kitti_raw_reads_depth_and_rectified_intrinsics(tmp_path):
+    from perception_nodes.datasets import DatasetError, read_dataset
+
+    depth = np.zeros((40, 120), np.float32)
+    depth[30, 10:20] = 12.5
+    dataset = read_dataset("kitti-raw", _kitti_raw_drive(tmp_path, depth))
+    assert len(dataset) == 1 and dataset.tasks == ("depth",)
+    assert "1 of 2 image(s) have no depth file" in " ".join(dataset.notes)
+    frame = dataset.frames[0]
+    assert (frame.intrinsics.fx, frame.intrinsics.fy, frame.intrinsics.cx, frame.intrinsics.cy) == (720, 710, 600, 170)
+    assert np.array_equal(frame.depth(), depth)
+    (tmp_path / "2011_09_26" / "calib_cam_to_cam.txt").write_text("P_rect_02: 1 2 3\n")
+    with pytest.raises(DatasetError, match=r"calib_cam_to_cam.txt:1: expected 12 numbers, got 3"):
+        read_dataset("kitti-raw", tmp_path)
+
+
+def test_kitti_raw_refuses_a_bad_depth_file(tmp_path):
+    from perception_nodes.datasets import DatasetError, read_dataset
+
+    root = _kitti_raw_drive(tmp_path, np.full((40, 120), -1.0, np.float32))
+    with pytest.raises(DatasetError, match=r"0000000000.npz: depth must be finite and >= 0"):
+        read_dataset("kitti-raw", root).frames[0].depth()
+
+
+def test_depth_dataset_eval_on_real_kitti_raw(shared_dir, capsys):
+    from perception_nodes.cli import main
+
+    root = shared_dir / "realdata" / "validation" / "kitti_raw"
+    if not root.is_dir():
+        pytest.skip(f"{root} is absent")
+    assert main(["eval", "segmentation", "--dataset", "kitti-raw", str(root), "--frames", "1", "--threads", "1",
+                 "--scale-method", "ground_plane", "--camera-height-m", "1.65"]) == 0
+    out = capsys.readouterr().out
+    assert "Depth on 1 kitti-raw frames" in out and "median-scaled per frame" in out

@@ -27,15 +27,15 @@ def add_dataset_argument(parser: argparse.ArgumentParser, what: str) -> None:
                              "(formats: `perception datasets check --help`)")
 
 
-def load_dataset(args: argparse.Namespace, task: str) -> Any:
-    """The dataset of --dataset, refusing one that does not label `task` (datasets.TASKS)."""
+def load_dataset(args: argparse.Namespace, *tasks: str) -> Any:
+    """The dataset of --dataset, refusing one that labels none of `tasks` (datasets.TASKS)."""
     from perception_nodes.datasets import read_dataset
 
     format_name, path = args.dataset
     dataset = read_dataset(format_name, path)
-    if task not in dataset.tasks:
+    if not set(tasks) & set(dataset.tasks):
         raise ValueError(f"{path}: a {format_name} dataset labels {', '.join(dataset.tasks) or 'nothing'}, "
-                         f"not {task}")
+                         f"not {' or '.join(tasks)}")
     if not dataset.frames:
         raise ValueError(f"{path}: no labelled frames found in this {format_name} dataset")
     for note in dataset.notes:
@@ -60,9 +60,10 @@ def describe_dataset(dataset: Any, images: int | None = None) -> dict:
         try:
             shape = frame.image().shape
             sizes[f"{shape[1]}x{shape[0]}"] += 1
-            mask = frame.class_ids()
-            if mask is not None and mask.shape != shape[:2]:
-                problems.append(f"{frame.name}: mask {mask.shape[1]}x{mask.shape[0]} vs image {shape[1]}x{shape[0]}")
+            for what, label in (("mask", frame.class_ids()), ("depth", frame.depth())):
+                if label is not None and label.shape != shape[:2]:
+                    problems.append(f"{frame.name}: {what} {label.shape[1]}x{label.shape[0]} vs image "
+                                    f"{shape[1]}x{shape[0]}")
         except ValueError as error:  # DatasetError: an unreadable image or mask, named
             problems.append(str(error))
     return {"format": dataset.format, "root": str(dataset.root), "frames": len(dataset.frames),

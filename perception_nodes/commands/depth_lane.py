@@ -19,7 +19,14 @@ def register(groups: dict[str, Any]) -> None:
     ev.add_argument("--seed", type=int, default=DEFAULT_TEST_SEED, help="first scene seed (test split by default)")
     ev.add_argument("--frames", type=int, default=None,
                     help="scenes to score (default 50; with --dataset: every labelled frame)")
-    add_dataset_argument(ev, "road / sidewalk IoU and Cityscapes' per-class IoU")
+    add_dataset_argument(ev, "road / sidewalk IoU and Cityscapes' per-class IoU (segmentation labels), metric depth "
+                             "AbsRel (depth labels: kitti-raw)")
+    ev.add_argument("--scale-method", choices=("fixed", "ground_plane"), default=None,
+                    help="with --dataset: SGDepth's metric scale (default: config/sgdepth_node.yaml's; the synthetic "
+                         "eval reports both)")
+    ev.add_argument("--camera-height-m", type=float, default=None,
+                    help="with --dataset: camera height above the road for the ground-plane scale (default: "
+                         "config/sgdepth_node.yaml's; KITTI's camera: 1.65)")
     ev.add_argument("--weights", default="", help="SGDepth weights (default: the bundled file)")
     ev.add_argument("--lane-weights", default="", help="PINet weights for the lane part (default: bundled)")
     ev.add_argument("--no-lanes", action="store_true", help="skip the lane part")
@@ -66,9 +73,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from perception_nodes.nodes.common import defaults_with_flags
 
     start = time.monotonic()
-    cfg = pipeline_config(defaults_with_flags("sgdepth_node", args), scale_method="fixed")
     if args.dataset is not None:
-        return _eval_dataset(args, cfg)
+        return _eval_dataset(args, pipeline_config(defaults_with_flags("sgdepth_node", args)))
+    cfg = pipeline_config(defaults_with_flags("sgdepth_node", args), scale_method="fixed")
     args.frames = 50 if args.frames is None else args.frames
     figures = evaluate_depth_seg(args.seed, args.frames, args.weights or None, threads=args.threads, progress=True,
                                  cfg=cfg)
@@ -108,9 +115,11 @@ def _eval_dataset(args: argparse.Namespace, cfg) -> int:
     from perception_nodes.depth.evaluate import evaluate_segmentation_dataset
     from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline
 
-    dataset = load_dataset(args, "segmentation")
+    dataset = load_dataset(args, "segmentation", "depth")
     torch.set_num_threads(args.threads)
     pipeline = DepthSegPipeline.from_weights(args.weights or DEFAULT_WEIGHTS, cfg)
+    if "segmentation" not in dataset.tasks:
+        return _eval_depth_dataset(args, pipeline, dataset)
     figures = evaluate_segmentation_dataset(pipeline, dataset, args.frames, progress=True)
     report.print_table(f"Segmentation on {figures['frames']} {dataset.format} frames of {dataset.root} (labelled "
                        f"pixels only; sidewalk: the {figures['sidewalk_frames']} frames with one, "
@@ -123,6 +132,21 @@ def _eval_dataset(args: argparse.Namespace, cfg) -> int:
                        f"{len(figures['classes_present'])} classes the labels have: "
                        f"{figures['mean_iou_present_classes']:.3f})", ["class", "IoU"],
                        [[name, figures["class_iou"][name]] for name in figures["classes_present"]])
+    report.write_json(args.json, figures)
+    return 0
+
+
+def _eval_depth_dataset(args: argparse.Namespace, pipeline, dataset) -> int:
+    from perception_nodes import report
+    from perception_nodes.depth.evaluate import evaluate_depth_dataset
+
+    figures = evaluate_depth_dataset(pipeline, dataset, args.frames, progress=True)
+    report.print_table(f"Depth on {figures['frames']} {dataset.format} frames of {dataset.root} (LiDAR pixels "
+                       f"<= 80 m in the Garg crop; scale {figures['scale_method']}, camera height "
+                       f"{figures['camera_height_m']:g} m)", ["", "AbsRel", "delta<1.25"], [
+        ["metric (as the node publishes it)", figures["depth_absrel"], figures["depth_delta"]],
+        [f"median-scaled per frame (true / predicted x{figures['median_gt_over_pred']:.2f})",
+         figures["median_scaled_absrel"], figures["median_scaled_delta"]]])
     report.write_json(args.json, figures)
     return 0
 

@@ -16,6 +16,8 @@ from perception_nodes.datasets.types import (DONT_CARE, OTHER_CLASS, TASKS, BoxL
 FORMATS: dict[str, tuple[str, str, str]] = {
     "kitti": ("kitti", "read", "KITTI object: image_2/, label_2/, calib/ (2D boxes, truncation / occlusion, "
                                "3D distance)"),
+    "kitti-raw": ("kitti_raw", "read", "KITTI raw drives with projected LiDAR depth (proj_depth/velodyne .npz or "
+                                       "depth-completion PNG), intrinsics from cam.txt / calib_cam_to_cam.txt"),
     "bdd100k": ("bdd100k", "read", "BDD100K detection JSON (boxes, traffic-light colour, occluded / truncated)"),
     "bdd100k-drivable": ("bdd100k", "read_drivable", "BDD100K drivable-area masks"),
     "coco": ("coco", "read", "COCO detection JSON"),

@@ -235,6 +235,54 @@ def evaluate_segmentation_dataset(pipeline, dataset, frames: int | None = None, 
     return out
 
 
+GARG_CROP = (0.40810811, 0.99189189, 0.03594771, 0.96405229)  # rows, cols kept (KITTI Eigen-split convention)
+
+
+def evaluate_depth_dataset(pipeline, dataset, frames: int | None = None, progress: bool = False) -> dict:
+    """Metric depth against a real dataset's sparse depth (KITTI raw's projected LiDAR).
+
+    Per frame, as the synthetic eval: prediction upsampled in disparity to the label's size, pixels with a
+    measurement (0 < depth <= 80 m) inside the Garg crop (KITTI's customary crop, which drops the sky
+    and the car's hood), AbsRel and delta < 1.25 of the metric prediction (no median scaling: our depth is
+    meant to be metric), then the same after a per-frame median scaling (the monocular protocol), which
+    tells the scale error from the shape error. The frame's intrinsics go to the ground-plane scale.
+    """
+    from perception_nodes.depth.scale import Intrinsics
+
+    labelled = [f for f in dataset.frames if f.depth_reader is not None][:frames]
+    acc = _Accumulator()
+    for k, frame in enumerate(labelled):
+        image, truth = frame.image(), frame.depth()
+        size = (image.shape[1], image.shape[0])
+        if truth.shape != image.shape[:2]:
+            raise ValueError(f"{frame.name}: depth {truth.shape[1]}x{truth.shape[0]} is not the image's "
+                             f"{size[0]}x{size[1]}")
+        own = frame.intrinsics
+        result = pipeline(image, intrinsics=Intrinsics(own.fx, own.fy, own.cx, own.cy, *size) if own else None)
+        pred = upsample_depth(result.depth, size)
+        h, w = truth.shape
+        crop = np.zeros_like(truth, bool)
+        crop[int(GARG_CROP[0] * h):int(GARG_CROP[1] * h), int(GARG_CROP[2] * w):int(GARG_CROP[3] * w)] = True
+        gt = np.where(crop & (truth > 0), truth, np.nan)
+        absrel, delta, n = depth_errors(pred, gt)
+        valid = np.isfinite(gt) & (gt <= MAX_EVAL_DEPTH)
+        ratio = float(np.median(gt[valid] / pred[valid])) if valid.any() else float("nan")
+        acc.add("absrel", absrel)
+        acc.add("delta", delta)
+        acc.add("median_ratio", ratio)
+        acc.add("pixels", n)
+        scaled_absrel, scaled_delta, _ = depth_errors(pred * ratio, gt)
+        acc.add("scaled_absrel", scaled_absrel)
+        acc.add("scaled_delta", scaled_delta)
+        if progress:
+            print(f"  {k + 1}/{len(labelled)} frames: AbsRel {acc.mean('absrel'):.3f}", flush=True)
+    return {"dataset": dataset.format, "root": str(dataset.root), "frames": len(labelled),
+            "scale_method": pipeline.cfg.scale_method, "camera_height_m": pipeline.cfg.camera_height_m,
+            "depth_absrel": acc.mean("absrel"), "depth_delta": acc.mean("delta"),
+            "median_scaled_absrel": acc.mean("scaled_absrel"), "median_scaled_delta": acc.mean("scaled_delta"),
+            "median_gt_over_pred": acc.mean("median_ratio"), "pixels_per_frame": acc.mean("pixels")}
+
+
 def calibrate_fixed_factor(pipeline, seed: int, frames: int) -> float:
     """Median over frames of median(gt / relative prediction): the one constant for 'fixed' scaling."""
     from perception_nodes.synth import CameraModel, render_scene
