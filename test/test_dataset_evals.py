@@ -255,3 +255,24 @@ def test_depth_dataset_eval_on_real_kitti_raw(shared_dir, capsys):
                  "--scale-method", "ground_plane", "--camera-height-m", "1.65"]) == 0
     out = capsys.readouterr().out
     assert "Depth on 1 kitti-raw frames" in out and "median-scaled per frame" in out
+
+
+@pytest.mark.parametrize("size", [(1242, 375), (1640, 590), (2048, 1024)])  # KITTI, CULane, Cityscapes
+def test_every_pipeline_takes_the_real_datasets_image_sizes(size):
+    import torch
+
+    from perception_nodes.depth.pipeline import DepthSegPipeline
+    from perception_nodes.detection.detector import pipeline_from_params
+    from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS
+    from perception_nodes.lanes.pipeline import LaneDetector
+    from perception_nodes.nodes.common import load_defaults
+
+    torch.set_num_threads(1)
+    image = np.random.default_rng(0).integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)
+    depth = DepthSegPipeline.from_weights()(image)
+    assert depth.depth.shape[1] / depth.depth.shape[0] == pytest.approx(size[0] / size[1], rel=0.05)
+    lanes = LaneDetector.from_weights(str(BUNDLED_WEIGHTS)).detect(image, depth.class_ids)
+    assert lanes.roi.mask.shape == (size[1], size[0])
+    detector, _ = pipeline_from_params(load_defaults("detection_node"))
+    dets = detector(image)
+    assert len(dets.boxes) == 0 or (dets.boxes[:, 2].max() <= size[0] + 1 and dets.boxes[:, 3].max() <= size[1] + 1)
