@@ -276,3 +276,24 @@ def test_every_pipeline_takes_the_real_datasets_image_sizes(size):
     detector, _ = pipeline_from_params(load_defaults("detection_node"))
     dets = detector(image)
     assert len(dets.boxes) == 0 or (dets.boxes[:, 2].max() <= size[0] + 1 and dets.boxes[:, 3].max() <= size[1] + 1)
+
+
+def test_eval_lane_cli_on_a_culane_folder(tmp_path, capsys):
+    import json
+
+    from perception_nodes.cli import main
+
+    folder = tmp_path / "CULane" / "driver_00" / "clip"
+    folder.mkdir(parents=True)
+    image = np.full((590, 1640, 3), 70, np.uint8)
+    for x0, x1 in ((300, 760), (1340, 880)):  # two white lane lines converging to the horizon
+        cv2.line(image, (x0, 589), (x1, 300), (255, 255, 255), 12)
+    cv2.imwrite(str(folder / "00000.jpg"), image)
+    (folder / "00000.lines.txt").write_text("300 589 760 300 \n1340 589 880 300 \n")
+    assert main(["eval", "lane", "--dataset", "culane", str(tmp_path / "CULane"), "--roi", "static",
+                 "--json", str(tmp_path / "l.json")]) == 0
+    assert "lanes on 1 culane frames" in capsys.readouterr().out
+    figures = json.loads((tmp_path / "l.json").read_text())
+    assert figures["frames"] == 1 and set(figures["culane"]) >= {"precision", "recall", "f1"}
+    assert main(["eval", "lane", "--dataset", "culane", str(tmp_path / "CULane"), "--roi", "gt"]) == 2
+    assert "--roi gt needs the synthetic world's road mask" in capsys.readouterr().err
