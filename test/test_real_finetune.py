@@ -85,7 +85,7 @@ def test_a_spec_lists_formats_and_absolute_paths(tmp_path: Path, monkeypatch) ->
 @pytest.mark.parametrize("text, message", [
     ("", "--data is empty"), ("   ", "--data is empty"),
     ("kitti", "expected FORMAT:PATH"), ("kitti:", "expected FORMAT:PATH"), ("kitti:/a,,camvid:/b", "expected"),
-    ("nope:/tmp", "unknown format 'nope' (known: kitti, bdd100k, bdd100k-drivable, coco, yolo"),
+    ("nope:/tmp", "unknown format 'nope' (known: kitti, kitti-raw, bdd100k, bdd100k-drivable, coco, yolo"),
     ("kitti:/no/such/folder", "/no/such/folder does not exist (expected a kitti dataset)"),
 ])
 def test_a_bad_spec_is_refused_clearly(text: str, message: str) -> None:
