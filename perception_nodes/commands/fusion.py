@@ -111,7 +111,6 @@ def _eval_distance_dataset(args: argparse.Namespace) -> int:
 
     from perception_nodes.commands.datasets import load_dataset
     from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
-    from perception_nodes.depth.scale import Intrinsics
     from perception_nodes.fusion.evaluate import evaluate_distance_dataset, variant_name, variants
     from perception_nodes.nodes.common import load_defaults
     from perception_nodes.nodes.distance_node import fusion_config
@@ -127,8 +126,7 @@ def _eval_distance_dataset(args: argparse.Namespace) -> int:
     pipeline = DepthSegPipeline.from_weights(weights, cfg)
 
     def source(image, frame):
-        k = frame.intrinsics
-        own = Intrinsics(k.fx, k.fy, k.cx, k.cy, image.shape[1], image.shape[0]) if k else None
+        own = frame.intrinsics.for_image(image.shape[1], image.shape[0]) if frame.intrinsics else None
         out = pipeline(image, intrinsics=own)
         return out.depth, out.class_ids
 

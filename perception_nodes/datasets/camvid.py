@@ -30,7 +30,7 @@ import numpy as np
 
 from perception_nodes.classes import CITYSCAPES_TRAIN_IDS, UNLABELLED
 from perception_nodes.datasets.cityscapes import read_label_png
-from perception_nodes.datasets.types import Dataset, DatasetError, LabelledFrame
+from perception_nodes.datasets.types import Dataset, DatasetError, LabelledFrame, resolve_list_file
 
 SEGNET_CLASSES = ("Sky", "Building", "Pole", "Road", "Pavement", "Tree", "SignSymbol", "Fence", "Car",
                   "Pedestrian", "Bicyclist", "Unlabelled")
@@ -70,7 +70,7 @@ def read(path: Path, split: str = "train", list_file: str | Path | None = None, 
         if unlabelled:
             notes.append(f"{unlabelled} image(s) in {split}/ without a mask in {split}annot/: not frames")
     else:
-        list_path = _list_path(root, Path(list_file))
+        list_path = resolve_list_file(root, list_file)
         pairs = _listed(root, list_path)
         notes = [f"frames from the list file {list_path}"]
     notes.append("CamVid has no camera intrinsics: intrinsics None")
@@ -91,14 +91,6 @@ def _split_pairs(root: Path, split: str) -> list[tuple[Path, Path]]:
             raise DatasetError(mask, f"its image {image} does not exist")
         pairs.append((image, mask))
     return pairs
-
-
-def _list_path(root: Path, list_file: Path) -> Path:
-    if not list_file.is_absolute() and (root / list_file).is_file():
-        return root / list_file
-    if not list_file.is_file():
-        raise DatasetError(list_file, f"list file does not exist (nor under {root})")
-    return list_file
 
 
 def _under_root(root: Path, listed: str) -> Path:

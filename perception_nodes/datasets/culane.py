@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from perception_nodes.datasets.types import Dataset, DatasetError, LabelledFrame
+from perception_nodes.datasets.types import Dataset, DatasetError, LabelledFrame, resolve_list_file
 
 CLASS_MAP: dict[str, str] = {"lane": "lane"}
 LABEL_SUFFIX = ".lines.txt"
@@ -47,7 +47,7 @@ def read(path: Path, list_file: str | Path | None = None, **options: Any) -> Dat
     if list_file is None:
         pairs = [(label, _image_of(label)) for label in sorted(root.rglob("*" + LABEL_SUFFIX))]
     else:
-        list_path = _list_path(root, Path(list_file))
+        list_path = resolve_list_file(root, list_file)
         pairs = _listed(root, list_path)
         notes.append(f"frames restricted to the {len(pairs)} image(s) listed in {list_path}")
     frames = [_frame(root, label, image) for label, image in pairs]
@@ -87,15 +87,6 @@ def _image_of(label: Path) -> Path:
             return image
     raise DatasetError(label, f"its image {label.with_name(stem + IMAGE_SUFFIXES[0])} does not exist "
                               f"(expected {stem}.jpg or {stem}.png beside it)")
-
-
-def _list_path(root: Path, list_file: Path) -> Path:
-    """A relative list file is looked up under the root first (CULane's own list/ folder)."""
-    if not list_file.is_absolute() and (root / list_file).is_file():
-        return root / list_file
-    if not list_file.is_file():
-        raise DatasetError(list_file, f"list file does not exist (nor under {root})")
-    return list_file
 
 
 def _listed(root: Path, list_path: Path) -> list[tuple[Path, Path]]:

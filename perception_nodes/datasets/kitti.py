@@ -48,7 +48,8 @@ from typing import Sequence
 import numpy as np
 
 from perception_nodes import classes
-from perception_nodes.datasets.types import DONT_CARE, BoxLabel, Dataset, DatasetError, Intrinsics, LabelledFrame
+from perception_nodes.datasets.types import (DONT_CARE, BoxLabel, Dataset, DatasetError, Intrinsics, LabelledFrame,
+                                             finite_number)
 
 CLASS_MAP: dict[str, str] = {
     "Car": "vehicle", "Van": "vehicle", "Truck": "vehicle", "Pedestrian": "pedestrian",
@@ -90,16 +91,7 @@ def nearest_face_centre(location_xyz: Sequence[float], dimensions_hwl: Sequence[
 
 
 def _numbers(path: Path, lineno: int, fields: list[str]) -> list[float]:
-    values = []
-    for k, text in enumerate(fields[1:], 1):
-        try:
-            value = float(text)
-        except ValueError:
-            value = math.nan
-        if not math.isfinite(value):
-            raise DatasetError(path, f"field {k + 1} ({_FIELDS[k]}) is '{text}', expected a finite number", lineno)
-        values.append(value)
-    return values
+    return [finite_number(path, lineno, text, f"field {k + 1} ({_FIELDS[k]})") for k, text in enumerate(fields[1:], 1)]
 
 
 def parse_label_line(path: Path, lineno: int, text: str) -> BoxLabel:

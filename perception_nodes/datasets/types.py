@@ -38,8 +38,32 @@ class Intrinsics:
     cx: float
     cy: float
 
-    def scaled(self, sx: float, sy: float) -> "Intrinsics":
-        return Intrinsics(self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy)
+    def for_image(self, width: int, height: int):
+        """The same camera as depth.scale.Intrinsics (which also knows the image size), as the pipelines take it."""
+        from perception_nodes.depth.scale import Intrinsics as SizedIntrinsics
+
+        return SizedIntrinsics(self.fx, self.fy, self.cx, self.cy, int(width), int(height))
+
+
+def finite_number(path: Path, line: int, text: str, what: str) -> float:
+    """`text` as a finite float, else a DatasetError naming the file, the line and the field (`what`)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise DatasetError(path, f"{what} is '{text}', expected a finite number", line)
+    return value
+
+
+def resolve_list_file(root: Path, list_file: Path | str) -> Path:
+    """A split / list file: a relative one is looked up under the dataset root first (CULane's list/)."""
+    list_file = Path(list_file)
+    if not list_file.is_absolute() and (root / list_file).is_file():
+        return root / list_file
+    if not list_file.is_file():
+        raise DatasetError(list_file, f"list file does not exist (nor under {root})")
+    return list_file
 
 
 @dataclass

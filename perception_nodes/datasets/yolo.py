@@ -20,12 +20,11 @@ is dropped (""), counted in notes. Light colours are LIGHT_UNKNOWN (YOLO labels 
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 from perception_nodes import classes
 from perception_nodes.datasets import coco
-from perception_nodes.datasets.types import BoxLabel, Dataset, DatasetError, LabelledFrame
+from perception_nodes.datasets.types import BoxLabel, Dataset, DatasetError, LabelledFrame, finite_number
 
 CLASS_MAP: dict[str, str] = {**coco.CLASS_MAP, **{name: name for name in classes.ALL_CLASSES}}
 KINDS: dict[str, str] = {**coco.KINDS, "vehicle": "vehicle", "pedestrian": "person", "traffic_light": "traffic_light",
@@ -112,13 +111,7 @@ def label_path_of(image_path: Path) -> Path:
 
 
 def _number(path: Path, lineno: int, k: int, text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not math.isfinite(value):
-        raise DatasetError(path, f"field {k + 1} ({_FIELDS[k]}) is '{text}', expected a number", lineno)
-    return value
+    return finite_number(path, lineno, text, f"field {k + 1} ({_FIELDS[k]})")
 
 
 def parse_line(path: Path, lineno: int, text: str, names: dict[int, str], size: tuple[int, int]

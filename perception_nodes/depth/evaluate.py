@@ -200,7 +200,6 @@ def evaluate_segmentation_dataset(pipeline, dataset, frames: int | None = None, 
     has them, go to the depth scale.
     """
     from perception_nodes.classes import CITYSCAPES_TRAIN_IDS
-    from perception_nodes.depth.scale import Intrinsics
 
     labelled = [f for f in dataset.frames if f.class_ids_reader is not None][:frames]
     acc = _Accumulator()
@@ -211,9 +210,7 @@ def evaluate_segmentation_dataset(pipeline, dataset, frames: int | None = None, 
         if truth.shape != image.shape[:2]:
             raise ValueError(f"{frame.name}: label {truth.shape[1]}x{truth.shape[0]} is not the image's "
                              f"{size[0]}x{size[1]}")
-        k_frame = frame.intrinsics
-        intrinsics = (Intrinsics(k_frame.fx, k_frame.fy, k_frame.cx, k_frame.cy, *size) if k_frame else None)
-        result = pipeline(image, intrinsics=intrinsics)
+        result = pipeline(image, intrinsics=frame.intrinsics.for_image(*size) if frame.intrinsics else None)
         _score_masks(acc, result, truth, size, valid=truth != 255)
         confusion += confusion_matrix(cv2.resize(result.class_ids, size, interpolation=cv2.INTER_NEAREST), truth)
         acc.add("ms", result.processing_ms)
@@ -247,8 +244,6 @@ def evaluate_depth_dataset(pipeline, dataset, frames: int | None = None, progres
     meant to be metric), then the same after a per-frame median scaling (the monocular protocol), which
     tells the scale error from the shape error. The frame's intrinsics go to the ground-plane scale.
     """
-    from perception_nodes.depth.scale import Intrinsics
-
     labelled = [f for f in dataset.frames if f.depth_reader is not None][:frames]
     acc = _Accumulator()
     for k, frame in enumerate(labelled):
@@ -257,8 +252,7 @@ def evaluate_depth_dataset(pipeline, dataset, frames: int | None = None, progres
         if truth.shape != image.shape[:2]:
             raise ValueError(f"{frame.name}: depth {truth.shape[1]}x{truth.shape[0]} is not the image's "
                              f"{size[0]}x{size[1]}")
-        own = frame.intrinsics
-        result = pipeline(image, intrinsics=Intrinsics(own.fx, own.fy, own.cx, own.cy, *size) if own else None)
+        result = pipeline(image, intrinsics=frame.intrinsics.for_image(*size) if frame.intrinsics else None)
         pred = upsample_depth(result.depth, size)
         h, w = truth.shape
         crop = np.zeros_like(truth, bool)
