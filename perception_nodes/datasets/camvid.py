@@ -30,7 +30,7 @@ import numpy as np
 
 from perception_nodes.classes import CITYSCAPES_TRAIN_IDS, UNLABELLED
 from perception_nodes.datasets.cityscapes import read_label_png
-from perception_nodes.datasets.types import Dataset, DatasetError, LabelledFrame, resolve_list_file
+from perception_nodes.datasets.types import Dataset, DatasetError, LabelledFrame, resolve_list_file, token_lines
 
 SEGNET_CLASSES = ("Sky", "Building", "Pole", "Road", "Pavement", "Tree", "SignSymbol", "Fence", "Car",
                   "Pedestrian", "Bicyclist", "Unlabelled")
@@ -102,10 +102,7 @@ def _under_root(root: Path, listed: str) -> Path:
 
 def _listed(root: Path, list_path: Path) -> list[tuple[Path, Path]]:
     pairs = []
-    for line_no, text in enumerate(list_path.read_text().splitlines(), start=1):
-        tokens = text.split()
-        if not tokens:
-            continue
+    for line_no, tokens in token_lines(list_path):
         if len(tokens) != 2:
             raise DatasetError(list_path, f"{len(tokens)} path(s) (expected 'image_path mask_path')", line_no)
         image, mask = (_under_root(root, token) for token in tokens)

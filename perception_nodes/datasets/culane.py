@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from perception_nodes.datasets.types import Dataset, DatasetError, LabelledFrame, resolve_list_file
+from perception_nodes.datasets.types import Dataset, DatasetError, LabelledFrame, resolve_list_file, token_lines
 
 CLASS_MAP: dict[str, str] = {"lane": "lane"}
 LABEL_SUFFIX = ".lines.txt"
@@ -91,10 +91,7 @@ def _image_of(label: Path) -> Path:
 
 def _listed(root: Path, list_path: Path) -> list[tuple[Path, Path]]:
     pairs = []
-    for line_no, text in enumerate(list_path.read_text().splitlines(), start=1):
-        tokens = text.split()
-        if not tokens:
-            continue
+    for line_no, tokens in token_lines(list_path):
         image = root / tokens[0].lstrip("/")
         if image.suffix.lower() not in IMAGE_SUFFIXES:
             raise DatasetError(list_path, f"'{tokens[0]}' is not an image path (expected .jpg / .png)", line_no)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -54,6 +54,14 @@ def finite_number(path: Path, line: int, text: str, what: str) -> float:
     if not math.isfinite(value):
         raise DatasetError(path, f"{what} is '{text}', expected a finite number", line)
     return value
+
+
+def token_lines(path: Path) -> Iterator[tuple[int, list[str]]]:
+    """(1-based line number, whitespace-separated tokens) of each non-blank line of a list file."""
+    for line_no, text in enumerate(path.read_text().splitlines(), start=1):
+        tokens = text.split()
+        if tokens:
+            yield line_no, tokens
 
 
 def resolve_list_file(root: Path, list_file: Path | str) -> Path:
@@ -117,6 +125,14 @@ class LabelledFrame:
             raise DatasetError(self.image_path, "not a readable image (expected PNG / JPEG)")
         return image
 
+    def labelled_for(self, task: str) -> bool:
+        """Whether the frame carries labels for `task` (TASKS; an empty list of objects or lanes is a label)."""
+        readers = {"detection": self.objects, "distance": self.objects, "lanes": self.lanes,
+                   "segmentation": self.class_ids_reader, "depth": self.depth_reader}
+        if task not in readers:
+            raise ValueError(f"unknown task '{task}' (expected one of {', '.join(TASKS)})")
+        return readers[task] is not None
+
     def class_ids(self) -> np.ndarray | None:
         return None if self.class_ids_reader is None else self.class_ids_reader()
 
@@ -136,3 +152,7 @@ class Dataset:
 
     def __len__(self) -> int:
         return len(self.frames)
+
+    def labelled(self, task: str, limit: int | None = None) -> list[LabelledFrame]:
+        """The frames labelled for `task`, the first `limit` of them (all when None)."""
+        return [f for f in self.frames if f.labelled_for(task)][:limit]

@@ -10,7 +10,7 @@ has a sidewalk (the others are scored separately: share with no sidewalk predict
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Callable, Iterator
 
 import cv2
 import numpy as np
@@ -164,6 +164,21 @@ def _summary(acc: _Accumulator, seed: int, frames: int, fitted: int, fixed_facto
     return out
 
 
+def _run_on_labels(pipeline, frames: list, what: str) -> Iterator[tuple]:
+    """(frame, its label, (width, height), pipeline output) per frame: the label is the frame's class ids
+    (what "label") or depth (what "depth"), which must be the image's size; the frame's own intrinsics,
+    where it has them, go to the depth scale."""
+    for frame in frames:
+        image = frame.image()
+        truth = frame.class_ids() if what == "label" else frame.depth()
+        size = (image.shape[1], image.shape[0])
+        if truth.shape != image.shape[:2]:
+            raise ValueError(f"{frame.name}: {what} {truth.shape[1]}x{truth.shape[0]} is not the image's "
+                             f"{size[0]}x{size[1]}")
+        yield frame, truth, size, pipeline(image, intrinsics=frame.intrinsics.for_image(*size) if frame.intrinsics
+                                           else None)
+
+
 CITYSCAPES_CLASSES = 19  # train ids 0..18; the network's 20th channel is unused
 
 
@@ -201,16 +216,10 @@ def evaluate_segmentation_dataset(pipeline, dataset, frames: int | None = None, 
     """
     from perception_nodes.classes import CITYSCAPES_TRAIN_IDS
 
-    labelled = [f for f in dataset.frames if f.class_ids_reader is not None][:frames]
+    labelled = dataset.labelled("segmentation", frames)
     acc = _Accumulator()
     confusion = np.zeros((CITYSCAPES_CLASSES + 1, CITYSCAPES_CLASSES + 1), np.int64)
-    for k, frame in enumerate(labelled):
-        image, truth = frame.image(), frame.class_ids()
-        size = (image.shape[1], image.shape[0])
-        if truth.shape != image.shape[:2]:
-            raise ValueError(f"{frame.name}: label {truth.shape[1]}x{truth.shape[0]} is not the image's "
-                             f"{size[0]}x{size[1]}")
-        result = pipeline(image, intrinsics=frame.intrinsics.for_image(*size) if frame.intrinsics else None)
+    for k, (frame, truth, size, result) in enumerate(_run_on_labels(pipeline, labelled, "label")):
         _score_masks(acc, result, truth, size, valid=truth != 255)
         confusion += confusion_matrix(cv2.resize(result.class_ids, size, interpolation=cv2.INTER_NEAREST), truth)
         acc.add("ms", result.processing_ms)
@@ -244,15 +253,9 @@ def evaluate_depth_dataset(pipeline, dataset, frames: int | None = None, progres
     meant to be metric), then the same after a per-frame median scaling (the monocular protocol), which
     tells the scale error from the shape error. The frame's intrinsics go to the ground-plane scale.
     """
-    labelled = [f for f in dataset.frames if f.depth_reader is not None][:frames]
+    labelled = dataset.labelled("depth", frames)
     acc = _Accumulator()
-    for k, frame in enumerate(labelled):
-        image, truth = frame.image(), frame.depth()
-        size = (image.shape[1], image.shape[0])
-        if truth.shape != image.shape[:2]:
-            raise ValueError(f"{frame.name}: depth {truth.shape[1]}x{truth.shape[0]} is not the image's "
-                             f"{size[0]}x{size[1]}")
-        result = pipeline(image, intrinsics=frame.intrinsics.for_image(*size) if frame.intrinsics else None)
+    for k, (frame, truth, size, result) in enumerate(_run_on_labels(pipeline, labelled, "depth")):
         pred = upsample_depth(result.depth, size)
         h, w = truth.shape
         crop = np.zeros_like(truth, bool)

@@ -271,7 +271,7 @@ def evaluate_detection_dataset(pipeline: Callable, dataset: Any, frames: int | N
     ignored by the same rule as the synthetic eval. figures["raw"] keeps every frame's predictions
     (boxes, scores, categories) for a benchmark's own metric (KITTI AP).
     """
-    labelled = [f for f in dataset.frames if f.objects is not None][:frames]
+    labelled = dataset.labelled("detection", frames)
     scored = set(labelled_rows(dataset))
     rows, per_class, times, error_list, raw, unscored = [], [], [], [], [], 0
     for k, frame in enumerate(labelled):

@@ -94,7 +94,7 @@ def evaluate_distance_dataset(dataset, source: Callable, frames: int | None = No
     the paper's area rule applies, scaled to the image's pixel count.
     """
     scores = {v[0]: Scores() for v in variants()}
-    labelled = [f for f in dataset.frames if f.objects is not None][:frames]
+    labelled = dataset.labelled("distance", frames)
     for frame in labelled:
         image = frame.image()
         view = SimpleNamespace(image=image, objects=[o for o in frame.objects if not o.dont_care])

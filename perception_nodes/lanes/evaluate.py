@@ -111,7 +111,7 @@ def evaluate_lanes_dataset(detector, dataset, frames: int | None = None,
     from perception_nodes.lanes.benchmarks import culane_scores, tusimple_scores
     from perception_nodes.lanes.ego import ego_lane
 
-    labelled = [f for f in dataset.frames if f.lanes is not None][:frames]
+    labelled = dataset.labelled("lanes", frames)
     ious, culane, tusimple, ms = [], [], [], []
     for k, frame in enumerate(labelled):
         image = frame.image()

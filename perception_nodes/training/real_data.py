@@ -79,17 +79,6 @@ def format_spec(specs: Sequence[tuple[str, Path | str]]) -> str:
 
 
 # ----------------------------------------------------------------------------- reading
-def labelled_for(frame: LabelledFrame, task: str) -> bool:
-    """Whether the frame carries labels for the task (an empty list of objects or lanes is a label)."""
-    if task == "detection":
-        return frame.objects is not None
-    if task == "lanes":
-        return frame.lanes is not None
-    if task == "segmentation":
-        return frame.class_ids_reader is not None
-    raise ValueError(f"unknown task '{task}' (expected one of {', '.join(REAL_TASKS)})")
-
-
 def _labels_what(dataset: Any) -> str:
     """What a dataset labels, in words: its tasks, and for detection the classes of ours it maps to."""
     tasks = ", ".join(dataset.tasks) or "nothing"
@@ -108,7 +97,7 @@ def load_real(specs: Sequence[tuple[str, Path]], task: str) -> tuple[list[Labell
     sources: list[dict[str, Any]] = []
     for format_name, path in specs:
         dataset = read_dataset(format_name, path)
-        kept = [frame for frame in dataset.frames if labelled_for(frame, task)]
+        kept = dataset.labelled(task)
         if not kept:
             raise ValueError(f"--data {format_name}:{path} labels no frames for {task}: it labels "
                              f"{_labels_what(dataset)} ({len(dataset)} frames)")
