@@ -19,13 +19,18 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
+from perception_nodes.bag.footage import (
+    IMAGE_TOPIC,
+    INFO_TOPIC,
+    START_NS,
+    camera_info_message,
+    header_message,
+)
 from perception_nodes.bag.types import typestore
-from perception_nodes.classes import CATEGORY_VEHICLE, ROAD, SIDEWALK
 from perception_nodes.bag.writer import BagWriter
+from perception_nodes.classes import CATEGORY_VEHICLE, ROAD, SIDEWALK
+from perception_nodes.core.frame_sources import Intrinsics
 
-IMAGE_TOPIC = "/camera/image_raw/compressed"
-INFO_TOPIC = "/camera/camera_info"
-START_NS = 1_767_225_600 * 1_000_000_000  # 2026-01-01T00:00:00Z: fixed, so the bag is reproducible
 CANDIDATES_PER_SEGMENT = 40
 PREVIEW_SAMPLES = 8
 TOO_CLOSE_M = 6.0  # a vehicle nearer than this in front of the camera looks like a crash
@@ -170,22 +175,6 @@ def ground_truth_path(bag: str | Path) -> Path:
 
 
 # -- writing ---------------------------------------------------------------------------------
-def _camera_info(camera: Any, header: Any) -> Any:
-    types = typestore().types
-    k = np.array([camera.fx, 0, camera.cx, 0, camera.fy, camera.cy, 0, 0, 1], np.float64)
-    p = np.array([camera.fx, 0, camera.cx, 0, 0, camera.fy, camera.cy, 0, 0, 0, 1, 0], np.float64)
-    roi = types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
-    return types["sensor_msgs/msg/CameraInfo"](
-        header=header, height=camera.height, width=camera.width, distortion_model="plumb_bob",
-        d=np.zeros(5), k=k, r=np.eye(3).ravel(), p=p, binning_x=0, binning_y=0, roi=roi)
-
-
-def _header(stamp_ns: int) -> Any:
-    types = typestore().types
-    stamp = types["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
-    return types["std_msgs/msg/Header"](stamp=stamp, frame_id="camera")
-
-
 def write_demo_bag(out: str | Path, seconds: float, seed: int, fps: float = 10.0, quality: int = 75,
                    overwrite: bool = False, log: Callable[[str], None] = print, camera: Any = None,
                    candidates: int = CANDIDATES_PER_SEGMENT) -> dict[str, Any]:
@@ -200,6 +189,7 @@ def write_demo_bag(out: str | Path, seconds: float, seed: int, fps: float = 10.0
     per_segment = max(1, int(round(seconds * fps / n_segments)))
     segments = choose_segments(seed, per_segment, fps, log, candidates)
     camera = camera or CameraModel()
+    intrinsics = Intrinsics.from_values(camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy)
     types = typestore().types
     gt_frames: list[dict[str, Any]] = []
     jpeg_bytes = 0
@@ -214,10 +204,10 @@ def write_demo_bag(out: str | Path, seconds: float, seed: int, fps: float = 10.0
                 if not ok:
                     raise ValueError(f"frame {index}: JPEG encoding failed")
                 jpeg_bytes += len(jpeg)
-                header = _header(stamp_ns)
+                header = header_message(stamp_ns)
                 writer.write(IMAGE_TOPIC, stamp_ns, types["sensor_msgs/msg/CompressedImage"](
                     header=header, format="jpeg", data=jpeg.reshape(-1)))
-                writer.write(INFO_TOPIC, stamp_ns, _camera_info(camera, header))
+                writer.write(INFO_TOPIC, stamp_ns, camera_info_message(intrinsics, header))
                 gt_frames.append(frame_ground_truth(frame, index, stamp_ns, segment.name))
                 if (index + 1) % 20 == 0:
                     log(f"  {index + 1}/{per_segment * n_segments} frames, {jpeg_bytes / 1e6:.1f} MB of JPEG")

@@ -259,11 +259,35 @@ def _print_run(summary: dict[str, Any], title: str) -> None:
               f"last third {trend['last_third_p50']:.0f} ms", flush=True)
 
 
+def footage_bag(source: Path, out: Path, fps: float, calibration: Path | None, frames: int) -> Path:
+    """`source` itself when it is a bag; a video file or an image folder written into <out>/input_bag."""
+    from perception_nodes.bag.footage import is_footage, write_footage_bag
+
+    if not is_footage(source):
+        if calibration is not None or fps:
+            raise SystemExit(f"perception run: --fps / --calibration apply to a video or an image folder, "
+                             f"not to the bag {source} (its own stamps and CameraInfo are replayed)")
+        return source
+    bag = out / "input_bag"
+    if bag.exists():
+        shutil.rmtree(bag)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        written = write_footage_bag(source, bag, fps=fps, calibration=calibration, max_frames=frames)
+    except (OSError, ValueError) as err:
+        raise SystemExit(f"perception run: {err}") from None
+    print(f"perception run: {written['frames']} frames of {source} ({written['size'][0]}x{written['size'][1]}, "
+          f"{written['fps']:g} fps) written to {bag}" + ("" if written["camera_info"] else
+          "; no calibration given, so the nodes use their own camera parameters"), flush=True)
+    return bag
+
+
 def run_graph(args: argparse.Namespace) -> int:
     from perception_nodes.report import write_json
 
     out = Path(args.out).expanduser().resolve()
-    summary = replay(args.bag, out, args.topic, args.graph, args.frames, args.timeout, rate=args.rate,
+    bag = footage_bag(Path(args.bag), out, args.fps, args.calibration, args.frames)
+    summary = replay(bag, out, args.topic, args.graph, args.frames, args.timeout, rate=args.rate,
                      duration_s=args.duration)
     _print_run(summary, f"perception run: {Path(args.bag).name}")
     write_json(out / "summary.json", summary)
@@ -413,7 +437,8 @@ def _replay_arguments(parser: argparse.ArgumentParser, default_out: str) -> None
     from perception_nodes.paths import bags_dir
 
     parser.add_argument("bag", nargs="?", default=str(bags_dir() / "demo_drive"),
-                        help="rosbag2 bag (default: the bundled demo drive)")
+                        help="rosbag2 bag (default: the bundled demo drive); perception run also takes a video "
+                             "file or an image folder")
     parser.add_argument("--out", type=Path, default=Path(default_out), help=f"output folder (default ./{default_out})")
     parser.add_argument("--topic", default="", help="image topic (default: the bag's only image topic)")
     parser.add_argument("--graph", default="full.yaml", help="graph file (default config/graphs/full.yaml)")
@@ -449,6 +474,10 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
                     "(as fast as the slowest node, no frame dropped) and write to --out: hud.mp4, "
                     "results/ (rosbag2 MCAP of every perception topic), summary.json.")
     _replay_arguments(run, "run_output")
+    run.add_argument("--fps", type=float, default=0.0,
+                     help="a video or image folder as BAG: its frame rate (default: the video's own; a folder 10)")
+    run.add_argument("--calibration", type=Path, default=None,
+                     help="a video or image folder as BAG: a ROS camera_info YAML sent as its CameraInfo")
     run.set_defaults(func=run_graph)
 
     evaluate = groups["eval"].add_parser(
