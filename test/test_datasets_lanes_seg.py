@@ -423,3 +423,20 @@ def test_natural_spline_passes_through_the_points():
     np.testing.assert_allclose(curve[::50], points, atol=1e-9)
     straight = B.natural_spline(np.array([[0, 0], [1, 2], [3, 6], [4, 8]], np.float64))
     np.testing.assert_allclose(straight[:, 1], 2 * straight[:, 0], atol=1e-9)  # collinear points stay on the line
+
+
+def test_our_labels_of_the_real_highway_frames_read_as_tusimple(shared_dir: Path) -> None:
+    """test/data/udacity_lanes: two ego-lane lines on each of the 8 frames, inside the image, left of right."""
+    labels = Path(__file__).parent / "data" / "udacity_lanes"
+    if not (shared_dir / "realdata" / "validation" / "lanes_unlabelled").is_dir():
+        pytest.skip(f"{shared_dir}/realdata/validation/lanes_unlabelled is absent (the labelled images live there)")
+    dataset = read_dataset("tusimple", labels)
+    assert len(dataset.frames) == 8
+    for frame in dataset.frames:
+        height, width = cv2.imread(str(frame.image_path)).shape[:2]
+        assert (width, height) == (1280, 720)
+        left, right = sorted(frame.lanes, key=lambda lane: lane[0, 0])
+        assert len(frame.lanes) == 2 and len(left) >= 20 and len(right) >= 20
+        for lane in frame.lanes:
+            assert (lane[:, 0] >= 0).all() and (lane[:, 0] < width).all() and lane[:, 1].max() <= 670
+        assert (left[0, 0] + 300 < right[0, 0]), frame.name  # the ego lane is wide at the bottom row
