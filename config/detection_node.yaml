@@ -43,3 +43,5 @@ detection_node:
     traffic_light_candidate_conf: 0.1 # detector score a light candidate needs to reach the refiner
     traffic_light_refiner_conf: 0.6   # threshold of the refiner's score (refiner_traffic_light.md)
     hysteresis_frames: 3      # frames a light's new colour must persist before it is reported (a new light: its first reading); 1 = off
+    ego_mask: auto            # the car's own hood / dashboard, whose boxes are dropped: "" off | band:F | polygon:x1,y1,... (image fractions) | calibration:PATH | auto
+    ego_mask_frames: 30       # ego_mask auto: estimated from this many frames (logged as a polygon to paste above)

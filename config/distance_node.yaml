@@ -35,3 +35,4 @@ distance_node:
     light_min_score: 0.3
     sign_min_score: 0.3
     ego_overlap: 0.3            # share of the box's bottom edge inside the ego lane
+    ego_mask: auto              # the car's own hood / dashboard: its detections get no distance; "" off | band:F | polygon:... | calibration:PATH | auto (= detection_node's)

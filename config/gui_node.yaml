@@ -14,3 +14,5 @@ gui_node:
     live_max_clients: 8
     jpeg_quality: 80
     safe_zone_m: 40.0        # no vehicle nearer than this -> "SAFE ZONE"
+    ego_mask: auto           # the car's own hood / dashboard: outlined, nothing drawn on it; "" off | band:F | polygon:... | calibration:PATH | auto
+    ego_mask_frames: 30      # ego_mask auto: estimated from this many frames

@@ -23,3 +23,5 @@ lane_node:
     max_pending: 30
     follow_frames: false        # true: only the frames detection_node announces (config/graphs/full.yaml sets it)
     threads: 1
+    ego_mask: auto               # the car's own hood / dashboard, cut out of the ROI: "" off | band:F | polygon:x1,y1,... | calibration:PATH | auto
+    ego_mask_frames: 30         # ego_mask auto: estimated from this many frames

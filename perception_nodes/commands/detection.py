@@ -144,6 +144,10 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
         p.add_argument(f"--{flag}-candidate-conf", type=float, default=None)
         p.add_argument(f"--{flag}-refiner-conf", type=float, default=None,
                        help=f"threshold of the {flag} refiner's score (--conf-* is the detector's, for when it is off)")
+    p.add_argument("--ego-mask", default=None, metavar="SPEC",
+                   help="drop the boxes on the car's own hood / dashboard: band:F | polygon:x1,y1,... (image "
+                        "fractions) | calibration:PATH | none (default: config/detection_node.yaml's, where auto, which needs "
+                        "a sequence, means none)")
     p.add_argument("--threads", type=int, default=threads)
 
 
@@ -174,10 +178,16 @@ def pipeline_params(args: argparse.Namespace) -> dict:
 def build_from_args(args: argparse.Namespace):
     import torch
 
+    from perception_nodes.core.ego_mask import is_auto
     from perception_nodes.detection.detector import pipeline_from_params
 
     torch.set_num_threads(args.threads)
     p = pipeline_params(args)
+    if is_auto(p["ego_mask"]):
+        if args.ego_mask is not None:
+            raise ValueError("--ego-mask auto is estimated from a video; here give band:F or polygon:... (the "
+                             "spec an auto estimate logs)")
+        p["ego_mask"] = ""  # the node's default estimates from a sequence; independent frames are scored without
     pipeline, warnings = pipeline_from_params(p)
     for warning in warnings:
         print(f"warning: {warning}", flush=True)

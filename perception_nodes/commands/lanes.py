@@ -48,6 +48,9 @@ def register(groups: dict) -> None:
     ev.add_argument("--n-blocks", type=int, default=None)
     ev.add_argument("--threshold", type=float, default=None,
                     help="key-point threshold (default: the weights' own; published: 0.96)")
+    ev.add_argument("--ego-mask", default="", metavar="SPEC",
+                    help="cut the car's own hood / dashboard out of the ROI, as lane_node's ego_mask: band:F | "
+                         "polygon:x1,y1,... (image fractions) | calibration:PATH (default: none)")
     ev.add_argument("--threads", type=int, default=1)
     ev.add_argument("--json", type=Path, default=None)
     ev.set_defaults(func=_eval)
@@ -56,6 +59,7 @@ def register(groups: dict) -> None:
 
 def _eval(args: argparse.Namespace) -> int:
     from perception_nodes import report
+    from perception_nodes.core.ego_mask import parse_ego_mask
     from perception_nodes.lanes.evaluate import evaluate_lanes
 
     if args.dataset is not None:
@@ -65,7 +69,8 @@ def _eval(args: argparse.Namespace) -> int:
     segmenter = _sgdepth_segmenter(args.threads) if args.roi == "sgdepth" else None
     figures = evaluate_lanes(args.seed, args.frames, str(args.weights) if args.weights else None,
                              roi="gt" if segmenter else args.roi, segmenter=segmenter, n_blocks=args.n_blocks,
-                             threads=args.threads, threshold_point=args.threshold, progress=True)
+                             threads=args.threads, threshold_point=args.threshold, progress=True,
+                             ego_mask=parse_ego_mask(args.ego_mask))
     title = (f"lanes: synthetic scenes {args.seed}..{args.seed + args.frames - 1} at 1280x720, ROI {args.roi} "
              f"({figures['lane_unmarked_frames']} unmarked)")
     report.print_table(title, ["metric", "value"], [
@@ -96,6 +101,7 @@ def _eval_dataset(args: argparse.Namespace) -> int:
 
     from perception_nodes import report
     from perception_nodes.commands.datasets import load_dataset
+    from perception_nodes.core.ego_mask import parse_ego_mask
     from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS, evaluate_lanes_dataset
     from perception_nodes.lanes.pipeline import LaneDetector
 
@@ -104,6 +110,7 @@ def _eval_dataset(args: argparse.Namespace) -> int:
     dataset = load_dataset(args, "lanes")
     torch.set_num_threads(args.threads)
     detector = LaneDetector.from_weights(str(args.weights or BUNDLED_WEIGHTS), args.n_blocks)
+    detector.cfg.ego_mask = parse_ego_mask(args.ego_mask)
     if args.threshold is not None:
         detector.cfg.threshold_point = args.threshold
     segmenter = None if args.roi == "static" else _sgdepth_segmenter(args.threads)

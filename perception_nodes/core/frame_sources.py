@@ -245,6 +245,17 @@ def resize_frame(frame: np.ndarray, width: int, height: int) -> np.ndarray:
     return cv2.resize(frame, size, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
 
 
+def read_calibration_yaml(path: str | Path) -> dict:
+    """The keys of a ROS camera_info YAML file (Intrinsics.from_file; the ego_mask: key of core.ego_mask)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"calibration file {path} does not exist")
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"calibration file {path}: expected a YAML mapping of camera_info keys")
+    return data
+
+
 @dataclass(frozen=True)
 class Intrinsics:
     """Pinhole camera of one image size, in the terms of sensor_msgs/CameraInfo."""
@@ -273,9 +284,7 @@ class Intrinsics:
     def from_file(cls, path: str | Path) -> "Intrinsics":
         """A ROS camera_info YAML file (camera_calibration_parsers format)."""
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"calibration file {path} does not exist")
-        data = yaml.safe_load(path.read_text()) or {}
+        data = read_calibration_yaml(path)
 
         def matrix(key: str, size: int, required: bool = True) -> tuple[float, ...] | None:
             values = (data.get(key) or {}).get("data")

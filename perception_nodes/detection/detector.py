@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from perception_nodes import classes
+from perception_nodes.core.ego_mask import EgoMask, is_auto, parse_ego_mask
 from perception_nodes.detection.converter import convert_official, is_official_checkpoint
 from perception_nodes.detection.letterbox import letterbox, to_tensor
 from perception_nodes.detection.nms import nms, non_max_suppression
@@ -62,6 +63,12 @@ class Detections:
     @property
     def sign_types(self) -> np.ndarray:
         return np.array([classes.sign_type_of_class(n) for n in self.labels], dtype=np.int64)
+
+    def select(self, keep: np.ndarray) -> "Detections":
+        """The detections at indices / where the bool mask `keep` is true (timings kept)."""
+        idx = np.flatnonzero(keep) if np.asarray(keep).dtype == bool else np.asarray(keep, np.int64)
+        return Detections(self.boxes[idx], self.scores[idx], [self.labels[i] for i in idx], self.class_ids[idx],
+                          self.light_states[idx], self.light_confidences[idx], dict(self.timings_ms))
 
     @staticmethod
     def concat(parts: Sequence["Detections"]) -> "Detections":
@@ -361,12 +368,14 @@ def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 30
 
 
 class DetectionPipeline:
-    """All detectors on one image, then the sign-type and light-colour classifiers on their boxes."""
+    """All detectors on one image, then the sign-type and light-colour classifiers on their boxes; last, the
+    boxes on the ego vehicle (ego_mask, core.ego_mask's box rule) are dropped."""
 
     def __init__(self, detectors: Sequence[YoloDetector], light_classifier: Any = None,
                  sign_classifier: Any = None, sign_iou: float = 0.45,
-                 refiners: dict[str, tuple[Any, float]] | None = None) -> None:
+                 refiners: dict[str, tuple[Any, float]] | None = None, ego_mask: EgoMask | None = None) -> None:
         self.detectors = list(detectors)
+        self.ego_mask = ego_mask
         self.light_classifier = light_classifier
         self.sign_classifier = sign_classifier
         self.sign_iou = sign_iou
@@ -396,6 +405,8 @@ class DetectionPipeline:
             out.light_states[is_light] = states
             out.light_confidences[is_light] = conf
         timings["lights"] = (time.perf_counter() - t0) * 1e3
+        if self.ego_mask is not None and len(out):
+            out = out.select(self.ego_mask.keep_off_ego(out.boxes, image_bgr.shape[1], image_bgr.shape[0]))
         out.timings_ms = timings
         return out
 
@@ -432,9 +443,7 @@ class DetectionPipeline:
             dets.class_ids[i] += int(new_type) - old_type  # sign classes are contiguous in every class set
         keep_signs = idx[nms(torch.from_numpy(dets.boxes[idx]), torch.from_numpy(dets.scores[idx]),
                              self.sign_iou).numpy()]
-        keep = np.sort(np.concatenate((np.flatnonzero(~is_sign), keep_signs)))
-        return Detections(dets.boxes[keep], dets.scores[keep], [dets.labels[i] for i in keep],
-                          dets.class_ids[keep], dets.light_states[keep], dets.light_confidences[keep])
+        return dets.select(np.sort(np.concatenate((np.flatnonzero(~is_sign), keep_signs))))
 
 
 def save_bundle(path: str | Path, model: YOLOv5, names: Sequence[str], class_set: str,
@@ -532,12 +541,13 @@ def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_de
                    signs: bool = True, sign_weights: str | Path | None = None,
                    coarse_scale: float = 0.0, coarse_min_height: float = 0.0,
                    zoom: ZoomPass | Sequence[ZoomPass] = ZoomPass(),
-                   refiners: Sequence[tuple[str, str | Path | None, float]] = ()
-                   ) -> tuple[DetectionPipeline, list[str]]:
+                   refiners: Sequence[tuple[str, str | Path | None, float]] = (),
+                   ego_mask: EgoMask | None = None) -> tuple[DetectionPipeline, list[str]]:
     """Pipeline of the given models (+ the second stages when wanted); returns warnings to log.
 
     refiners: (category, weights or None = bundled, candidate score, threshold of the refiner's score)
     for each box refiner wanted. A category whose refiner does not load keeps the specs' threshold.
+    ego_mask: boxes on the ego vehicle are dropped (None: none are).
     """
     warnings: list[str] = []
     loaded: dict[str, tuple[Any, float]] = {}
@@ -558,18 +568,20 @@ def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_de
     if signs and any(set(d.names) & set(classes.SIGN_CLASSES) for d in detectors):
         sign_classifier, warning = load_sign_classifier(sign_weights)
         warnings += [warning] if warning else []
-    return DetectionPipeline(detectors, light_classifier, sign_classifier, refiners=loaded), warnings
+    return DetectionPipeline(detectors, light_classifier, sign_classifier, refiners=loaded, ego_mask=ego_mask), warnings
 
 
 def pipeline_from_params(p: dict[str, Any]) -> tuple[DetectionPipeline, list[str]]:
-    """The pipeline detection_node's parameters describe (the node, the CLI and the graph bench share it)."""
+    """The pipeline detection_node's parameters describe (the node, the CLI and the graph bench share it).
+    ego_mask 'auto' leaves the pipeline's ego_mask None: the node sets it once it is estimated."""
     return build_pipeline(model_specs(p), (p["input_height"], p["input_width"]), p["max_det"],
                           lights=p["light_classifier"], light_weights=p["light_weights"] or None,
                           signs=p["sign_classifier"], sign_weights=p["sign_weights"] or None,
                           coarse_scale=p["coarse_scale"], coarse_min_height=p["coarse_min_height"],
                           zoom=[zoom_from_params(p, "zoom"), zoom_from_params(p, "far_zoom")],
                           refiners=[(c, p[f"{c}_refiner_weights"] or None, float(p[f"{c}_candidate_conf"]),
-                                     float(p[f"{c}_refiner_conf"])) for c in REFINER_FILES if p[f"{c}_refiner"]])
+                                     float(p[f"{c}_refiner_conf"])) for c in REFINER_FILES if p[f"{c}_refiner"]],
+                          ego_mask=None if is_auto(p["ego_mask"]) else parse_ego_mask(p["ego_mask"]))
 
 
 def zoom_from_params(p: dict[str, Any], prefix: str) -> ZoomPass:

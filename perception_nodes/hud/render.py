@@ -24,6 +24,7 @@ PANEL_BG = (32, 32, 32)
 EGO_FILL = (80, 200, 80)
 SIDEWALK_TINT = (200, 80, 200)
 PARTIAL_COLOUR = (0, 140, 255)
+EGO_OUTLINE = (200, 200, 200)   # the ego-vehicle mask's outline, faint
 CATEGORY_COLOURS = {CATEGORY_VEHICLE: (255, 200, 0), CATEGORY_PEDESTRIAN: (220, 60, 220),
                     CATEGORY_TRAFFIC_LIGHT: (200, 200, 200), CATEGORY_TRAFFIC_SIGN: (255, 120, 60)}
 IN_LANE_COLOUR = (0, 80, 255)
@@ -91,11 +92,23 @@ def draw_sidewalks(img: np.ndarray, seg: HudSegmentation, alpha: float) -> None:
     _blend(img, mask, SIDEWALK_TINT, alpha)
 
 
-def draw_lanes(img: np.ndarray, lanes: HudLanes, alpha: float) -> None:
+def draw_ego_outline(img: np.ndarray, polygon: np.ndarray, alpha: float) -> None:
+    """The ego-vehicle mask's outline (polygon (N, 2) px), thin and translucent."""
+    if len(polygon) < 3:
+        return
+    layer = np.zeros(img.shape[:2], np.uint8)
+    cv2.polylines(layer, [np.round(polygon).astype(np.int32)], True, 1, max(1, round(2 * _scale(img.shape[0]))), AA)
+    _blend(img, layer, EGO_OUTLINE, alpha)
+
+
+def draw_lanes(img: np.ndarray, lanes: HudLanes, alpha: float, exclude: np.ndarray | None = None) -> None:
+    """The ego-lane fill (less the polygon `exclude` [px], the ego-vehicle mask) and the lane lines."""
     s = _scale(img.shape[0])
     if len(lanes.ego_polygon) >= 3:
         layer = np.zeros(img.shape[:2], np.uint8)
         cv2.fillPoly(layer, [np.round(lanes.ego_polygon).astype(np.int32)], 1)
+        if exclude is not None and len(exclude) >= 3:
+            cv2.fillPoly(layer, [np.round(exclude).astype(np.int32)], 0)
         _blend(img, layer, EGO_FILL, alpha)
     for points, position in lanes.lines:
         if len(points) < 2:
@@ -236,15 +249,19 @@ def panel_width(h: int, style: HudStyle = HudStyle()) -> int:
 
 def render_hud(frame: np.ndarray, objects: Sequence[FusedObject] | None = None, scene: SceneSummary | None = None,
                lanes: HudLanes | None = None, segmentation: HudSegmentation | None = None,
-               missing: Sequence[str] = (), info: str = "", style: HudStyle = HudStyle()) -> np.ndarray:
-    """BGR frame (H x W) -> annotated frame with the panel on the right (H x (W + panel_width(H)))."""
+               missing: Sequence[str] = (), info: str = "", style: HudStyle = HudStyle(),
+               ego_outline: np.ndarray | None = None) -> np.ndarray:
+    """BGR frame (H x W) -> annotated frame with the panel on the right (H x (W + panel_width(H))).
+    ego_outline: the ego-vehicle mask's polygon [px], drawn faintly under the results (no ego-lane fill in it)."""
     if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
         raise ValueError(f"render_hud needs an HxWx3 uint8 BGR frame, got {frame.shape} {frame.dtype}")
     img = np.array(frame, copy=True)  # frames decoded from messages are read-only views
+    if ego_outline is not None:
+        draw_ego_outline(img, ego_outline, style.alpha)
     if segmentation is not None:
         draw_sidewalks(img, segmentation, style.alpha)
     if lanes is not None:
-        draw_lanes(img, lanes, style.alpha)
+        draw_lanes(img, lanes, style.alpha, ego_outline)
     if objects is not None:
         draw_objects(img, objects)
     if scene is not None:

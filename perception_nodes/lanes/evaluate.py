@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from perception_nodes import metrics
+from perception_nodes.core.ego_mask import EgoMask
 from perception_nodes.paths import WEIGHTS_DIR
 
 BUNDLED_WEIGHTS = WEIGHTS_DIR / "pinet_synth.pt"
@@ -55,8 +56,10 @@ def polygon_mask(polygon: np.ndarray, width: int, height: int) -> np.ndarray | N
 def evaluate_lanes(seed: int, frames: int, weights: str | None = None, *,
                    segmenter: Callable[[np.ndarray], np.ndarray] | None = None, roi: str = "gt",
                    n_blocks: int | None = None, threads: int = 1, width: int = 1280, height: int = 720,
-                   threshold_point: float | None = None, progress: bool = False) -> dict:
-    """Mean lane IoU, share of frames with IoU > 0.5 and the frame count over render_scene(seed .. seed+frames-1)."""
+                   threshold_point: float | None = None, progress: bool = False,
+                   ego_mask: EgoMask | None = None) -> dict:
+    """Mean lane IoU, share of frames with IoU > 0.5 and the frame count over render_scene(seed .. seed+frames-1).
+    ego_mask: cut out of the ROI, as lane_node's ego_mask."""
     from perception_nodes.lanes.pipeline import LaneDetector
     from perception_nodes.synth import CameraModel, render_scene
 
@@ -66,6 +69,7 @@ def evaluate_lanes(seed: int, frames: int, weights: str | None = None, *,
     detector = LaneDetector.from_weights(str(weights or BUNDLED_WEIGHTS), n_blocks)
     if threshold_point is not None:  # else the weights' own (published: 0.96)
         detector.cfg.threshold_point = threshold_point
+    detector.cfg.ego_mask = ego_mask
     camera = CameraModel().scaled(width, height)
     ious, ms, unmarked = [], [], 0
     for i in range(frames):

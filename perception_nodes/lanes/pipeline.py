@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import torch
 
+from perception_nodes.core.ego_mask import EgoMask
 from perception_nodes.lanes.ego import EgoLane, ego_lane
 from perception_nodes.lanes.postprocess import (MIN_POINTS, THRESHOLD_INSTANCE, THRESHOLD_POINT, RawLane,
                                                 fit_polyline, postprocess)
@@ -35,6 +36,8 @@ class LaneConfig:
     static_roi: tuple[float, float, float, float, float] = (0.55, 0.40, 0.60, 0.0, 1.0)  # top_y, tl, tr, bl, br
     lane_width_m: float = 3.3      # width prior for an ego lane with one unmarked edge
     camera_height_m: float = 1.5
+    # the car's own hood / dashboard: cut out of the ROI, so no lane point, polyline or ego-lane area lies on it
+    ego_mask: EgoMask | None = None
 
 
 @dataclass
@@ -70,11 +73,15 @@ def preprocess(bgr: np.ndarray, input_hw: tuple[int, int], resize: str = "linear
 
 
 def make_roi(class_ids: np.ndarray | None, image_size: tuple[int, int], cfg: LaneConfig) -> Roi:
-    """Dynamic ROI from the class-id map when there is one with road in it, else the static trapezoid."""
+    """Dynamic ROI from the class-id map when there is one with road in it, else the static trapezoid; less
+    cfg.ego_mask (the polygon stays the ROI's outline)."""
     roi = None
     if class_ids is not None:
         roi = road_roi(class_ids, image_size, cfg.roi_dilate_px, cfg.roi_erode_px)
-    return roi if roi is not None else static_trapezoid(*image_size, *cfg.static_roi)
+    roi = roi if roi is not None else static_trapezoid(*image_size, *cfg.static_roi)
+    if cfg.ego_mask is not None:
+        roi.mask[cfg.ego_mask.mask(*image_size)] = 0
+    return roi
 
 
 def lanes_from_outputs(confidence: np.ndarray, offset: np.ndarray, instance: np.ndarray,

@@ -24,6 +24,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
+from perception_nodes.core.ego_mask import EgoMask, EgoMaskSource
 from perception_nodes.core.stamp_sync import FrameGate
 from perception_nodes.paths import config_dir
 
@@ -57,6 +58,16 @@ class Param:
     min: float | None = None
     max: float | None = None
     read_only: bool = False
+
+
+# The ego vehicle's hood / dashboard (perception_nodes.core.ego_mask): every node that reads images or boxes
+# declares these (their defaults are in its config/<node>.yaml).
+EGO_MASK_PARAM = Param("ego_mask", "the car's own hood / dashboard in the frame: no detection, lane point or distance "
+                       "from it. '' = off | band:F (bottom fraction) | polygon:x1,y1,x2,y2,... (image fractions) | "
+                       "calibration:PATH (the ego_mask: key of a camera_info YAML) | auto (estimated from the first "
+                       "frames that move; logged as a polygon to paste here)", read_only=True)
+EGO_MASK_FRAMES_PARAM = Param("ego_mask_frames", "ego_mask auto: frames the estimate is made from", 2, 10000,
+                              read_only=True)
 
 
 def load_defaults(node_name: str, config_file: Path | None = None) -> dict[str, Any]:
@@ -174,6 +185,24 @@ def subscribe_camera(node: Node, callback: Callable[[Image], None], follow_frame
     node.create_subscription(Image, "camera/image_raw", on_image, FOLLOWED_FRAMES)
     node.create_subscription(Header, FRAMES_TAKEN_TOPIC, on_taken, RESULTS)
     return gate
+
+
+def ego_mask_source(node: Node, p: dict[str, Any]) -> EgoMaskSource:
+    """The node's ego mask from its ego_mask / ego_mask_frames parameters (a bad spec stops the node, named)."""
+    try:
+        source = EgoMaskSource(str(p["ego_mask"]), int(p["ego_mask_frames"]))
+    except ValueError as error:
+        raise ValueError(f"parameter 'ego_mask': {error}") from None
+    node.get_logger().info(source.describe())
+    return source
+
+
+def update_ego_mask(node: Node, source: EgoMaskSource, image: Any) -> EgoMask | None:
+    """Feed a frame to an 'auto' ego mask (logging its progress once per event); the mask to apply now."""
+    line = source.update(image)
+    if line:
+        node.get_logger().info(line)
+    return source.mask
 
 
 def followed_summary(gate: FrameGate | None) -> str:

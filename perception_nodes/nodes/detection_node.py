@@ -6,6 +6,9 @@ Out: /perception/detections (perception_msgs/DetectionArray, the source frame's 
      sgdepth_node and lane_node with follow_frames process);
      /perception/detections/debug (sensor_msgs/Image bgr8), only while someone subscribes.
 One model with all classes (mode single) or two models, objects + signs (mode two_models).
+Detections on the ego vehicle (ego_mask: the car's own hood / dashboard, core.ego_mask's box rule) are
+dropped before anything is published; with ego_mask auto the mask is estimated from the first frames
+(none until then) and logged once as a polygon spec.
 Missing or mismatched weights: the node exits 1 with an error naming the file. The thresholds
 (conf_*, iou_*, *_candidate_conf, *_refiner_conf) may be set at run time and apply from the next
 frame; the other parameters are read-only.
@@ -25,7 +28,8 @@ from std_msgs.msg import Header
 from perception_nodes import classes
 from perception_nodes.core.image_codec import image_to_bgr, numpy_to_image
 from perception_nodes.nodes.common import (
-    FRAMES_TAKEN_TOPIC, LATEST_ONLY, RESULTS, Param, Stopwatch, declare_parameters, guarded, run_node)
+    EGO_MASK_FRAMES_PARAM, EGO_MASK_PARAM, FRAMES_TAKEN_TOPIC, LATEST_ONLY, RESULTS, Param, Stopwatch,
+    declare_parameters, ego_mask_source, guarded, run_node, update_ego_mask)
 
 
 def _refiner_params(category: str) -> list[Param]:
@@ -90,6 +94,8 @@ PARAMS = [
     *(param for category in classes.REFINER_CATEGORIES for param in _refiner_params(category)),
     Param("hysteresis_frames", "frames a light's new colour must persist before it is reported (a new light "
           "reports its first reading); 1 = off", 1, 100, read_only=True),
+    EGO_MASK_PARAM,
+    EGO_MASK_FRAMES_PARAM,
 ]
 
 
@@ -97,6 +103,7 @@ class DetectionNode(Node):
     def __init__(self) -> None:
         super().__init__("detection_node")
         self.p = declare_parameters(self, "detection_node", PARAMS, live=True)
+        self.ego = ego_mask_source(self, self.p)  # a bad spec stops the node before the weights load
         import torch
 
         from perception_nodes.detection.detector import model_specs, pipeline_from_params
@@ -141,7 +148,9 @@ class DetectionNode(Node):
         with Stopwatch() as sw:
             image = image_to_bgr(msg)
             self.taken_pub.publish(msg.header)  # before the network: the followers start on it in parallel
-            dets = self.pipeline(image)
+            if self.ego.estimating:
+                self.pipeline.ego_mask = update_ego_mask(self, self.ego, image)
+            dets = self.pipeline(image)  # without the boxes on the ego mask
             if self.smooth_lights is not None:
                 self.smooth_lights(dets)
         out = DetectionArray(header=msg.header, model=self.model_name, processing_ms=float(sw.ms))

@@ -11,6 +11,9 @@ Streams are paired by source stamp (core.stamp_sync, bounded). A frame whose dep
 sync_timeout_s is still published: its detections without distance (DISTANCE_NO_DEPTH, depth_missing,
 counted in depth_timeouts_total) and a scene flagged WARN_PARTIAL. Depth / lanes that arrive for a frame
 whose detections never come are dropped and counted. The algorithms live in perception_nodes.fusion.
+Detections on ego_mask (the car's own hood / dashboard; core.ego_mask's box rule, on the source image size) get
+no distance and are left out of the objects (counted): an unmasked upstream must not make the hood an obstacle.
+With ego_mask auto this node, which sees no images, relies on detection_node's estimate.
 """
 from __future__ import annotations
 
@@ -25,14 +28,15 @@ from sensor_msgs.msg import CameraInfo
 
 from perception_msgs.msg import (Detection, DepthSegmentation, DetectionArray, LaneArray, ObjectArray,
                                  ObjectDistance, Scene, StageLatency)
+from perception_nodes.core.ego_mask import is_auto, parse_ego_mask
 from perception_nodes.core.image_codec import image_to_numpy
 from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
 from perception_nodes.fusion.distance import DistanceConfig
 from perception_nodes.fusion.engine import FusionConfig, FusionEngine
 from perception_nodes.fusion.scene import FusedObject, LaneInfo, SceneConfig, SceneSummary
 from perception_nodes.fusion.tracking import TrackerConfig
-from perception_nodes.nodes.common import (LATEST_ONLY, RESULTS, Param, Stopwatch, declare_parameters, guarded,
-                                           latency_ms, run_node, stamp_to_ns)
+from perception_nodes.nodes.common import (EGO_MASK_PARAM, LATEST_ONLY, RESULTS, Param, Stopwatch, declare_parameters,
+                                           guarded, latency_ms, run_node, stamp_to_ns)
 
 PARAMS = [
     Param("method", "distance method: 'hierarchical' (the paper's), 'median' (baseline), 'quantile' "
@@ -76,6 +80,7 @@ PARAMS = [
     Param("sign_min_score", "signs under this detector score are ignored", 0.0, 1.0, read_only=True),
     Param("ego_overlap", "share of a box's bottom edge inside the ego lane to count as in lane", 0.0, 1.0,
           read_only=True),
+    EGO_MASK_PARAM,
 ]
 
 STREAMS = ("detections", "depth_seg", "lanes")
@@ -136,6 +141,11 @@ class DistanceNode(Node):
     def __init__(self) -> None:
         super().__init__("distance_node")
         p = declare_parameters(self, "distance_node", PARAMS)
+        try:
+            self.ego_mask = None if is_auto(p["ego_mask"]) else parse_ego_mask(p["ego_mask"])
+        except ValueError as error:
+            raise ValueError(f"parameter 'ego_mask': {error}") from None
+        self.on_ego = 0    # detections on the ego mask, skipped
         self.engine = FusionEngine(fusion_config(p))
         self.image_size = (int(p["image_width"]), int(p["image_height"]))
         streams = STREAMS if p["use_lanes"] else STREAMS[:2]
@@ -155,7 +165,8 @@ class DistanceNode(Node):
         self.get_logger().info(
             f"fusing with the {p['method']} method, mask {'on' if p['use_mask'] else 'off'}, occluders "
             f"{'excluded' if p['exclude_occluders'] else 'kept'}, lanes "
-            f"{'on' if p['use_lanes'] else 'off'}, sync timeout {p['sync_timeout_s']} s")
+            f"{'on' if p['use_lanes'] else 'off'}, sync timeout {p['sync_timeout_s']} s; ego mask "
+            f"{self.ego_mask.spec if self.ego_mask else 'from upstream' if is_auto(p['ego_mask']) else 'off'}")
 
     def _stage(self, stage: str, msg: Any) -> StageLatency:
         return StageLatency(stage=stage, latency_ms=float(latency_ms(self, msg.header.stamp)),
@@ -168,7 +179,8 @@ class DistanceNode(Node):
 
     @guarded("perception/detections")
     def on_detections(self, msg: DetectionArray) -> None:
-        self._handle(self.matcher.add("detections", stamp_to_ns(msg.header.stamp), (msg, self._stage("detection", msg))))
+        self._handle(self.matcher.add("detections", stamp_to_ns(msg.header.stamp),
+                                      (msg, self._stage("detection", msg))))
 
     @guarded("perception/depth_seg")
     def on_depth(self, msg: DepthSegmentation) -> None:
@@ -201,11 +213,12 @@ class DistanceNode(Node):
             depth, ids, depth_stage = frame.items.get("depth_seg", (None, None, None))
             lanes_msg, lanes_stage = frame.items.get("lanes", (None, None))
             missing = list(frame.missing)
-            objects = [to_fused(d) for d in det_msg.detections]
+            detections = self._off_ego(det_msg.detections)
+            objects = [to_fused(d) for d in detections]
             summary = self.engine.process(frame.stamp_ns * 1e-9, objects, self.image_size, depth, ids,
                                           lane_info(lanes_msg), missing)
             out = ObjectArray(header=det_msg.header, depth_missing=depth is None,
-                              objects=[to_object_msg(d, o) for d, o in zip(det_msg.detections, objects)])
+                              objects=[to_object_msg(d, o) for d, o in zip(detections, objects)])
         if depth is None:
             self.depth_timeouts += 1
         out.depth_timeouts_total = self.depth_timeouts
@@ -217,9 +230,19 @@ class DistanceNode(Node):
         self.pub_scene.publish(to_scene_msg(summary, det_msg.header, stages))
         self.published += 1
 
+    def _off_ego(self, detections: list[Detection]) -> list[Detection]:
+        """The detections not on the ego mask (all without one)."""
+        if self.ego_mask is None or not detections:
+            return list(detections)
+        boxes = np.array([[d.x_min, d.y_min, d.x_max, d.y_max] for d in detections], np.float64)
+        keep = self.ego_mask.keep_off_ego(boxes, *self.image_size)
+        self.on_ego += int((~keep).sum())
+        return [d for d, k in zip(detections, keep) if k]
+
     def close(self) -> None:
         self.get_logger().info(
-            f"published {self.published} frame(s), {self.depth_timeouts} without depth; "
+            f"published {self.published} frame(s), {self.depth_timeouts} without depth, {self.on_ego} "
+            "detection(s) on the ego mask skipped; "
             f"{self.orphans} depth / lane message(s) without detections; "
             f"{self.matcher.dropped_late} late duplicate(s) dropped")
 

@@ -6,6 +6,8 @@ Out: /perception/hud/image (bgr8, the source header; only while someone subscrib
      (video_path) and a live page on 127.0.0.1:live_port (0 = off).
 Streams are paired by source stamp; the image is required, the results are waited for up to
 sync_timeout_s, then the frame is drawn with what is there and marked PARTIAL (never held back).
+ego_mask (the car's own hood / dashboard) is outlined faintly, and no result is drawn on it (objects by
+core.ego_mask's box rule, lane points inside it); with ego_mask auto it is estimated from the first frames drawn.
 """
 from __future__ import annotations
 
@@ -21,13 +23,15 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 
 from perception_msgs.msg import DepthSegmentation, LaneArray, ObjectArray, Scene
+from perception_nodes.core.ego_mask import EgoMask
 from perception_nodes.core.image_codec import image_to_bgr, image_to_numpy, numpy_to_image
 from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
 from perception_nodes.fusion.scene import FusedObject, SceneSummary
 from perception_nodes.hud.live import LiveServer, scene_state
 from perception_nodes.hud.render import HudLanes, HudSegmentation, HudStyle, render_hud
-from perception_nodes.nodes.common import (LATEST_ONLY, RESULTS, Param, Stopwatch, declare_parameters, guarded,
-                                           run_node, stamp_to_ns)
+from perception_nodes.nodes.common import (EGO_MASK_FRAMES_PARAM, EGO_MASK_PARAM, LATEST_ONLY, RESULTS, Param,
+                                           Stopwatch, declare_parameters, ego_mask_source, guarded, run_node,
+                                           stamp_to_ns, update_ego_mask)
 
 PARAMS = [
     Param("use_objects", "wait for /perception/objects", read_only=True),
@@ -45,6 +49,8 @@ PARAMS = [
     Param("jpeg_quality", "live page JPEG quality", 10, 100, read_only=True),
     Param("safe_zone_m", "no vehicle nearer than this -> 'SAFE ZONE' in the panel [m]", 0.0, 1000.0,
           read_only=True),
+    EGO_MASK_PARAM,
+    EGO_MASK_FRAMES_PARAM,
 ]
 TOPICS = {"objects": ("perception/objects", ObjectArray), "lanes": ("perception/lanes", LaneArray),
           "depth_seg": ("perception/depth_seg", DepthSegmentation), "scene": ("perception/scene", Scene)}
@@ -85,10 +91,23 @@ def scene_from_msg(msg: Scene) -> SceneSummary:
                         warning_texts=list(msg.warning_texts))
 
 
+def off_ego(ego: EgoMask, objects: list[FusedObject] | None, lanes: HudLanes | None, width: int, height: int
+            ) -> tuple[list[FusedObject] | None, HudLanes | None]:
+    """The objects and lane points not on the ego mask (an upstream without the mask draws nothing on it)."""
+    if objects:
+        keep = ego.keep_off_ego(np.array([o.box for o in objects], np.float64), width, height)
+        objects = [o for o, k in zip(objects, keep) if k]
+    if lanes is not None:  # (render_hud clips the ego-lane fill to the outline)
+        lines = [(pts[ego.points_off_ego(pts, width, height)], position) for pts, position in lanes.lines]
+        lanes = HudLanes(lines=lines, ego_polygon=lanes.ego_polygon)
+    return objects, lanes
+
+
 class GuiNode(Node):
     def __init__(self) -> None:
         super().__init__("gui_node")
         p = declare_parameters(self, "gui_node", PARAMS)
+        self.ego = ego_mask_source(self, p)
         self.style = HudStyle(safe_zone_m=float(p["safe_zone_m"]))
         enabled = [name for name in TOPICS if p[f"use_{name}"]]
         self.matcher = StampMatcher(["image", *enabled], timeout_s=float(p["sync_timeout_s"]),
@@ -149,14 +168,17 @@ class GuiNode(Node):
         header, image = frame.items["image"]
         items = frame.items
         scene_msg = items.get("scene")
+        ego = update_ego_mask(self, self.ego, image)
         with Stopwatch() as sw:
+            objects = objects_from_msg(items["objects"]) if "objects" in items else None
+            lanes = lanes_from_msg(items["lanes"]) if "lanes" in items else None
+            if ego is not None:
+                objects, lanes = off_ego(ego, objects, lanes, image.shape[1], image.shape[0])
             hud = render_hud(
-                image,
-                objects_from_msg(items["objects"]) if "objects" in items else None,
-                scene_from_msg(scene_msg) if scene_msg is not None else None,
-                lanes_from_msg(items["lanes"]) if "lanes" in items else None,
+                image, objects, scene_from_msg(scene_msg) if scene_msg is not None else None, lanes,
                 segmentation_from_msg(items["depth_seg"]) if "depth_seg" in items else None,
-                missing=frame.missing, info=self._info(frame, scene_msg), style=self.style)
+                missing=frame.missing, info=self._info(frame, scene_msg), style=self.style,
+                ego_outline=ego.pixel_polygon(image.shape[1], image.shape[0]) if ego is not None else None)
         self.counts["rendered"] += 1
         self.counts["partial"] += int(bool(frame.missing))
         # video and live page before the topic: a HUD seen on the topic is in the MP4 too (a Ctrl-C that

@@ -8,6 +8,8 @@ Each image is paired with the DepthSegmentation of the same stamp (core.stamp_sy
 arrives within roi_timeout_s the frame is processed with the static trapezoid (roi_source =
 ROI_STATIC). With follow_frames, only the frames detection_node announces on /perception/frames_taken
 (std_msgs/Header) are processed (images are then queued a few deep instead of latest-only).
+ego_mask (the car's own hood / dashboard) is cut out of the ROI: no lane point, polyline or ego-lane
+area on it; with ego_mask auto it is estimated from the first processed frames (none until then).
 A missing or mismatched weights file stops the node at start-up naming it (exit 1); a bad message
 is logged and dropped, the node keeps running.
 """
@@ -26,8 +28,9 @@ from sensor_msgs.msg import Image
 from perception_msgs.msg import DepthSegmentation, Lane, LaneArray
 from perception_nodes.core.image_codec import image_to_bgr, image_to_numpy, numpy_to_image
 from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
-from perception_nodes.nodes.common import (RESULTS, Param, declare_parameters, followed_summary, guarded, run_node,
-                                           stamp_to_ns, subscribe_camera)
+from perception_nodes.nodes.common import (EGO_MASK_FRAMES_PARAM, EGO_MASK_PARAM, RESULTS, Param, declare_parameters,
+                                           ego_mask_source, followed_summary, guarded, run_node, stamp_to_ns,
+                                           subscribe_camera, update_ego_mask)
 
 PARAMS = [
     Param("weights", "PINet weights (ours or a published CULane .pkl); empty = the bundled "
@@ -59,6 +62,8 @@ PARAMS = [
     Param("follow_frames", "process only the frames detection_node announces on perception/frames_taken "
                            "(every result of the graph then exists for the same frames)", read_only=True),
     Param("threads", "torch CPU threads", 1, 64, read_only=True),
+    EGO_MASK_PARAM,
+    EGO_MASK_FRAMES_PARAM,
 ]
 
 
@@ -70,6 +75,7 @@ class LaneNode(Node):
     def __init__(self) -> None:
         super().__init__("lane_node")
         p = declare_parameters(self, "lane_node", PARAMS, live=True)
+        self.ego = ego_mask_source(self, p)
         import torch  # heavy imports after the parameters are known to be valid
 
         from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS
@@ -79,7 +85,8 @@ class LaneNode(Node):
         weights = Path(p["weights"]) if p["weights"] else BUNDLED_WEIGHTS
         if not weights.is_file():
             raise FileNotFoundError(f"PINet weights file {weights} does not exist (parameter 'weights')")
-        self.detector = LaneDetector.from_weights(str(weights), int(p["n_blocks"]) or None, LaneConfig())
+        self.detector = LaneDetector.from_weights(str(weights), int(p["n_blocks"]) or None,
+                                                  LaneConfig(ego_mask=self.ego.mask))
         self._apply(p)
         self.add_on_set_parameters_callback(self._on_set)
         streams = ("image", "seg")
@@ -147,6 +154,8 @@ class LaneNode(Node):
                                         f"{self._bad_messages} bad message(s) so far")
 
     def _process(self, msg: Image, bgr: np.ndarray, class_ids: np.ndarray | None) -> None:
+        if self.ego.estimating:
+            self.detector.cfg.ego_mask = update_ego_mask(self, self.ego, bgr)
         result = self.detector.detect(bgr, class_ids)
         out = LaneArray()
         out.header = msg.header
