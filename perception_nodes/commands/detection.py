@@ -146,8 +146,8 @@ def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
                        help=f"threshold of the {flag} refiner's score (--conf-* is the detector's, for when it is off)")
     p.add_argument("--ego-mask", default=None, metavar="SPEC",
                    help="drop the boxes on the car's own hood / dashboard: band:F | polygon:x1,y1,... (image "
-                        "fractions) | calibration:PATH | none (default: config/detection_node.yaml's, where auto, which needs "
-                        "a sequence, means none)")
+                        "fractions) | calibration:PATH | none (default: config/detection_node.yaml's, where "
+                        "auto, which needs a sequence, means none)")
     p.add_argument("--threads", type=int, default=threads)
 
 
