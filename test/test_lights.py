@@ -344,3 +344,120 @@ def test_the_drive_eval_holds_a_flickering_colour_with_the_node_hysteresis() -> 
     calls = iter(range(len(frames)))
     held = evaluate_detection(fake_pipeline, 1_000_000, 3, drives=1, hysteresis_frames=3)["per_class"]["lights"]
     assert plain["tp"] > 0 and (plain["fp"], held["fp"]) == (1, 0) and held["tp"] == plain["tp"] + 1
+
+
+# ------------------------------------------------------------------ --extra-crops (class-per-folder crops)
+def _write_crop_tree(root, counts: dict[str, int], size_hw=(40, 20), suffix=".png") -> None:
+    """root/<class>/<i><suffix>: crops filled with a colour unique to (class, i) (blue channel 200 + i)."""
+    for c, (name, n) in enumerate(counts.items()):
+        (root / name).mkdir(parents=True)
+        for i in range(n):
+            crop = np.full((*size_hw, 3), (200 + i, 10 * c, 50), np.uint8)
+            assert cv2.imwrite(str(root / name / f"{i:03d}{suffix}"), crop)
+
+
+def test_crop_folders_are_read_resized_and_labelled_by_folder(tmp_path) -> None:
+    _write_crop_tree(tmp_path, {"red": 2, "green": 3})
+    (tmp_path / ".DS_Store").write_bytes(b"\0")  # hidden files are skipped
+    (tmp_path / "red" / ".DS_Store").write_bytes(b"\0")
+    images, targets, counts = tl.load_crop_folders(tmp_path, (32, 32))
+    assert images.shape == (5, 32, 32, 3) and images.dtype == np.uint8
+    assert [tl.CLASS_NAMES[t] for t in targets] == ["green"] * 3 + ["red"] * 2  # sorted folder, then file order
+    assert counts == {"green": 3, "red": 2}
+    assert images[3, 16, 16].tolist() == [200, 0, 50] and images[1, 0, 0].tolist() == [201, 10, 50]
+    _write_crop_tree(tmp_path / "more", {"yellow": 1, "off": 1}, suffix=".jpg")
+    images, targets, record = tl.load_extra_crops(f"{tmp_path / 'more'}, {tmp_path / 'more'}", (56, 28))
+    assert images.shape == (4, 56, 28, 3) and [tl.CLASS_NAMES[t] for t in targets] == ["off", "yellow"] * 2
+    assert record[0] == {"path": str((tmp_path / "more").resolve()), "n": 2, "per_class": {"off": 1, "yellow": 1}}
+
+
+def test_crop_folders_refuse_a_bad_tree_naming_the_path(tmp_path) -> None:
+    def refused(root, message: str) -> None:
+        with pytest.raises(tl.DatasetError, match=message) as caught:
+            tl.load_crop_folders(root, (32, 32))
+        assert "red / yellow / green / off" in str(caught.value) or "PNG / JPEG" in str(caught.value)
+    refused(tmp_path / "absent", f"{tmp_path / 'absent'}: does not exist")
+    (tmp_path / "file.png").write_bytes(b"x")
+    refused(tmp_path / "file.png", "file.png: is not a folder")
+    refused(tmp_path, "file.png: a file beside the class folders")
+    (tmp_path / "file.png").unlink()
+    refused(tmp_path, f"{tmp_path}: holds no crops")
+    _write_crop_tree(tmp_path, {"red": 1, "blue": 1})
+    refused(tmp_path, "blue: unknown class folder 'blue' .expected a folder of class folders named red / yellow")
+    for path in (tmp_path / "blue").iterdir():
+        path.unlink()
+    (tmp_path / "blue").rmdir()
+    (tmp_path / "green").mkdir()
+    refused(tmp_path, "green: class folder holds no images")
+    (tmp_path / "green" / "broken.jpg").write_bytes(b"not a jpeg")
+    refused(tmp_path, "broken.jpg: not a readable image")
+    (tmp_path / "green" / "broken.jpg").unlink()
+    (tmp_path / "green" / "notes.txt").write_text("hello")
+    refused(tmp_path, "notes.txt: not a PNG / JPEG crop")
+    with pytest.raises(ValueError, match="an empty item"):
+        tl.load_extra_crops(f"{tmp_path},", (32, 32))
+    validation = tmp_path / "realdata" / "validation" / "crops"
+    _write_crop_tree(validation, {"red": 1})
+    with pytest.raises(ValueError, match="never train on its frames"):
+        tl.load_crop_folders(validation, (32, 32))
+
+
+def test_extra_crop_weight_sets_their_share_within_each_class_only() -> None:
+    targets = np.array([0, 0, 2, 2, 2, 3, 0, 0, 0, 0, 2])  # the last five are extra crops
+    weights = np.array([1.0] * 6 + [0.5] * 5)
+    prior = tl.class_prior(targets[:6], 1.0)
+    _, _, probs = tl.make_pool(np.zeros((11, 1)), targets, prior, weights)
+    assert np.bincount(targets, weights=probs, minlength=4) == pytest.approx(prior)  # class shares: the npz's
+    assert probs[6:10].sum() / probs[targets == 0].sum() == pytest.approx(4 * 0.5 / (2 + 4 * 0.5))
+    _, _, plain = tl.make_pool(np.zeros((6, 1)), targets[:6], prior)
+    np.testing.assert_array_equal(tl.make_pool(np.zeros((6, 1)), targets[:6], prior, np.ones(6))[2], plain)
+
+
+@pytest.mark.parametrize("folds", [0, 2])
+def test_extra_crops_join_the_training_part_only(tmp_path, monkeypatch, folds: int) -> None:
+    images, targets = tl.synthetic_set(10, 11)  # 40 crops of 64x32
+    npz = tmp_path / "crops.npz"
+    np.savez(npz, images_bgr=images, labels=np.array([tl.CLASS_NAMES[t] for t in targets]))
+    _write_crop_tree(tmp_path / "extra", {"red": 3, "green": 2})
+    extra, extra_targets, _ = tl.load_crop_folders(tmp_path / "extra", images.shape[1:3])
+    pools, evaluated = [], []
+    make_pool, evaluate_sets = tl.make_pool, tl.evaluate_sets
+    monkeypatch.setattr(tl, "make_pool", lambda *a, **k: pools.append(make_pool(*a, **k)) or pools[-1])
+    monkeypatch.setattr(tl, "evaluate_sets", lambda model, sets: evaluated.append(sets) or evaluate_sets(model, sets))
+    out = tmp_path / "run"
+    fold_args = ["--folds", "2", "--fold", "1"] if folds else []
+    assert tl.main(["--npz", str(npz), "--steps", "2", "--scenes", "0", "--batch", "8", "--eval-every", "1",
+                    "--out", str(out), "--export", str(out / "w.pt"), *fold_args,
+                    "--extra-crops", str(tmp_path / "extra"), "--extra-weight", "2"]) == 0
+    split_idx, val_idx = tl.split_indices(targets)
+    train_idx, held_idx = tl.fold_indices(split_idx, targets, 2, 1) if folds else (split_idx, val_idx)
+    name = "real_fold" if folds else "real_val"
+    assert len(evaluated) == 4  # steps 1 and 2, then the export's fp32 and fp16 figures
+    for sets in evaluated:  # the held-out real set is the npz's own crops, no extra crop among them
+        np.testing.assert_array_equal(sets[name][0], images[held_idx])
+        np.testing.assert_array_equal(sets[name][1], targets[held_idx])
+        assert not any((set_images[:, None] == extra[None]).all(axis=(2, 3, 4)).any()
+                       for set_images, _ in sets.values())
+    pool_images, pool_targets, probs = pools[0]  # the real pool: npz training crops, then the extra crops
+    np.testing.assert_array_equal(pool_images, np.concatenate([images[train_idx], extra]))
+    np.testing.assert_array_equal(pool_targets, np.concatenate([targets[train_idx], extra_targets]))
+    assert probs[len(train_idx):].min() == pytest.approx(2 * probs[:len(train_idx)][targets[train_idx] == 0].max())
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_train_real"] == len(train_idx) and summary["n_train_extra"] == 5
+    assert summary["extra_crops"][0]["per_class"] == {"green": 2, "red": 3}
+    assert summary["export"]["fp32"][name]["n"] == len(held_idx)
+    meta = torch.load(out / "w.pt")["meta"]
+    assert meta["n_train_extra"] == 5 and meta["args"]["extra_crops"] == str(tmp_path / "extra")
+    assert meta["args"]["extra_weight"] == 2.0 and meta["extra_crops"] == summary["extra_crops"]
+    with pytest.raises(ValueError, match="resume with the run's own --extra-crops"):  # same --out, other data
+        tl.main(["--npz", str(npz), "--steps", "3", "--scenes", "0", "--batch", "8", "--out", str(out), *fold_args])
+
+
+def test_the_mit_crop_folders_read_with_their_documented_counts() -> None:
+    root = tl.shared_dir() / "realdata" / "training" / "mit_traffic_light_crops" / "traffic_light_images"
+    if not root.is_dir():
+        pytest.skip(f"{root} absent (../shared not mounted): cannot read the MIT crops")
+    images, targets, record = tl.load_extra_crops(f"{root / 'training'},{root / 'test'}", (32, 32))
+    assert images.shape == (1484, 32, 32, 3)
+    assert [r["per_class"] for r in record] == [{"green": 429, "red": 723, "yellow": 35},
+                                                {"green": 107, "red": 181, "yellow": 9}]

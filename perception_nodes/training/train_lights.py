@@ -12,6 +12,13 @@ classes follow the real training split's shares (--balance 1; 0.5 measured no be
 Augmentation: scale / shift / aspect jitter, left-right flips, resolution loss, saturation /
 brightness / gamma jitter in HSV that keeps the hue (so a red stays red), blur and noise.
 
+More real crops: --extra-crops DIR[,DIR...] adds class-per-folder crops (DIR/red/*.jpg, DIR/yellow/..., names
+of CLASS_NAMES; `load_crop_folders`) to the training part only: the validation split (and with --folds the
+held-out fold) are the npz's alone. They are resized to the npz crops' size (32x32: the npz stores each light
+box stretched to a square, so a tall crop is stretched alike) and sampled among the npz training crops of
+their class, each --extra-weight times as often as one of those; the class shares of a batch stay the npz
+training split's.
+
 Label noise: --drop-suspects RUN_DIR... leaves out the training crops that the models of a finished
 --folds K cross-validation call another colour, out of fold, with probability >= --suspect-confidence
 (the bundled weights were trained so; regnety_lights.md has the commands).
@@ -34,10 +41,12 @@ import torch
 import torch.nn.functional as F
 
 from perception_nodes import classes
+from perception_nodes.datasets import DatasetError
 from perception_nodes.detection.lights import (INPUT_HW, MIN_INPUT_SIDE, crop_box, crops_to_tensor,
                                                flip_averaged_softmax, load_classifier, resize_crop)
 from perception_nodes.models.regnety import RegNetY
 from perception_nodes.paths import REPO_DIR, WEIGHTS_DIR, shared_dir
+from perception_nodes.training.real_data import refuse_validation
 from perception_nodes.training.run_args import add_run_arguments
 
 NUM_CLASSES = len(classes.CLASSIFIER_LIGHT_STATES)
@@ -77,6 +86,60 @@ def load_crops(npz_path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     if images.ndim != 4 or images.shape[3] != 3 or images.dtype != np.uint8 or len(images) != len(labels):
         raise ValueError(f"{npz_path}: images_bgr must be N x H x W x 3 uint8 with one label each")
     return images, labels_to_indices(labels)
+
+
+CROP_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+def load_crop_folders(root: str | Path, size_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+    """Crops in one folder per class (root/red/*.jpg, root/yellow/..., root/green/..., root/off/...; any
+    subset of CLASS_NAMES), each resized to size_hw with resize_crop. Returns (images N x H x W x 3 uint8
+    BGR, classifier indices N, crops per class name), in sorted file order. Hidden files (.DS_Store) are
+    skipped; anything else that is not a readable PNG / JPEG in a class folder is a DatasetError naming it."""
+    root = Path(root)
+    expected = f"expected a folder of class folders named {' / '.join(CLASS_NAMES)} holding PNG / JPEG crops"
+    if not root.is_dir():
+        raise DatasetError(root, f"{'is not a folder' if root.exists() else 'does not exist'} ({expected})")
+    refuse_validation(root)
+    entries = sorted(p for p in root.iterdir() if not p.name.startswith("."))
+    strays = [p.name for p in entries if not p.is_dir()]
+    if strays:
+        raise DatasetError(root / strays[0], f"a file beside the class folders ({expected})")
+    unknown = [p.name for p in entries if p.name not in CLASS_NAMES]
+    if unknown:
+        raise DatasetError(root / unknown[0], f"unknown class folder '{unknown[0]}' ({expected})")
+    images, targets, counts = [], [], {}
+    for folder in entries:
+        files = sorted(p for p in folder.iterdir() if not p.name.startswith("."))
+        if not files:
+            raise DatasetError(folder, f"class folder holds no images ({expected})")
+        for path in files:
+            if not path.is_file() or path.suffix.lower() not in CROP_SUFFIXES:
+                raise DatasetError(path, f"not a PNG / JPEG crop (expected {' / '.join(CROP_SUFFIXES)} files "
+                                         "in a class folder)")
+            image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if image is None:
+                raise DatasetError(path, "not a readable image (expected PNG / JPEG)")
+            images.append(resize_crop(image, size_hw))
+        targets += [CLASS_NAMES.index(folder.name)] * len(files)
+        counts[folder.name] = len(files)
+    if not images:
+        raise DatasetError(root, f"holds no crops ({expected})")
+    return np.stack(images), np.array(targets, np.int64), counts
+
+
+def load_extra_crops(spec: str, size_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+    """--extra-crops DIR[,DIR...]: load_crop_folders of each, joined; and a record of each folder and its counts."""
+    items = [item.strip() for item in spec.split(",")]
+    if not all(items):
+        raise ValueError(f"--extra-crops {spec!r}: an empty item; expected DIR[,DIR...] (folders of class folders)")
+    images, targets, record = [], [], []
+    for folder in (Path(item).expanduser() for item in items):
+        folder_images, folder_targets, counts = load_crop_folders(folder, size_hw)
+        images.append(folder_images)
+        targets.append(folder_targets)
+        record.append({"path": str(folder.resolve()), "n": int(len(folder_targets)), "per_class": counts})
+    return np.concatenate(images), np.concatenate(targets), record
 
 
 def split_indices(targets: np.ndarray, val_fraction: float = VAL_FRACTION,
@@ -286,7 +349,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument("--npz", type=Path, default=None, help="real crops (default: the shared file)")
     add_run_arguments(parser, out=REPO_DIR / "runs" / "lights", batch=64, lr=2e-3, steps=2500, max_minutes=15.0,
                       helps={"batch": "crops per step (real and synthetic, --synth-fraction)",
-                             "export": f"when finished, write the fp16 state-dict here (e.g. {WEIGHTS_DIR / 'regnety_lights.pt'})"})
+                             "export": "when finished, write the fp16 state-dict here "
+                                       f"(e.g. {WEIGHTS_DIR / 'regnety_lights.pt'})"})
     parser.add_argument("--weight-decay", type=float, default=0.05)
     parser.add_argument("--synth-fraction", type=float, default=0.3, help="share of synthetic crops per batch")
     parser.add_argument("--scenes", type=int, default=300,
@@ -315,7 +379,22 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument("--suspect-confidence", type=float, default=0.8,
                         help="with --drop-suspects: the out-of-fold probability of the other colour, "
                              "0 .. 1 (default 0.8)")
+    parser.add_argument("--extra-crops", default=None, metavar="DIR[,DIR...]",
+                        help="more real crops for the training part only, one folder per class inside each DIR "
+                             "(red/ yellow/ green/ off/; PNG / JPEG, any size: resized to the npz crops' size)")
+    parser.add_argument("--extra-weight", type=float, default=1.0,
+                        help="with --extra-crops: how often an extra crop is drawn relative to an npz training "
+                             "crop of its class (the class shares of a batch stay the npz's; default 1)")
     return parser
+
+
+def extra_data_record(args: argparse.Namespace | None) -> dict:
+    """What a checkpoint records of --extra-crops / --extra-weight (None: a run without them)."""
+    spec = getattr(args, "extra_crops", None)
+    if not spec:
+        return {"extra_crops": [], "extra_weight": None}
+    return {"extra_crops": [str(Path(item.strip()).expanduser().resolve()) for item in spec.split(",")],
+            "extra_weight": float(args.extra_weight)}
 
 
 class Trainer:
@@ -336,6 +415,7 @@ class Trainer:
         self.train_seconds = 0.0
         self.last_loss = float("nan")
         self.prior = np.full(NUM_CLASSES, 1.0 / NUM_CLASSES)  # class shares in a batch; set by train()
+        self.data = extra_data_record(args)  # resuming with other extra crops is refused
 
     @property
     def checkpoint_path(self) -> Path:
@@ -346,13 +426,17 @@ class Trainer:
         state = {"model": self.model.state_dict(), "ema": self.ema.state_dict(),
                  "optimiser": self.optimiser.state_dict(),
                  "step": self.step, "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                 "history": self.history, "train_seconds": self.train_seconds}
+                 "history": self.history, "train_seconds": self.train_seconds, "data": self.data}
         tmp = self.checkpoint_path.with_suffix(".tmp")
         torch.save(state, tmp)
         tmp.replace(self.checkpoint_path)  # atomic: a kill mid-save never corrupts the checkpoint
 
     def load(self) -> None:
         state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=False)
+        recorded = state.get("data", extra_data_record(None))  # a checkpoint from before --extra-crops
+        if recorded != self.data:
+            raise ValueError(f"{self.checkpoint_path} was trained with {recorded}, not {self.data}: resume with the "
+                             "run's own --extra-crops / --extra-weight, or start a new run in another --out")
         self.model.load_state_dict(state["model"])
         self.ema.load_state_dict(state["ema"])
         self.optimiser.load_state_dict(state["optimiser"])
@@ -389,10 +473,16 @@ def class_prior(targets: np.ndarray, power: float) -> np.ndarray:
 Pool = tuple[np.ndarray, np.ndarray, np.ndarray]  # images, targets, sampling probabilities
 
 
-def make_pool(images: np.ndarray, targets: np.ndarray, prior: np.ndarray) -> Pool:
-    """A pool sampled so that its classes follow `prior` (every class of the prior must occur)."""
-    counts = np.bincount(targets, minlength=NUM_CLASSES).astype(np.float64)
-    probs = prior[targets] / counts[targets]
+def make_pool(images: np.ndarray, targets: np.ndarray, prior: np.ndarray,
+              weights: np.ndarray | None = None) -> Pool:
+    """A pool sampled so that its classes follow `prior` (every class of the prior must occur); within a
+    class, crop i is drawn in proportion to weights[i] (default: all alike)."""
+    if weights is None:
+        counts = np.bincount(targets, minlength=NUM_CLASSES).astype(np.float64)
+        probs = prior[targets] / counts[targets]
+    else:
+        totals = np.bincount(targets, weights=weights, minlength=NUM_CLASSES)
+        probs = prior[targets] * weights / totals[targets]
     return images, targets, probs / probs.sum()
 
 
@@ -425,12 +515,26 @@ def evaluate_sets(model: torch.nn.Module, sets: dict[str, tuple[np.ndarray, np.n
     return figures
 
 
-def export_fp16(model: RegNetY, path: Path, sets: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict:
-    """Write the fp16 state-dict; returns fp32 and fp16 figures so the cost of fp16 is visible."""
+def run_record(args: argparse.Namespace) -> dict:
+    """The run's arguments as JSON-able values (paths as text)."""
+    def plain(value):
+        if isinstance(value, (list, tuple)):
+            return [plain(v) for v in value]
+        return str(value) if isinstance(value, Path) else value
+    return {key: plain(value) for key, value in sorted(vars(args).items())}
+
+
+def export_fp16(model: RegNetY, path: Path, sets: dict[str, tuple[np.ndarray, np.ndarray]],
+                meta: dict | None = None) -> dict:
+    """Write the fp16 state-dict (with input_hw, and `meta`: what it was trained on); returns fp32 and fp16
+    figures so the cost of fp16 is visible."""
     fp32 = evaluate_sets(model, sets)
     state = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"state_dict": state, "input_hw": list(model.input_hw)}, path)
+    saved = {"state_dict": state, "input_hw": list(model.input_hw)}
+    if meta is not None:
+        saved["meta"] = meta
+    torch.save(saved, path)
     reloaded = load_classifier(path)  # the file as the node reads it: fp16 cast back, input_hw from the file
     return {"fp32": fp32, "fp16": evaluate_sets(reloaded, sets), "path": str(path)}
 
@@ -467,7 +571,7 @@ def out_of_fold_probabilities(run_dirs: Sequence[Path], images: np.ndarray, targ
         probs[held] = predict(load_classifier(weights), images[held])
     fold_counts = set(folds_of.values())
     if len(fold_counts) != 1 or sorted(folds_of) != list(range(fold_counts.pop())):
-        raise ValueError(f"--drop-suspects: need folds 0 .. K-1 of one --folds K cross-validation, got "
+        raise ValueError("--drop-suspects: need folds 0 .. K-1 of one --folds K cross-validation, got "
                          + ", ".join(f"fold {f} of {k}" for f, k in sorted(folds_of.items())))
     return probs[split_idx]
 
@@ -526,7 +630,16 @@ def train(args: argparse.Namespace) -> dict:
         train_idx = np.setdiff1d(train_idx, [d["index"] for d in dropped])
     sets["synth_test"] = synthetic_set(100, SYNTH_TEST_SEED)
     prior = class_prior(targets[train_idx], args.balance)
-    real = make_pool(images[train_idx], targets[train_idx], prior)
+    extra_record = []
+    if args.extra_crops:  # the training part only: sets (val / fold) are built above from the npz alone
+        extra_images, extra_targets, extra_record = load_extra_crops(args.extra_crops, images.shape[1:3])
+        weights = np.concatenate([np.ones(len(train_idx)), np.full(len(extra_targets), args.extra_weight)])
+        real = make_pool(np.concatenate([images[train_idx], extra_images]),
+                         np.concatenate([targets[train_idx], extra_targets]), prior, weights)
+        print(f"extra crops: {len(extra_targets)} from {len(extra_record)} folder(s), each drawn "
+              f"{args.extra_weight:g}x as often as an npz training crop of its class", flush=True)
+    else:
+        real = make_pool(images[train_idx], targets[train_idx], prior)
     scenes = synthetic_world_data(args, prior, sets)
     trainer = Trainer(args)
     trainer.prior = prior
@@ -549,9 +662,12 @@ def train(args: argparse.Namespace) -> dict:
                "n_train_real": int(len(train_idx)), "n_val_real": int(len(val_idx)),
                "folds": args.folds, "fold": args.fold,
                "n_scene_train": 0 if scenes is None else int(len(scenes[1])), "dropped_real": dropped,
-               "history": trainer.history}
+               "extra_crops": extra_record, "n_train_extra": sum(r["n"] for r in extra_record),
+               "args": run_record(args), "history": trainer.history}
     if summary["finished"] and args.export is not None:
-        summary["export"] = export_fp16(trainer.ema, Path(args.export), sets)
+        meta = {key: summary[key] for key in ("seed", "steps", "n_train_real", "n_train_extra", "extra_crops",
+                                              "args")}
+        summary["export"] = export_fp16(trainer.ema, Path(args.export), sets, meta)
     (Path(args.out) / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
@@ -587,6 +703,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--input-hw {height} {width}: each side must be at least {MIN_INPUT_SIDE} px")
     if not 0.0 <= args.suspect_confidence <= 1.0:
         parser.error(f"--suspect-confidence {args.suspect_confidence}: expected a probability in [0, 1]")
+    if not args.extra_weight > 0:
+        parser.error(f"--extra-weight {args.extra_weight}: expected a positive number")
     summary = train(args)
     state = "finished" if summary["finished"] else "stopped (time box); run again to resume"
     print(f"{state} at step {summary['step']} after {summary['train_minutes']:.1f} min of training", flush=True)
