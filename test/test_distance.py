@@ -219,6 +219,23 @@ def test_eval_distance_cli_prints_the_table(tmp_path, capsys) -> None:
             "hierarchical mask on excl. occluders"} <= set(figures["results"]["gt"])
 
 
+
+def test_eval_distance_runs_sgdepth_as_the_node_configures_it(tmp_path) -> None:
+    """The synthetic eval reads config/sgdepth_node.yaml; --scale-method / --camera-height override it."""
+    import json
+
+    from perception_nodes.cli import main
+    from perception_nodes.nodes.common import load_defaults
+
+    out = tmp_path / "d.json"
+    assert main(["eval", "distance", "--frames", "1", "--depth", "sgdepth", "--scale-method", "ground_plane",
+                 "--camera-height", "1.4", "--json", str(out)]) == 0
+    assert "scale ground_plane, camera height 1.4 m" in json.loads(out.read_text())["sources"]["sgdepth"]
+    assert main(["eval", "distance", "--frames", "1", "--depth", "sgdepth", "--json", str(out)]) == 0
+    node = load_defaults("sgdepth_node")
+    assert (f"scale {node['scale_method']}, camera height {node['camera_height_m']} m"
+            in json.loads(out.read_text())["sources"]["sgdepth"])
+
 def test_occluders_are_overlapping_boxes_reaching_lower() -> None:
     target = (100, 100, 200, 180)
     front = (150, 120, 260, 220)      # overlaps, bottom lower: nearer

@@ -24,10 +24,10 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     add_dataset_argument(p, "score SGDepth's distances to the labelled vehicles (KITTI 3D boxes; the frame's "
                             "calibration as intrinsics)")
     p.add_argument("--scale-method", choices=("fixed", "ground_plane"), default=None,
-                   help="with --dataset: SGDepth's metric scale (default: config/sgdepth_node.yaml's)")
+                   help="SGDepth's metric scale (default: config/sgdepth_node.yaml's)")
     p.add_argument("--camera-height", type=float, default=None,
-                   help="with --dataset: the camera's height above the road [m] for the ground-plane scale "
-                        "(default: config/sgdepth_node.yaml's camera_height_m; KITTI's camera: 1.65)")
+                   help="the camera's height above the road [m] for the ground-plane scale (default: "
+                        "config/sgdepth_node.yaml's camera_height_m, the synthetic camera's; KITTI's: 1.65)")
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     p.set_defaults(func=eval_distance)
 
@@ -40,7 +40,17 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     h.set_defaults(func=hud_demo)
 
 
-def _sgdepth_source(weights: str, threads: int):
+def _sgdepth_config(args: argparse.Namespace):
+    """sgdepth_node's configuration (config/sgdepth_node.yaml) with --scale-method / --camera-height."""
+    from perception_nodes.depth.pipeline import pipeline_config
+    from perception_nodes.nodes.common import load_defaults
+
+    overrides = {k: v for k, v in (("scale_method", args.scale_method), ("camera_height_m", args.camera_height))
+                 if v is not None}
+    return pipeline_config(load_defaults("sgdepth_node"), **overrides)
+
+
+def _sgdepth_source(args: argparse.Namespace):
     """(depth source, description) or (None, reason) when the bundled SGDepth is not available."""
     try:
         import torch
@@ -48,17 +58,18 @@ def _sgdepth_source(weights: str, threads: int):
         from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline
     except ImportError as error:
         return None, f"perception_nodes.depth is not available ({error})"
-    path = Path(weights) if weights else DEFAULT_WEIGHTS
+    path = Path(args.weights) if args.weights else DEFAULT_WEIGHTS
     if not path.is_file():
         return None, f"no SGDepth weights at {path}"
-    torch.set_num_threads(threads)
-    pipeline = DepthSegPipeline.from_weights(path)
+    torch.set_num_threads(args.threads)
+    cfg = _sgdepth_config(args)
+    pipeline = DepthSegPipeline.from_weights(path, cfg)
 
     def source(frame):
         out = pipeline(frame.image)
         return out.depth, out.class_ids
 
-    return source, str(path)
+    return source, f"{path} (scale {cfg.scale_method}, camera height {cfg.camera_height_m} m)"
 
 
 def eval_distance(args: argparse.Namespace) -> int:
@@ -78,7 +89,7 @@ def eval_distance(args: argparse.Namespace) -> int:
     if args.depth in ("gt", "both"):
         sources["gt"] = ground_truth_source
     if args.depth in ("sgdepth", "both"):
-        source, note = _sgdepth_source(args.weights, args.threads)
+        source, note = _sgdepth_source(args)
         notes["sgdepth"] = note
         if source is not None:
             sources["sgdepth"] = source
@@ -110,7 +121,7 @@ def _eval_distance_dataset(args: argparse.Namespace) -> int:
     import torch
 
     from perception_nodes.commands.datasets import load_dataset
-    from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
+    from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline
     from perception_nodes.fusion.evaluate import evaluate_distance_dataset, variant_name, variants
     from perception_nodes.nodes.common import load_defaults
     from perception_nodes.nodes.distance_node import fusion_config
@@ -118,10 +129,7 @@ def _eval_distance_dataset(args: argparse.Namespace) -> int:
 
     dataset = load_dataset(args, "distance")
     torch.set_num_threads(args.threads)
-    depth_p = load_defaults("sgdepth_node")
-    overrides = {k: v for k, v in (("scale_method", args.scale_method), ("camera_height_m", args.camera_height))
-                 if v is not None}
-    cfg = pipeline_config(depth_p, **overrides)
+    cfg = _sgdepth_config(args)
     weights = Path(args.weights) if args.weights else DEFAULT_WEIGHTS
     pipeline = DepthSegPipeline.from_weights(weights, cfg)
 
