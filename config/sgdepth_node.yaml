@@ -4,7 +4,7 @@ sgdepth_node:
     weights: ""              # empty: the bundled perception_nodes/weights/sgdepth_synth.pt
     input_width: 0           # network input (multiples of 32); 0 = the size stored with the weights (bundled: see sgdepth_synth.md)
     input_height: 0
-    scale_method: fixed      # fixed | ground_plane | relative (fixed measured 0.007 AbsRel better on the synthetic test split)
+    scale_method: ground_plane  # ground_plane | fixed | relative; a real camera: KITTI AbsRel 0.28 vs 0.39 fixed, synthetic 0.055 vs 0.051 (docs/RESULTS.md)
     fixed_factor: 0.0        # 0: the factor calibrated with the weights
     camera_height_m: 1.5
     fx: 0.0                  # intrinsics in source pixels; 0 = derive (65 deg HFOV, centred principal point)
