@@ -6,7 +6,7 @@ detection_node:
     class_set: all            # single mode: all | objects | signs
     objects_weights: ""       # two_models mode: model with classes "objects"
     signs_weights: ""         # two_models mode: model with classes "signs"
-    conf_objects: 0.45        # score threshold of vehicles (best F1 on val seeds with lights; yolov5_synth.md)
+    conf_objects: 0.6         # score threshold of vehicles (best F1 on val seeds 1 000 000..119; yolov5_synth.md)
     conf_lights: 0.45         # detector score threshold of traffic lights while no light refiner runs (best F1 on val seeds; yolov5_synth.md)
     conf_pedestrians: 0.5     # detector score threshold of pedestrians while no pedestrian refiner runs (yolov5_synth.md)
     iou_objects: 0.45         # NMS IoU of the objects (or the single) model
@@ -33,7 +33,7 @@ detection_node:
     pedestrian_refiner: true  # second stage: re-score and re-fit pedestrian candidates on enlarged crops (refiner_pedestrian.md)
     pedestrian_refiner_weights: ""   # "" = bundled perception_nodes/weights/refiner_pedestrian.pt
     pedestrian_candidate_conf: 0.05  # detector score a pedestrian candidate needs to reach the refiner
-    pedestrian_refiner_conf: 0.5     # threshold of the refiner's score (best F1 on both val ranges with the far zoom; yolov5_synth.md)
+    pedestrian_refiner_conf: 0.55    # threshold of the refiner's score (middle of the val plateau 0.5-0.6; yolov5_synth.md)
     sign_refiner: true        # the same for traffic signs (refiner_sign.md)
     sign_refiner_weights: ""  # "" = bundled perception_nodes/weights/refiner_sign.pt
     sign_candidate_conf: 0.2  # detector score a sign candidate needs to reach the refiner
