@@ -156,9 +156,10 @@ def parse_ego_mask(spec: str, calibration_file: str | Path | None = None) -> Ego
         except ValueError:
             raise ValueError(f"ego mask spec '{spec}': band fraction '{rest.strip()}' is not a number "
                              "(expected band:F, 0 < F < 1)") from None
-        if not (math.isfinite(fraction) and 0.0 < fraction < 1.0):
-            raise ValueError(f"ego mask spec '{spec}': band fraction {rest.strip()} must be in (0, 1)")
-        return EgoMask.band(fraction)
+        try:
+            return EgoMask.band(fraction)
+        except ValueError:
+            raise ValueError(f"ego mask spec '{spec}': band fraction {rest.strip()} must be in (0, 1)") from None
     if kind == "polygon":
         return EgoMask(_parse_polygon(rest, spec), text)
     if kind == "calibration":

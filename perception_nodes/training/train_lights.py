@@ -477,12 +477,9 @@ def make_pool(images: np.ndarray, targets: np.ndarray, prior: np.ndarray,
               weights: np.ndarray | None = None) -> Pool:
     """A pool sampled so that its classes follow `prior` (every class of the prior must occur); within a
     class, crop i is drawn in proportion to weights[i] (default: all alike)."""
-    if weights is None:
-        counts = np.bincount(targets, minlength=NUM_CLASSES).astype(np.float64)
-        probs = prior[targets] / counts[targets]
-    else:
-        totals = np.bincount(targets, weights=weights, minlength=NUM_CLASSES)
-        probs = prior[targets] * weights / totals[targets]
+    weights = np.ones(len(targets)) if weights is None else np.asarray(weights, np.float64)
+    totals = np.bincount(targets, weights=weights, minlength=NUM_CLASSES)
+    probs = prior[targets] * weights / totals[targets]
     return images, targets, probs / probs.sum()
 
 
