@@ -300,6 +300,32 @@ def test_camvid_bad_masks(tmp_path):
     assert image.name in str(_raises(mask, None, camvid.read, tmp_path))
 
 
+def test_camvid_boxes_from_mask_components(tmp_path):
+    mask = np.full((120, 200), 3, np.uint8)                # road
+    mask[40:70, 10:60] = 8                                  # one car, 50x30
+    mask[40:60, 80:180] = 8                                 # a row of parked cars, 100x20: don't care
+    mask[75:105, 20:30] = 9                                 # one pedestrian, 10x30
+    mask[75:95, 50:70] = 9                                  # two people side by side, 20x20: don't care
+    mask[5:15, 150:156] = 6                                 # a sign or light: don't care
+    mask[110:112, 190:191] = 9                              # a speck: nothing
+    _image(tmp_path / "train/0001TP_000001.png", 200, 120)
+    _mask(tmp_path / "trainannot/0001TP_000001.png", mask)
+    data = read_dataset("camvid-boxes", tmp_path)
+    assert data.tasks == ("detection",) and data.format == "camvid-boxes"
+    frame = data.frames[0]
+    boxes = [(o.label, o.box) for o in frame.objects if not o.dont_care]
+    assert sorted(boxes) == [("pedestrian", (20.0, 75.0, 30.0, 105.0)), ("vehicle", (10.0, 40.0, 60.0, 70.0))]
+    margin = camvid.DONT_CARE_MARGIN
+    regions = sorted((o.source_class, o.box) for o in frame.objects if o.dont_care)
+    assert regions == [("Car", (80.0 - margin, 40.0 - margin, 180.0 + margin, 60.0 + margin)),
+                       ("Pedestrian", (50.0 - margin, 75.0 - margin, 70.0 + margin, 95.0 + margin)),
+                       ("SignSymbol", (150.0 - margin, 5.0 - margin, 156.0 + margin, 15.0 + margin))]
+    assert all(o.category == -1 for o in frame.objects if o.dont_care)
+    assert frame.meta["detection_scale"] == camvid.SEGNET_SCALE and "1 vehicle, 1 pedestrian" in data.notes[-1]
+    _mask(tmp_path / "trainannot/0001TP_000001.png", np.full((120, 200), 12, np.uint8))
+    assert "[12]" in str(_raises(tmp_path / "trainannot/0001TP_000001.png", None, camvid.read_boxes, tmp_path))
+
+
 def test_camvid_real_sample():
     root = shared_dir() / "realdata/training/camvid_segnet/CamVid"
     if not root.is_dir():

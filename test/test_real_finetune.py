@@ -143,6 +143,25 @@ def test_detection_targets_skip_dont_care_unmapped_and_tiny_boxes(tmp_path: Path
     assert rd.detection_targets(frame, classes.SIGN_CLASSES)[0].shape == (0, 4)  # no class of that set
 
 
+def test_dont_care_regions_are_painted_over_and_scaled_frames_enlarged(tmp_path: Path) -> None:
+    frame = rd.load_real_frames(rd.parse_data_spec(f"kitti:{write_kitti(tmp_path / 'k')}"), "detection")[0]
+    raw = frame.image()
+    image, _, _ = rd.detection_sample(frame, classes.CLASS_SETS["objects"])
+    region = image[150:180, 900:950].reshape(-1, 3)  # the DontCare box: one colour, its own mean
+    assert (region == region[0]).all()
+    np.testing.assert_allclose(region[0], raw[150:180, 900:950].reshape(-1, 3).mean(0), atol=1)
+    cyclist = raw[160:230, 100:140]  # don't care too (KITTI's Cyclist maps to it)
+    assert (image[160:230, 100:140] != cyclist).any()
+    np.testing.assert_array_equal(image[173:260, 587:694], raw[173:260, 587:694])  # the car untouched
+    assert (frame.image() == raw).all()  # the file is not changed, nor a cached copy reused by the next read
+    frame.meta["detection_scale"] = 2.0
+    cache = rd.ArrayCache()
+    big, boxes, _ = rd.detection_sample(frame, classes.CLASS_SETS["objects"], cache)
+    assert big.shape == (750, 2484, 3)
+    np.testing.assert_allclose(boxes, [[1174.02, 346.66, 1388.24, 520.24]], rtol=1e-6)
+    assert rd.detection_sample(frame, classes.CLASS_SETS["objects"], cache)[0] is big  # decoded once
+
+
 def test_segmentation_samples_make_other_class_void(tmp_path: Path) -> None:
     cv2.imwrite(str(tmp_path / "f.png"), np.zeros((4, 6, 3), np.uint8))
     ids = np.array([[0, 1, OTHER_CLASS, 255, 13, 2]] * 4, np.uint8)

@@ -26,6 +26,8 @@ FORMATS: dict[str, tuple[str, str, str]] = {
     "culane": ("culane", "read", "CULane lanes: *.lines.txt beside each image"),
     "cityscapes": ("cityscapes", "read", "Cityscapes gtFine: *_labelIds.png (-> train ids) or *_labelTrainIds.png"),
     "camvid": ("camvid", "read", "CamVid: the 12-class SegNet masks"),
+    "camvid-boxes": ("camvid", "read_boxes", "CamVid: vehicle / pedestrian boxes from the SegNet masks' components, "
+                                             "for training (touching objects and signs: don't-care regions)"),
 }
 
 __all__ = ["DONT_CARE", "FORMATS", "OTHER_CLASS", "TASKS", "BoxLabel", "Dataset", "DatasetError", "Intrinsics",

@@ -17,6 +17,7 @@ import argparse
 import os
 from collections import OrderedDict
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any, Callable, Hashable, Sequence
 
@@ -245,9 +246,35 @@ def detection_targets(frame: LabelledFrame, names: Sequence[str],
 
 def detection_sample(frame: LabelledFrame, names: Sequence[str],
                      cache: ArrayCache | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(image BGR, boxes xyxy px (n, 4) float32, class index (n,)) of a detection-labelled frame."""
+    """(image BGR, boxes xyxy px (n, 4) float32, class index (n,)) of a detection-labelled frame.
+
+    Its don't-care regions are painted over (detection_image), so that what they hide is trained neither
+    as an object nor as background; a frame whose meta has a "detection_scale" (a release shrunk from the
+    camera's size) is enlarged by it, image and boxes."""
     boxes, labels = detection_targets(frame, names)
-    return frame_image(frame, cache), boxes, labels
+    scale = float(frame.meta.get("detection_scale", 1.0))
+    make = partial(detection_image, frame, scale)
+    image = make() if cache is None else cache.get(("detection", str(frame.image_path)), make)
+    return image, boxes * np.float32(scale), labels
+
+
+def detection_image(frame: LabelledFrame, scale: float = 1.0) -> np.ndarray:
+    """The frame's image with each don't-care region filled with its own mean colour, resized by scale."""
+    import cv2
+
+    image = frame.image()
+    height, width = image.shape[:2]
+    for obj in frame.objects or ():
+        if obj.dont_care:
+            x0, y0 = max(int(np.floor(obj.box[0])), 0), max(int(np.floor(obj.box[1])), 0)
+            x1, y1 = min(int(np.ceil(obj.box[2])), width), min(int(np.ceil(obj.box[3])), height)
+            if x1 > x0 and y1 > y0:
+                region = image[y0:y1, x0:x1]
+                region[:] = region.reshape(-1, 3).mean(0).astype(np.uint8)
+    if scale != 1.0:
+        image = cv2.resize(image, (int(round(width * scale)), int(round(height * scale))),
+                           interpolation=cv2.INTER_LINEAR)
+    return image
 
 
 def lane_sample(frame: LabelledFrame, cache: ArrayCache | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
