@@ -135,7 +135,8 @@ def mask_boxes(mask: np.ndarray) -> list[BoxLabel]:
 
     objects = []
     for class_name in DONT_CARE_CLASSES:
-        count, _, stats, _ = cv2.connectedComponentsWithStats((mask == SEGNET_CLASSES.index(class_name)).astype(np.uint8))
+        pixels = (mask == SEGNET_CLASSES.index(class_name)).astype(np.uint8)
+        count, _, stats, _ = cv2.connectedComponentsWithStats(pixels)
         rule = BOX_RULES.get(class_name)
         for x, y, w, h, area in stats[1:count]:
             box = (float(x), float(y), float(x + w), float(y + h))
