@@ -18,7 +18,8 @@ distance_node:
     image_width: 1280           # source image size until /camera/camera_info says otherwise
     image_height: 720
     use_lanes: true             # pair with /perception/lanes; false: default corridor, no lane departure
-    sync_timeout_s: 0.3         # then the frame goes out partial (no depth -> DISTANCE_NO_DEPTH)
+    sync_timeout_s: 0.3         # safety net after the detections (a skipped depth / lanes is known at once; longer
+                                # when they lately came later): then partial (no depth -> DISTANCE_NO_DEPTH)
     max_pending: 30
     # tracker
     iou_threshold: 0.3

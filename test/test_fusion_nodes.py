@@ -101,6 +101,47 @@ def test_objects_with_distances_and_scene_keep_the_source_stamps(probe, ros_grap
     assert all(s.latency_ms > 0 for s in stages.values())
 
 
+def test_live_partners_ahead_of_the_detections_pair_and_a_skipped_one_is_not_waited_for(probe, ros_graph) -> None:
+    """Live, depth and lanes come long before the same frame's detections (here 0.6 s, over sync_timeout_s):
+    each frame is still fused whole. A frame sgdepth skipped (its next frame's depth came) goes out partial
+    at once, not after the safety net (5 s here)."""
+    import time
+
+    objects = probe.subscribe("/perception/objects", ObjectArray)
+    pubs = {name: probe.publisher(topic, kind) for name, topic, kind in (
+        ("det", "/perception/detections", DetectionArray), ("depth", "/perception/depth_seg", DepthSegmentation),
+        ("lanes", "/perception/lanes", LaneArray))}
+    launcher = ros_graph(distance_graph(sync_timeout_s=0.3))
+    assert launcher.wait_for_log("distance", "fusing with", timeout=30), launcher.logs("distance")
+    for pub in pubs.values():
+        probe.wait_for_subscribers(pub, timeout=20)
+    for k in range(3):
+        pubs["depth"].publish(depth_seg(k))
+        pubs["lanes"].publish(lanes(k))
+        time.sleep(0.6)
+        pubs["det"].publish(detections(k))
+        objects.wait_for(k + 1, timeout=15)
+    got = objects.wait_for(3, timeout=15)
+    assert [m.depth_missing for m in got] == [False] * 3 and got[-1].depth_timeouts_total == 0
+    launcher.stop()
+
+    objects = probe.subscribe("/perception/objects", ObjectArray)
+    launcher = ros_graph(distance_graph(sync_timeout_s=5.0))
+    assert launcher.wait_for_log("distance", "fusing with", timeout=30), launcher.logs("distance")
+    for pub in pubs.values():
+        probe.wait_for_subscribers(pub, timeout=20)
+    pubs["lanes"].publish(lanes(10))
+    pubs["det"].publish(detections(10))
+    time.sleep(0.3)
+    sent = time.monotonic()
+    pubs["depth"].publish(depth_seg(11))   # sgdepth went on to the next frame: frame 10 has no depth coming
+    (partial,) = objects.wait_for(1, timeout=15)
+    assert time.monotonic() - sent < 4.0, "waited for the safety net instead of settling the skipped depth"
+    assert stamp_to_ns(partial.header.stamp) == stamp(10) and partial.depth_missing
+    launcher.stop()
+    assert any("1 partial as a stage skipped them, 0 timed out" in line for line in launcher.logs("distance"))
+
+
 def test_missing_depth_degrades_to_flagged_detections(probe, ros_graph) -> None:
     objects = probe.subscribe("/perception/objects", ObjectArray)
     scenes = probe.subscribe("/perception/scene", Scene)
@@ -170,6 +211,45 @@ def test_gui_node_renders_the_fused_frames_and_marks_partial_ones(probe, ros_gra
     ok, first = capture.read()
     capture.release()
     assert frames == 4 and ok and first.shape == (H, W + panel_width(H), 3)
+
+
+def test_gui_node_draws_the_frames_detection_took_once_their_late_results_are_in(probe, ros_graph) -> None:
+    """Live: results come ~1.5 s after their image (over sync_timeout_s 0.5). The first taken frame, before any
+    lag is known, is drawn partial by the safety net; after that the wait follows the measured lag and the
+    frame is drawn whole. Frames detection_node did not take (older than an announcement, not announced)
+    are not drawn and not waited for."""
+    import time
+
+    from std_msgs.msg import Header
+
+    from perception_nodes.hud.render import PARTIAL_COLOUR
+
+    huds = probe.subscribe("/perception/hud/image", Image, transform=hud_summary)
+    image_pub = probe.publisher("/camera/image_raw", Image)
+    objects_pub = probe.publisher("/perception/objects", ObjectArray)
+    taken_pub = probe.publisher("/perception/frames_taken", Header)
+    params = {"use_objects": True, "use_lanes": False, "use_depth_seg": False, "use_scene": False,
+              "sync_timeout_s": 0.5, "ego_mask": ""}
+    launcher = ros_graph({"nodes": [node("gui_node", "gui", parameters=params, restart="never")]})
+    assert launcher.wait_for_log("gui", "rendering HUD", timeout=30), launcher.logs("gui")
+    for pub in (image_pub, objects_pub, taken_pub):
+        probe.wait_for_subscribers(pub, timeout=20)
+    for k in range(5):
+        if k in (0, 3):
+            taken_pub.publish(header_of(k))
+        image_pub.publish(camera_image(k))
+        if k in (0, 3):
+            time.sleep(1.5)  # the wait grows to 1.5 x 1.5 s: margin for a loaded machine
+            objects_pub.publish(ObjectArray(header=header_of(k)))
+        time.sleep(0.2)
+    taken_pub.publish(header_of(5))  # frame 4 was not taken
+    got = huds.wait_for(2, timeout=15)
+    assert [g[0] for g in got] == [stamp(0), stamp(3)]
+    assert got[0][3] == PARTIAL_COLOUR and got[1][3] != PARTIAL_COLOUR
+    launcher.stop()
+    assert launcher.wait_for_log("gui", "HUD frames: 2 rendered (1 partial)", timeout=10), launcher.logs("gui")
+    untaken = [line for line in launcher.logs("gui") if "not taken by detection_node, not drawn" in line]
+    assert untaken and " 0 not taken" not in untaken[0]  # 1, 2 and 4, less any the latest-only queue dropped
 
 
 def _free_port() -> int:

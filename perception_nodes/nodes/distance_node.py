@@ -7,10 +7,14 @@ In:  /perception/detections (perception_msgs/DetectionArray)
 Out: /perception/objects (perception_msgs/ObjectArray), /perception/scene (perception_msgs/Scene),
      both with the header of the source camera frame.
 
-Streams are paired by source stamp (core.stamp_sync, bounded). A frame whose depth does not arrive within
-sync_timeout_s is still published: its detections without distance (DISTANCE_NO_DEPTH, depth_missing,
-counted in depth_timeouts_total) and a scene flagged WARN_PARTIAL. Depth / lanes that arrive for a frame
-whose detections never come are dropped and counted. The algorithms live in perception_nodes.fusion.
+Streams are paired by source stamp (core.stamp_sync, bounded), anchored on the detections: depth and lanes,
+which are usually faster, wait for their frame's detections however long these take. A frame is fused as
+soon as its depth and lanes are in, or known never to come (each stage works frame after frame, so a later
+stamp from it means it skipped this one), else after the safety net sync_timeout_s from its detections
+(longer when depth / lanes have lately come later than that). A frame without depth is still published:
+its detections without distance (DISTANCE_NO_DEPTH, depth_missing, counted in depth_timeouts_total) and a
+scene flagged WARN_PARTIAL. Depth / lanes of a frame whose detections never come are dropped and counted.
+The algorithms live in perception_nodes.fusion.
 Detections on ego_mask (the car's own hood / dashboard; core.ego_mask's box rule, on the source image size) get
 no distance and are left out of the objects (counted): an unmasked upstream must not make the hood an obstacle.
 With ego_mask auto this node, which sees no images, relies on detection_node's estimate.
@@ -58,8 +62,9 @@ PARAMS = [
     Param("image_height", "source image height [px] until a CameraInfo arrives", 1, 100000),
     Param("use_lanes", "pair with /perception/lanes (ego lane, lane departure); off: default corridor",
           read_only=True),
-    Param("sync_timeout_s", "wait this long for a frame's depth / lanes, then publish it partial [s]",
-          0.0, 10.0, read_only=True),
+    Param("sync_timeout_s", "safety net: after a frame's detections, wait this long for depth / lanes that are "
+                            "neither in nor known to be skipped (longer when they have lately lagged more), "
+                            "then publish it partial [s]", 0.0, 10.0, read_only=True),
     Param("max_pending", "frames waiting for their partners at most", 1, 1000, read_only=True),
     Param("iou_threshold", "tracker: minimum IoU to continue a track", 0.0, 1.0, read_only=True),
     Param("centre_threshold", "tracker: else max centre distance / box diagonal", 0.0, 10.0, read_only=True),
@@ -149,8 +154,10 @@ class DistanceNode(Node):
         self.engine = FusionEngine(fusion_config(p))
         self.image_size = (int(p["image_width"]), int(p["image_height"]))
         streams = STREAMS if p["use_lanes"] else STREAMS[:2]
-        self.matcher = StampMatcher(streams, timeout_s=float(p["sync_timeout_s"]), max_pending=int(p["max_pending"]))
+        self.matcher = StampMatcher(streams, timeout_s=float(p["sync_timeout_s"]), max_pending=int(p["max_pending"]),
+                                    anchor="detections", in_order=True)
         self.depth_timeouts = 0
+        self.partial = {"skipped upstream": 0, "timed out": 0}
         self.orphans = 0   # depth / lanes whose detections never came
         self.published = 0
         self.pub_objects = self.create_publisher(ObjectArray, "perception/objects", RESULTS)
@@ -205,6 +212,8 @@ class DistanceNode(Node):
             if "detections" not in frame.items:
                 self.orphans += 1
                 continue
+            if frame.missing:
+                self.partial["timed out" if frame.timed_out else "skipped upstream"] += 1
             self._fuse(frame)
 
     def _fuse(self, frame: MatchedFrame) -> None:
@@ -241,7 +250,8 @@ class DistanceNode(Node):
 
     def close(self) -> None:
         self.get_logger().info(
-            f"published {self.published} frame(s), {self.depth_timeouts} without depth, {self.on_ego} "
+            f"published {self.published} frame(s) ({self.partial['skipped upstream']} partial as a stage skipped "
+            f"them, {self.partial['timed out']} timed out), {self.depth_timeouts} without depth, {self.on_ego} "
             "detection(s) on the ego mask skipped; "
             f"{self.orphans} depth / lane message(s) without detections; "
             f"{self.matcher.dropped_late} late duplicate(s) dropped")

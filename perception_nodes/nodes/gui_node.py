@@ -4,8 +4,12 @@ In:  /camera/image_raw (sensor_msgs/Image), /perception/objects (ObjectArray), /
      /perception/depth_seg (DepthSegmentation), /perception/scene (Scene); each result stream can be switched off.
 Out: /perception/hud/image (bgr8, the source header; only while someone subscribes), optionally an MP4 file
      (video_path) and a live page on 127.0.0.1:live_port (0 = off).
-Streams are paired by source stamp; the image is required, the results are waited for up to
-sync_timeout_s, then the frame is drawn with what is there and marked PARTIAL (never held back).
+Streams are paired by source stamp (core.stamp_sync), anchored on the image. detection_node's announcements
+(/perception/frames_taken) say which frames results will come for: those are drawn once their results are
+in, or known never to come, or, as a safety net, sync_timeout_s after the image (longer when results have
+lately come later than that); then with what is there, marked PARTIAL. Frames the detector did not take get
+no results: they are not drawn (counted), unless draw_untaken. Without announcements every frame waits as
+a taken one.
 ego_mask (the car's own hood / dashboard) is outlined faintly, and no result is drawn on it (objects by
 core.ego_mask's box rule, lane points inside it); with ego_mask auto it is estimated from the first frames drawn.
 """
@@ -21,6 +25,7 @@ import numpy as np
 
 from rclpy.node import Node
 from sensor_msgs.msg import Image
+from std_msgs.msg import Header
 
 from perception_msgs.msg import DepthSegmentation, LaneArray, ObjectArray, Scene
 from perception_nodes.core.ego_mask import EgoMask
@@ -29,17 +34,20 @@ from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
 from perception_nodes.fusion.scene import FusedObject, SceneSummary
 from perception_nodes.hud.live import LiveServer, scene_state
 from perception_nodes.hud.render import HudLanes, HudSegmentation, HudStyle, render_hud
-from perception_nodes.nodes.common import (EGO_MASK_FRAMES_PARAM, EGO_MASK_PARAM, LATEST_ONLY, RESULTS, Param,
-                                           Stopwatch, declare_parameters, ego_mask_source, guarded, run_node,
-                                           stamp_to_ns, update_ego_mask)
+from perception_nodes.nodes.common import (EGO_MASK_FRAMES_PARAM, EGO_MASK_PARAM, FRAMES_TAKEN_TOPIC, LATEST_ONLY,
+                                           RESULTS, Param, Stopwatch, declare_parameters, ego_mask_source, guarded,
+                                           run_node, stamp_to_ns, update_ego_mask)
 
 PARAMS = [
     Param("use_objects", "wait for /perception/objects", read_only=True),
     Param("use_lanes", "wait for /perception/lanes", read_only=True),
     Param("use_depth_seg", "wait for /perception/depth_seg (sidewalk tint)", read_only=True),
     Param("use_scene", "wait for /perception/scene (panel)", read_only=True),
-    Param("sync_timeout_s", "wait this long for a frame's results, then draw it PARTIAL [s]", 0.0, 10.0,
-          read_only=True),
+    Param("sync_timeout_s", "safety net: after the image, wait this long for results that are neither in nor "
+                            "known not to come (longer when they have lately lagged more), then draw it PARTIAL [s]",
+          0.0, 10.0, read_only=True),
+    Param("draw_untaken", "also draw the frames detection_node did not take (no results: the bare image, "
+                          "marked PARTIAL)", read_only=True),
     Param("max_pending", "frames waiting for their results at most", 1, 1000, read_only=True),
     Param("video_path", "write the HUD to this MP4 (mp4v); '' = off", read_only=True),
     Param("video_fps", "frame rate written into the MP4", 0.1, 240.0, read_only=True),
@@ -111,8 +119,10 @@ class GuiNode(Node):
         self.style = HudStyle(safe_zone_m=float(p["safe_zone_m"]))
         enabled = [name for name in TOPICS if p[f"use_{name}"]]
         self.matcher = StampMatcher(["image", *enabled], timeout_s=float(p["sync_timeout_s"]),
-                                    max_pending=int(p["max_pending"]))
-        self.counts = {"rendered": 0, "partial": 0, "no_image": 0, "skipped": 0}
+                                    max_pending=int(p["max_pending"]), anchor="image", in_order=True,
+                                    announced_streams=enabled)
+        self.draw_untaken = bool(p["draw_untaken"])
+        self.counts = {"rendered": 0, "partial": 0, "no_image": 0, "skipped": 0, "untaken": 0}
         self.video_path, self.video_fps = str(p["video_path"]), float(p["video_fps"])
         self.writer: cv2.VideoWriter | None = None
         self._video_size: tuple[int, int] | None = None
@@ -123,6 +133,7 @@ class GuiNode(Node):
             self.live.start()
         self.pub = self.create_publisher(Image, "perception/hud/image", RESULTS)
         self.create_subscription(Image, "camera/image_raw", self.on_image, LATEST_ONLY)
+        self.create_subscription(Header, FRAMES_TAKEN_TOPIC, self.on_taken, RESULTS)
         for name in enabled:
             topic, kind = TOPICS[name]
             self.create_subscription(kind, topic, self._result_callback(name, topic), RESULTS)
@@ -143,6 +154,10 @@ class GuiNode(Node):
         frame = image_to_bgr(msg)  # decode now: a bad image is dropped here, not at render time
         self._handle(self.matcher.add("image", stamp_to_ns(msg.header.stamp), (msg.header, frame)))
 
+    @guarded(FRAMES_TAKEN_TOPIC)
+    def on_taken(self, msg: Header) -> None:
+        self._handle(self.matcher.announce(stamp_to_ns(msg.stamp)))
+
     def on_timer(self) -> None:
         self._handle(self.matcher.expire())
 
@@ -150,6 +165,9 @@ class GuiNode(Node):
         for frame in frames:
             if "image" not in frame.items:
                 self.counts["no_image"] += 1  # results of a frame the camera topic skipped
+                continue
+            if frame.untaken and not self.draw_untaken:
+                self.counts["untaken"] += 1
                 continue
             try:
                 self._render(frame)
@@ -225,7 +243,8 @@ class GuiNode(Node):
             self.live.stop()
         c = self.counts
         self.get_logger().info(f"HUD frames: {c['rendered']} rendered ({c['partial']} partial), "
-                               f"{c['skipped']} skipped (no viewer / size change), {c['no_image']} results "
+                               f"{c['skipped']} skipped (no viewer / size change), {c['untaken']} not taken by "
+                               f"detection_node, not drawn; {c['no_image']} results "
                                f"without image; {self.matcher.dropped_late} late result(s) dropped")
 
 

@@ -4,10 +4,12 @@ In:  /camera/image_raw (sensor_msgs/Image, latest-only)
      /perception/depth_seg (perception_msgs/DepthSegmentation; class_ids mono8, road = 0)
 Out: /perception/lanes (perception_msgs/LaneArray, the source image header), and, only while
      someone subscribes, /perception/lanes/debug (bgr8 overlay).
-Each image is paired with the DepthSegmentation of the same stamp (core.stamp_sync); if none
-arrives within roi_timeout_s the frame is processed with the static trapezoid (roi_source =
-ROI_STATIC). With follow_frames, only the frames detection_node announces on /perception/frames_taken
-(std_msgs/Header) are processed (images are then queued a few deep instead of latest-only).
+Each image is paired with the DepthSegmentation of the same stamp (core.stamp_sync); if sgdepth_node is
+known to have skipped it (its segmentation of a later frame came first) or none arrives within
+roi_timeout_s of the image (longer when segmentations have lately lagged more), the frame is processed
+with the static trapezoid (roi_source = ROI_STATIC). With follow_frames, only the frames detection_node
+announces on /perception/frames_taken (std_msgs/Header) are processed (images are then queued a
+few deep instead of latest-only).
 ego_mask (the car's own hood / dashboard) is cut out of the ROI: no lane point, polyline or ego-lane
 area on it; with ego_mask auto it is estimated from the first processed frames (none until then).
 A missing or mismatched weights file stops the node at start-up naming it (exit 1); a bad message
@@ -91,7 +93,8 @@ class LaneNode(Node):
         self.add_on_set_parameters_callback(self._on_set)
         streams = ("image", "seg")
         self.matcher = StampMatcher(streams, required=streams if p["dynamic_roi"] else ("image",),
-                                    timeout_s=float(p["roi_timeout_s"]), max_pending=int(p["max_pending"]))
+                                    timeout_s=float(p["roi_timeout_s"]), max_pending=int(p["max_pending"]),
+                                    anchor="image", in_order=True)
         self.pub = self.create_publisher(LaneArray, "perception/lanes", RESULTS)
         self.pub_debug = self.create_publisher(Image, "perception/lanes/debug", RESULTS)
         self.gate = subscribe_camera(self, self.on_image, bool(p["follow_frames"]))
