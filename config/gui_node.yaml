@@ -5,7 +5,7 @@ gui_node:
     use_lanes: true
     use_depth_seg: true
     use_scene: true
-    sync_timeout_s: 0.5      # ... a safety net: a result known not to come (a later one arrived) is not waited
+    sync_timeout_s: 1.5      # ... a safety net: a result known not to come (a later one arrived) is not waited
                              # for; longer when results lately came later; then draw with what is there, PARTIAL
     draw_untaken: false      # frames detection_node did not take have no results: not drawn (true: bare, PARTIAL)
     max_pending: 10          # frames held at most (each holds its decoded image)

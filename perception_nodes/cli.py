@@ -29,6 +29,7 @@ COMMAND_MODULES = (
     "perception_nodes.commands.lights",
     "perception_nodes.commands.fusion",
     "perception_nodes.commands.graph",
+    "perception_nodes.commands.live",
     "perception_nodes.commands.datasets",
 )
 

@@ -41,4 +41,4 @@ nodes:
     parameters:
       output: ""                   # perception run: <out>/results
       topics: [/perception/depth_seg, /perception/detections, /perception/lanes, /perception/objects,
-               /perception/scene, /bag_player/time_reference, /bag_player/done]
+               /perception/scene, /perception/frames_taken, /bag_player/time_reference, /bag_player/done]

@@ -36,7 +36,8 @@ def percentiles(values: list[float]) -> dict[str, float]:
 
 
 def _stamp(obj: Any) -> int:
-    return int(obj.header.stamp.sec) * 1_000_000_000 + int(obj.header.stamp.nanosec)
+    stamp = getattr(obj, "header", obj).stamp  # a std_msgs/Header (frames_taken) is its own header
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 def latency_trend(latencies: list[float]) -> dict[str, float]:
@@ -83,6 +84,56 @@ def summarize_results(path: str | Path, frames_in: int | None = None) -> dict[st
         "end_to_end_trend_ms": latency_trend(stages.get("fusion", [])),
         "elapsed_s": elapsed_s, "graph_fps": scenes / elapsed_s if scenes and elapsed_s > 0 else float("nan"),
     }
+
+
+FRAMES_TAKEN_TOPIC = "/perception/frames_taken"
+LIVE_TOPICS = (FRAMES_TAKEN_TOPIC, "/perception/depth_seg", "/perception/lanes", "/perception/detections",
+               "/perception/objects", SCENE_TOPIC)
+
+
+GROWTH_WARMUP_S = 10.0  # the first seconds of a topic are left out of its growth: the networks warm up
+
+
+def latency_growth_ms_per_min(receive_s: list[float], latency_ms: list[float]) -> float:
+    """Slope of a least-squares line through (receive time, latency) after the warm-up: a queue building up
+    shows as > 0. NaN when fewer than 3 samples over at least 1 s remain."""
+    t = np.asarray(receive_s, np.float64)
+    y = np.asarray(latency_ms, np.float64)
+    if len(t):
+        keep = t >= t.min() + GROWTH_WARMUP_S
+        t, y = t[keep], y[keep]
+    if len(t) < 3 or t.max() - t.min() < 1.0:
+        return float("nan")
+    return float(np.polyfit(t, y, 1)[0] * 60.0)
+
+
+def topic_figures(path: str | Path, frames_in: int) -> dict[str, dict[str, Any]]:
+    """Per output topic of a live run's results bag: messages (distinct source stamps), their share of the
+    frames sent, latency from the source stamp to the recorder's receive time p50 / p95, and its growth."""
+    out = {}
+    with BagReader(path) as bag:
+        present = {t.name for t in bag.topics}
+        for topic in LIVE_TOPICS:
+            stamps, receive_s, latency = set(), [], []
+            for message in bag.messages([topic]) if topic in present else []:
+                stamp = _stamp(bag.deserialize(message))
+                stamps.add(stamp)
+                receive_s.append(message.timestamp_ns * 1e-9)
+                latency.append((message.timestamp_ns - stamp) * 1e-6)
+            out[topic] = {"messages": len(stamps), "share": len(stamps) / frames_in if frames_in else float("nan"),
+                          "latency_ms": percentiles(latency),
+                          "growth_ms_per_min": latency_growth_ms_per_min(receive_s, latency)}
+    return out
+
+
+def topic_rows(figures: dict[str, dict[str, Any]]) -> list[list[Any]]:
+    """Rows for report.print_table under TOPIC_COLUMNS."""
+    return [[topic, f["messages"], f"{100 * f['share']:.0f} %", f["latency_ms"]["p50"], f["latency_ms"]["p95"],
+             f["growth_ms_per_min"]] for topic, f in figures.items()]
+
+
+TOPIC_COLUMNS = ["topic", "messages", "share of frames", "latency p50 ms", "latency p95 ms",
+                 "latency growth ms / min"]
 
 
 def summary_rows(summary: dict[str, Any]) -> list[list[Any]]:
