@@ -75,6 +75,8 @@ def test_training_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     assert second["step"] == 3 and second["next_seed"] == 7  # resumed: pool refilled, then one more scene
     with pytest.raises(ValueError, match="was trained with"):
         train_pinet.main([a if a != "16" else "24" for a in args] + ["--max-steps", "4"])
+    with pytest.raises(ValueError, match="was trained without --wide-world"):
+        train_pinet.main(args + ["--max-steps", "4", "--wide-world"])
 
 
 def test_a_new_run_starts_from_exported_weights_and_keeps_their_history(tmp_path):

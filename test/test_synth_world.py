@@ -152,6 +152,46 @@ def test_unmarked_share_and_variety():
     assert f.meta["unmarked"] and f.lanes == [] and f.ego_lane_polygon.shape == (0, 2)
 
 
+def test_the_wide_world_changes_only_the_road_and_its_paint():
+    seeds = range(300)
+    wide = [World(s, wide=True).cfg for s in seeds]
+    base = [World(s).cfg for s in seeds]
+    assert 0.22 < np.mean([c.surface == "concrete" for c in wide]) < 0.38
+    assert all(b.surface == "asphalt" and b.left_edge_color is None and not b.double_centre for b in base)
+    assert any(c.left_edge_color is not None for c in wide) and any(c.double_centre for c in wide)
+    kept = ("n_lanes", "lane_w", "ego_lane", "unmarked", "time_of_day", "ego_speed", "k0", "sidewalk_l", "urban")
+    assert all(getattr(w, k) == getattr(b, k) for w, b in zip(wide, base) for k in kept)
+    concrete = [c for c in wide if c.surface == "concrete"]
+    assert min(np.mean(c.road_color) for c in concrete) > max(np.mean(b.road_color) for b in base)
+    seed = next(s for s, c in zip(seeds, wide) if c.double_centre)
+    a, b = render_scene(seed, CAM, wide=True), render_scene(seed, CAM)
+    assert (a.image != b.image).any() and (a.class_ids == b.class_ids).all()   # the paint, not the layout
+    assert [lane.position for lane in a.lanes] == [lane.position for lane in b.lanes]
+    np.testing.assert_array_equal(render_scene(seed, CAM, wide=True).image, a.image)  # deterministic
+
+
+def test_a_double_centre_line_leaves_the_boundary_itself_unpainted():
+    """The boundary's ground-truth polyline runs between the two lines of a double centre line: there the
+    double version shows the road where the single version shows paint; every other line is unchanged."""
+    cam = CameraModel().scaled(960, 540)
+
+    def render(seed: int, double: bool):
+        world = World(seed, wide=True)
+        world.cfg.wear, world.cfg.noise, world.cfg.blur, world.cfg.double_centre = 0.0, 0.0, 0.0, double
+        frame = world.render(0.0, cam)
+        return frame, frame.image.astype(np.float32).mean(axis=2)
+
+    seeds = (s for s in range(300) if World(s, wide=True).cfg.double_centre and World(s).cfg.time_of_day == "day")
+    seed = next(s for s in seeds if len(render(s, False)[0].lanes) >= 3)
+    (single, grey_single), (double, grey_double) = render(seed, False), render(seed, True)
+    drops = []
+    for lane in single.lanes:
+        near = lane.points_px[lane.points_ground_m[:, 1] < 15.0].round().astype(int)
+        drops.append(float(np.mean(grey_single[near[:, 1], near[:, 0]] - grey_double[near[:, 1], near[:, 0]]))
+                     if len(near) else 0.0)
+    assert sorted(drops)[-1] > 20 and sorted(drops)[-2] < 2, drops   # one line: the centre
+
+
 def test_drive_lead_vehicle_approaches():
     cam = CameraModel().scaled(320, 180)
     for seed in range(50):

@@ -12,9 +12,9 @@ DEFAULT_TEST_SEED = 2_000_000
 _DRIVE_SALT = 7_919_000_000   # drives and single scenes of the same seed are different worlds
 
 
-def render_scene(seed: int, camera: CameraModel | None = None) -> SynthFrame:
-    """One random independent scene, deterministic in seed."""
-    return World(int(seed)).render(0.0, camera or CameraModel(), 0)
+def render_scene(seed: int, camera: CameraModel | None = None, wide: bool = False) -> SynthFrame:
+    """One random independent scene, deterministic in seed (wide: the wide world's roads, world.widen_config)."""
+    return World(int(seed), wide=wide).render(0.0, camera or CameraModel(), 0)
 
 
 class Drive:

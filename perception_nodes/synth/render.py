@@ -20,6 +20,7 @@ MAX_OBJECTS = 254          # instance ids live in the high byte of the label buf
 PROP_FAR = 200.0          # roadside props beyond this arc length are not drawn
 LANE_FAR = 120.0          # lane ground truth is sampled up to this arc length
 MARK_W = 0.15
+DOUBLE_GAP = 0.12  # a double centre line: each line this far from the boundary [m]
 
 
 class Ctx:
@@ -143,7 +144,7 @@ def draw_ground(ctx: Ctx) -> None:
     _fill(cv.label, road, C.ROAD)
     if cfg.tracks:   # worn, darker wheel paths in every lane
         ds_t = np.geomspace(1.0, 200.0, 30)
-        dark = ctx.lit(cfg.road_color, 0.94)
+        dark = ctx.lit(cfg.road_color, cfg.track_shade)
         for lane in range(cfg.n_lanes):
             c = world.lane_centre(lane)
             for off in (-0.85, 0.85):
@@ -194,20 +195,28 @@ def _fog_image(cam: CameraModel, color: tuple[int, int, int]) -> np.ndarray:
     return img
 
 
+def _paint(ctx: Ctx, color: tuple) -> tuple[int, int, int]:
+    """Road paint of `color`, faded towards the road surface by the scene's wear, lit."""
+    cfg = ctx.cfg
+    return ctx.lit(tuple(m * (1 - cfg.wear) + r * cfg.wear for m, r in zip(color, cfg.road_color)))
+
+
 def draw_markings(ctx: Ctx) -> None:
     cfg, world, cv = ctx.cfg, ctx.world, ctx.canvas
-    worn = tuple(m * (1 - cfg.wear) + r * cfg.wear for m, r in zip(cfg.marking_color, cfg.road_color))
-    mark_col = ctx.lit(worn)
+    mark_col = _paint(ctx, cfg.marking_color)
     ds_solid = np.geomspace(1.0, 250.0, 40)
     for j, kind in enumerate(cfg.markings):
         if kind == "none":
             continue
         lat = world.lane_boundary(j)
         centre = cfg.bidirectional and j == cfg.n_lanes // 2
-        col = ctx.lit(tuple(m * (1 - cfg.wear) + r * cfg.wear for m, r in zip(cfg.centre_color, cfg.road_color))) \
-            if centre else mark_col
+        col = _paint(ctx, cfg.centre_color) if centre else \
+            _paint(ctx, cfg.left_edge_color) if j == 0 and cfg.left_edge_color is not None else mark_col
         if kind == "solid":
-            _fill(cv.image, _ground_poly(ctx, ds_solid, lat - MARK_W / 2, lat + MARK_W / 2, 0.0), col)
+            offsets = (-DOUBLE_GAP, DOUBLE_GAP) if centre and cfg.double_centre else (0.0,)
+            for off in offsets:
+                _fill(cv.image, _ground_poly(ctx, ds_solid, lat + off - MARK_W / 2, lat + off + MARK_W / 2, 0.0),
+                      col)
             continue
         period = cfg.dash_len + cfg.dash_gap
         k = np.arange(math.floor((ctx.s_ego + 1.0) / period), math.ceil((ctx.s_ego + 160.0) / period))

@@ -8,7 +8,7 @@ A single scene (render_scene) is a World seen at t = 0.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -63,6 +63,33 @@ class RoadConfig:
     tint: tuple[float, float, float] = (1.0, 1.0, 1.0)   # white-balance gains (B, G, R)
     wear: float = 0.0                 # 0 fresh paint .. 0.5 faded markings
     tracks: bool = False              # darker tyre tracks in each lane
+    track_shade: float = 0.94         # their brightness relative to the road
+    surface: str = "asphalt"          # "asphalt" | "concrete" (light grey; the wide world only)
+    left_edge_color: tuple[int, int, int] | None = None   # None: marking_color (US divided roads: yellow)
+    double_centre: bool = False       # a solid centre line drawn double
+
+
+YELLOW = (40, 190, 230)  # BGR of yellow road paint
+
+
+def widen_config(cfg: RoadConfig, rng: Dice) -> RoadConfig:
+    """The wide world's road: real surfaces and marking styles the base world lacks (light concrete with
+    dark tyre stains, a yellow left edge on one-way roads, double centre lines), from their own dice so
+    that the rest of the scene (layout, actors, light) is the base world's for the same seed."""
+    changes: dict = {}
+    if rng.random() < 0.3:
+        grey = float(rng.uniform(135, 195))
+        changes.update(surface="concrete", road_color=_col(rng, (grey * 0.96, grey * 0.99, grey), 3),
+                       tracks=rng.random() < 0.7, track_shade=float(rng.uniform(0.72, 0.9)))
+    if not cfg.bidirectional and cfg.markings[0] != "none" and rng.random() < 0.35:
+        changes.update(left_edge_color=_col(rng, YELLOW, 8), markings=["solid"] + cfg.markings[1:])
+    if cfg.bidirectional and rng.random() < 0.5:
+        centre = cfg.n_lanes // 2
+        changes.update(double_centre=True, markings=cfg.markings[:centre] + ["solid"] + cfg.markings[centre + 1:],
+                       centre_color=YELLOW if rng.random() < 0.7 else cfg.centre_color)
+    if rng.random() < 0.3:
+        changes.update(wear=float(rng.uniform(0.2, 0.55)))
+    return replace(cfg, **changes)
 
 
 def _col(rng: Dice, base: tuple, jitter: float) -> tuple[int, int, int]:
@@ -182,10 +209,13 @@ class Prop:
 
 
 class World:
-    def __init__(self, seed: int) -> None:
+    def __init__(self, seed: int, wide: bool = False) -> None:
+        """wide: the wide world's road surfaces and markings (widen_config) over the base world's scene."""
         self.seed = int(seed)
         rng = Dice([self.seed, 1])
         self.cfg = make_config(rng)
+        if wide:
+            self.cfg = widen_config(self.cfg, Dice([self.seed, 2]))
         self.vehicles = self._make_vehicles(rng)
         self._chunks: dict[int, list[Prop]] = {}
         self._track = [(0.0, 0.0, self.cfg.ego_speed, 0.0)]   # (t, s, v, moving time) every TRACK_DT

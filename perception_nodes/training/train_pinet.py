@@ -56,6 +56,9 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--input-w", type=int, default=512)
     p.add_argument("--render-w", type=int, default=640, help="scene render size (camera.scaled)")
     p.add_argument("--render-h", type=int, default=360)
+    p.add_argument("--wide-world", action="store_true",
+                   help="render the wide world's roads (light concrete, yellow edges, double centre lines, worn "
+                        "paint: synth.world.widen_config) over the base world's scenes")
     p.add_argument("--pool", type=int, default=1500, help="frames kept in the in-memory pool")
     p.add_argument("--pool-init", type=int, default=48, help="frames rendered before the first step")
     p.add_argument("--render-per-step", type=float, default=0.5, help="new scenes rendered per step")
@@ -152,7 +155,7 @@ class ScenePool:
 
         t0 = time.perf_counter()
         seed = self.split.start + (self.next_seed % len(self.split))
-        frame = render_scene(seed, camera=self.camera)
+        frame = render_scene(seed, camera=self.camera, wide=self.args.wide_world)
         self.next_seed += 1
         a = self.args
         # INTER_AREA (anti-aliased): the same input whatever the source resolution (inference does the same)
@@ -281,6 +284,10 @@ def train(args: argparse.Namespace) -> int:
         if ckpt["config"] != model_config(args):
             raise ValueError(f"{last} was trained with {ckpt['config']}, not {model_config(args)}")
         real_data.check_resume(ckpt["meta"].get("real_data"), real, last)
+        trained_wide = bool(ckpt["meta"]["args"].get("wide_world", False))
+        if trained_wide != args.wide_world:
+            raise ValueError(f"{last} was trained {'with' if trained_wide else 'without'} --wide-world: resume it "
+                             "the same way, or start a new run in another --out from its exported weights")
         model.load_state_dict(ckpt["state_dict"])
         opt.load_state_dict(ckpt["optimizer"])
         step, trained_s, next_seed = ckpt["step"], ckpt["trained_s"], ckpt["next_seed"]
