@@ -183,7 +183,7 @@ def test_a_double_centre_line_leaves_the_boundary_itself_unpainted():
 
     seeds = (s for s in range(300) if World(s, wide=True).cfg.double_centre and World(s).cfg.time_of_day == "day")
     seed = next(s for s in seeds if len(render(s, False)[0].lanes) >= 3)
-    (single, grey_single), (double, grey_double) = render(seed, False), render(seed, True)
+    (single, grey_single), (_, grey_double) = render(seed, False), render(seed, True)
     drops = []
     for lane in single.lanes:
         near = lane.points_px[lane.points_ground_m[:, 1] < 15.0].round().astype(int)
