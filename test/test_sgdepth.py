@@ -321,6 +321,13 @@ def test_training_frame_cache_grows_on_resume_and_keeps_its_frames(tmp_path):
     assert grown.filled == 5
     grown.save()
     del grown
+    assert FrameCache(tmp_path / "b", 2, (32, 16), 0, wide=True).filled == 0
+    wide = FrameCache(tmp_path, 5, (32, 16), 0, wide=True)
+    assert wide.filled == 0  # the wide world's frames are not the base world's
+    wide.render_more(1)
+    wide.save()
+    del wide
+    assert FrameCache(tmp_path, 5, (32, 16), 0, wide=True).filled == 1
     assert FrameCache(tmp_path, 5, (32, 18), 0).filled == 0  # another frame size starts afresh
 
 

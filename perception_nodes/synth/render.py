@@ -137,6 +137,8 @@ def draw_ground(ctx: Ctx) -> None:
             uv = _ground_poly(ctx, ds, inner, inner + side * width, SIDE_Y)
             _fill(cv.image, uv, ctx.lit(cfg.sidewalk_color))
             _fill(cv.label, uv, C.SIDEWALK)
+            if cfg.paving:
+                _draw_paving(ctx, inner, inner + side * width)
             kerb = _ground_poly(ctx, ds, inner, inner + side * 0.25, SIDE_Y)
             _fill(cv.image, kerb, ctx.lit(cfg.sidewalk_color, 1.2))
     road = _ground_poly(ctx, ds, rl, rr, 0.0)
@@ -161,6 +163,27 @@ def draw_ground(ctx: Ctx) -> None:
         rows = slice(first, cam.height)
         np.copyto(cv.depth[rows], d1[rows])
         np.copyto(cv.depth[rows], d0[rows], where=cv.label[rows] == C.ROAD)
+
+
+PAVING_FAR = 40.0  # paving joints are drawn up to this distance [m]; beyond they blur into the slab colour
+
+
+def _draw_paving(ctx: Ctx, lat_a: float, lat_b: float) -> None:
+    """Darker joints of square slabs (cfg.paving m) on the sidewalk between lat_a and lat_b, fixed to the ground."""
+    cfg, image = ctx.cfg, ctx.canvas.image
+    tile, joint = cfg.paving, ctx.lit(cfg.sidewalk_color, 0.8)
+    lo, hi = min(lat_a, lat_b), max(lat_a, lat_b)
+    ds_along = np.geomspace(1.0, PAVING_FAR, 24)
+    segments = [(ds_along, np.full_like(ds_along, lat)) for lat in np.arange(lo + tile, hi, tile)]
+    first = math.ceil((ctx.s_ego + 1.0) / tile) * tile - ctx.s_ego
+    for d in np.arange(first, PAVING_FAR, tile):
+        segments.append((np.full(2, d), np.array([lo, hi])))
+    for ds, lat in segments:
+        pts = ctx.to_cam(ctx.road.point(ds, lat, SIDE_Y))
+        pts = pts[pts[:, 2] > 0.3]
+        if len(pts) >= 2:
+            uv = np.clip(np.round(ctx.cam.project(pts) * 8), -(1 << 26), 1 << 26).astype(np.int32)
+            cv2.polylines(image, [uv], False, joint, 1, cv2.LINE_8, shift=3)
 
 
 def _ground_haze(ctx: Ctx, first: int) -> None:

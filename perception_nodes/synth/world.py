@@ -67,6 +67,7 @@ class RoadConfig:
     surface: str = "asphalt"          # "asphalt" | "concrete" (light grey; the wide world only)
     left_edge_color: tuple[int, int, int] | None = None   # None: marking_color (US divided roads: yellow)
     double_centre: bool = False       # a solid centre line drawn double
+    paving: float = 0.0               # sidewalk paving slabs of this size [m] with darker joints; 0 flat
 
 
 YELLOW = (40, 190, 230)  # BGR of yellow road paint
@@ -89,6 +90,10 @@ def widen_config(cfg: RoadConfig, rng: Dice) -> RoadConfig:
                        centre_color=YELLOW if rng.random() < 0.7 else cfg.centre_color)
     if rng.random() < 0.3:
         changes.update(wear=float(rng.uniform(0.2, 0.55)))
+    if (cfg.sidewalk_l or cfg.sidewalk_r) and rng.random() < 0.6:  # grey paving close to the road's grey
+        road_grey = float(np.mean(changes.get("road_color", cfg.road_color)))
+        changes.update(paving=float(rng.uniform(0.3, 1.0)),
+                       sidewalk_color=_grey(rng, min(road_grey + float(rng.uniform(-10, 35)), 215), 5))
     return replace(cfg, **changes)
 
 

@@ -66,6 +66,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint-minutes", type=float, default=3.0)
     p.add_argument("--cache-frames", type=int, default=1500, help="distinct training frames (rendered once)")
     p.add_argument("--render-per-step", type=int, default=2, help="new frames rendered each step until the cache is full")
+    p.add_argument("--wide-world", action="store_true",
+                   help="render the wide world's roads and sidewalks (light concrete, grey paving, yellow edges, "
+                        "double centre lines, worn paint: synth.world.widen_config) over the base world's scenes")
     p.add_argument("--seg-weight", type=float, default=1.0)
     p.add_argument("--vehicle-depth-weight", type=float, default=3.0, help="depth-loss weight of vehicle pixels")
     p.add_argument("--sidewalk-weight", type=float, default=2.0, help="cross-entropy weight of the sidewalk class")
@@ -85,16 +88,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 class FrameCache:
     """Disk-backed arrays of rendered frames (image BGR uint8, depth fp16 with inf sky, ids uint8)."""
 
-    def __init__(self, folder: Path, capacity: int, size: tuple[int, int], seed_base: int) -> None:
+    def __init__(self, folder: Path, capacity: int, size: tuple[int, int], seed_base: int,
+                 wide: bool = False) -> None:
         folder.mkdir(parents=True, exist_ok=True)
         w, h = size
-        self.capacity, self.size, self.seed_base = capacity, size, seed_base
+        self.capacity, self.size, self.seed_base, self.wide = capacity, size, seed_base, wide
         self.meta_path = folder / "cache.json"
         meta = json.loads(self.meta_path.read_text()) if self.meta_path.exists() else {}
-        if self._grows(meta.get("key"), capacity, w, h, seed_base):
+        frames_key = [w, h, seed_base] + (["wide"] if wide else [])  # what the rendered frames are
+        if self._grows(meta.get("key"), capacity, frames_key):
             self._enlarge(folder, capacity, meta)
-            meta["key"] = [capacity, w, h, seed_base]
-        fresh = meta.get("key") != [capacity, w, h, seed_base]
+            meta["key"] = [capacity, *frames_key]
+        fresh = meta.get("key") != [capacity, *frames_key]
+        self.key = [capacity, *frames_key]
         mode = "w+" if fresh else "r+"
         self.images = np.lib.format.open_memmap(folder / "images.npy", mode, np.uint8, (capacity, h, w, 3))
         self.depth = np.lib.format.open_memmap(folder / "depth.npy", mode, np.float16, (capacity, h, w))
@@ -103,9 +109,9 @@ class FrameCache:
         self._camera = None
 
     @staticmethod
-    def _grows(key: list | None, capacity: int, w: int, h: int, seed_base: int) -> bool:
-        """A resumed run asking for more frames of the same size and seeds keeps those it rendered."""
-        return key is not None and key[1:] == [w, h, seed_base] and key[0] < capacity
+    def _grows(key: list | None, capacity: int, frames_key: list) -> bool:
+        """A resumed run asking for more frames of the same size, seeds and world keeps those it rendered."""
+        return key is not None and key[1:] == frames_key and key[0] < capacity
 
     @staticmethod
     def _enlarge(folder: Path, capacity: int, meta: dict) -> None:
@@ -128,7 +134,7 @@ class FrameCache:
     def render_more(self, count: int) -> None:
         from perception_nodes.synth import render_scene
         for _ in range(min(count, self.capacity - self.filled)):
-            frame = render_scene(self.seed_base + self.filled, camera=self.camera())
+            frame = render_scene(self.seed_base + self.filled, camera=self.camera(), wide=self.wide)
             self.images[self.filled] = frame.image
             self.depth[self.filled] = np.minimum(frame.depth, 60000.0).astype(np.float16)
             self.ids[self.filled] = frame.class_ids
@@ -137,8 +143,7 @@ class FrameCache:
     def save(self) -> None:
         for array in (self.images, self.depth, self.ids):
             array.flush()
-        w, h = self.size
-        self.meta_path.write_text(json.dumps({"key": [self.capacity, w, h, self.seed_base], "filled": self.filled}))
+        self.meta_path.write_text(json.dumps({"key": self.key, "filled": self.filled}))
 
 
 class RealSegFrames:
@@ -448,7 +453,8 @@ def train(args: argparse.Namespace) -> int:
     elif args.init:
         model.load_state_dict(initial_weights(Path(args.init), cfg))
         log(out, f"initialised from {args.init}")
-    cache = FrameCache(out / "cache", args.cache_frames, size, TRAIN_SEED_BASE + args.seed * 100_000)
+    cache = FrameCache(out / "cache", args.cache_frames, size, TRAIN_SEED_BASE + args.seed * 100_000,
+                       wide=args.wide_world)
     real_frames = RealSegFrames(real, size) if real is not None else None
     if real is not None:
         log(out, f"real frames: {real.sources}, share {real.share}")
