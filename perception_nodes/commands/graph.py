@@ -15,7 +15,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, Callable, TextIO
 
 DEMO_SEED = 2_500_000  # test split, away from the eval drives that start at 2_000_000
 DOMAIN_LOCKS = Path("/tmp/roadsense-ros-domains")  # shared with test/harness.py: no two graphs meet
@@ -185,11 +185,13 @@ def replay(bag: str | Path, out: Path, topic: str = "", graph_name: str = "full.
     from perception_nodes.bag import BagReader
     from perception_nodes.bag.results import summarize_results
     from perception_nodes.commands.launch import resolve_graph_path
-    from perception_nodes.core.launcher import Launcher
 
     bag_path = Path(bag).expanduser().resolve()
     with BagReader(bag_path) as reader:  # fail here, clearly, before starting the processes
         info = reader.image_topic(topic)
+    if info.count == 0:  # the nodes would start, load their networks and report 0 frames
+        raise SystemExit(f"{label}: bag {bag_path}: image topic {info.name} ({info.msgtype}) has 0 messages; "
+                         "nothing to replay")
     frames_in = min(frames, info.count) if frames else info.count
     out.mkdir(parents=True, exist_ok=True)
     _clear_previous(out)
@@ -202,20 +204,10 @@ def replay(bag: str | Path, out: Path, topic: str = "", graph_name: str = "full.
     graph.nodes = [_with(n, **player) if n.name == "bag_player" else n for n in graph.nodes]
     print(f"{label}: {frames_in} frames of {info.name} from {bag_path} through {len(graph.nodes)} nodes "
           f"(ROS_DOMAIN_ID {domain}); node logs in {out / 'graph.log'}", flush=True)
-    with open(out / "graph.log", "w") as log:
-        launcher = Launcher(graph, env={"ROS_DOMAIN_ID": domain}, output=log)
-        progress = Progress(domain)
-        try:
-            launcher.start()
-            problem = _wait_for_player(launcher, progress, frames_in, timeout_s, duration_s)
-            # the last frame's results are on their way to the recorder / gui; a sample lost on a busy
-            # machine is repaired at the writer's next heartbeat (Fast DDS: every 3 s)
-            time.sleep(RESULTS_GRACE_S)
-        finally:
-            print(flush=True)
-            launcher.stop()
-            progress.close()
-        player_log = launcher.logs("bag_player")
+    problem, launcher = launch_and_wait(
+        graph, domain, out, lambda launcher, progress: _wait_for_player(launcher, progress, frames_in, timeout_s,
+                                                                        duration_s))
+    player_log = launcher.logs("bag_player")
     sent = _frames_sent(player_log)  # what the player says it sent; else the time references recorded
     summary = summarize_results(out / "results", sent) if (out / "results" / "metadata.yaml").exists() \
         else {"frames_in": sent or 0, "nodes": {}, "stage_latency_ms": {}, "graph_fps": float("nan"), "scenes": 0}
@@ -223,6 +215,27 @@ def replay(bag: str | Path, out: Path, topic: str = "", graph_name: str = "full.
                    hud_video_frames=_video_frames(out / "hud.mp4"), results_bag=str(out / "results"),
                    player=[line for line in player_log if "done:" in line][-1:], problem=problem)
     return summary
+
+
+def launch_and_wait(graph: Any, domain: int, out: Path, wait: Callable[[Any, Progress], str]) -> tuple[str, Any]:
+    """Start `graph` (node logs in out/graph.log), `wait(launcher, progress)` -> '' or what went wrong, give
+    the last results time to land, stop the graph; (what went wrong, the stopped launcher)."""
+    from perception_nodes.core.launcher import Launcher
+
+    with open(out / "graph.log", "w") as log:
+        launcher = Launcher(graph, env={"ROS_DOMAIN_ID": domain}, output=log)
+        progress = Progress(domain)
+        try:
+            launcher.start()
+            problem = wait(launcher, progress)
+            # the last frame's results are on their way to the recorder / gui; a sample lost on a busy
+            # machine is repaired at the writer's next heartbeat (Fast DDS: every 3 s)
+            time.sleep(RESULTS_GRACE_S)
+        finally:
+            print(flush=True)
+            launcher.stop()
+            progress.close()
+    return problem, launcher
 
 
 def _frames_sent(player_log: list[str]) -> int | None:

@@ -71,9 +71,8 @@ def run_live(camera: dict[str, Any], out: Path, seconds: float, graph_name: str 
     """The live graph from camera_node for `seconds` (0: until a finite source ends); the run's summary."""
     from perception_nodes.bag import BagReader
     from perception_nodes.bag.results import summarize_results, topic_figures
-    from perception_nodes.commands.graph import RESULTS_GRACE_S, Progress, _clear_previous, _video_frames, lease_domain
+    from perception_nodes.commands.graph import _clear_previous, _video_frames, launch_and_wait, lease_domain
     from perception_nodes.commands.launch import resolve_graph_path
-    from perception_nodes.core.launcher import Launcher
 
     out.mkdir(parents=True, exist_ok=True)
     _clear_previous(out)
@@ -81,17 +80,8 @@ def run_live(camera: dict[str, Any], out: Path, seconds: float, graph_name: str 
     graph = live_graph(resolve_graph_path(graph_name), camera, out)
     print(f"perception live: {camera['source']} at {camera['rate'] or 'its own'} Hz through {len(graph.nodes)} "
           f"nodes (ROS_DOMAIN_ID {domain}); node logs in {out / 'graph.log'}", flush=True)
-    with open(out / "graph.log", "w") as log:
-        launcher = Launcher(graph, env={"ROS_DOMAIN_ID": domain}, output=log)
-        progress = Progress(domain)
-        try:
-            launcher.start()
-            problem = _wait_live(launcher, progress, seconds or float("inf"), timeout_s)
-            time.sleep(RESULTS_GRACE_S)  # the last frames' results on their way to the recorder
-        finally:
-            print(flush=True)
-            launcher.stop()
-            progress.close()
+    problem, _ = launch_and_wait(graph, domain, out, lambda launcher, progress: _wait_live(
+        launcher, progress, seconds or float("inf"), timeout_s))
     results = out / "results"
     if not (results / "metadata.yaml").exists():
         return {"frames_in": 0, "scenes": 0, "nodes": {}, "stage_latency_ms": {}, "topics": {},
