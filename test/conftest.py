@@ -23,6 +23,9 @@ ros_graph       factory: ros_graph(graph) -> a started core.launcher.Launcher, g
                     launcher.wait_for_log("camera", "publishing", timeout=20)
                     launcher.status()["camera"].restarts; launcher.logs("camera")
 shared_dir      pathlib.Path of ../shared; skips the test with a clear reason when absent.
+tiny_detector_weights / tiny_sgdepth_weights / tiny_pinet_weights
+                pathlib.Path of a small random-weight file in our format (YOLOv5 'all' classes at
+                320x192; slim SGDepth; one-block PINet): node mechanics, not accuracy.
 
 Counting every frame: a RELIABLE KEEP_LAST publisher overwrites samples a busy reader has not
 acknowledged yet (measured here: 2-5 % of 960x540 frames lost at 50-100 Hz under load), so a
@@ -86,6 +89,47 @@ def ros_graph(ros_domain_id: int) -> Iterator[Callable[..., Any]]:
         launcher.stop()
         leftovers += processes_in_groups(launcher.spawned_pids())
     assert not leftovers, f"processes left behind by the graph: {leftovers}"
+
+
+@pytest.fixture
+def tiny_detector_weights(tmp_path: Path) -> Path:
+    import torch
+
+    from perception_nodes import classes
+    from perception_nodes.detection.detector import save_bundle
+    from perception_nodes.models.yolov5 import YOLOv5
+
+    torch.manual_seed(0)
+    model = YOLOv5(nc=len(classes.ALL_CLASSES), size="n", width_multiple=0.125)
+    path = tmp_path / "tiny_all.pt"
+    save_bundle(path, model, classes.ALL_CLASSES, "all", (192, 320))
+    return path
+
+
+@pytest.fixture
+def tiny_sgdepth_weights(tmp_path: Path) -> Path:
+    import torch
+
+    from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig, save_checkpoint
+
+    torch.manual_seed(0)
+    path = tmp_path / "tiny_sgdepth.pt"
+    save_checkpoint(SGDepth(SGDepthConfig.slim(8)), path)
+    return path
+
+
+@pytest.fixture
+def tiny_pinet_weights(tmp_path: Path) -> Path:
+    import torch
+
+    from perception_nodes.models.pinet import PINet
+
+    torch.manual_seed(0)
+    model = PINet(n_blocks=1, width=16)
+    path = tmp_path / "tiny_pinet.pt"
+    torch.save({"state_dict": model.state_dict(),
+                "config": {"n_blocks": 1, "width": 16, "input_hw": [128, 256]}}, path)
+    return path
 
 
 @pytest.fixture

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import fcntl
 import os
+import queue
+import subprocess
 import threading
 import time
 from pathlib import Path
@@ -199,6 +201,40 @@ def processes_in_groups(pgids: Iterable[int]) -> list[int]:
         if fields[0] != "Z" and int(fields[2]) in wanted:  # state, ppid, pgrp
             found.append(int(entry.name))
     return found
+
+
+def children_of(pid: int) -> list[int]:
+    """Live pids (not zombies) whose parent is `pid`, from /proc."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except (FileNotFoundError, ProcessLookupError, IndexError):
+                continue
+            if fields[0] != "Z" and int(fields[1]) == pid:
+                found.append(int(entry.name))
+    return found
+
+
+def start_logged(argv: list[str], **popen: Any) -> tuple[subprocess.Popen, "queue.Queue[str]"]:
+    """Start a program with stdout + stderr read line by line into a queue (see wait_for_line)."""
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True).start()
+    return proc, lines
+
+
+def wait_for_line(lines: "queue.Queue[str]", text: str, timeout: float) -> list[str]:
+    """The lines read up to and including the first one containing `text`; AssertionError on timeout."""
+    seen: list[str] = []
+    deadline = time.monotonic() + timeout
+    while not any(text in line for line in seen):
+        try:
+            seen.append(lines.get(timeout=max(0.01, deadline - time.monotonic())))
+        except queue.Empty:
+            raise AssertionError(f"no line with {text!r} within {timeout} s: {''.join(seen)}") from None
+    return seen
 
 
 def node(executable: str, name: str | None = None, **fields: Any) -> dict[str, Any]:

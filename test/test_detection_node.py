@@ -17,18 +17,9 @@ from perception_nodes.nodes.common import ns_to_stamp, stamp_to_ns
 
 
 @pytest.fixture
-def tiny_weights(tmp_path: Path) -> Path:
+def tiny_weights(tiny_detector_weights: Path) -> Path:
     """A small random-weight bundle of the 'all' class set (the test checks plumbing, not accuracy)."""
-    import torch
-
-    from perception_nodes.detection.detector import save_bundle
-    from perception_nodes.models.yolov5 import YOLOv5
-
-    torch.manual_seed(0)
-    model = YOLOv5(nc=len(classes.ALL_CLASSES), size="n", width_multiple=0.125)
-    path = tmp_path / "tiny_all.pt"
-    save_bundle(path, model, classes.ALL_CLASSES, "all", (192, 320))
-    return path
+    return tiny_detector_weights
 
 
 def detection_graph(**parameters) -> dict:

@@ -20,18 +20,9 @@ T0 = 1_700_000_000_000_000_000
 
 
 @pytest.fixture
-def tiny_weights(tmp_path: Path) -> Path:
+def tiny_weights(tiny_pinet_weights: Path) -> Path:
     """A small random PINet in our bundle format (the test checks plumbing and ROI, not accuracy)."""
-    import torch
-
-    from perception_nodes.models.pinet import PINet
-
-    torch.manual_seed(0)
-    model = PINet(n_blocks=1, width=16)
-    path = tmp_path / "tiny_pinet.pt"
-    torch.save({"state_dict": model.state_dict(),
-                "config": {"n_blocks": 1, "width": 16, "input_hw": [128, 256]}}, path)
-    return path
+    return tiny_pinet_weights
 
 
 def lane_graph(**parameters) -> dict:

@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 from pathlib import Path
 
@@ -16,7 +15,7 @@ import pytest
 import yaml
 from sensor_msgs.msg import Image
 
-from harness import alive, node, processes_in_groups
+from harness import alive, node, processes_in_groups, start_logged, wait_for_line
 from perception_nodes.core.launcher import (FAILED, RUNNING, STOPPED, GraphError, Launcher, RestartPolicy,
                                             load_graph)
 
@@ -178,23 +177,8 @@ def test_stop_escalates_and_leaves_no_process_behind(launcher_sigint) -> None:
     assert "SIGTERM to stubborn, deaf" in out.getvalue() and "SIGKILL to deaf" in out.getvalue()
 
 
-def _start_cli(graph: Path) -> tuple[subprocess.Popen, "queue.Queue[str]"]:
-    proc = subprocess.Popen([str(Path(PY).parent / "perception"), "launch", str(graph)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines: queue.Queue[str] = queue.Queue()
-    threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True).start()
-    return proc, lines
-
-
-def _wait_for_line(lines: "queue.Queue[str]", text: str, timeout: float) -> list[str]:
-    seen: list[str] = []
-    deadline = time.monotonic() + timeout
-    while not any(text in line for line in seen):
-        try:
-            seen.append(lines.get(timeout=max(0.01, deadline - time.monotonic())))
-        except queue.Empty:
-            raise AssertionError(f"no line with {text!r} within {timeout} s: {''.join(seen)}") from None
-    return seen
+def _start_cli(graph: Path, **popen) -> tuple[subprocess.Popen, "queue.Queue[str]"]:
+    return start_logged([str(Path(PY).parent / "perception"), "launch", str(graph)], **popen)
 
 
 def _pid_of(lines: list[str]) -> int:
@@ -208,7 +192,7 @@ def test_perception_launch_cli_leaves_no_orphans(tmp_path: Path, how: str) -> No
         "import os, time; print(f'pid={os.getpid()}', flush=True); time.sleep(300)", "sleeper")]}))
     proc, lines = _start_cli(graph)
     try:
-        child = _pid_of(_wait_for_line(lines, "pid=", timeout=30))
+        child = _pid_of(wait_for_line(lines, "pid=", timeout=30))
         proc.send_signal(getattr(signal, how))
         code = proc.wait(timeout=20)
         assert code == (0 if how == "SIGTERM" else -signal.SIGKILL)

@@ -13,19 +13,15 @@ from std_msgs.msg import Header
 from harness import node
 from perception_msgs.msg import DepthSegmentation
 from perception_nodes.core.image_codec import image_to_numpy, numpy_to_image
-from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig, save_checkpoint
 from perception_nodes.nodes.common import ns_to_stamp, stamp_to_ns
 
 SOURCE_SIZE = (640, 360)
 
 
 @pytest.fixture
-def tiny_weights(tmp_path: Path) -> Path:
+def tiny_weights(tiny_sgdepth_weights: Path) -> Path:
     """A random slim network in our format: the node's mechanics, not the bundled weights' accuracy."""
-    torch.manual_seed(0)
-    path = tmp_path / "tiny_sgdepth.pt"
-    save_checkpoint(SGDepth(SGDepthConfig.slim(8)), path)
-    return path
+    return tiny_sgdepth_weights
 
 
 def synthetic_frames(n: int) -> list[np.ndarray]:

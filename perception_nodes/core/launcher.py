@@ -9,6 +9,10 @@ Every output line of a node is prefixed with ``[<name>]``. A node that crashes i
 reported with its exit code (or signal) and restarted with exponential back-off,
 a bounded number of times. ``stop()`` (Ctrl-C / SIGTERM in ``perception launch``)
 sends SIGINT to each process group, then SIGTERM, then SIGKILL after timeouts.
+A launcher that dies without stop() (SIGKILL) leaves nothing behind: each node gets SIGTERM as
+its parent-death signal and watches the launcher's pid itself (PARENT_PID_ENV, see run_node), and
+the temporary params folder is removed by its janitor (core/launch_dir.py); a starting launcher
+also removes the folders of launchers that are gone.
 
 Graph schema (all keys but ``nodes`` / ``name`` / ``executable`` optional)::
 
@@ -36,12 +40,12 @@ Core library: no rclpy here, only subprocess / threads.
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from collections import deque
@@ -50,6 +54,8 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, TextIO
 
 import yaml
+
+from perception_nodes.core.launch_dir import PARENT_PID_ENV, LaunchDir, remove_stale
 
 RESTART_POLICIES = ("on-failure", "always", "never")
 NODE_KEYS = {"name", "executable", "params", "parameters", "namespace", "remaps", "args", "env",
@@ -240,7 +246,7 @@ except OSError:  # not glibc Linux: no parent-death signal, stop() still cleans 
     _LIBC = None
 
 
-def _child_setup() -> None:
+def _child_setup(launcher_pid: int) -> None:
     # A launcher started in the background by a shell (`perception run &`, a CI script) inherits
     # SIGINT ignored, and so would every node: stop()'s SIGINT, the graceful step in which nodes
     # flush their files, would be lost. Each node gets the default disposition back.
@@ -249,6 +255,8 @@ def _child_setup() -> None:
     # SIGTERM to the node, so a hard-killed launcher leaves no orphan behind.
     if _LIBC is not None:
         _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    if os.getppid() != launcher_pid:  # it died between the fork and the prctl: no signal will come
+        os._exit(1)
 
 
 def _signal_group(pid: int, sig: int) -> bool:
@@ -325,7 +333,8 @@ class _Supervisor:
                 return None
             self.proc = subprocess.Popen(
                 self.command, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=_child_setup)
+                stderr=subprocess.STDOUT, start_new_session=True,
+                preexec_fn=functools.partial(_child_setup, os.getpid()))
             self.pids.append(self.proc.pid)
             self.state = RUNNING
             self._changed.notify_all()
@@ -409,7 +418,7 @@ class Launcher:
         self._output = output
         self._config_root = config_root
         self._write_lock = threading.Lock()
-        self._tmpdir: tempfile.TemporaryDirectory | None = None
+        self._tmpdir: LaunchDir | None = None
         self._sups: dict[str, _Supervisor] = {}
         self.warnings: list[str] = []
 
@@ -430,8 +439,8 @@ class Launcher:
 
     def _inline_params(self, spec: NodeSpec) -> Path:
         if self._tmpdir is None:
-            self._tmpdir = tempfile.TemporaryDirectory(prefix="roadsense-launch-")
-        path = Path(self._tmpdir.name) / f"{spec.fqn.strip('/').replace('/', '__')}.yaml"
+            self._tmpdir = LaunchDir()
+        path = self._tmpdir.path / f"{spec.fqn.strip('/').replace('/', '__')}.yaml"
         path.write_text(yaml.safe_dump({"/**": {"ros__parameters": spec.parameters}}))
         return path
 
@@ -457,6 +466,7 @@ class Launcher:
         env = {**os.environ, **self.graph.env, **self._env, **spec.env}
         env.setdefault("PYTHONUNBUFFERED", "1")  # log lines arrive as they are written
         env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+        env[PARENT_PID_ENV] = str(os.getpid())  # run_node stops when this process is gone
         return env
 
     # --- lifecycle ----------------------------------------------------------------
@@ -473,7 +483,11 @@ class Launcher:
         """Start every node. Raises (and starts nothing) if an executable or params file is missing."""
         if self._sups:
             raise RuntimeError("launcher already started")
+        for folder in remove_stale():
+            self.emit("launch", f"removed {folder}, left behind by a launcher that is gone")
         commands = {spec.name: self.command(spec) for spec in self.graph.nodes}
+        if self._tmpdir is not None:
+            self._tmpdir.guard()  # removed even if this process is SIGKILLed
         for warning in self.warnings:
             self.emit("launch", f"warning: {warning}")
         for spec in self.graph.nodes:

@@ -18,9 +18,10 @@ import torch
 from perception_nodes import classes
 from perception_nodes.core.ego_mask import EgoMask, is_auto, parse_ego_mask
 from perception_nodes.detection.converter import convert_official, is_official_checkpoint
-from perception_nodes.detection.letterbox import letterbox, to_tensor
+from perception_nodes.detection.letterbox import letterbox, letterbox_shape, to_tensor
 from perception_nodes.detection.nms import nms, non_max_suppression
 from perception_nodes.models.fold_bn import prepare_for_inference
+from perception_nodes.models.weights_file import LOAD_ERRORS, for_parameter, load_torch_file
 from perception_nodes.models.yolov5 import SIZES, YOLOv5
 
 BUNDLE_FORMAT = "roadsense-yolov5"
@@ -28,10 +29,15 @@ DEFAULT_INPUT_HW = (640, 640)  # detect.py's --imgsz when the weights do not say
 SIGN_CLASSIFIER_FILE = "yolov5_synth_signs_cls.pt"
 REFINER_FILES = {c: f"refiner_{c}.pt" for c in classes.REFINER_CATEGORIES}  # bundled, per category
 DEPTH_BY_BOTTLENECKS = {1: 0.33, 2: 0.67, 3: 1.0}  # model.2 has round(3 * gd) bottlenecks
+YOLO_EXPECTED = "YOLOv5 weights: a roadsense bundle, a YOLOv5 state dict or an official ultralytics .pt"
 
 
 class WeightsError(ValueError):
     """Weights that are missing or do not fit the network; the message names the file."""
+
+
+class UnsupportedImageError(ValueError):
+    """An image the detector cannot take (an extreme aspect ratio); the message says what is supported."""
 
 
 @dataclass
@@ -118,16 +124,20 @@ def read_weights(path: str | Path) -> dict[str, Any]:
         sd, names = converted["state_dict"], converted["names"]
         meta = {"source": "official yolov5 checkpoint", "class_name": converted["class_name"]}
     else:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
+        obj = load_torch_file(path, YOLO_EXPECTED)
         if isinstance(obj, dict) and obj.get("format") == BUNDLE_FORMAT:
             sd, names = obj["state_dict"], obj.get("names")
             meta = {k: v for k, v in obj.items() if k != "state_dict"}
         elif isinstance(obj, dict) and all(isinstance(v, torch.Tensor) for v in obj.values()):
             sd, names = obj, None
         else:
-            raise WeightsError(f"{path}: not a YOLOv5 state dict, bundle or official checkpoint")
+            raise WeightsError(f"{path}: not a YOLOv5 state dict, bundle or official checkpoint; "
+                               f"expected {YOLO_EXPECTED}")
     sd = OrderedDict((k, v.float() if v.is_floating_point() else v) for k, v in sd.items())
-    nc, depth, width = _infer_architecture(sd)
+    try:
+        nc, depth, width = _infer_architecture(sd)
+    except WeightsError as error:
+        raise WeightsError(f"{path}: {error}; expected {YOLO_EXPECTED}") from None
     if names is not None and len(names) != nc:
         raise WeightsError(f"{path}: {len(names)} class names but the head has {nc} classes")
     return {"state_dict": sd, "nc": nc, "names": list(names) if names else None,
@@ -194,6 +204,33 @@ def as_passes(zoom: ZoomPass | Sequence[ZoomPass]) -> tuple[ZoomPass, ...]:
 
 BAND_MARGIN_PX = 2.0  # a zoom box closer than this to the band's border is a cut object
 MAX_STRIDE = 32       # the network's largest stride: every input side must be a multiple of it
+# Image pixels a pass's letterbox must keep on each side: at 0 OpenCV's resize asserts, and a few px
+# of a 10000x10 strip is nothing a detector can read.
+MIN_LETTERBOXED_SIDE = 8
+
+
+def _ratio(r: float) -> str:
+    return f"{r:.0f}" if r >= 10 else f"{r:.2g}"
+
+
+def _aspect(w: int, h: int) -> str:
+    return f"{_ratio(w / h)}:1" if w >= h else f"1:{_ratio(h / w)}"
+
+
+def check_letterbox(image_hw: tuple[int, int], input_sizes: Sequence[tuple[int, int]], auto: bool = True) -> None:
+    """UnsupportedImageError when letterboxing the image into one of the passes' input sizes keeps too little."""
+    for in_h, in_w in input_sizes:
+        _, (new_w, new_h), _, _ = letterbox_shape(image_hw, (in_h, in_w), auto)
+        if min(new_w, new_h) >= MIN_LETTERBOXED_SIDE:
+            continue
+        h, w = image_hw
+        tall = min(hw[0] for hw in input_sizes) / MIN_LETTERBOXED_SIDE
+        wide = min(hw[1] for hw in input_sizes) / MIN_LETTERBOXED_SIDE
+        raise UnsupportedImageError(
+            f"image of {w}x{h} px (aspect ratio {_aspect(w, h)}) is not supported: letterboxed into the network "
+            f"input {in_w}x{in_h} it keeps {new_w}x{new_h} px; supported are aspect ratios from 1:{_ratio(tall)} "
+            f"to {_ratio(wide)}:1 at this detector's input size(s) (at least {MIN_LETTERBOXED_SIDE} px per side "
+            "after letterboxing)")
 
 
 class YoloDetector:
@@ -239,6 +276,12 @@ class YoloDetector:
     def raw(self, tensor: torch.Tensor) -> torch.Tensor:
         return self.model(tensor)[0]
 
+    def check_image(self, image_hw: tuple[int, int]) -> None:
+        """UnsupportedImageError for an image a pass of this detector cannot letterbox (checked before the
+        work starts, instead of an OpenCV assertion halfway)."""
+        sizes = [self.input_hw] + ([self.coarse_hw()] if self.coarse_scale > 0 else [])
+        check_letterbox(tuple(image_hw), sizes, self.auto)
+
     def coarse_hw(self) -> tuple[int, int]:
         """Input size of the coarse pass: the fine one scaled, kept a multiple of the stride."""
         return tuple(max(MAX_STRIDE, int(round(v * self.coarse_scale / MAX_STRIDE)) * MAX_STRIDE)
@@ -277,6 +320,7 @@ class YoloDetector:
         return pred
 
     def __call__(self, image_bgr: np.ndarray) -> Detections:
+        self.check_image(image_bgr.shape[:2])
         timings = {"pre": 0.0, "net": 0.0}
         pred = self._predict(image_bgr, self.input_hw, timings)
         if self.coarse_scale > 0:
@@ -320,6 +364,7 @@ class ModelSpec:
     iou: float = 0.45
     sign_conf: float | None = None      # in an "all" model: a separate threshold for sign classes
     class_conf: dict[str, float] = field(default_factory=dict)  # per-class overrides, e.g. pedestrian
+    param: str = ""                     # the parameter that named the weights: said when they fail to load
 
 
 DEFAULT_DETECTOR_FILE = "yolov5_synth.pt"   # bundled, in perception_nodes/weights
@@ -332,14 +377,14 @@ def model_specs(p: dict[str, Any]) -> list[ModelSpec]:
         from perception_nodes.paths import WEIGHTS_DIR
 
         return [ModelSpec(p["weights"] or WEIGHTS_DIR / DEFAULT_DETECTOR_FILE, p["class_set"], p["conf_objects"],
-                          p["iou_objects"], sign_conf=p["conf_signs"], class_conf=per_class)]
+                          p["iou_objects"], sign_conf=p["conf_signs"], class_conf=per_class, param="weights")]
     if p["mode"] == "two_models":
         missing = [k for k in ("objects_weights", "signs_weights") if not p[k]]
         if missing:
             raise ValueError(f"mode two_models needs parameter(s) {', '.join(missing)}")
         return [ModelSpec(p["objects_weights"], "objects", p["conf_objects"], p["iou_objects"],
-                          class_conf=per_class),
-                ModelSpec(p["signs_weights"], "signs", p["conf_signs"], p["iou_signs"])]
+                          class_conf=per_class, param="objects_weights"),
+                ModelSpec(p["signs_weights"], "signs", p["conf_signs"], p["iou_signs"], param="signs_weights")]
     raise ValueError(f"parameter mode = '{p['mode']}': expected 'single' or 'two_models'")
 
 
@@ -355,7 +400,8 @@ def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 30
     if spec.class_set not in classes.CLASS_SETS:
         raise ValueError(f"unknown class set '{spec.class_set}' (known: {', '.join(classes.CLASS_SETS)})")
     names = classes.CLASS_SETS[spec.class_set]
-    model, info = load_yolov5(spec.weights, expected_names=names)
+    with for_parameter(spec.param, spec.weights):
+        model, info = load_yolov5(spec.weights, expected_names=names)
     prepare_for_inference(model)  # inference only: weights check keeps the unfolded network
     if not input_hw or min(input_hw) <= 0:  # 0: the input size the weights were made for
         input_hw = tuple(info["meta"].get("input_hw", DEFAULT_INPUT_HW))
@@ -385,6 +431,12 @@ class DetectionPipeline:
         for detector in self.detectors:
             if hasattr(detector, "merge_signs"):
                 detector.merge_signs = sign_classifier is not None or "sign" in self.refiners
+
+    def check_image(self, image_hw: tuple[int, int]) -> None:
+        """UnsupportedImageError naming the size and what is supported, for an image a detector cannot take."""
+        for detector in self.detectors:
+            if hasattr(detector, "check_image"):
+                detector.check_image(image_hw)
 
     def __call__(self, image_bgr: np.ndarray) -> Detections:
         parts = [d(image_bgr) for d in self.detectors]
@@ -458,26 +510,29 @@ def save_bundle(path: str | Path, model: YOLOv5, names: Sequence[str], class_set
     torch.save(bundle, path)
 
 
-def load_light_classifier(weights: str | Path | None = None) -> tuple[Any, str | None]:
-    """(classifier or None, warning or None): lights fall back to LIGHT_UNKNOWN when it cannot load."""
+def load_light_classifier(weights: str | Path | None = None, param: str = "light_weights") -> tuple[Any, str | None]:
+    """(classifier or None, warning or None): lights fall back to LIGHT_UNKNOWN when it cannot load.
+    `param` is the parameter that named the weights (said in the warning)."""
     try:
         from perception_nodes.detection.lights import TrafficLightClassifier
     except ImportError as error:
         return None, f"traffic-light colour classifier unavailable ({error}); lights are reported as unknown"
     try:
-        return TrafficLightClassifier(weights or None), None
-    except (FileNotFoundError, ValueError, RuntimeError) as error:
+        with for_parameter(param, weights or "'' (bundled)"):
+            return TrafficLightClassifier(weights or None), None
+    except LOAD_ERRORS as error:  # reworded by for_parameter
         return None, f"traffic-light colour classifier not loaded ({error}); lights are reported as unknown"
 
 
-def load_sign_classifier(weights: str | Path | None = None) -> tuple[Any, str | None]:
+def load_sign_classifier(weights: str | Path | None = None, param: str = "sign_weights") -> tuple[Any, str | None]:
     """(classifier or None, warning or None): without it the detector's own sign classes are kept."""
     from perception_nodes.detection.signs import SignTypeClassifier
     from perception_nodes.paths import WEIGHTS_DIR
 
     try:
-        return SignTypeClassifier(weights or WEIGHTS_DIR / SIGN_CLASSIFIER_FILE), None
-    except (FileNotFoundError, KeyError, RuntimeError) as error:
+        with for_parameter(param, weights or "'' (bundled)"):
+            return SignTypeClassifier(weights or WEIGHTS_DIR / SIGN_CLASSIFIER_FILE), None
+    except LOAD_ERRORS as error:
         return None, f"sign-type classifier not loaded ({error}); sign types come from the detector"
 
 
@@ -486,17 +541,21 @@ def of_category(label: str, category: str) -> bool:
     return label in classes.SIGN_CLASSES if category == "sign" else label == category
 
 
-def load_refiner(category: str, weights: str | Path | None = None) -> tuple[Any, str | None]:
-    """(refiner or None, warning or None): without it the category's boxes are the detector's own."""
+def load_refiner(category: str, weights: str | Path | None = None, param: str | None = None) -> tuple[Any, str | None]:
+    """(refiner or None, warning or None): without it the category's boxes are the detector's own.
+    `param` (default: detection_node's CATEGORY_refiner_weights) is said in the warning."""
     from perception_nodes.detection.refiner import BoxRefiner
     from perception_nodes.paths import WEIGHTS_DIR
 
+    param = f"{category}_refiner_weights" if param is None else param
     try:
-        refiner = BoxRefiner(weights or WEIGHTS_DIR / REFINER_FILES[category])
-    except (FileNotFoundError, KeyError, ValueError, RuntimeError) as error:
+        with for_parameter(param, weights or "'' (bundled)"):
+            refiner = BoxRefiner(weights or WEIGHTS_DIR / REFINER_FILES[category])
+    except LOAD_ERRORS as error:
         return None, f"{category} refiner not loaded ({error}); {category} boxes come from the detector alone"
     if refiner.category != category:
-        return None, f"{category} refiner not loaded ({weights} refines {refiner.category} boxes)"
+        return None, (f"{category} refiner not loaded (parameter '{param}': {weights} refines {refiner.category} "
+                      f"boxes, expected a {category} refiner); {category} boxes come from the detector alone")
     return refiner, None
 
 

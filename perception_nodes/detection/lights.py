@@ -16,9 +16,11 @@ import torch
 from perception_nodes import classes
 from perception_nodes.models.fold_bn import prepare_for_inference
 from perception_nodes.models.regnety import IMAGENET_MEAN, IMAGENET_STD, RegNetY, extract_state_dict, load_strict
+from perception_nodes.models.weights_file import WeightsFileError, load_torch_file
 from perception_nodes.paths import WEIGHTS_DIR
 
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "regnety_lights.pt"
+LIGHT_WEIGHTS_EXPECTED = "a RegNetY traffic-light colour state dict (plain, or {state_dict, input_hw})"
 INPUT_HW = (56, 28)  # a vertical light: twice as tall as wide
 MIN_INPUT_SIDE = 16  # px: below this the network's stride-32 stages see a single padded pixel
 STATES = np.array(classes.CLASSIFIER_LIGHT_STATES, dtype=np.int64)  # classifier index -> LIGHT_*
@@ -80,12 +82,13 @@ def load_classifier(weights_path: str | Path | None = None, device: str = "cpu")
     attribute is the crop size to resize to (classifier_input_hw).
     """
     path = Path(weights_path) if weights_path is not None else DEFAULT_WEIGHTS
-    if not path.is_file():
-        raise FileNotFoundError(f"traffic-light weights not found: {path}")
-    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    checkpoint = load_torch_file(path, LIGHT_WEIGHTS_EXPECTED)
     model = RegNetY(num_classes=len(STATES))
-    load_strict(model, extract_state_dict(checkpoint))
-    model.input_hw = classifier_input_hw(checkpoint)
+    try:
+        load_strict(model, extract_state_dict(checkpoint))
+        model.input_hw = classifier_input_hw(checkpoint)
+    except (ValueError, AttributeError) as error:  # AttributeError: values that are not tensors
+        raise WeightsFileError(f"{path}: {error}; expected {LIGHT_WEIGHTS_EXPECTED}") from None
     return model.to(device).eval()
 
 

@@ -22,6 +22,7 @@ from perception_nodes.detection.nms import nms
 from perception_nodes.detection.signs import crops_to_tensor
 from perception_nodes.models.box_refiner import WINDOW_HEIGHTS, RefinerNet
 from perception_nodes.models.fold_bn import prepare_for_inference
+from perception_nodes.models.weights_file import WeightsFileError, load_state_strict, load_torch_file, require_keys
 
 BUNDLE_FORMAT = "roadsense-box-refiner"
 CROP_HW = {"pedestrian": (64, 32), "sign": (32, 32), "traffic_light": (64, 32)}  # network input (H x W) per category
@@ -86,16 +87,16 @@ class BoxRefiner:
 
     def __init__(self, weights: str | Path, score_power: float | None = None, iou: float = 0.45) -> None:
         path = Path(weights)
-        if not path.is_file():
-            raise FileNotFoundError(f"box refiner weights not found: {path}")
-        bundle = torch.load(path, map_location="cpu", weights_only=True)
-        if not isinstance(bundle, dict) or bundle.get("format") != BUNDLE_FORMAT:
-            raise ValueError(f"{path}: not a box refiner bundle (format {BUNDLE_FORMAT})")
+        expected = f"a box refiner bundle (format {BUNDLE_FORMAT}, from perception train refiner)"
+        bundle = require_keys(load_torch_file(path, expected), path, (), expected)
+        if bundle.get("format") != BUNDLE_FORMAT:
+            raise WeightsFileError(f"{path}: not a box refiner bundle (format {bundle.get('format')!r}); "
+                                   f"expected {expected}")
+        require_keys(bundle, path, ("category", "width", "crop_hw", "state_dict"), expected)
         self.category = str(bundle["category"])
         self.model = RefinerNet(int(bundle["width"]), tuple(int(v) for v in bundle["crop_hw"]),
                                 float(bundle.get("window_heights", WINDOW_HEIGHTS)))
-        self.model.load_state_dict({k: v.float() if v.is_floating_point() else v
-                                    for k, v in bundle["state_dict"].items()}, strict=True)
+        load_state_strict(self.model, bundle["state_dict"], path, expected)
         prepare_for_inference(self.model)
         self.score_power = float(bundle.get("score_power", 1.0) if score_power is None else score_power)
         self.iou = iou

@@ -18,10 +18,12 @@ from perception_nodes import classes
 from perception_nodes.detection.letterbox import padded_window
 from perception_nodes.models.fold_bn import prepare_for_inference
 from perception_nodes.models.sign_type import SignTypeNet
+from perception_nodes.models.weights_file import load_state_strict, load_torch_file, require_keys
 
 CROP = 32        # classifier input (square, px)
 PAD = 0.15       # box grown by this share of its size on each side before cropping
 SIGN_TYPES = np.arange(1, classes.NUM_SIGN_TYPES + 1)  # output index -> SIGN_*
+SIGN_WEIGHTS_EXPECTED = "a sign-type classifier bundle {state_dict, width} (as the bundled yolov5_synth_signs_cls.pt)"
 
 
 def crop_sign(image_bgr: np.ndarray, box: Sequence[float], pad: float = PAD) -> np.ndarray:
@@ -45,12 +47,10 @@ class SignTypeClassifier:
 
     def __init__(self, weights: str | Path) -> None:
         path = Path(weights)
-        if not path.is_file():
-            raise FileNotFoundError(f"sign-type classifier weights not found: {path}")
-        bundle = torch.load(path, map_location="cpu", weights_only=True)
+        bundle = require_keys(load_torch_file(path, SIGN_WEIGHTS_EXPECTED), path, ("state_dict",),
+                              SIGN_WEIGHTS_EXPECTED)
         self.model = SignTypeNet(width=int(bundle.get("width", 32)))
-        self.model.load_state_dict({k: v.float() if v.is_floating_point() else v
-                                    for k, v in bundle["state_dict"].items()}, strict=True)
+        load_state_strict(self.model, bundle["state_dict"], path, SIGN_WEIGHTS_EXPECTED)
         prepare_for_inference(self.model)
 
     @torch.inference_mode()

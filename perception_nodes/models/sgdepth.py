@@ -282,8 +282,14 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], SGDepthC
     if not isinstance(data, Mapping):
         raise CheckpointMismatchError(f"SGDepth weights file {path} holds a {type(data).__name__}, not a state dict")
     if "state_dict" in data and "config" in data:
-        return dict(data["state_dict"]), SGDepthConfig.from_dict(data["config"]), dict(data.get("meta") or {})
-    return dict(data), SGDepthConfig(), {}
+        state, config, meta = dict(data["state_dict"]), SGDepthConfig.from_dict(data["config"]), data.get("meta")
+    else:
+        state, config, meta = dict(data), SGDepthConfig(), {}
+    other = sorted(str(k) for k, v in state.items() if not torch.is_tensor(v))
+    if other:  # e.g. another network's bundle: its format / names entries
+        raise CheckpointMismatchError(f"SGDepth weights file {path} is not an SGDepth state dict: "
+                                      f"{', '.join(other[:5])} {'is' if len(other) == 1 else 'are'} not tensors")
+    return state, config, dict(meta or {})
 
 
 def load_sgdepth(path: str | Path, config: SGDepthConfig | None = None) -> tuple[SGDepth, LoadReport]:

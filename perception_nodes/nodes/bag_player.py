@@ -24,7 +24,6 @@ import time
 from collections import deque
 from typing import Any
 
-import rclpy
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -35,7 +34,8 @@ from std_msgs.msg import Empty, Header
 from perception_nodes.bag import BagError, BagMessage, BagReader, ros_class
 from perception_nodes.core.image_codec import (ImageFormatError, compressed_to_bgr, image_to_bgr,
                                                numpy_to_image)
-from perception_nodes.nodes.common import Param, declare_parameters, ns_to_stamp, run_node, stamp_to_ns
+from perception_nodes.nodes.common import (Param, declare_parameters, ns_to_stamp, request_stop, run_node,
+                                           stamp_to_ns)
 
 PARAMS = [
     Param("bag", "rosbag2 bag directory (or a .mcap / .db3 file) to play", read_only=True),
@@ -214,7 +214,7 @@ class BagPlayer(Node):
         except BagError as error:
             self.failed = True
             self.get_logger().error(str(error))
-            rclpy.try_shutdown()
+            request_stop()  # run_node closes us, with the logger still valid
 
     def _play_once(self) -> None:
         first_bag_ns = first_wall = None
@@ -299,7 +299,7 @@ class BagPlayer(Node):
             f"{self.skipped} unreadable skipped; {self.timeouts} lockstep timeouts")
         if self.p["exit_when_done"]:
             self._stop.wait(0.5)  # let the done message and the last frame reach late readers
-            rclpy.try_shutdown()
+            request_stop()  # run_node closes us, with the logger still valid
 
     def _wait_for_acks(self) -> None:
         """Until every reliable reader has acknowledged what we sent: a sample lost on a loaded
@@ -307,6 +307,11 @@ class BagPlayer(Node):
         for pub in (self.time_ref_pub, self.info_pub, self.publisher, self.done_pub):
             if pub is not None and not pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S)):
                 self.get_logger().warning(f"{pub.topic_name}: not every reader acknowledged the last messages")
+
+    @property
+    def exit_code(self) -> int:
+        """run_node's exit code once closed: 1 when the bag failed to play."""
+        return 1 if self.failed else 0
 
     def close(self) -> None:
         self._stop.set()
@@ -316,14 +321,7 @@ class BagPlayer(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    nodes: list[BagPlayer] = []
-
-    def bag_player() -> BagPlayer:
-        nodes.append(BagPlayer())
-        return nodes[0]
-
-    code = run_node(bag_player, args, "bag_player")
-    return code or (1 if nodes and nodes[0].failed else 0)
+    return run_node(BagPlayer, args, "bag_player")
 
 
 if __name__ == "__main__":

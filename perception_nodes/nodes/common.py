@@ -6,13 +6,17 @@ declares each parameter's description and range. A params file given with
 """
 from __future__ import annotations
 
+import atexit
+import contextlib
 import functools
+import os
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, NoReturn, Sequence
 
 import yaml
 
@@ -21,10 +25,12 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
 from perception_nodes.core.ego_mask import EgoMask, EgoMaskSource
+from perception_nodes.core.launch_dir import PARENT_PID_ENV, process_alive
 from perception_nodes.core.stamp_sync import FrameGate
 from perception_nodes.paths import config_dir
 
@@ -228,38 +234,154 @@ def remapped_node_name(argv: Sequence[str], default: str) -> str:
     return names[-1] if names else default
 
 
-def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None, name: str = "node") -> int:
-    """Standard main(): init, build the node, spin until Ctrl-C / SIGTERM, shut down cleanly.
+# --- main(): spin until a stop signal, then close() with the context still valid ----------------
+SPIN_WAKE_S = 0.1  # the wait returns this often, so a signal's Python handler runs within it
+PARENT_POLL_S = 0.2  # how often a node under the launcher checks that the launcher lives
 
-    A node that cannot start (missing file, bad parameter) logs why, under its (remapped) name, and exits 1.
+
+class NodeStop(BaseException):
+    """Raised in the main thread by SIGINT / SIGTERM (the parent's death too), wherever it is: in the
+    wait or mid-callback (an inference), so a busy node stops at once. A BaseException: @guarded
+    callbacks do not swallow it."""
+
+
+class _StopState:
+    """Module state of the node's stop: one node per process (run_node)."""
+
+    requested = threading.Event()  # request_stop(): the spin loop ends at its next wake-up
+    stopping = False               # on the way out: further signals are ignored, close() must finish
+    shield_depth = 0               # > 0 inside deferred_stop(): a signal is held until the block ends
+    pending: int | None = None     # the signal held
+
+
+def request_stop() -> None:
+    """End run_node's spin loop from any thread (a finite source that is done), close() then runs."""
+    _StopState.requested.set()
+
+
+@contextlib.contextmanager
+def deferred_stop() -> Iterator[None]:
+    """A block a stop signal must not cut in half (one message into a file): the stop comes at its end."""
+    _StopState.shield_depth += 1
+    try:
+        yield
+    finally:
+        _StopState.shield_depth -= 1
+    if _StopState.shield_depth == 0 and _StopState.pending is not None:
+        _StopState.stopping = True
+        raise NodeStop(_StopState.pending)
+
+
+def _on_stop_signal(signum: int, _frame: Any) -> None:
+    if _StopState.stopping:
+        return
+    if _StopState.shield_depth:
+        _StopState.pending = signum
+        return
+    _StopState.stopping = True
+    raise NodeStop(signum)
+
+
+def _install_stop_signals() -> None:
+    # Ours, not rclpy's: rclpy's handler shuts the context down at once, and close() would then log
+    # into a dead context ("Failed to publish log message to rosout").
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _on_stop_signal)
+
+
+def _parent_gone(pid: int, was_child: bool) -> bool:
+    # A dead parent's children are re-parented at once; a zombie launcher still answers kill(pid, 0).
+    return (was_child and os.getppid() != pid) or not process_alive(pid)
+
+
+def _watch_parent() -> None:
+    """Under the launcher (PARENT_PID_ENV): stop when it is gone, even if its parent-death signal was
+    lost (a node started through a wrapper, or the launcher died between fork and prctl)."""
+    try:
+        pid = int(os.environ.get(PARENT_PID_ENV, ""))
+    except ValueError:
+        return
+    if pid <= 0:
+        return
+    was_child = os.getppid() == pid
+
+    def watch() -> None:
+        while not _parent_gone(pid, was_child):
+            time.sleep(PARENT_POLL_S)
+        print(f"launcher (pid {pid}) is gone: stopping", file=sys.stderr, flush=True)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+def _spin(node: Node) -> None:
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    # spin_once with a timeout, not spin(): a wait without one never returns to Python on an idle
+    # node, and a Python signal handler runs only there
+    while rclpy.ok() and not _StopState.requested.is_set() and _StopState.pending is None:
+        executor.spin_once(timeout_sec=SPIN_WAKE_S)
+
+
+def _finish(node: Node | None, label: str) -> bool:
+    """close() (files are finished there), then destroy the node, then shut down: in this order the
+    node's logger is valid throughout. False when close() failed."""
+    _StopState.stopping = True
+    ok = True
+    if node is not None:
+        close = getattr(node, "close", None)
+        try:
+            if callable(close):
+                close()
+        except Exception as error:  # still destroy and shut down; the exit code says it
+            print(f"[{label}] close failed: {type(error).__name__}: {error}", file=sys.stderr, flush=True)
+            ok = False
+        node.destroy_node()
+    rclpy.try_shutdown()
+    return ok
+
+
+def _exit_now(code: int) -> NoReturn:
+    """Leave without the interpreter's teardown, the node being closed: with torch loaded the teardown
+    alone takes 0.7-0.9 s here (measured), half of what a stop may take. atexit handlers still run."""
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
+
+
+def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None, name: str = "node") -> int:
+    """Standard main(): init, build the node, spin until SIGINT / SIGTERM / request_stop(), close it.
+
+    A stop signal ends the node within SPIN_WAKE_S when idle, at once when busy (NodeStop). A node that
+    cannot start (missing file, bad parameter) logs why, under its (remapped) name, and exits 1; one
+    whose `exit_code` attribute is set after close() exits with it. As the program's main (args None)
+    this does not return: the process exits with the code.
     """
     argv = list(sys.argv if args is None else args)
-    rclpy.init(args=argv)
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    label = remapped_node_name(argv, name)
     node = None
     code = 0
     try:
+        _install_stop_signals()  # in the try: a signal from here on is a stop like any other
+        _watch_parent()
         node = node_factory()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        label = node.get_name()
+        _spin(node)
+    except (NodeStop, KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as error:
-        # Not fatal: another thread shut the context down (bag_player when done) while spin() was
-        # building its wait set, where rclpy raises RCLError instead of ExternalShutdownException.
-        shut_down_mid_spin = node is not None and not rclpy.ok()
-        if not shut_down_mid_spin:
-            label = node.get_name() if node is not None else remapped_node_name(argv, name)
+        # Not fatal: the context was shut down (by another thread) while spin_once was building its
+        # wait set, where rclpy raises RCLError instead of ExternalShutdownException.
+        if node is None or rclpy.ok():
             print(f"[{label}] fatal: {type(error).__name__}: {error}", file=sys.stderr, flush=True)
             code = 1
     finally:
-        # A second Ctrl-C must not interrupt close() (e.g. finishing an MP4 or a bag).
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        if node is not None:
-            close = getattr(node, "close", None)
-            if callable(close):
-                close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+        if not _finish(node, label):
+            code = 1
+    code = code or int(getattr(node, "exit_code", 0) or 0)
+    if args is None:
+        _exit_now(code)
     return code

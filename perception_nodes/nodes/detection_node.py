@@ -9,7 +9,10 @@ One model with all classes (mode single) or two models, objects + signs (mode tw
 Detections on the ego vehicle (ego_mask: the car's own hood / dashboard, core.ego_mask's box rule) are
 dropped before anything is published; with ego_mask auto the mask is estimated from the first frames
 (none until then) and logged once as a polygon spec.
-Missing or mismatched weights: the node exits 1 with an error naming the file. The thresholds
+Missing, unreadable or mismatched weights: the node exits 1 with an error naming the file, the parameter
+and what was expected (a second stage that does not load is a warning saying the same, and is off). An
+image of an aspect ratio the network input cannot take (e.g. 10000x10) is dropped with a message saying
+its size and the supported range; the node lives on. The thresholds
 (conf_*, iou_*, *_candidate_conf, *_refiner_conf) may be set at run time and apply from the next
 frame; the other parameters are read-only.
 
@@ -147,6 +150,7 @@ class DetectionNode(Node):
     def _on_image(self, msg: Image) -> None:
         with Stopwatch() as sw:
             image = image_to_bgr(msg)
+            self.pipeline.check_image(image.shape[:2])  # before the frame is announced to the followers
             self.taken_pub.publish(msg.header)  # before the network: the followers start on it in parallel
             if self.ego.estimating:
                 self.pipeline.ego_mask = update_ego_mask(self, self.ego, image)

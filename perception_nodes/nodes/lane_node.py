@@ -30,6 +30,7 @@ from sensor_msgs.msg import Image
 from perception_msgs.msg import DepthSegmentation, Lane, LaneArray
 from perception_nodes.core.image_codec import image_to_bgr, image_to_numpy, numpy_to_image
 from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
+from perception_nodes.models.weights_file import for_parameter
 from perception_nodes.nodes.common import (EGO_MASK_FRAMES_PARAM, EGO_MASK_PARAM, RESULTS, Param, declare_parameters,
                                            ego_mask_source, followed_summary, guarded, run_node, stamp_to_ns,
                                            subscribe_camera, update_ego_mask)
@@ -85,10 +86,11 @@ class LaneNode(Node):
 
         torch.set_num_threads(int(p["threads"]))
         weights = Path(p["weights"]) if p["weights"] else BUNDLED_WEIGHTS
-        if not weights.is_file():
-            raise FileNotFoundError(f"PINet weights file {weights} does not exist (parameter 'weights')")
-        self.detector = LaneDetector.from_weights(str(weights), int(p["n_blocks"]) or None,
-                                                  LaneConfig(ego_mask=self.ego.mask))
+        with for_parameter("weights", weights, "a PINet checkpoint: a roadsense .pt or a published CULane .pkl"):
+            if not weights.is_file():
+                raise FileNotFoundError(f"PINet weights file {weights} does not exist")
+            self.detector = LaneDetector.from_weights(str(weights), int(p["n_blocks"]) or None,
+                                                      LaneConfig(ego_mask=self.ego.mask))
         self._apply(p)
         self.add_on_set_parameters_callback(self._on_set)
         streams = ("image", "seg")

@@ -16,7 +16,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from perception_nodes.bag import BagError, BagWriter, ros_class
-from perception_nodes.nodes.common import Param, declare_parameters, run_node
+from perception_nodes.nodes.common import Param, declare_parameters, deferred_stop, run_node
 
 PARAMS = [
     Param("topics", "topics to record; types are discovered from the graph"),
@@ -73,7 +73,8 @@ class Recorder(Node):
 
     def _write(self, topic: str, raw: bytes) -> None:
         if self.writer is not None:
-            self.writer.write(topic, self.get_clock().now().nanoseconds, raw)
+            with deferred_stop():  # a stop signal must not cut a record in half
+                self.writer.write(topic, self.get_clock().now().nanoseconds, raw)
 
     def close(self) -> None:
         """Finish the bag; idempotent. Called by run_node on shutdown."""

@@ -21,6 +21,7 @@ from sensor_msgs.msg import Image
 
 from perception_msgs.msg import DepthSegmentation
 from perception_nodes.core.image_codec import image_to_bgr, numpy_to_image
+from perception_nodes.models.weights_file import for_parameter
 from perception_nodes.nodes.common import (RESULTS, Param, declare_parameters, followed_summary, guarded, run_node,
                                            subscribe_camera)
 
@@ -73,7 +74,8 @@ class SgdepthNode(Node):
         torch.set_num_threads(int(p["threads"]))
         weights = Path(p["weights"]) if p["weights"] else DEFAULT_WEIGHTS
         cfg = pipeline_config(p)
-        self.pipeline = DepthSegPipeline.from_weights(weights, cfg)  # raises naming the file
+        with for_parameter("weights", weights, "an SGDepth checkpoint: a roadsense bundle or the published model.pth"):
+            self.pipeline = DepthSegPipeline.from_weights(weights, cfg)  # raises naming the file
         self.pub = self.create_publisher(DepthSegmentation, "perception/depth_seg", RESULTS)
         self.pub_depth = self.create_publisher(Image, "perception/depth", RESULTS)
         self.pub_seg = self.create_publisher(Image, "perception/segmentation", RESULTS)
