@@ -49,14 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
         "check", help="strictly load a checkpoint into our network; optionally run it on a saved input")
     groups["weights check"] = check.add_subparsers(dest="network", metavar="NETWORK")
     groups["weights check"].required = True
-    for module_name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as error:
-            if error.name == module_name:  # feature not present in this checkout
-                continue
-            raise
-        module.register(groups)
+    for module_name in COMMAND_MODULES:  # one that fails to import is an error (its traceback), never skipped
+        importlib.import_module(module_name).register(groups)
     return parser
 
 

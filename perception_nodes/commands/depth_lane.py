@@ -42,9 +42,12 @@ def register(groups: dict[str, Any]) -> None:
     ev.add_argument("--json", default=None, metavar="FILE")
     ev.set_defaults(func=cmd_eval)
 
-    tr = groups["train"].add_parser("sgdepth", help="train SGDepth on the synthetic world (seeded, resumable)")
-    from perception_nodes.training.train_sgdepth import add_arguments
-    add_arguments(tr)
+    # the training script owns its options (and imports torch only when run): everything after `sgdepth`
+    # goes to it; prefix "+" so argparse here does not claim "--help"
+    tr = groups["train"].add_parser("sgdepth", help="train SGDepth on the synthetic world (seeded, resumable)",
+                                    description="Runs perception_nodes.training.train_sgdepth; all further "
+                                                "arguments go to it.", add_help=False, prefix_chars="+")
+    tr.add_argument("script_args", nargs=argparse.REMAINDER)
     tr.set_defaults(func=cmd_train)
 
     be = groups["bench"].add_parser("sgdepth", help="SGDepth module FPS at 1280x720 (pre + model + post)")
@@ -173,9 +176,9 @@ def _lane_figures(args: argparse.Namespace, cfg) -> dict:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from perception_nodes.training.train_sgdepth import train
+    from perception_nodes.training.train_sgdepth import main
 
-    return train(args)
+    return main(args.script_args)
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
