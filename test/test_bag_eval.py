@@ -1,4 +1,4 @@
-"""bag/evaluation.py: a results bag scored against demo-style ground truth, matched through
+"""graph_eval.py: a results bag scored against demo-style ground truth, matched through
 /bag_player/time_reference (restamped replay)."""
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from perception_nodes.bag import BagWriter, typestore
-from perception_nodes.bag.evaluation import evaluate_results
+from perception_nodes.graph_eval import evaluate_results
 
 T = typestore().types
 RECORDED = [5_000_000_000 + i * 100_000_000 for i in range(3)]

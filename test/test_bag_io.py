@@ -188,7 +188,7 @@ def test_read_messages_helper(official: Path) -> None:
 
 
 def test_demo_bag_small(tmp_path: Path) -> None:
-    from perception_nodes.bag.demo import IMAGE_TOPIC, INFO_TOPIC, ground_truth_path, load_ground_truth, write_demo_bag
+    from perception_nodes.synth.demo_bag import IMAGE_TOPIC, INFO_TOPIC, ground_truth_path, load_ground_truth, write_demo_bag
     from perception_nodes.synth import CameraModel
 
     out = tmp_path / "demo"

@@ -59,13 +59,14 @@ def test_live_targets_divide_what_came_out_by_what_the_detector_took() -> None:
 
 def _frames_folder(folder: Path) -> Path:
     from perception_nodes.synth.camera import CameraModel
+    from perception_nodes.synth.render import render_world
     from perception_nodes.synth.world import World
 
     folder.mkdir()
     world = World(2_000_007)
     camera = CameraModel().scaled(640, 360)
     for k in range(N_FRAMES):
-        cv2.imwrite(str(folder / f"{k:03d}.jpg"), world.render(k * 0.1, camera, k).image)
+        cv2.imwrite(str(folder / f"{k:03d}.jpg"), render_world(world, k * 0.1, camera, k).image)
     return folder
 
 

@@ -6,6 +6,7 @@ from perception_nodes import classes as C
 from perception_nodes.synth import DEFAULT_TEST_SEED, SPLITS, CameraModel, Drive, render_scene
 from perception_nodes.synth.camera_source import SyntheticFrameSource
 from perception_nodes.synth.dataset import SynthDataset, export
+from perception_nodes.synth.render import render_world
 from perception_nodes.synth.world import World
 
 CAM = CameraModel().scaled(640, 360)
@@ -110,7 +111,7 @@ def test_lane_polylines_on_painted_markings():
         # geometry check: daylight, fresh paint, little noise (the scene layout is unchanged)
         world.cfg.time_of_day, world.cfg.ambient, world.cfg.wear = "day", 1.0, 0.0
         world.cfg.noise, world.cfg.blur, world.cfg.fog_dist = 1.0, 0.0, 1e6
-        f = world.render(0.0, cam)
+        f = render_world(world, 0.0, cam)
         grey = f.image.astype(np.float32).mean(axis=2)
         asphalt = np.median(grey[f.class_ids == C.ROAD])
         for lane in f.lanes:
@@ -178,7 +179,7 @@ def test_a_double_centre_line_leaves_the_boundary_itself_unpainted():
     def render(seed: int, double: bool):
         world = World(seed, wide=True)
         world.cfg.wear, world.cfg.noise, world.cfg.blur, world.cfg.double_centre = 0.0, 0.0, 0.0, double
-        frame = world.render(0.0, cam)
+        frame = render_world(world, 0.0, cam)
         return frame, frame.image.astype(np.float32).mean(axis=2)
 
     seeds = (s for s in range(300) if World(s, wide=True).cfg.double_centre and World(s).cfg.time_of_day == "day")

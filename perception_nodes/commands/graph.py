@@ -27,7 +27,7 @@ REPLAY_ONLY_PARAMETERS = {"lane_node": ("roi_timeout_s",), "distance_node": ("sy
 
 
 def run_demo_bag(args: argparse.Namespace) -> int:
-    from perception_nodes.bag.demo import write_demo_bag
+    from perception_nodes.synth.demo_bag import write_demo_bag
     from perception_nodes.report import print_table, write_json
 
     summary = write_demo_bag(args.out, args.seconds, args.seed, fps=args.fps, quality=args.quality,
@@ -319,8 +319,8 @@ def realtime_rows(summary: dict[str, Any]) -> list[list[Any]]:
 
 
 def eval_graph(args: argparse.Namespace) -> int:
-    from perception_nodes.bag.demo import ground_truth_path, load_ground_truth
-    from perception_nodes.bag.evaluation import accuracy_tables, evaluate_results
+    from perception_nodes.synth.demo_bag import ground_truth_path, load_ground_truth
+    from perception_nodes.graph_eval import accuracy_tables, evaluate_results
     from perception_nodes.report import print_table, write_json
 
     gt_file = ground_truth_path(Path(args.bag).expanduser().resolve())

@@ -4,6 +4,7 @@ from __future__ import annotations
 from typing import Iterator
 
 from .camera import CameraModel
+from .render import render_world
 from .types import SynthFrame
 from .world import World
 
@@ -14,7 +15,7 @@ _DRIVE_SALT = 7_919_000_000   # drives and single scenes of the same seed are di
 
 def render_scene(seed: int, camera: CameraModel | None = None, wide: bool = False) -> SynthFrame:
     """One random independent scene, deterministic in seed (wide: the wide world's roads, world.widen_config)."""
-    return World(int(seed), wide=wide).render(0.0, camera or CameraModel(), 0)
+    return render_world(World(int(seed), wide=wide), 0.0, camera or CameraModel(), 0)
 
 
 class Drive:
@@ -27,7 +28,7 @@ class Drive:
         self.world = World(self.seed + _DRIVE_SALT)
 
     def frame(self, i: int) -> SynthFrame:
-        f = self.world.render(i / self.fps, self.camera, int(i))
+        f = render_world(self.world, i / self.fps, self.camera, int(i))
         f.meta["seed"] = self.seed
         f.meta["drive"] = True
         return f

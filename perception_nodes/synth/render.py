@@ -14,7 +14,7 @@ from .camera import CameraModel
 from .dice import Dice
 from .raster import Canvas, Face, clip_polygon
 from .types import LaneGT, ObjectGT, SynthFrame
-from .world import CHUNK, GROUND_FAR, SIDE_Y, TERRAIN, VIEW_FAR, Prop, RoadFrame, Vehicle, World
+from .world import CHUNK, GROUND_FAR, SIDE_Y, TERRAIN, VIEW_FAR, Prop, RoadFrame, Vehicle, World, light_state
 
 MAX_OBJECTS = 254          # instance ids live in the high byte of the label buffer
 PROP_FAR = 200.0          # roadside props beyond this arc length are not drawn
@@ -681,13 +681,6 @@ def draw_lamp(ctx: Ctx, p: Prop) -> None:
     if ctx.dark:
         centre = ctx.to_cam(ctx.road.point(ds, p.lat + hx + 0.2, SIDE_Y + h - 0.22))[0]
         ctx.points_glow.append((centre, 0.45, (120, 190, 230)))
-
-
-def light_state(p: Prop, t: float) -> int:
-    if p.params["off"]:
-        return C.LIGHT_OFF
-    phase = (t + p.params["phase"]) % 20.0
-    return C.LIGHT_GREEN if phase < 8.0 else C.LIGHT_YELLOW if phase < 12.0 else C.LIGHT_RED
 
 
 def draw_light(ctx: Ctx, p: Prop) -> None:

@@ -1,9 +1,9 @@
-"""Procedural road world: scene configuration, road geometry, actors and per-frame rendering.
+"""Procedural road world: scene configuration, road geometry, actors, the ego's motion, the lights' cycles.
 
 A World is a long road with lazily generated roadside chunks (buildings, trees, poles, signs,
-lights, pedestrians) plus moving vehicles. World.render(t) places the ego camera where its
-motion (cruise, stops at red lights) has taken it by time t and renders every buffer (render.py).
-A single scene (render_scene) is a World seen at t = 0.
+lights, pedestrians) plus moving vehicles. render.render_world(world, t, camera) places the ego camera
+where its motion (cruise, stops at red lights) has taken it by time t and renders every buffer; this
+module does not know the renderer. A single scene (drive.render_scene) is a World seen at t = 0.
 """
 from __future__ import annotations
 
@@ -14,9 +14,7 @@ import numpy as np
 
 from .. import classes as C
 from . import models as M
-from .camera import CameraModel
 from .dice import Dice
-from .types import SynthFrame
 
 CHUNK = 40.0            # roadside generation unit [m]
 TRACK_DT = 0.1          # ego motion integration step [s]
@@ -239,8 +237,6 @@ class World:
         return s0 + a * (s1 - s0), v0 + a * (v1 - v0), m0 + a * (m1 - m0)
 
     def _step(self, t: float, s: float, v: float, moving: float) -> tuple[float, float, float, float]:
-        from .render import light_state  # the same cycle the renderer shows
-
         cruise = self.cfg.ego_speed
         accel = 1.5 if v < cruise else 0.0
         stop = self._next_stop(s)
@@ -332,9 +328,14 @@ class World:
         for k in [k for k in self._chunks if k < idx]:
             del self._chunks[k]
 
-    def render(self, t: float, cam: CameraModel, frame_index: int = 0) -> SynthFrame:
-        from .render import render_world  # local import: render depends on this module
-        return render_world(self, t, cam, frame_index)
+
+
+def light_state(p: Prop, t: float) -> int:
+    """The colour a traffic light shows at time t (its cycle: the ego stops for it, the renderer draws it)."""
+    if p.params["off"]:
+        return C.LIGHT_OFF
+    phase = (t + p.params["phase"]) % 20.0
+    return C.LIGHT_GREEN if phase < 8.0 else C.LIGHT_YELLOW if phase < 12.0 else C.LIGHT_RED
 
 
 def generate_chunk(world: World, idx: int) -> list[Prop]:

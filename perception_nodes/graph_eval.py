@@ -3,7 +3,8 @@
 Results are matched to ground-truth frames by the recorded stamp: /bag_player/time_reference
 (recorded with the results) maps each sent stamp to the stamp in the source bag; without it the
 result stamps are taken as recorded stamps. Only frames the player sent are scored (all of them
-when the bag has no time references); a sent frame without results counts its objects as missed. Metrics are perception_nodes.metrics (DESIGN 7):
+when the bag has no time references); a sent frame without results counts its objects as missed.
+Metrics are perception_nodes.metrics (../shared/DESIGN.md section 7):
 - lane: IoU of the ego-lane polygon (LaneArray.ego_lane_polygon) with the true one, over frames
   whose ground truth has an ego lane; sidewalk: IoU of the filled sidewalk polygons, over frames
   with a true sidewalk. "confidence" = share of frames with IoU > 0.5.

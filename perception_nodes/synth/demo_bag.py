@@ -30,6 +30,8 @@ from perception_nodes.bag.types import typestore
 from perception_nodes.bag.writer import BagWriter
 from perception_nodes.classes import CATEGORY_VEHICLE, ROAD, SIDEWALK
 from perception_nodes.core.frame_sources import Intrinsics
+from perception_nodes.synth.camera import CameraModel
+from perception_nodes.synth.drive import Drive
 
 CANDIDATES_PER_SEGMENT = 40
 PREVIEW_SAMPLES = 8
@@ -103,7 +105,6 @@ def _score(found: set[str], required: list[str], nice: list[str]) -> int:
 def choose_segments(seed: int, frames_per_segment: int, fps: float, log: Callable[[str], None] = print,
                     candidates: int = CANDIDATES_PER_SEGMENT) -> list[Segment]:
     """For each segment, the first drive seed from `seed` on that shows all it wants (or the best)."""
-    from perception_nodes.synth import CameraModel, Drive
 
     preview = CameraModel().scaled(320, 180)
     samples = np.linspace(0, frames_per_segment - 1, PREVIEW_SAMPLES).astype(int)
@@ -179,7 +180,6 @@ def write_demo_bag(out: str | Path, seconds: float, seed: int, fps: float = 10.0
                    overwrite: bool = False, log: Callable[[str], None] = print, camera: Any = None,
                    candidates: int = CANDIDATES_PER_SEGMENT) -> dict[str, Any]:
     """Render the demo drive into the MCAP bag `out` and its ground truth; return a summary."""
-    from perception_nodes.synth import CameraModel, Drive
 
     out = Path(out)
     gt_path = ground_truth_path(out)
