@@ -167,6 +167,31 @@ def test_a_short_run_renders_its_frames_resumes_and_exports(tmp_path) -> None:
     assert weights["meta"]["train"]["steps"] == 3 and model.width_multiple == 0.125
 
 
+def test_a_long_run_exports_a_usable_bundle_as_it_goes(tmp_path, monkeypatch) -> None:
+    from perception_nodes.detection.detector import load_yolov5
+    from perception_nodes.training import run_args
+    from perception_nodes.training.train_detector import main
+
+    out = tmp_path / "run"
+    assert main(TINY_RUN + ["--out", str(out), "--steps", "3", "--save-every-min", "0", "--export-minutes", "1e-9",
+                            "--export", str(tmp_path / "w.pt")]) == 0
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log if "exported" in r][:2] == [1, 2]  # at the checkpoints, before the end
+    assert load_yolov5(tmp_path / "w.pt")[1]["meta"]["train"]["steps"] == 3
+
+    now = [0.0]
+    monkeypatch.setattr(run_args.time, "monotonic", lambda: now[0])
+    calls = []
+    periodic = run_args.PeriodicExport(30.0, lambda: calls.append(now[0]))
+    now[0] = 29 * 60.0
+    assert not periodic.due()
+    now[0] = 31 * 60.0
+    assert periodic.due() and calls == [31 * 60.0]
+    now[0] = 50 * 60.0
+    assert not periodic.due()                          # 19 min since the last one
+    assert not run_args.PeriodicExport(0.0, lambda: calls.append(-1)).due() and calls == [31 * 60.0]
+
+
 def test_device_names() -> None:
     from perception_nodes.training.run_args import resolve_device
 

@@ -39,7 +39,7 @@ from perception_nodes.datasets import LabelledFrame
 from perception_nodes.detection.letterbox import boxes_to_input, letterbox
 from perception_nodes.models.yolov5 import YOLOv5
 from perception_nodes.training import real_data
-from perception_nodes.training.run_args import add_run_arguments, resolve_device
+from perception_nodes.training.run_args import PeriodicExport, add_run_arguments, resolve_device
 
 HYP = {"box": 0.05, "obj": 1.0, "cls": 0.5, "anchor_t": 4.0, "balance": (4.0, 1.0, 0.4)}
 
@@ -480,7 +480,7 @@ def train_step(model: nn.Module, loss_fn: YoloLoss, opt: torch.optim.Optimizer, 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_run_arguments(p, out="runs/detector", batch=8, lr=2e-3, steps=100000, max_minutes=60.0, device=True,
-                      helps={"export": "write the EMA weights bundle (fp16) here at the end"})
+                      periodic_export=True, helps={"export": "write the EMA weights bundle (fp16) here at the end"})
     p.add_argument("--loader-workers", type=int, default=0, help="processes making the batches (0: the trainer "
                    "itself); the batches are the same either way")
     p.add_argument("--amp", action="store_true", help="forward pass in bfloat16 autocast (for GPUs; the loss, "
@@ -568,6 +568,11 @@ def train(args: argparse.Namespace) -> Path:
                    real=real.frames if real else None, real_share=real.share if real else 0.0)
     model.train()
     start, last_save, ema_loss = time.time() - elapsed, time.time(), None
+
+    def export_now() -> None:
+        _export(args, ema, names, input_hw, len(store.available(seeds)), step, time.time() - start, run)
+
+    periodic = PeriodicExport(args.export_minutes, export_now if args.export else None)
     while True:
         elapsed = time.time() - start
         progress = max(step / args.steps, elapsed / budget_s)
@@ -588,19 +593,26 @@ def train(args: argparse.Namespace) -> Path:
         if time.time() - last_save > args.save_every_min * 60:
             _save(ckpt_path, model, opt, ema, step, time.time() - start, run)
             last_save = time.time()
+            if periodic.due():
+                _log(out, {"exported": args.export, "step": step})
     for worker in workers:
         worker.terminate()
     del data  # stops the loader workers
     _save(ckpt_path, model, opt, ema, step, time.time() - start, run)
     _log(out, {"done": True, "step": step, "elapsed_s": round(time.time() - start, 1)})
     if args.export:
-        from perception_nodes.detection.detector import save_bundle
-
-        save_bundle(args.export, ema.ema, names, args.class_set, (args.infer_h, args.infer_w),
-                    {"train": {"steps": step, "batch": args.batch, "seed": args.seed,
-                               "crop_hw": list(input_hw), "frames": len(store.available(seeds)),
-                               "minutes": round((time.time() - start) / 60, 1), **run}})
+        _export(args, ema, names, input_hw, len(store.available(seeds)), step, time.time() - start, run)
     return ckpt_path
+
+
+def _export(args: argparse.Namespace, ema: "ModelEMA", names: Sequence[str], input_hw: tuple[int, int], frames: int,
+            step: int, elapsed_s: float, run: dict) -> None:
+    """The EMA weights as a bundle at --export, with how far the run had come (the end, or a periodic export)."""
+    from perception_nodes.detection.detector import save_bundle
+
+    save_bundle(args.export, ema.ema, names, args.class_set, (args.infer_h, args.infer_w),
+                {"train": {"steps": step, "batch": args.batch, "seed": args.seed, "crop_hw": list(input_hw),
+                           "frames": frames, "minutes": round(elapsed_s / 60, 1), **run}})
 
 
 def _run_record(real: real_data.RealData | None, init: dict | None) -> dict:

@@ -42,12 +42,12 @@ import torch
 from perception_nodes.lanes.groundtruth import lane_targets
 from perception_nodes.models.pinet import PINet, load_pinet_state_dict, read_checkpoint
 from perception_nodes.training import real_data
-from perception_nodes.training.run_args import add_run_arguments
+from perception_nodes.training.run_args import PeriodicExport, add_run_arguments
 
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
     p = parser or argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_run_arguments(p, out="runs/pinet_synth", batch=8, lr=1e-3, max_minutes=30.0,
+    add_run_arguments(p, out="runs/pinet_synth", batch=8, lr=1e-3, max_minutes=30.0, periodic_export=True,
                       helps={"seed": "torch / numpy seed and first train-split scene seed",
                              "max-minutes": "training time budget (total, over resumes)"})
     p.add_argument("--n-blocks", type=int, default=2)
@@ -316,6 +316,12 @@ def train(args: argparse.Namespace) -> int:
                          **({"init": init} if init else {}),
                          **({"real_data": real.record()} if real is not None else {})}}
 
+    def export_now() -> None:  # from the last checkpoint, which the caller has just written
+        export_weights(last, Path(args.export), not args.export_fp32, args.export_threshold, args.export_min_points,
+                       args.export_lone_confidence)
+        print(f"exported {args.export} (step {step})", flush=True)
+
+    periodic = PeriodicExport(args.export_minutes, export_now if args.export else None)
     while trained_s < budget_s and step < args.max_steps:
         t0 = time.perf_counter()
         render_debt += args.render_per_step
@@ -340,15 +346,14 @@ def train(args: argparse.Namespace) -> int:
             print(row, flush=True)
         if step % args.ckpt_every == 0:
             save_checkpoint(last, model, opt, state())
+            periodic.due()
         if not math.isfinite(float(losses["total"])):
             raise RuntimeError(f"loss is not finite at step {step}: {losses}")
     save_checkpoint(last, model, opt, state())
     print(f"done: step {step}, {trained_s / 60:.1f} min, {pool.next_seed - args.seed * 1000} scenes rendered "
           f"(render {pool.render_s:.0f} s this run); checkpoint {last}", flush=True)
     if args.export:
-        export_weights(last, Path(args.export), not args.export_fp32, args.export_threshold, args.export_min_points,
-                       args.export_lone_confidence)
-        print(f"exported {args.export}", flush=True)
+        export_now()
     return 0
 
 

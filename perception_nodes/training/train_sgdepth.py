@@ -38,7 +38,7 @@ import numpy as np
 from perception_nodes.classes import SIDEWALK, UNLABELLED, VEHICLE_TRAIN_IDS
 from perception_nodes.depth.scale import MAX_DEPTH, MIN_DEPTH, disp_to_depth
 from perception_nodes.training import real_data
-from perception_nodes.training.run_args import add_run_arguments
+from perception_nodes.training.run_args import PeriodicExport, add_run_arguments
 
 if TYPE_CHECKING:  # annotations only: the imports below stay inside the functions
     import torch
@@ -59,7 +59,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_run_arguments(p, out="runs/sgdepth", batch=8, lr=1e-3, steps=3000, max_minutes=60.0,
+    add_run_arguments(p, out="runs/sgdepth", batch=8, lr=1e-3, steps=3000, max_minutes=60.0, periodic_export=True,
                       helps={"seed": "seeds the model init, sampling and the train-scene offset"})
     p.add_argument("--width", type=int, default=32, help="encoder base width (64 = published)")
     p.add_argument("--input-size", default="288x160", help="WxH of the network input (multiples of 32)")
@@ -424,7 +424,7 @@ def train(args: argparse.Namespace) -> int:
     import torch
 
     from perception_nodes.depth.preprocess import check_input_size
-    from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig, save_checkpoint
+    from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig
 
     torch.set_num_threads(args.threads)
     size = check_input_size(tuple(int(v) for v in args.input_size.lower().split("x")))
@@ -469,6 +469,9 @@ def train(args: argparse.Namespace) -> int:
              f"batch {args.batch}, steps {args.steps}, max {args.max_minutes} min, threads {args.threads}")
     start = time.monotonic() - elapsed
     last_ckpt = time.monotonic()
+    # from the last checkpoint, which the caller has just written
+    periodic = PeriodicExport(args.export_minutes, (lambda: export(out, Path(args.export), args.calibrate_frames))
+                              if args.export else None)
     cache.render_more(max(args.batch - cache.filled, 0))
     while step < args.steps and (time.monotonic() - start) < args.max_minutes * 60:
         cache.render_more(args.render_per_step)
@@ -503,6 +506,7 @@ def train(args: argparse.Namespace) -> int:
             log(out, f"val {history[-1]}")
             cache.save()
             save_state(ckpt_path, model, opt, step, time.monotonic() - start, rng, args, history, record)
+            periodic.due()
             last_ckpt = time.monotonic()
     elapsed = time.monotonic() - start
     history.append({"step": step, **quick_val(model, val_frames, size)})
