@@ -7,15 +7,25 @@
   <maintainer email="maintainers@roadsense.dev">roadsense maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- every dependency the package imports: test/test_package_metadata.py checks this list -->
   <depend>rclpy</depend>
+  <depend>rcl_interfaces</depend>
+  <depend>builtin_interfaces</depend>
   <depend>std_msgs</depend>
   <depend>sensor_msgs</depend>
   <depend>geometry_msgs</depend>
   <depend>rosgraph_msgs</depend>
   <depend>perception_msgs</depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- torch: rosdep's python3-torch where the platform has it; else `pip install torch` (setup.py lists it) -->
+  <exec_depend>python3-torch</exec_depend>
+  <!-- rosbags and mcap have no rosdep keys: pip install them (setup.py's install_requires, pinned in
+       requirements/pins.txt) -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -25,8 +25,11 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
         (f"share/{PACKAGE}/config/graphs", glob("config/graphs/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
-    install_requires=["setuptools"],
+    # the Python dependencies the package imports (pinned in requirements/pins.txt; the ROS ones are in
+    # package.xml); test/test_package_metadata.py checks both lists against the imports
+    install_requires=["setuptools", "numpy", "opencv-python-headless", "PyYAML", "torch", "rosbags", "mcap"],
     zip_safe=False,
     maintainer="roadsense maintainers",
     maintainer_email="maintainers@roadsense.dev",
