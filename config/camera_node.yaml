@@ -1,4 +1,4 @@
-# Defaults of camera_node (descriptions and ranges: perception_nodes/nodes/camera_node.py).
+# Defaults of camera_node (types, ranges and descriptions: perception_nodes/params/camera_node.py).
 camera_node:
   ros__parameters:
     source: synthetic         # video file | image folder | /dev/videoN | synthetic | test_pattern

@@ -1,4 +1,4 @@
-# Defaults of detection_node (descriptions and ranges: perception_nodes/nodes/detection_node.py).
+# Defaults of detection_node (types, ranges and descriptions: perception_nodes/params/detection_node.py).
 detection_node:
   ros__parameters:
     mode: single              # single: one model (class_set) | two_models: objects + signs (as the paper)

@@ -1,4 +1,4 @@
-# distance_node parameter defaults (descriptions and ranges: perception_nodes/nodes/distance_node.py)
+# distance_node parameter defaults (types, ranges and descriptions: perception_nodes/params/distance_node.py)
 distance_node:
   ros__parameters:
     # `perception eval distance --frames 300` with the bundled SGDepth (test seeds 2000000..2000299, 312 vehicles

@@ -1,4 +1,4 @@
-# gui_node parameter defaults (descriptions and ranges: perception_nodes/nodes/gui_node.py)
+# gui_node parameter defaults (types, ranges and descriptions: perception_nodes/params/gui_node.py)
 gui_node:
   ros__parameters:
     use_objects: true        # wait for each of these result streams (per source stamp) ...

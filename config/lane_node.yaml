@@ -1,4 +1,4 @@
-# lane_node parameter defaults (descriptions and ranges: perception_nodes/nodes/lane_node.py)
+# lane_node parameter defaults (types, ranges and descriptions: perception_nodes/params/lane_node.py)
 lane_node:
   ros__parameters:
     weights: ""                 # empty: the bundled perception_nodes/weights/pinet_synth.pt

@@ -1,4 +1,4 @@
-# sgdepth_node parameter defaults (descriptions and ranges: perception_nodes/nodes/sgdepth_node.py)
+# sgdepth_node parameter defaults (types, ranges and descriptions: perception_nodes/params/sgdepth_node.py)
 sgdepth_node:
   ros__parameters:
     weights: ""              # empty: the bundled perception_nodes/weights/sgdepth_synth.pt

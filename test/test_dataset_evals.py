@@ -263,15 +263,14 @@ def test_every_pipeline_takes_the_real_datasets_image_sizes(size):
 
     from perception_nodes.depth.pipeline import DepthSegPipeline
     from perception_nodes.detection.detector import pipeline_from_params
-    from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS
-    from perception_nodes.lanes.pipeline import LaneDetector
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.lanes.pipeline import DEFAULT_WEIGHTS, LaneDetector
+    from perception_nodes.params import load_defaults
 
     torch.set_num_threads(1)
     image = np.random.default_rng(0).integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)
     depth = DepthSegPipeline.from_weights()(image)
     assert depth.depth.shape[1] / depth.depth.shape[0] == pytest.approx(size[0] / size[1], rel=0.05)
-    lanes = LaneDetector.from_weights(str(BUNDLED_WEIGHTS)).detect(image, depth.class_ids)
+    lanes = LaneDetector.from_weights(str(DEFAULT_WEIGHTS)).detect(image, depth.class_ids)
     assert lanes.roi.mask.shape == (size[1], size[0])
     detector, _ = pipeline_from_params(load_defaults("detection_node"))
     dets = detector(image)

@@ -225,7 +225,7 @@ def test_eval_distance_runs_sgdepth_as_the_node_configures_it(tmp_path) -> None:
     import json
 
     from perception_nodes.cli import main
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.params import load_defaults
 
     out = tmp_path / "d.json"
     assert main(["eval", "distance", "--frames", "1", "--depth", "sgdepth", "--scale-method", "ground_plane",

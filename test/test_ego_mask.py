@@ -254,16 +254,15 @@ def test_hud_outlines_the_mask_and_fills_no_ego_lane_in_it() -> None:
 
 
 def test_every_node_that_reads_images_or_boxes_declares_the_one_ego_mask_param() -> None:
-    pytest.importorskip("rclpy")
-    from perception_nodes.nodes import common, detection_node, distance_node, gui_node, lane_node
-    from perception_nodes.nodes.common import EGO_MASK_FRAMES_PARAM, EGO_MASK_PARAM
+    """(test_params checks every config/<node>.yaml against its schema.)"""
+    from perception_nodes.params import load_defaults, node_params
+    from perception_nodes.params.schema import EGO_MASK_FRAMES_PARAM, EGO_MASK_PARAM
 
-    for module, frames in ((detection_node, True), (lane_node, True), (gui_node, True), (distance_node, False)):
-        name = module.__name__.rsplit(".", 1)[1]
-        assert EGO_MASK_PARAM in module.PARAMS and (EGO_MASK_FRAMES_PARAM in module.PARAMS) == frames, name
-        defaults = common.load_defaults(name)
+    for name, frames in (("detection_node", True), ("lane_node", True), ("gui_node", True), ("distance_node", False)):
+        params = node_params(name)
+        assert EGO_MASK_PARAM in params and (EGO_MASK_FRAMES_PARAM in params) == frames, name
+        defaults = load_defaults(name)
         assert defaults["ego_mask"] == "auto" and (not frames or defaults["ego_mask_frames"] >= 2), name
-        assert all(p.name in defaults for p in module.PARAMS), name
 
 
 def test_gui_draws_no_object_or_lane_point_on_the_mask() -> None:
@@ -291,7 +290,7 @@ def test_detection_node_publishes_no_box_on_the_ego_mask(probe, ros_graph, tmp_p
     from perception_nodes.core.image_codec import image_to_bgr
     from perception_nodes.detection.detector import pipeline_from_params, save_bundle
     from perception_nodes.models.yolov5 import YOLOv5
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.params import load_defaults
 
     torch.manual_seed(0)
     weights = tmp_path / "tiny_all.pt"

@@ -184,15 +184,15 @@ def test_mismatched_weights_exit_nonzero(ros_graph, tmp_path: Path) -> None:
 
 
 def test_bundled_weights_find_the_ego_lane(probe, ros_graph) -> None:
-    from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS
+    from perception_nodes.lanes.pipeline import DEFAULT_WEIGHTS
 
-    if not BUNDLED_WEIGHTS.is_file():
-        pytest.skip(f"{BUNDLED_WEIGHTS} not trained yet")
+    if not DEFAULT_WEIGHTS.is_file():
+        pytest.skip(f"{DEFAULT_WEIGHTS} not trained yet")
     from perception_nodes.synth import CameraModel, render_scene
 
     frame = next(f for f in (render_scene(2_000_000 + i, camera=CameraModel().scaled(W, H)) for i in range(20))
                  if len(f.ego_lane_polygon) and not f.meta.get("unmarked"))
-    launcher, results, images, segs = start(probe, ros_graph, BUNDLED_WEIGHTS)
+    launcher, results, images, segs = start(probe, ros_graph, DEFAULT_WEIGHTS)
     msg = numpy_to_image(frame.image, "bgr8")
     msg.header.stamp = ns_to_stamp(T0)
     seg = DepthSegmentation()

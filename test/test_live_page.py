@@ -6,7 +6,6 @@ by polling /scene.json is checked for the scene text.
 """
 from __future__ import annotations
 
-import shutil
 import subprocess
 import threading
 import time

@@ -355,10 +355,11 @@ def test_reference_check_fails_when_a_block1_batchnorm_variance_is_off(tmp_path,
 def test_bundled_weights_reach_the_lane_target_on_a_test_slice():
     """The README's claim (lane IoU >= 0.90 on the test split) for the bundled weights, on 30 frames of the
     harder test seed (the full slices are in the README, measured by `perception eval lane`)."""
-    from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS, evaluate_lanes
+    from perception_nodes.lanes.evaluate import evaluate_lanes
+    from perception_nodes.lanes.pipeline import DEFAULT_WEIGHTS
 
-    if not BUNDLED_WEIGHTS.is_file():
-        pytest.skip(f"{BUNDLED_WEIGHTS} not trained yet")
+    if not DEFAULT_WEIGHTS.is_file():
+        pytest.skip(f"{DEFAULT_WEIGHTS} not trained yet")
     result = evaluate_lanes(2_500_000, 30)
     assert result["lane_frames"] == 30
     assert result["lane_iou"] >= 0.90, result["lane_iou"]

@@ -139,7 +139,7 @@ def test_refiners_take_over_the_thresholds_or_warn_and_leave_them(tmp_path: Path
 
 def test_a_refiner_switched_off_gives_its_category_back_to_the_detector_threshold() -> None:
     from perception_nodes.detection.detector import pipeline_from_params
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.params import load_defaults
 
     p = {**load_defaults("detection_node"), "light_classifier": False, "sign_classifier": False}
     names = classes.CLASS_SETS[p["class_set"]]
@@ -208,7 +208,7 @@ def test_bundled_refiners_against_the_detector_alone_on_a_val_slice() -> None:
     near the noise, so pedestrians must merely not lose (a broken refiner loses far more)."""
     from perception_nodes.detection.detector import pipeline_from_params
     from perception_nodes.detection.evaluate import evaluate_detection
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.params import load_defaults
 
     torch.set_num_threads(1)
     p = {**load_defaults("detection_node"), "light_classifier": False, "traffic_light_refiner": False}

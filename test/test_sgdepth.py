@@ -260,7 +260,7 @@ def test_joined_sidewalk_strips_keep_their_contour_instead_of_a_hull_over_the_ro
 
 def test_sidewalk_bias_moves_pixels_out_of_and_into_the_sidewalk_class():
     from perception_nodes.depth.pipeline import DepthSegPipeline, PipelineConfig, pipeline_config
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.params import load_defaults
 
     torch.manual_seed(0)
     model = SGDepth(SGDepthConfig.slim(16)).eval()
@@ -286,7 +286,7 @@ def test_eval_segmentation_cli_writes_the_figures_and_takes_the_sidewalk_bias(tm
     out = tmp_path / "seg.json"
     seed = 2_000_003  # a test scene with a sidewalk
     assert main(["eval", "segmentation", "--seed", str(seed), "--frames", "1", "--weights", str(weights),
-                 "--no-lanes", "--threads", "1", "--sidewalk-bias", "100", "--json", str(out)]) == 0
+                 "--no-lanes", "--threads", "1", "--sidewalk-bias", "10", "--json", str(out)]) == 0
     assert "sidewalk (paper: closed, hulls)" in capsys.readouterr().out
     figures = json.loads(out.read_text())
     assert figures["sidewalk_frames"] == 1
@@ -354,9 +354,9 @@ def test_mask_width_sets_the_polygon_masks_and_the_ground_fit_keeps_the_depth_si
 
 
 def test_sidewalk_min_area_and_solidity_come_from_the_node_defaults_and_drop_small_regions():
-    from perception_nodes.depth.pipeline import DepthSegPipeline, PipelineConfig, pipeline_config
+    from perception_nodes.depth.pipeline import DepthSegPipeline, pipeline_config
     from perception_nodes.depth.segpost import SegPostConfig, sidewalk_hulls
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.params import load_defaults
 
     patch = np.zeros((100, 200), bool)
     patch[50:56, 100:107] = True                    # contour area 30 px: 0.15 % of the image

@@ -312,7 +312,7 @@ def test_bundle_round_trip_and_mismatch(tmp_path: Path) -> None:
 
 def test_per_class_thresholds_from_the_node_parameters(tmp_path: Path) -> None:
     from perception_nodes import classes
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.params import load_defaults
 
     names = classes.CLASS_SETS["all"]
     path = tmp_path / "all.pt"

@@ -10,34 +10,27 @@ from typing import Any
 
 from perception_nodes.commands.datasets import add_dataset_argument
 from perception_nodes.commands.weights_check import add_reference_arguments
+from perception_nodes.params.flags import add_param_flags
 
 DEFAULT_TEST_SEED = 2_000_000
 
 
 def register(groups: dict[str, Any]) -> None:
-    ev = groups["eval"].add_parser("segmentation", help="lane / sidewalk IoU and depth AbsRel on the synthetic test split")
+    ev = groups["eval"].add_parser("segmentation",
+                                   help="lane / sidewalk IoU and depth AbsRel on the synthetic test split")
     ev.add_argument("--seed", type=int, default=DEFAULT_TEST_SEED, help="first scene seed (test split by default)")
     ev.add_argument("--frames", type=int, default=None,
                     help="scenes to score (default 50; with --dataset: every labelled frame)")
     add_dataset_argument(ev, "road / sidewalk IoU and Cityscapes' per-class IoU (segmentation labels), metric depth "
                              "AbsRel (depth labels: kitti-raw)")
-    ev.add_argument("--scale-method", choices=("fixed", "ground_plane"), default=None,
-                    help="with --dataset: SGDepth's metric scale (default: config/sgdepth_node.yaml's; the synthetic "
-                         "eval reports both)")
-    ev.add_argument("--camera-height-m", type=float, default=None,
-                    help="with --dataset: camera height above the road for the ground-plane scale (default: "
-                         "config/sgdepth_node.yaml's; KITTI's camera: 1.65)")
+    add_param_flags(ev, "sgdepth_node", ("scale_method", "camera_height_m", "mask_width", "sidewalk_bias",
+                                         "sidewalk_min_area", "sidewalk_min_solidity"), notes={
+        "scale_method": "with --dataset; the synthetic eval reports fixed and ground_plane",
+        "camera_height_m": "with --dataset; KITTI's camera: 1.65",
+        "sidewalk_bias": "choose it on val seeds: --seed 1000000"})
     ev.add_argument("--weights", default="", help="SGDepth weights (default: the bundled file)")
     ev.add_argument("--lane-weights", default="", help="PINet weights for the lane part (default: bundled)")
     ev.add_argument("--no-lanes", action="store_true", help="skip the lane part")
-    ev.add_argument("--sidewalk-bias", type=float, default=None,
-                    help="override config/sgdepth_node.yaml's sidewalk_bias (choose it on val seeds: --seed 1000000)")
-    ev.add_argument("--mask-width", type=int, default=None,
-                    help="override config/sgdepth_node.yaml's mask_width (0 = the network width)")
-    ev.add_argument("--sidewalk-min-area", type=float, default=None,
-                    help="override config/sgdepth_node.yaml's sidewalk_min_area (share of the image)")
-    ev.add_argument("--sidewalk-min-solidity", type=float, default=None,
-                    help="override config/sgdepth_node.yaml's sidewalk_min_solidity (0 = always the hull)")
     ev.add_argument("--threads", type=int, default=2)
     ev.add_argument("--json", default=None, metavar="FILE")
     ev.set_defaults(func=cmd_eval)
@@ -73,7 +66,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from perception_nodes import report
     from perception_nodes.depth.evaluate import evaluate_depth_seg
     from perception_nodes.depth.pipeline import pipeline_config
-    from perception_nodes.nodes.common import defaults_with_flags
+    from perception_nodes.params.flags import defaults_with_flags
 
     start = time.monotonic()
     if args.dataset is not None:
@@ -164,11 +157,12 @@ def _lane_figures(args: argparse.Namespace, cfg) -> dict:
         print(f"lane part n/a: {error}")
         return {}
     from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline
+    from perception_nodes.params import load_defaults
 
     pipeline = DepthSegPipeline.from_weights(args.weights or DEFAULT_WEIGHTS, cfg)
     try:
-        lanes = evaluate_lanes(args.seed, args.frames, args.lane_weights or None,
-                               segmenter=lambda bgr: pipeline(bgr).class_ids, threads=args.threads)
+        lane_p = {**load_defaults("lane_node"), "weights": args.lane_weights, "threads": args.threads}
+        lanes = evaluate_lanes(args.seed, args.frames, lane_p, segmenter=lambda bgr: pipeline(bgr).class_ids)
     except (FileNotFoundError, ValueError) as error:
         print(f"lane part n/a: {error}")
         return {}
@@ -190,7 +184,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from perception_nodes.depth.preprocess import preprocess
     from perception_nodes.models.fold_bn import describe_gain, inference_gain
     from perception_nodes.models.sgdepth import load_sgdepth
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.params import load_defaults
     from perception_nodes.synth import CameraModel, render_scene
 
     torch.set_num_threads(args.threads)

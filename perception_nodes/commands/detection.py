@@ -7,6 +7,7 @@ from pathlib import Path
 from perception_nodes import classes
 from perception_nodes.commands.datasets import add_dataset_argument
 from perception_nodes.commands.weights_check import add_reference_arguments
+from perception_nodes.params.flags import add_param_flags
 
 DEFAULT_FRAMES = 200
 
@@ -39,8 +40,6 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     ev.add_argument("--drives", type=int, default=0, help="instead of independent scenes: --frames consecutive "
                     "frames (10 fps) of each of this many drives from --seed on that show a traffic light, with the "
                     "node's light-colour hysteresis")
-    ev.add_argument("--hysteresis-frames", type=int, default=None,
-                    help="with --drives: the node's hysteresis_frames (default: config/detection_node.yaml; 1 = off)")
     _add_pipeline_args(ev)
     ev.set_defaults(func=cmd_eval)
 
@@ -62,7 +61,7 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     be.add_argument("--frames", type=int, default=30)
     be.add_argument("--seed", type=int, default=None)
     be.add_argument("--json", default=None)
-    _add_pipeline_args(be, threads=2)
+    _add_pipeline_args(be)
     be.set_defaults(func=cmd_bench)
     bt = groups["bench"].add_parser(
         "detector-training", help="detector training speed: ms per step with each loader worker count, "
@@ -93,62 +92,12 @@ def _counts(text: str) -> list[int]:
     return values
 
 
-def _add_zoom_args(p: argparse.ArgumentParser, prefix: str, factor_help: str, name: str, region: str) -> None:
-    """--PREFIX-factor, -max-height, -classes, -band: the flags of one ZoomPass (detector.zoom_from_params)."""
-    p.add_argument(f"--{prefix}-factor", type=float, default=None, help=factor_help)
-    p.add_argument(f"--{prefix}-max-height", type=float, default=None)
-    p.add_argument(f"--{prefix}-classes", type=lambda t: [c for c in t.split(",") if c], default=None,
-                   metavar="C1,C2", help=f"classes {name} reports")
-    p.add_argument(f"--{prefix}-band", type=_fractions, default=None, metavar="X0,Y0,X1,Y1",
-                   help=f"the {region} {name} magnifies, as fractions of the image")
-
-
-def _fractions(text: str) -> list[float]:
-    values = [float(v) for v in text.split(",")]
-    if len(values) != 4:
-        raise argparse.ArgumentTypeError(f"'{text}': expected four comma-separated fractions X0,Y0,X1,Y1")
-    return values
-
-
-def _add_pipeline_args(p: argparse.ArgumentParser, threads: int = 2) -> None:
-    # every default None: config/detection_node.yaml decides, pipeline_params() overrides what was given
-    p.add_argument("--mode", choices=("single", "two_models"), default=None)
-    p.add_argument("--weights", default=None, help="single mode weights (default: bundled yolov5_synth.pt)")
-    p.add_argument("--class-set", default=None, choices=("all", "objects", "signs"))
-    p.add_argument("--objects-weights", default=None)
-    p.add_argument("--signs-weights", default=None)
-    p.add_argument("--conf-objects", type=float, default=None, help="default: config/detection_node.yaml")
-    p.add_argument("--conf-pedestrians", type=float, default=None)
-    p.add_argument("--conf-lights", type=float, default=None)
-    p.add_argument("--iou-objects", type=float, default=None)
-    p.add_argument("--conf-signs", type=float, default=None)
-    p.add_argument("--iou-signs", type=float, default=None)
-    p.add_argument("--input-width", type=int, default=None)
-    p.add_argument("--input-height", type=int, default=None)
-    p.add_argument("--coarse-scale", type=float, default=None, help="second pass at this fraction of the "
-                   "input size for near, large objects; 0 = off (default: config/detection_node.yaml)")
-    p.add_argument("--coarse-min-height", type=float, default=None, help="coarse boxes shorter than this "
-                   "[px] are dropped")
-    _add_zoom_args(p, "zoom", "magnified pass over the horizon band for far, small objects; <= 1 = off "
-                   "(default: config/detection_node.yaml)", "the zoom pass", "band")
-    _add_zoom_args(p, "far-zoom", "a second, stronger zoom over a thin strip at the horizon for the farthest "
-                   "pedestrians; <= 1 = off", "the far zoom", "strip")
-    p.add_argument("--no-lights", action="store_true", help="skip the colour classifier")
-    p.add_argument("--light-weights", default=None)
-    p.add_argument("--no-sign-classifier", action="store_true", help="keep the detector's own sign types")
-    p.add_argument("--sign-weights", default=None)
-    for category in classes.REFINER_CATEGORIES:
-        flag = category.replace("_", "-")
-        p.add_argument(f"--no-{flag}-refiner", action="store_true", help=f"keep the detector's own {flag} boxes")
-        p.add_argument(f"--{flag}-refiner-weights", default=None)
-        p.add_argument(f"--{flag}-candidate-conf", type=float, default=None)
-        p.add_argument(f"--{flag}-refiner-conf", type=float, default=None,
-                       help=f"threshold of the {flag} refiner's score (--conf-* is the detector's, for when it is off)")
-    p.add_argument("--ego-mask", default=None, metavar="SPEC",
-                   help="drop the boxes on the car's own hood / dashboard: band:F | polygon:x1,y1,... (image "
-                        "fractions) | calibration:PATH | none (default: config/detection_node.yaml's, where "
-                        "auto, which needs a sequence, means none)")
-    p.add_argument("--threads", type=int, default=threads)
+def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
+    """detection_node's parameters as flags (ego_mask_frames: 'auto' is refused here, build_from_args)."""
+    add_param_flags(p, "detection_node", exclude=("ego_mask_frames",), rename={"light_classifier": "lights"},
+                    notes={"ego_mask": "none = off too; the YAML's auto needs a sequence: off on independent "
+                                       "scenes, refused as a flag",
+                           "hysteresis_frames": "eval: with --drives"})
 
 
 def _register_check(sub: argparse._SubParsersAction) -> None:
@@ -163,26 +112,15 @@ def _register_check(sub: argparse._SubParsersAction) -> None:
     yc.set_defaults(func=cmd_weights_check)
 
 
-def pipeline_params(args: argparse.Namespace) -> dict:
-    """Node parameter dict: config/detection_node.yaml defaults overridden by the CLI flags of the same name."""
-    from perception_nodes.nodes.common import defaults_with_flags
-
-    p = defaults_with_flags("detection_node", args)
-    p["light_classifier"] = p["light_classifier"] and not args.no_lights
-    p["sign_classifier"] = p["sign_classifier"] and not args.no_sign_classifier
-    for category in classes.REFINER_CATEGORIES:
-        p[f"{category}_refiner"] = p[f"{category}_refiner"] and not getattr(args, f"no_{category}_refiner")
-    return p
-
-
 def build_from_args(args: argparse.Namespace):
     import torch
 
     from perception_nodes.core.ego_mask import is_auto
     from perception_nodes.detection.detector import pipeline_from_params
+    from perception_nodes.params.flags import defaults_with_flags
 
-    torch.set_num_threads(args.threads)
-    p = pipeline_params(args)
+    p = defaults_with_flags("detection_node", args)
+    torch.set_num_threads(int(p["threads"]))
     if is_auto(p["ego_mask"]):
         if args.ego_mask is not None:
             raise ValueError("--ego-mask auto is estimated from a video; here give band:F or polygon:... (the "
@@ -357,14 +295,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
             parts[key].append(dets.timings_ms.get(key, 0.0))
     ms = float(np.median(totals))
     figures = {"frames": args.frames, "input": f"{images[0].shape[1]}x{images[0].shape[0]}",
-               "network_input": _sizes(pipeline), "threads": args.threads,
+               "network_input": _sizes(pipeline), "threads": p["threads"],
                "median_ms": ms, "fps": 1000.0 / ms, **{f"{k}_ms": float(np.median(v)) for k, v in parts.items()},
                "light_classifier": pipeline.light_classifier is not None,
                "sign_classifier": pipeline.sign_classifier is not None,
                "refiners": sorted(pipeline.refiners)}
     rows = [[k, figures[f"{k}_ms"]] for k in parts] + [["total", ms], ["FPS", figures["fps"]]]
     report.print_table(f"detection module at {figures['input']} ({figures['network_input']} network input, "
-                       f"{args.threads} threads)", ["stage", "median ms"], rows)
+                       f"{p['threads']} threads)", ["stage", "median ms"], rows)
     unfolded, _ = load_yolov5(model_specs(p)[0].weights)
     figures["inference_gain"] = inference_gain(unfolded, pipeline.detectors[0].preprocess(images[0])[0])
     print(f"full-resolution pass: {describe_gain(figures['inference_gain'])}")

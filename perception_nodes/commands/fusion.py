@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 from perception_nodes.commands.datasets import add_dataset_argument
+from perception_nodes.params.flags import add_param_flags
 
 
 def register(groups: dict[str, argparse._SubParsersAction]) -> None:
@@ -23,11 +24,8 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     add_dataset_argument(p, "score SGDepth's distances to the labelled vehicles (KITTI 3D boxes; the frame's "
                             "calibration as intrinsics)")
-    p.add_argument("--scale-method", choices=("fixed", "ground_plane"), default=None,
-                   help="SGDepth's metric scale (default: config/sgdepth_node.yaml's)")
-    p.add_argument("--camera-height", type=float, default=None,
-                   help="the camera's height above the road [m] for the ground-plane scale (default: "
-                        "config/sgdepth_node.yaml's camera_height_m, the synthetic camera's; KITTI's: 1.65)")
+    add_param_flags(p, "sgdepth_node", ("scale_method", "camera_height_m"), rename={"camera_height_m": "camera_height"},
+                    notes={"camera_height_m": "the synthetic camera's; KITTI's: 1.65"})
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     p.set_defaults(func=eval_distance)
 
@@ -43,11 +41,9 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
 def _sgdepth_config(args: argparse.Namespace):
     """sgdepth_node's configuration (config/sgdepth_node.yaml) with --scale-method / --camera-height."""
     from perception_nodes.depth.pipeline import pipeline_config
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.params.flags import defaults_with_flags
 
-    overrides = {k: v for k, v in (("scale_method", args.scale_method), ("camera_height_m", args.camera_height))
-                 if v is not None}
-    return pipeline_config(load_defaults("sgdepth_node"), **overrides)
+    return pipeline_config(defaults_with_flags("sgdepth_node", args))
 
 
 def _sgdepth_source(args: argparse.Namespace):
@@ -73,9 +69,9 @@ def _sgdepth_source(args: argparse.Namespace):
 
 
 def eval_distance(args: argparse.Namespace) -> int:
+    from perception_nodes.fusion.engine import fusion_config
     from perception_nodes.fusion.evaluate import evaluate_distance, ground_truth_source, variant_name, variants
-    from perception_nodes.nodes.common import load_defaults
-    from perception_nodes.nodes.distance_node import fusion_config
+    from perception_nodes.params import load_defaults
     from perception_nodes.report import print_table, write_json
     from perception_nodes.synth import DEFAULT_TEST_SEED, render_scene
 
@@ -109,7 +105,8 @@ def eval_distance(args: argparse.Namespace) -> int:
             rows.append([src, method, "on" if mask else "off", "yes" if ex else "no", fig["mean_ra"],
                          fig["share_correct"], fig["count"], fig["invalid"]])
     print_table(f"distance, seeds {seed}..{seed + args.frames - 1}, vehicles with box >= {args.min_area:.0f} px^2 "
-                f"at 1280x720", ["depth", "method", "mask", "excl. occluders", "mean RA", "share RA>0.8", "count", "invalid"], rows)
+                f"at 1280x720", ["depth", "method", "mask", "excl. occluders", "mean RA", "share RA>0.8", "count",
+                                 "invalid"], rows)
     print(f"the node's default (config/distance_node.yaml): {default_row}", flush=True)
     write_json(args.json, {"seed": seed, "frames": args.frames, "min_area": args.min_area, "sources": notes,
                            "config": dataclasses.asdict(base), "node_default": default_row, "results": results})
@@ -122,9 +119,9 @@ def _eval_distance_dataset(args: argparse.Namespace) -> int:
 
     from perception_nodes.commands.datasets import load_dataset
     from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline
+    from perception_nodes.fusion.engine import fusion_config
     from perception_nodes.fusion.evaluate import evaluate_distance_dataset, variant_name, variants
-    from perception_nodes.nodes.common import load_defaults
-    from perception_nodes.nodes.distance_node import fusion_config
+    from perception_nodes.params import load_defaults
     from perception_nodes.report import print_table, write_json
 
     dataset = load_dataset(args, "distance")

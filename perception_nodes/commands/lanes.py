@@ -13,6 +13,7 @@ from pathlib import Path
 
 from perception_nodes.commands.datasets import add_dataset_argument
 from perception_nodes.commands.weights_check import add_reference_arguments
+from perception_nodes.params.flags import add_param_flags
 
 
 def register(groups: dict) -> None:
@@ -24,13 +25,11 @@ def register(groups: dict) -> None:
     train.set_defaults(func=_train)
     bench = groups["bench"].add_parser(
         "lane", help="lane module FPS at 1280x720: pre-processing + PINet + post-processing (ROI, ego lane)")
-    bench.add_argument("--weights", type=Path, default=None, help="default: the bundled pinet_synth.pt")
     bench.add_argument("--frames", type=int, default=30)
     bench.add_argument("--warmup", type=int, default=3)
-    bench.add_argument("--threads", type=int, default=1,
-                       help="torch threads (this machine has 2 shared cores; with 2 threads on a busy machine set "
-                            "OMP_WAIT_POLICY=PASSIVE, or OpenMP spin-waiting costs ~7x)")
-    bench.add_argument("--n-blocks", type=int, default=None, help="cut the network to N hourglass blocks")
+    add_param_flags(bench, "lane_node", ("weights", "n_blocks", "threads"), notes={
+        "threads": "this machine has 2 shared cores; with 2 threads on a busy machine set OMP_WAIT_POLICY=PASSIVE, "
+                   "or OpenMP spin-waiting costs ~7x"})
     bench.add_argument("--seed", type=int, default=2_000_000, help="first synthetic test scene")
     bench.add_argument("--json", type=Path, default=None)
     bench.set_defaults(func=_bench)
@@ -40,18 +39,15 @@ def register(groups: dict) -> None:
     ev.add_argument("--frames", type=int, default=None,
                     help="scenes to score (default 200; with --dataset: every labelled frame)")
     add_dataset_argument(ev, "lane IoU, TuSimple accuracy / FP / FN and CULane F1")
-    ev.add_argument("--weights", type=Path, default=None, help="default: the bundled pinet_synth.pt")
     ev.add_argument("--roi", choices=("gt", "static", "sgdepth"), default=None,
                     help="ROI from the scene's true road mask (gt, the default on synthetic scenes), the static "
                          "trapezoid, or the bundled SGDepth's road mask as in the graph (sgdepth, the default "
                          "with --dataset)")
-    ev.add_argument("--n-blocks", type=int, default=None)
-    ev.add_argument("--threshold", type=float, default=None,
-                    help="key-point threshold (default: the weights' own; published: 0.96)")
-    ev.add_argument("--ego-mask", default="", metavar="SPEC",
-                    help="cut the car's own hood / dashboard out of the ROI, as lane_node's ego_mask: band:F | "
-                         "polygon:x1,y1,... (image fractions) | calibration:PATH (default: none)")
-    ev.add_argument("--threads", type=int, default=1)
+    # lane_node's parameters, but those of the graph around it (ROI pairing, following, the ego-mask estimate)
+    add_param_flags(ev, "lane_node", exclude=("dynamic_roi", "roi_timeout_s", "max_pending", "follow_frames",
+                                              "ego_mask_frames"),
+                    rename={"threshold_point": "threshold"},
+                    notes={"ego_mask": "auto, which needs a drive, is none on these independent scenes"})
     ev.add_argument("--json", type=Path, default=None)
     ev.set_defaults(func=_eval)
     _register_check(groups["weights check"])
@@ -59,18 +55,17 @@ def register(groups: dict) -> None:
 
 def _eval(args: argparse.Namespace) -> int:
     from perception_nodes import report
-    from perception_nodes.core.ego_mask import parse_ego_mask
     from perception_nodes.lanes.evaluate import evaluate_lanes
+    from perception_nodes.params.flags import defaults_with_flags
 
     if args.dataset is not None:
         return _eval_dataset(args)
     args.frames = 200 if args.frames is None else args.frames
     args.roi = args.roi or "gt"
-    segmenter = _sgdepth_segmenter(args.threads) if args.roi == "sgdepth" else None
-    figures = evaluate_lanes(args.seed, args.frames, str(args.weights) if args.weights else None,
-                             roi="gt" if segmenter else args.roi, segmenter=segmenter, n_blocks=args.n_blocks,
-                             threads=args.threads, threshold_point=args.threshold, progress=True,
-                             ego_mask=parse_ego_mask(args.ego_mask))
+    p = defaults_with_flags("lane_node", args)
+    segmenter = _sgdepth_segmenter(p["threads"]) if args.roi == "sgdepth" else None
+    figures = evaluate_lanes(args.seed, args.frames, p, roi="gt" if segmenter else args.roi, segmenter=segmenter,
+                             progress=True)
     title = (f"lanes: synthetic scenes {args.seed}..{args.seed + args.frames - 1} at 1280x720, ROI {args.roi} "
              f"({figures['lane_unmarked_frames']} unmarked)")
     report.print_table(title, ["metric", "value"], [
@@ -88,7 +83,7 @@ def _sgdepth_segmenter(threads: int):
     import torch
 
     from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.params import load_defaults
 
     torch.set_num_threads(threads)
     pipeline = DepthSegPipeline.from_weights(DEFAULT_WEIGHTS, pipeline_config(load_defaults("sgdepth_node")))
@@ -101,19 +96,17 @@ def _eval_dataset(args: argparse.Namespace) -> int:
 
     from perception_nodes import report
     from perception_nodes.commands.datasets import load_dataset
-    from perception_nodes.core.ego_mask import parse_ego_mask
-    from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS, evaluate_lanes_dataset
-    from perception_nodes.lanes.pipeline import LaneDetector
+    from perception_nodes.lanes.evaluate import evaluate_lanes_dataset
+    from perception_nodes.lanes.pipeline import lane_detector
+    from perception_nodes.params.flags import defaults_with_flags
 
     if args.roi == "gt":
         raise ValueError("--roi gt needs the synthetic world's road mask; with --dataset use sgdepth or static")
     dataset = load_dataset(args, "lanes")
-    torch.set_num_threads(args.threads)
-    detector = LaneDetector.from_weights(str(args.weights or BUNDLED_WEIGHTS), args.n_blocks)
-    detector.cfg.ego_mask = parse_ego_mask(args.ego_mask)
-    if args.threshold is not None:
-        detector.cfg.threshold_point = args.threshold
-    segmenter = None if args.roi == "static" else _sgdepth_segmenter(args.threads)
+    p = defaults_with_flags("lane_node", args)
+    torch.set_num_threads(p["threads"])
+    detector = lane_detector(p)
+    segmenter = None if args.roi == "static" else _sgdepth_segmenter(p["threads"])
     figures = evaluate_lanes_dataset(detector, dataset, args.frames, segmenter, progress=True)
     rows = [["lane IoU (mean)", figures["lane_iou"]], ["share of frames IoU > 0.5", figures["lane_share_iou_gt_0_5"]]]
     rows += [[f"CULane {k} (30 px lanes, IoU 0.5)", figures["culane"][k]] for k in ("precision", "recall", "f1")]
@@ -184,14 +177,12 @@ def _bench(args: argparse.Namespace) -> int:
     import torch
 
     from perception_nodes import report
-    from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS
-    from perception_nodes.lanes.pipeline import LaneDetector
+    from perception_nodes.lanes.pipeline import lane_detector
+    from perception_nodes.params.flags import defaults_with_flags
 
-    torch.set_num_threads(args.threads)
-    weights = args.weights or BUNDLED_WEIGHTS
-    if not Path(weights).is_file():
-        raise FileNotFoundError(f"weights file {weights} does not exist")
-    detector = LaneDetector.from_weights(str(weights), args.n_blocks)
+    p = defaults_with_flags("lane_node", args)
+    torch.set_num_threads(p["threads"])
+    detector = lane_detector(p)
     frames = _bench_frames(args.seed, min(args.frames, 10))
     for i in range(args.warmup):
         detector.detect(*frames[i % len(frames)])
@@ -200,12 +191,12 @@ def _bench(args: argparse.Namespace) -> int:
     means = {k: float(np.mean([t[k] for t in timings])) for k in stages}
     h, w = detector.input_hw
     title = (f"lane module (PINet {detector.model.n_blocks} block(s), width {detector.model.width}, input {w}x{h}) "
-             f"at 1280x720, {args.threads} thread(s), {args.frames} frames")
+             f"at 1280x720, {p['threads']} thread(s), {args.frames} frames")
     rows = [[name, means[k]] for name, k in zip(("pre-processing", "model", "post-processing (ROI, ego lane)",
                                                  "module"), stages)]
     rows.append(["module FPS", 1000.0 / means["total_ms"]])
     report.print_table(title, ["stage", "mean ms"], rows)
     report.write_json(args.json, {"lane_" + k: v for k, v in means.items()} |
-                      {"lane_fps": 1000.0 / means["total_ms"], "threads": args.threads, "frames": args.frames,
+                      {"lane_fps": 1000.0 / means["total_ms"], "threads": p["threads"], "frames": args.frames,
                        "n_blocks": detector.model.n_blocks, "input_hw": [h, w]})
     return 0

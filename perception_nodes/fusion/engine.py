@@ -8,7 +8,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -31,6 +31,26 @@ class FusionConfig:
     method: str = "hierarchical"                       # or "median" (the baseline)
     measured_categories: tuple[int, ...] = (CATEGORY_VEHICLE, CATEGORY_PEDESTRIAN)
     exclude_occluders: bool = False   # beyond the paper: blank overlapping objects in front (measured in eval)
+
+
+def fusion_config(p: dict[str, Any]) -> FusionConfig:
+    """distance_node's parameters (config/distance_node.yaml keys, perception_nodes.params.distance_node) ->
+    the core's configuration."""
+    distance = DistanceConfig(use_mask=bool(p["use_mask"]), mask_classes=tuple(int(c) for c in p["mask_classes"]),
+                              min_valid_pixels=int(p["min_valid_pixels"]), mask_fallback=bool(p["mask_fallback"]),
+                              quantile=float(p["quantile"]), contact_band=int(p["contact_band"]),
+                              contact_min_visible=float(p["contact_min_visible"]),
+                              contact_near_m=float(p["contact_near_m"]))
+    tracker = TrackerConfig(iou_threshold=float(p["iou_threshold"]), centre_threshold=float(p["centre_threshold"]),
+                            max_age_s=float(p["track_max_age_s"]), alpha=float(p["alpha"]), beta=float(p["beta"]),
+                            min_closing_mps=float(p["min_closing_mps"]))
+    scene = SceneConfig(fcw_ttc_s=float(p["fcw_ttc_s"]), fcw_distance_m=float(p["fcw_distance_m"]),
+                        lane_departure_offset=float(p["lane_departure_offset"]),
+                        pedestrian_warn_m=float(p["pedestrian_warn_m"]),
+                        light_min_score=float(p["light_min_score"]), sign_min_score=float(p["sign_min_score"]),
+                        ego_overlap=float(p["ego_overlap"]))
+    return FusionConfig(distance=distance, tracker=tracker, scene=scene, method=str(p["method"]),
+                        exclude_occluders=bool(p["exclude_occluders"]))
 
 
 class FusionEngine:

@@ -1,9 +1,7 @@
 """Lane IoU on the synthetic world (the paper's lane metric).
 
-    evaluate_lanes(seed: int, frames: int, weights: str | None = None, *, segmenter=None,
-                   roi: str = "gt", n_blocks: int | None = None, threads: int = 1,
-                   width: int = 1280, height: int = 720, threshold_point: float | None = None,
-                   progress: bool = False) -> dict
+    evaluate_lanes(seed: int, frames: int, p: dict | None = None, *, segmenter=None, roi: str = "gt",
+                   width: int = 1280, height: int = 720, progress: bool = False) -> dict
     -> {"lane_iou": mean IoU, "lane_share_iou_gt_0_5": share of frames with IoU > 0.5,
         "lane_frames": n, "lane_unmarked_frames": n unmarked, "lane_seed": seed, "lane_ms_mean": ...}
 
@@ -16,23 +14,20 @@ gives IoU 0.
 
 ROI source: `segmenter(bgr) -> class-id map` when given (e.g. SGDepth's segmentation); else
 roi="gt" uses the frame's true class ids (road id 0), roi="static" the fallback trapezoid.
-weights None -> the bundled perception_nodes/weights/pinet_synth.pt; threshold_point None -> the
-key-point threshold stored with the weights (published checkpoints: the original 0.96); likewise
-the minimum points per lane (published: 6).
+The detector is the one lane_node's parameters p describe (pipeline.lane_detector; None: those of
+config/lane_node.yaml): weights '' = the bundled pinet_synth.pt, a key-point threshold and minimum
+points per lane of 0 = the weights' own (published checkpoints: the original 0.96 and 6); ego_mask
+'auto', which needs a drive, is none on these independent scenes.
 """
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable, Mapping
 
 import cv2
 import numpy as np
 import torch
 
 from perception_nodes import metrics
-from perception_nodes.core.ego_mask import EgoMask
-from perception_nodes.paths import WEIGHTS_DIR
-
-BUNDLED_WEIGHTS = WEIGHTS_DIR / "pinet_synth.pt"
 
 
 def mask_iou(pred: np.ndarray | None, truth: np.ndarray | None) -> float:
@@ -53,23 +48,20 @@ def polygon_mask(polygon: np.ndarray, width: int, height: int) -> np.ndarray | N
     return mask if mask.any() else None
 
 
-def evaluate_lanes(seed: int, frames: int, weights: str | None = None, *,
+def evaluate_lanes(seed: int, frames: int, p: Mapping[str, Any] | None = None, *,
                    segmenter: Callable[[np.ndarray], np.ndarray] | None = None, roi: str = "gt",
-                   n_blocks: int | None = None, threads: int = 1, width: int = 1280, height: int = 720,
-                   threshold_point: float | None = None, progress: bool = False,
-                   ego_mask: EgoMask | None = None) -> dict:
-    """Mean lane IoU, share of frames with IoU > 0.5 and the frame count over render_scene(seed .. seed+frames-1).
-    ego_mask: cut out of the ROI, as lane_node's ego_mask."""
-    from perception_nodes.lanes.pipeline import LaneDetector
+                   width: int = 1280, height: int = 720, progress: bool = False) -> dict:
+    """Mean lane IoU, share of frames with IoU > 0.5 and the frame count over render_scene(seed .. seed+frames-1)
+    with lane_node's parameters p (None: config/lane_node.yaml's)."""
+    from perception_nodes.lanes.pipeline import lane_detector
+    from perception_nodes.params import load_defaults
     from perception_nodes.synth import CameraModel, render_scene
 
     if roi not in ("gt", "static"):
         raise ValueError(f"roi must be 'gt' or 'static', got '{roi}'")
-    torch.set_num_threads(threads)
-    detector = LaneDetector.from_weights(str(weights or BUNDLED_WEIGHTS), n_blocks)
-    if threshold_point is not None:  # else the weights' own (published: 0.96)
-        detector.cfg.threshold_point = threshold_point
-    detector.cfg.ego_mask = ego_mask
+    p = load_defaults("lane_node") if p is None else p
+    torch.set_num_threads(int(p["threads"]))
+    detector = lane_detector(p)
     camera = CameraModel().scaled(width, height)
     ious, ms, unmarked = [], [], 0
     for i in range(frames):

@@ -1,24 +1,31 @@
 """Lane detection of one frame: pre-processing, PINet, post-processing, ROI, ego lane (no rclpy).
 
     detector = LaneDetector.from_weights(path)        # eval mode, strict load
+    detector = lane_detector(p)                        # as lane_node's parameters p describe it
     result = detector.detect(bgr, class_ids=None)      # class_ids: road mask source, None -> static ROI
 """
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
 
 import cv2
 import numpy as np
 import torch
 
-from perception_nodes.core.ego_mask import EgoMask
+from perception_nodes.core.ego_mask import EgoMask, is_auto, parse_ego_mask
 from perception_nodes.lanes.ego import EgoLane, ego_lane
 from perception_nodes.lanes.postprocess import (MIN_POINTS, THRESHOLD_INSTANCE, THRESHOLD_POINT, RawLane,
                                                 fit_polyline, postprocess)
 from perception_nodes.lanes.roi import Roi, road_roi, static_trapezoid
 from perception_nodes.models.fold_bn import prepare_for_inference
 from perception_nodes.models.pinet import INPUT_HW, PINet, build_from_checkpoint
+from perception_nodes.models.weights_file import for_parameter
+from perception_nodes.paths import WEIGHTS_DIR
+
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "pinet_synth.pt"
 
 
 @dataclass
@@ -149,3 +156,30 @@ class LaneDetector:
         timings = {"pre_ms": (t1 - t0) * 1e3, "model_ms": (t2 - t1) * 1e3, "post_ms": (t3 - t2) * 1e3}
         timings["total_ms"] = sum(timings.values())
         return LaneResult(lines, roi, ego, timings)
+
+
+def lane_config(p: Mapping[str, Any], own: Mapping[str, float], ego_mask: EgoMask | None = None) -> LaneConfig:
+    """LaneConfig from lane_node's parameters p (config/lane_node.yaml keys); where threshold_point, min_points
+    or lone_line_min_confidence is 0, `own`'s value: the weights' (LaneDetector.weights_defaults)."""
+    return LaneConfig(
+        threshold_point=float(p["threshold_point"]) or own["threshold_point"],
+        threshold_instance=float(p["threshold_instance"]), min_points=int(p["min_points"]) or own["min_points"],
+        lone_line_min_confidence=float(p["lone_line_min_confidence"]) or own["lone_line_min_confidence"],
+        polyline_step_px=float(p["polyline_step_px"]), polyline_degree=int(p["polyline_degree"]),
+        roi_dilate_px=int(p["roi_dilate_px"]), roi_erode_px=int(p["roi_erode_px"]),
+        static_roi=tuple(float(p[f"static_roi_{k}"]) for k in
+                         ("top_y", "top_left", "top_right", "bottom_left", "bottom_right")),
+        lane_width_m=float(p["lane_width_m"]), camera_height_m=float(p["camera_height_m"]), ego_mask=ego_mask)
+
+
+def lane_detector(p: Mapping[str, Any]) -> LaneDetector:
+    """The LaneDetector lane_node's parameters p describe (the node, eval / bench lane and the graph baseline
+    share it). ego_mask 'auto' leaves cfg.ego_mask None: the node sets it once it is estimated."""
+    weights = Path(p["weights"]) if p["weights"] else DEFAULT_WEIGHTS
+    with for_parameter("weights", weights, "a PINet checkpoint: a roadsense .pt or a published CULane .pkl"):
+        if not weights.is_file():
+            raise FileNotFoundError(f"PINet weights file {weights} does not exist")
+        detector = LaneDetector.from_weights(str(weights), int(p["n_blocks"]) or None)
+    ego_mask = None if is_auto(p["ego_mask"]) else parse_ego_mask(p["ego_mask"])
+    detector.cfg = lane_config(p, detector.weights_defaults, ego_mask)
+    return detector

@@ -22,28 +22,8 @@ from std_msgs.msg import Header
 
 from perception_nodes.core.frame_sources import Intrinsics, open_source, resize_frame, source_intrinsics
 from perception_nodes.core.image_codec import numpy_to_image
-from perception_nodes.nodes.common import RESULTS, Param, declare_parameters, ns_to_stamp, run_node
-
-PARAMS = [
-    Param("source", "video file, image folder, /dev/videoN, 'synthetic' or 'test_pattern'", read_only=True),
-    Param("seed", "seed of the synthetic source / test pattern", 0, 2**31 - 1, read_only=True),
-    Param("rate", "publish rate [Hz]; 0 = the source's own frame rate (30 Hz when it has none)",
-          0.0, 1000.0, read_only=True),
-    Param("loop", "start again at the end of a video file / image folder", read_only=True),
-    Param("width", "output width [px]; 0 = native (or keep the aspect ratio of height)", 0, 8192, read_only=True),
-    Param("height", "output height [px]; 0 = native (or keep the aspect ratio of width)", 0, 8192, read_only=True),
-    Param("frame_id", "header.frame_id of the images and camera info", read_only=True),
-    Param("calibration_file", "ROS camera_info YAML; '' = use fx/fy/cx/cy or hfov_deg", read_only=True),
-    Param("fx", "focal length x [px] at the output size; 0 = from hfov_deg", 0.0, 1e6, read_only=True),
-    Param("fy", "focal length y [px]; 0 = fx", 0.0, 1e6, read_only=True),
-    Param("cx", "principal point x [px]; 0 = image centre", 0.0, 1e5, read_only=True),
-    Param("cy", "principal point y [px]; 0 = image centre", 0.0, 1e5, read_only=True),
-    Param("hfov_deg", "horizontal field of view [deg] when no intrinsics are given", 1.0, 179.0, read_only=True),
-    Param("wait_for_subscribers", "hold the first frame until this many image subscribers are matched "
-          "(0 = start at once); makes a finite source deliver every frame", 0, 100, read_only=True),
-    Param("qos_depth", "history depth of the publishers; 0 = keep all (a slow reliable subscriber "
-          "slows the camera down instead of losing frames)", 0, 1000, read_only=True),
-]
+from perception_nodes.nodes.common import RESULTS, declare_parameters, ns_to_stamp, run_node
+from perception_nodes.params import camera_node as schema
 DISCOVERY_SETTLE_S = 0.5  # after our writer sees the reader, give the reader time to see our writer
 
 
@@ -60,7 +40,7 @@ def _publisher_qos(depth: int) -> QoSProfile:
 class CameraNode(Node):
     def __init__(self) -> None:
         super().__init__("camera_node")
-        self.p = declare_parameters(self, "camera_node", PARAMS)
+        self.p = declare_parameters(self, "camera_node", schema.PARAMS, live=schema.LIVE)
         self.source, note = open_source(
             self.p["source"], loop=self.p["loop"], seed=self.p["seed"], width=self.p["width"],
             height=self.p["height"], fps=self.p["rate"] or 30.0)

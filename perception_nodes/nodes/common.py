@@ -1,7 +1,7 @@
 """What every roadsense node shares: parameters from config/ YAML, QoS, safe callbacks, main().
 
-Parameter defaults live in config/<node>.yaml (a plain ROS params file); the code
-declares each parameter's description and range. A params file given with
+Parameter defaults live in config/<node>.yaml (a plain ROS params file); each parameter's type, range
+and description in perception_nodes/params/ (no rclpy). A params file given with
 --ros-args --params-file overrides the defaults as usual.
 """
 from __future__ import annotations
@@ -14,11 +14,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Callable, Iterator, NoReturn, Sequence
-
-import yaml
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -32,7 +28,8 @@ from std_msgs.msg import Header
 from perception_nodes.core.ego_mask import EgoMask, EgoMaskSource
 from perception_nodes.core.launch_dir import PARENT_PID_ENV, process_alive
 from perception_nodes.core.stamp_sync import FrameGate
-from perception_nodes.paths import config_dir
+# Param and load_defaults: re-exported for the recorder, bag_player and train_refiner, which import them from here
+from perception_nodes.params.schema import Param, check_value, load_defaults  # noqa: F401
 
 # Perception inputs: a slow node skips frames instead of building a queue.
 LATEST_ONLY = QoSProfile(
@@ -53,49 +50,6 @@ RESULTS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=10,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
-
-
-@dataclass(frozen=True)
-class Param:
-    """Declaration of one parameter; its default comes from config/<node>.yaml."""
-
-    name: str
-    description: str
-    min: float | None = None
-    max: float | None = None
-    read_only: bool = False
-
-
-# The ego vehicle's hood / dashboard (perception_nodes.core.ego_mask): every node that reads images or boxes
-# declares these (their defaults are in its config/<node>.yaml).
-EGO_MASK_PARAM = Param("ego_mask", "the car's own hood / dashboard in the frame: no detection, lane point or distance "
-                       "from it. '' = off | band:F (bottom fraction) | polygon:x1,y1,x2,y2,... (image fractions) | "
-                       "calibration:PATH (the ego_mask: key of a camera_info YAML) | auto (estimated from the first "
-                       "frames that move; logged as a polygon to paste here)", read_only=True)
-EGO_MASK_FRAMES_PARAM = Param("ego_mask_frames", "ego_mask auto: frames the estimate is made from", 2, 10000,
-                              read_only=True)
-
-
-def load_defaults(node_name: str, config_file: Path | None = None) -> dict[str, Any]:
-    path = config_file or config_dir() / f"{node_name}.yaml"
-    if not path.exists():
-        raise FileNotFoundError(f"parameter defaults file {path} is missing")
-    data = yaml.safe_load(path.read_text()) or {}
-    try:
-        return dict(data[node_name]["ros__parameters"])
-    except (KeyError, TypeError):
-        raise ValueError(f"{path}: expected '{node_name}: ros__parameters: {{...}}'") from None
-
-
-def defaults_with_flags(node_name: str, args: Any) -> dict[str, Any]:
-    """The node's config/ defaults, each replaced by the CLI flag of the same name where one was given
-    (a flag left at None keeps the YAML value)."""
-    params = load_defaults(node_name)
-    for key in params:
-        value = getattr(args, key, None)
-        if value is not None:
-            params[key] = value
-    return params
 
 
 def declare_parameters(node: Node, config_name: str, params: Sequence[Param], live: bool = False) -> dict[str, Any]:
@@ -120,9 +74,7 @@ def declare_parameters(node: Node, config_name: str, params: Sequence[Param], li
                 descriptor.floating_point_range = [FloatingPointRange(
                     from_value=float(param.min), to_value=float(param.max), step=0.0)]
         value = node.declare_parameter(param.name, default, descriptor).value
-        if param.min is not None and isinstance(value, (int, float)) and not isinstance(value, bool):
-            if not param.min <= value <= param.max:
-                raise ValueError(f"parameter '{param.name}' = {value} is outside [{param.min}, {param.max}]")
+        check_value(param, value)
         values[param.name] = value
     return values
 

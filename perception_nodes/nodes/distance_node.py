@@ -35,79 +35,13 @@ from perception_msgs.msg import (Detection, DepthSegmentation, DetectionArray, L
 from perception_nodes.core.ego_mask import is_auto, parse_ego_mask
 from perception_nodes.core.image_codec import image_to_numpy
 from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
-from perception_nodes.fusion.distance import DistanceConfig
-from perception_nodes.fusion.engine import FusionConfig, FusionEngine
-from perception_nodes.fusion.scene import FusedObject, LaneInfo, SceneConfig, SceneSummary
-from perception_nodes.fusion.tracking import TrackerConfig
-from perception_nodes.nodes.common import (EGO_MASK_PARAM, LATEST_ONLY, RESULTS, Param, Stopwatch, declare_parameters,
-                                           guarded, latency_ms, run_node, stamp_to_ns)
-
-PARAMS = [
-    Param("method", "distance method: 'hierarchical' (the paper's), 'median' (baseline), 'quantile' "
-                    "(a low percentile of the box's depths) or 'contact' (the ground's depth at the box's "
-                    "bottom edge, else the quantile; both beyond the paper)", read_only=True),
-    Param("quantile", "percentile of the 'quantile' method (also the 'contact' fallback)", 0.0, 100.0,
-          read_only=True),
-    Param("contact_band", "'contact': depth-map rows below the bottom edge fitted", 2, 100, read_only=True),
-    Param("contact_min_visible", "'contact': share of the bottom edge that objects in front may leave visible "
-                                 "at least", 0.0, 1.0, read_only=True),
-    Param("contact_near_m", "'contact': objects nearer than this [m] keep the in-box quantile", 0.0, 200.0,
-          read_only=True),
-    Param("use_mask", "keep only depth pixels segmented as the object's classes (original code: off)"),
-    Param("mask_classes", "Cityscapes train ids kept for vehicles when use_mask (car 13, truck 14, bus 15)"),
-    Param("mask_fallback", "when the mask leaves too few pixels (segmentation missed it), measure unmasked"),
-    Param("exclude_occluders", "beyond the paper: blank overlapping boxes that stand in front (lower bottom edge)"),
-    Param("min_valid_pixels", "fewer valid depth pixels in a box -> DISTANCE_NO_PIXELS", 1, 100000),
-    Param("image_width", "source image width [px] until a CameraInfo arrives", 1, 100000),
-    Param("image_height", "source image height [px] until a CameraInfo arrives", 1, 100000),
-    Param("use_lanes", "pair with /perception/lanes (ego lane, lane departure); off: default corridor",
-          read_only=True),
-    Param("sync_timeout_s", "safety net: after a frame's detections, wait this long for depth / lanes that are "
-                            "neither in nor known to be skipped (longer when they have lately lagged more), "
-                            "then publish it partial [s]", 0.0, 10.0, read_only=True),
-    Param("max_pending", "frames waiting for their partners at most", 1, 1000, read_only=True),
-    Param("iou_threshold", "tracker: minimum IoU to continue a track", 0.0, 1.0, read_only=True),
-    Param("centre_threshold", "tracker: else max centre distance / box diagonal", 0.0, 10.0, read_only=True),
-    Param("track_max_age_s", "tracker: drop a track unseen this long [s]", 0.0, 60.0, read_only=True),
-    Param("alpha", "alpha-beta filter gain on distance", 0.0, 1.0, read_only=True),
-    Param("beta", "alpha-beta filter gain on range rate", 0.0, 2.0, read_only=True),
-    Param("min_closing_mps", "closing slower than this is 'not closing' (TTC = inf) [m/s]", 0.0, 10.0,
-          read_only=True),
-    Param("fcw_ttc_s", "forward-collision warning when the in-lane vehicle's TTC is below this [s]", 0.0, 60.0,
-          read_only=True),
-    Param("fcw_distance_m", "also warn when the in-lane vehicle is closer than this [m]; 0 = off", 0.0, 200.0,
-          read_only=True),
-    Param("lane_departure_offset", "lane-departure warning when |ego_offset| exceeds this", 0.0, 2.0,
-          read_only=True),
-    Param("pedestrian_warn_m", "pedestrian-ahead warning for in-corridor pedestrians closer than this [m]",
-          0.0, 500.0, read_only=True),
-    Param("light_min_score", "traffic lights under this detector score are ignored", 0.0, 1.0, read_only=True),
-    Param("sign_min_score", "signs under this detector score are ignored", 0.0, 1.0, read_only=True),
-    Param("ego_overlap", "share of a box's bottom edge inside the ego lane to count as in lane", 0.0, 1.0,
-          read_only=True),
-    EGO_MASK_PARAM,
-]
+from perception_nodes.fusion.engine import FusionEngine, fusion_config
+from perception_nodes.fusion.scene import FusedObject, LaneInfo, SceneSummary
+from perception_nodes.nodes.common import (LATEST_ONLY, RESULTS, Stopwatch, declare_parameters, guarded, latency_ms,
+                                           run_node, stamp_to_ns)
+from perception_nodes.params import distance_node as schema
 
 STREAMS = ("detections", "depth_seg", "lanes")
-
-
-def fusion_config(p: dict[str, Any]) -> FusionConfig:
-    """Node parameters -> the core's configuration."""
-    distance = DistanceConfig(use_mask=bool(p["use_mask"]), mask_classes=tuple(int(c) for c in p["mask_classes"]),
-                              min_valid_pixels=int(p["min_valid_pixels"]), mask_fallback=bool(p["mask_fallback"]),
-                              quantile=float(p["quantile"]), contact_band=int(p["contact_band"]),
-                              contact_min_visible=float(p["contact_min_visible"]),
-                              contact_near_m=float(p["contact_near_m"]))
-    tracker = TrackerConfig(iou_threshold=float(p["iou_threshold"]), centre_threshold=float(p["centre_threshold"]),
-                            max_age_s=float(p["track_max_age_s"]), alpha=float(p["alpha"]), beta=float(p["beta"]),
-                            min_closing_mps=float(p["min_closing_mps"]))
-    scene = SceneConfig(fcw_ttc_s=float(p["fcw_ttc_s"]), fcw_distance_m=float(p["fcw_distance_m"]),
-                        lane_departure_offset=float(p["lane_departure_offset"]),
-                        pedestrian_warn_m=float(p["pedestrian_warn_m"]),
-                        light_min_score=float(p["light_min_score"]), sign_min_score=float(p["sign_min_score"]),
-                        ego_overlap=float(p["ego_overlap"]))
-    return FusionConfig(distance=distance, tracker=tracker, scene=scene, method=str(p["method"]),
-                        exclude_occluders=bool(p["exclude_occluders"]))
 
 
 def to_fused(d: Detection) -> FusedObject:
@@ -145,7 +79,7 @@ def to_scene_msg(summary: SceneSummary, header, latency: list[StageLatency]) -> 
 class DistanceNode(Node):
     def __init__(self) -> None:
         super().__init__("distance_node")
-        p = declare_parameters(self, "distance_node", PARAMS)
+        p = declare_parameters(self, "distance_node", schema.PARAMS, live=schema.LIVE)
         try:
             self.ego_mask = None if is_auto(p["ego_mask"]) else parse_ego_mask(p["ego_mask"])
         except ValueError as error:

@@ -34,32 +34,9 @@ from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
 from perception_nodes.fusion.scene import FusedObject, SceneSummary
 from perception_nodes.hud.live import LiveServer, scene_state
 from perception_nodes.hud.render import HudLanes, HudSegmentation, HudStyle, render_hud
-from perception_nodes.nodes.common import (EGO_MASK_FRAMES_PARAM, EGO_MASK_PARAM, FRAMES_TAKEN_TOPIC, LATEST_ONLY,
-                                           RESULTS, Param, Stopwatch, declare_parameters, ego_mask_source, guarded,
-                                           run_node, stamp_to_ns, update_ego_mask)
-
-PARAMS = [
-    Param("use_objects", "wait for /perception/objects", read_only=True),
-    Param("use_lanes", "wait for /perception/lanes", read_only=True),
-    Param("use_depth_seg", "wait for /perception/depth_seg (sidewalk tint)", read_only=True),
-    Param("use_scene", "wait for /perception/scene (panel)", read_only=True),
-    Param("sync_timeout_s", "safety net: after the image, wait this long for results that are neither in nor "
-                            "known not to come (longer when they have lately lagged more), then draw it PARTIAL [s]",
-          0.0, 10.0, read_only=True),
-    Param("draw_untaken", "also draw the frames detection_node did not take (no results: the bare image, "
-                          "marked PARTIAL)", read_only=True),
-    Param("max_pending", "frames waiting for their results at most", 1, 1000, read_only=True),
-    Param("video_path", "write the HUD to this MP4 (mp4v); '' = off", read_only=True),
-    Param("video_fps", "frame rate written into the MP4", 0.1, 240.0, read_only=True),
-    Param("live_port", "serve the live page on this port; 0 = off", 0, 65535, read_only=True),
-    Param("live_host", "address the live page binds to (keep 127.0.0.1 unless you mean it)", read_only=True),
-    Param("live_max_clients", "live page: concurrent requests at most", 1, 256, read_only=True),
-    Param("jpeg_quality", "live page JPEG quality", 10, 100, read_only=True),
-    Param("safe_zone_m", "no vehicle nearer than this -> 'SAFE ZONE' in the panel [m]", 0.0, 1000.0,
-          read_only=True),
-    EGO_MASK_PARAM,
-    EGO_MASK_FRAMES_PARAM,
-]
+from perception_nodes.nodes.common import (FRAMES_TAKEN_TOPIC, LATEST_ONLY, RESULTS, Stopwatch, declare_parameters,
+                                           ego_mask_source, guarded, run_node, stamp_to_ns, update_ego_mask)
+from perception_nodes.params import gui_node as schema
 TOPICS = {"objects": ("perception/objects", ObjectArray), "lanes": ("perception/lanes", LaneArray),
           "depth_seg": ("perception/depth_seg", DepthSegmentation), "scene": ("perception/scene", Scene)}
 
@@ -114,7 +91,7 @@ def off_ego(ego: EgoMask, objects: list[FusedObject] | None, lanes: HudLanes | N
 class GuiNode(Node):
     def __init__(self) -> None:
         super().__init__("gui_node")
-        p = declare_parameters(self, "gui_node", PARAMS)
+        p = declare_parameters(self, "gui_node", schema.PARAMS, live=schema.LIVE)
         self.ego = ego_mask_source(self, p)
         self.style = HudStyle(safe_zone_m=float(p["safe_zone_m"]))
         enabled = [name for name in TOPICS if p[f"use_{name}"]]

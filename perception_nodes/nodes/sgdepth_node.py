@@ -22,41 +22,9 @@ from sensor_msgs.msg import Image
 from perception_msgs.msg import DepthSegmentation
 from perception_nodes.core.image_codec import image_to_bgr, numpy_to_image
 from perception_nodes.models.weights_file import for_parameter
-from perception_nodes.nodes.common import (RESULTS, Param, declare_parameters, followed_summary, guarded, run_node,
+from perception_nodes.nodes.common import (RESULTS, declare_parameters, followed_summary, guarded, run_node,
                                            subscribe_camera)
-
-PARAMS = [
-    Param("weights", "SGDepth weights file; empty = the bundled perception_nodes/weights/sgdepth_synth.pt",
-          read_only=True),
-    Param("input_width", "network input width [px], multiple of 32; 0 = the size the weights were trained at "
-                         "(stored in our bundles; 640 for the published model.pth)", 0, 2048, read_only=True),
-    Param("input_height", "network input height [px], multiple of 32; 0 = the weights' (192 for model.pth)",
-          0, 2048, read_only=True),
-    Param("scale_method", "metric scale: 'ground_plane' (per frame, road pixels + camera height), "
-                          "'fixed' (one constant factor) or 'relative'", read_only=True),
-    Param("fixed_factor", "constant depth factor for 'fixed' (and the ground-plane fallback); "
-                          "0 = the one calibrated with the weights", 0.0, 1000.0, read_only=True),
-    Param("camera_height_m", "camera height above the road [m]", 0.1, 10.0, read_only=True),
-    Param("fx", "focal length x in source pixels; 0 = from hfov_deg", 0.0, 1e5, read_only=True),
-    Param("fy", "focal length y in source pixels; 0 = fx", 0.0, 1e5, read_only=True),
-    Param("cx", "principal point x in source pixels; 0 = image centre", 0.0, 1e5, read_only=True),
-    Param("cy", "principal point y in source pixels; 0 = image centre", 0.0, 1e5, read_only=True),
-    Param("hfov_deg", "horizontal field of view used when fx = 0 [deg]", 10.0, 170.0, read_only=True),
-    Param("mask_width", "width [px] of the road / sidewalk masks the polygons are traced on (source aspect; "
-                        "the network's margins upsampled bilinearly); 0 = the network width", 0, 4096, read_only=True),
-    Param("sidewalk_bias", "subtracted from the sidewalk logit before the masks (the training weighted "
-                           "sidewalk x2, which biases it by about log 2)", -10.0, 10.0, read_only=True),
-    Param("sidewalk_min_area", "sidewalk regions (after closing) smaller than this share of the image are "
-                               "dropped before the hulls", 0.0, 0.1, read_only=True),
-    Param("sidewalk_min_solidity", "a sidewalk region filling less of its convex hull than this keeps its "
-                                   "contour (a curved strip); 0 = always the hull, as the paper", 0.0, 1.0,
-          read_only=True),
-    Param("flip_average", "average the network's outputs for the frame and its mirror image (twice the "
-                          "compute)", read_only=True),
-    Param("follow_frames", "process only the frames detection_node announces on perception/frames_taken "
-                           "(every result of the graph then exists for the same frames)", read_only=True),
-    Param("threads", "torch CPU threads", 1, 64, read_only=True),
-]
+from perception_nodes.params import sgdepth_node as schema
 
 
 def to_polygon(points: np.ndarray) -> Polygon:
@@ -66,7 +34,7 @@ def to_polygon(points: np.ndarray) -> Polygon:
 class SgdepthNode(Node):
     def __init__(self) -> None:
         super().__init__("sgdepth_node")
-        p = declare_parameters(self, "sgdepth_node", PARAMS)
+        p = declare_parameters(self, "sgdepth_node", schema.PARAMS, live=schema.LIVE)
         import torch  # heavy imports after the parameters are known to be valid
 
         from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
