@@ -8,4 +8,8 @@ recorder:
       - /perception/scene
     output: ""                     # bag directory to create; "" = recording_<YYYYmmdd_HHMMSS> here
     storage: mcap                  # mcap | sqlite3
+    compression: zstd              # MCAP chunk compression: zstd | lz4 | none (sqlite3: never compressed)
+    flush_interval_s: 0.5          # a message waits at most this long before it is in the file (kill -9 loses less)
+    max_bag_size: 0                # bytes; a new file once the current one is this big; 0 = never
+    max_bag_duration: 0            # seconds; a new file once the current one spans this long; 0 = never
     queue_depth: 100               # per-topic subscription queue (reliable): room for bursts

@@ -1,7 +1,7 @@
 """`perception`: the one command-line entry point.
 
 Each feature module in perception_nodes.commands registers its subcommands into
-the shared groups (synth, train, eval, bench, run, weights, launch), so the CLI
+the shared groups (synth, train, eval, bench, run, weights, launch, bag), so the CLI
 stays one tree while features live in their own modules. Heavy imports (torch,
 rclpy) happen inside the handlers, so `perception --help` is instant.
 """
@@ -19,6 +19,7 @@ GROUPS = {
     "bench": "measure speed (prints a table; --json FILE)",
     "weights": "inspect and check checkpoints against our networks",
     "datasets": "real datasets in their own formats: what a folder holds, how its classes map onto ours",
+    "bag": "rosbag2 bags: what one holds, a killed recording recovered",
 }
 COMMAND_MODULES = (
     "perception_nodes.commands.launch",
@@ -31,6 +32,10 @@ COMMAND_MODULES = (
     "perception_nodes.commands.graph",
     "perception_nodes.commands.live",
     "perception_nodes.commands.datasets",
+    "perception_nodes.commands.bag",
+    "perception_nodes.commands.live_page",
+    "perception_nodes.commands.soak",
+    "perception_nodes.commands.diag",
 )
 
 

@@ -140,7 +140,7 @@ def test_mcap_carries_schemas(tmp_path: Path) -> None:
         writer.add_topic("/perception/detections", "perception_msgs/msg/DetectionArray")
         writer.write("/perception/detections", 1, T["perception_msgs/msg/DetectionArray"](
             header=_header(0), detections=[], model="m.pt", processing_ms=1.0))
-    with open(tmp_path / "bag" / "bag.mcap", "rb") as stream:
+    with open(tmp_path / "bag" / "bag_0.mcap", "rb") as stream:  # rosbag2's name for the first file
         summary = make_reader(stream).get_summary()
     (schema,) = summary.schemas.values()
     assert schema.name == "perception_msgs/msg/DetectionArray" and schema.encoding == "ros2msg"

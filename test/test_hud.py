@@ -188,16 +188,17 @@ def test_mjpeg_stream_delivers_new_frames_and_ends_on_stop() -> None:
         conn.close()
 
 
-def test_live_server_bounds_concurrent_clients() -> None:
-    server = LiveServer(0, max_clients=1)
+def test_live_server_bounds_streams_but_not_the_other_requests() -> None:
+    server = LiveServer(0, max_clients=1, max_streams=1)
     server.start()
     try:
         server.update(_frame(10))
         conn = http.client.HTTPConnection("127.0.0.1", server.port, timeout=5)
-        conn.request("GET", "/stream.mjpg")  # holds the only slot
+        conn.request("GET", "/stream.mjpg")  # holds the only stream slot
         response = conn.getresponse()
         _read_mjpeg_part(response)
-        assert _get(server.url + "healthz")[0] == 503
+        assert _get(server.url + "stream.mjpg")[0] == 503  # a second stream is refused at once ...
+        assert _get(server.url + "healthz")[0] == 200      # ... the page is not
     finally:
         server.stop()
         conn.close()

@@ -12,7 +12,10 @@ from typing import Any, Iterable, Iterator
 
 from rosbags.rosbag2 import Reader
 
+from perception_nodes.bag.layout import METADATA_FILE, storage_files, storage_of
 from perception_nodes.bag.types import IMAGE_TYPES, ensure_type, to_ros, typestore
+
+RECOVER_COMMAND = "perception bag recover"
 
 
 class BagError(ValueError):
@@ -21,6 +24,10 @@ class BagError(ValueError):
 
 class BagNotFoundError(BagError, FileNotFoundError):
     """The bag path does not exist."""
+
+
+class BagNeedsRecoveryError(BagError):
+    """A bag directory with storage files but no metadata.yaml: its writer never closed it."""
 
 
 class NoImageTopicError(BagError):
@@ -61,15 +68,24 @@ class BagReader:
             reader = Reader(self.path)
             reader.open()
         except Exception as error:  # rosbags raises ReaderError, FileNotFoundError, yaml / db errors
-            raise BagError(self._why_unreadable(error)) from error
+            unclosed = self.path.is_dir() and not (self.path / METADATA_FILE).exists() and storage_files(self.path)
+            raise (BagNeedsRecoveryError if unclosed else BagError)(self._why_unreadable(error)) from error
         self._reader = reader
         return self
 
     def _why_unreadable(self, error: Exception) -> str:
-        if self.path.is_dir() and not (self.path / "metadata.yaml").exists():
+        if self.path.is_dir() and not (self.path / METADATA_FILE).exists():
+            files = storage_files(self.path)
+            if files:  # what a killed recorder leaves: its files, no metadata.yaml
+                return (f"bag {self.path} needs recovering: it has {', '.join(f.name for f in files)} but no "
+                        f"{METADATA_FILE} (its recorder did not close it: killed, or the machine stopped); "
+                        f"run `{RECOVER_COMMAND} {self.path}`: it keeps what reached the files (every complete "
+                        f"MCAP chunk, every committed sqlite3 transaction) and writes one")
             return f"bag {self.path} is not a rosbag2 directory (no metadata.yaml)"
+        hint = (f"; if its recording was cut short, `{RECOVER_COMMAND} {self.path}` salvages what reached the files"
+                if self.path.is_dir() else "")
         return (f"bag {self.path} cannot be read, it may be truncated or corrupt "
-                f"({type(error).__name__}: {error})")
+                f"({type(error).__name__}: {error}){hint}")
 
     def close(self) -> None:
         if self._reader is not None:
@@ -92,8 +108,11 @@ class BagReader:
     @property
     def storage(self) -> str:
         """'sqlite3' or 'mcap'."""
-        name = getattr(self.reader.storage, "storages", [self.reader.storage])[0].__class__.__name__
-        return "mcap" if "Mcap" in name else "sqlite3"
+        storages = getattr(self.reader.storage, "storages", [self.reader.storage])
+        if not storages:  # metadata.yaml lists no file (a recovery that found nothing complete)
+            files = storage_files(self.path)
+            return storage_of(files[0]) if files else "mcap"
+        return "mcap" if "Mcap" in storages[0].__class__.__name__ else "sqlite3"
 
     @property
     def topics(self) -> list[TopicInfo]:

@@ -49,6 +49,18 @@ def latency_trend(latencies: list[float]) -> dict[str, float]:
             "last_third_p50": float(np.median(latencies[-third:]))}
 
 
+def per_minute(receive_s: list[float], values: list[float], minute_s: float = 60.0) -> list[dict[str, Any]]:
+    """`values` (e.g. end-to-end latency) by the minute of the run they were received in, counted from the
+    first: [{"minute": 1, "n", "p50", "p95"}, ...]; a queue building up shows as a rising p50."""
+    if not receive_s:
+        return []
+    first = min(receive_s)
+    buckets: dict[int, list[float]] = defaultdict(list)
+    for t, value in zip(receive_s, values):
+        buckets[int((t - first) // minute_s)].append(value)
+    return [{"minute": k + 1, **percentiles(buckets[k])} for k in sorted(buckets)]
+
+
 def summarize_results(path: str | Path, frames_in: int | None = None) -> dict[str, Any]:
     """Summary dict of the results bag at `path` for a run that sent `frames_in` frames
     (None: as many as the player's time references in the bag)."""
@@ -66,6 +78,7 @@ def summarize_results(path: str | Path, frames_in: int | None = None) -> dict[st
             nodes[node] = {"topic": topic, "processed": len(stamps), "skipped": max(0, frames_in - len(stamps)),
                            "processing_ms": percentiles(processing)}
         stages: dict[str, list[float]] = defaultdict(list)  # in scene (= frame) order
+        fusion_receive_s: list[float] = []  # beside stages["fusion"]: when each end-to-end latency was seen
         first_stamp = last_receive = None
         scenes = partial = 0
         for message in bag.messages([SCENE_TOPIC]) if SCENE_TOPIC in present else []:
@@ -76,12 +89,16 @@ def summarize_results(path: str | Path, frames_in: int | None = None) -> dict[st
             last_receive = message.timestamp_ns if last_receive is None else max(last_receive, message.timestamp_ns)
             for stage in scene.latency:
                 stages[stage.stage].append(float(stage.latency_ms))
+                if stage.stage == "fusion":
+                    fusion_receive_s.append(message.timestamp_ns * 1e-9)
     elapsed_s = (last_receive - first_stamp) / 1e9 if scenes else float("nan")
     return {
         "frames_in": frames_in, "scenes": scenes, "partial_scenes": partial,
         "scenes_skipped": max(0, frames_in - scenes), "nodes": nodes,
         "stage_latency_ms": {name: percentiles(values) for name, values in sorted(stages.items())},
         "end_to_end_trend_ms": latency_trend(stages.get("fusion", [])),
+        "end_to_end_per_minute": per_minute(fusion_receive_s, stages.get("fusion", [])),
+        "end_to_end_growth_ms_per_min": latency_growth_ms_per_min(fusion_receive_s, stages.get("fusion", [])),
         "elapsed_s": elapsed_s, "graph_fps": scenes / elapsed_s if scenes and elapsed_s > 0 else float("nan"),
     }
 

@@ -123,13 +123,16 @@ def _clear_previous(out: Path) -> None:
 
 
 def _wait_for_player(launcher: Any, progress: Progress, frames: int, timeout_s: float,
-                     duration_s: float = 0.0) -> str:
-    """Until the player is done (or `duration_s` of a looping replay has passed); '' or what went wrong."""
+                     duration_s: float = 0.0, watch: Callable[[Any, Progress], None] | None = None) -> str:
+    """Until the player is done (or `duration_s` of a looping replay has passed); '' or what went wrong.
+    `watch(launcher, progress)` is called every turn (twice a second) while it waits."""
     from perception_nodes.core.launcher import FINAL_STATES
 
     started = last_line = time.monotonic()
     tty = sys.stdout.isatty()
     while time.monotonic() - started < timeout_s:
+        if watch is not None:
+            watch(launcher, progress)
         now = time.monotonic()
         if duration_s and progress.scenes and now - started >= duration_s + progress.first_scene_s:
             return ""
@@ -174,13 +177,16 @@ def _video_frames(path: Path) -> int:
 
 def replay(bag: str | Path, out: Path, topic: str = "", graph_name: str = "full.yaml", frames: int = 0,
            timeout_s: float = 1800.0, label: str = "perception run", rate: float = 0.0,
-           duration_s: float = 0.0) -> dict[str, Any]:
+           duration_s: float = 0.0, recorder: dict[str, Any] | None = None,
+           watch: Callable[[Any, Any], None] | None = None) -> dict[str, Any]:
     """Replay `bag` through the graph; results bag, HUD video, graph.log in `out`; the run's summary.
 
     rate 0: the graph file's mode (full.yaml: lockstep, no frame dropped); rate > 0: that many
     times the recorded rate, latest-only nodes skip what they cannot take; with duration_s the bag
-    loops for that long (e.g. 60 s to see whether latency stays flat). summary["problem"] is
-    empty when the run went through (else why not).
+    loops for that long (e.g. 60 s to see whether latency stays flat). `recorder`: parameters for the
+    results recorder (e.g. compression); `watch(launcher, progress)`: called twice a second while the
+    graph runs (the soak bench samples the nodes' memory). summary["problem"] is empty when the run went
+    through (else why not).
     """
     from perception_nodes.bag import BagReader
     from perception_nodes.bag.results import summarize_results
@@ -202,19 +208,32 @@ def replay(bag: str | Path, out: Path, topic: str = "", graph_name: str = "full.
         player.update(rate=rate, wait_for=[""], loop=duration_s > 0)
         graph.nodes = [_without(n, *REPLAY_ONLY_PARAMETERS.get(n.name, ())) for n in graph.nodes]
     graph.nodes = [_with(n, **player) if n.name == "bag_player" else n for n in graph.nodes]
+    graph.nodes = [_with(n, **(recorder or {})) if n.name == "recorder" else n for n in graph.nodes]
     print(f"{label}: {frames_in} frames of {info.name} from {bag_path} through {len(graph.nodes)} nodes "
           f"(ROS_DOMAIN_ID {domain}); node logs in {out / 'graph.log'}", flush=True)
     problem, launcher = launch_and_wait(
         graph, domain, out, lambda launcher, progress: _wait_for_player(launcher, progress, frames_in, timeout_s,
-                                                                        duration_s))
+                                                                        duration_s, watch))
     player_log = launcher.logs("bag_player")
     sent = _frames_sent(player_log)  # what the player says it sent; else the time references recorded
     summary = summarize_results(out / "results", sent) if (out / "results" / "metadata.yaml").exists() \
         else {"frames_in": sent or 0, "nodes": {}, "stage_latency_ms": {}, "graph_fps": float("nan"), "scenes": 0}
+    problem = problem or _unclosed_results(out / "results")
     summary.update(bag=str(bag_path), topic=info.name, hud_video=str(out / "hud.mp4"),
                    hud_video_frames=_video_frames(out / "hud.mp4"), results_bag=str(out / "results"),
                    player=[line for line in player_log if "done:" in line][-1:], problem=problem)
     return summary
+
+
+def _unclosed_results(results: Path) -> str:
+    """Why there is no summary when the recorder died before closing its bag (and how to get the bag back)."""
+    from perception_nodes.bag.layout import METADATA_FILE, storage_files
+    from perception_nodes.bag.reader import RECOVER_COMMAND
+
+    if (results / METADATA_FILE).exists() or not storage_files(results):
+        return ""
+    return (f"the results bag {results} was not closed (its recorder died) and needs recovering: "
+            f"`{RECOVER_COMMAND} {results}`")
 
 
 def launch_and_wait(graph: Any, domain: int, out: Path, wait: Callable[[Any, Progress], str]) -> tuple[str, Any]:
@@ -295,13 +314,18 @@ def footage_bag(source: Path, out: Path, fps: float, calibration: Path | None, f
     return bag
 
 
+def _recorder_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The results recorder's parameters given on the command line (none: config/recorder.yaml's)."""
+    return {"compression": args.results_compression} if args.results_compression else {}
+
+
 def run_graph(args: argparse.Namespace) -> int:
     from perception_nodes.report import write_json
 
     out = Path(args.out).expanduser().resolve()
     bag = footage_bag(Path(args.bag), out, args.fps, args.calibration, args.frames)
     summary = replay(bag, out, args.topic, args.graph, args.frames, args.timeout, rate=args.rate,
-                     duration_s=args.duration)
+                     duration_s=args.duration, recorder=_recorder_overrides(args))
     _print_run(summary, f"perception run: {Path(args.bag).name}")
     write_json(out / "summary.json", summary)
     if summary["problem"]:
@@ -349,7 +373,7 @@ def eval_graph(args: argparse.Namespace) -> int:
 def node_parameters(graph_file: Path, node: str) -> dict[str, Any]:
     """A node's parameters in the graph: its config/ defaults with the graph's overrides."""
     from perception_nodes.core.launcher import load_graph
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.params import load_defaults
 
     specs = [n for n in load_graph(graph_file).nodes if n.executable == node or n.name == node]
     return {**load_defaults(node), **(specs[0].parameters if specs else {})}
@@ -364,19 +388,15 @@ class SequentialBaseline:
 
         from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
         from perception_nodes.detection.detector import pipeline_from_params
-        from perception_nodes.fusion.engine import FusionEngine
-        from perception_nodes.lanes.evaluate import BUNDLED_WEIGHTS
-        from perception_nodes.lanes.pipeline import LaneConfig, LaneDetector
-        from perception_nodes.nodes.distance_node import fusion_config
+        from perception_nodes.fusion.engine import FusionEngine, fusion_config
+        from perception_nodes.lanes.pipeline import lane_detector
 
         torch.set_num_threads(threads)
         depth_p, det_p = node_parameters(graph_file, "sgdepth_node"), node_parameters(graph_file, "detection_node")
-        lane_p = node_parameters(graph_file, "lane_node")
         self.depth = DepthSegPipeline.from_weights(
             Path(depth_p["weights"]) if depth_p["weights"] else DEFAULT_WEIGHTS,
             pipeline_config(depth_p))
-        self.lanes = LaneDetector.from_weights(str(lane_p["weights"] or BUNDLED_WEIGHTS), int(lane_p["n_blocks"]) or None,
-                                               LaneConfig())
+        self.lanes = lane_detector(node_parameters(graph_file, "lane_node"))  # ego_mask auto: none here
         self.detection, _ = pipeline_from_params(det_p)
         self.fusion = FusionEngine(fusion_config(node_parameters(graph_file, "distance_node")))
 
@@ -491,6 +511,8 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
                      help="a video or image folder as BAG: its frame rate (default: the video's own; a folder 10)")
     run.add_argument("--calibration", type=Path, default=None,
                      help="a video or image folder as BAG: a ROS camera_info YAML sent as its CameraInfo")
+    run.add_argument("--results-compression", choices=("zstd", "lz4", "none"), default=None,
+                     help="MCAP chunk compression of results/ (default: the recorder's, config/recorder.yaml: zstd)")
     run.set_defaults(func=run_graph)
 
     evaluate = groups["eval"].add_parser(

@@ -1,16 +1,23 @@
 """A live page for a browser: the HUD as polled JPEG (or MJPEG) plus the scene state as text.
 
-stdlib http.server in a background thread, bound to 127.0.0.1 by default. Bounded: at most
-max_clients requests at once (others get 503), socket timeouts on every request, MJPEG streams end after
-stream_max_s; stop() ends streams, shuts the server down and joins its thread. Frames are JPEG-encoded
-lazily, once per new frame, only when someone asks for one.
+stdlib http.server in a background thread, bound to 127.0.0.1 by default (another address prints a
+warning: the page has no authentication). A thread per connection with the kernel's normal listen
+backlog, bounded: at most max_clients + max_streams connections are served at once, the next ones wait
+in the backlog (a burst is queued, not refused). MJPEG streams have their own cap (max_streams; one
+more gets 503), so open streams never hold up /healthz, /, /frame.jpg or /scene.json. A stream ends
+when no new frame came for stream_idle_s, after stream_max_s, or when its client stops reading (the
+socket timeout); stop() ends streams, shuts the server down and joins its thread. Frames are
+JPEG-encoded lazily, once per new frame, only when someone asks for one.
 
 Endpoints: /  (page), /frame.jpg, /stream.mjpg, /scene.json, /healthz.
 """
 from __future__ import annotations
 
+import ipaddress
 import json
 import math
+import socket
+import sys
 import threading
 import time
 from collections import Counter
@@ -150,14 +157,52 @@ class _Latest:
         return seq, data.tobytes() if ok else None
 
 
+def is_loopback(host: str) -> bool:
+    """True for 127.0.0.0/8, ::1 and 'localhost'; '' / 0.0.0.0 (every interface) and other names are not."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name: it may resolve to anything
+        return False
+
+
+def exposure_warning(host: str) -> str:
+    """The warning for binding the page to `host`; '' for a loopback address."""
+    if is_loopback(host):
+        return ""
+    shown = host or "every interface"
+    return (f"warning: the live page listens on {shown}: anyone who can reach this machine sees the camera "
+            "and the scene (no authentication, no TLS); bind 127.0.0.1 unless you mean it")
+
+
 class _Server(ThreadingHTTPServer):
     daemon_threads = True
     block_on_close = False
     allow_reuse_address = True
+    # socketserver's default backlog is 5: a burst beyond it is refused or its SYNs retried a second later
+    request_queue_size = socket.SOMAXCONN
 
     def __init__(self, address, handler, owner: "LiveServer") -> None:
         self.owner = owner
         super().__init__(address, handler)
+
+    def process_request(self, request, client_address) -> None:
+        # a connection waits here for a free handler; the ones after it wait in the backlog
+        if not self.owner._take_connection():
+            self.shutdown_request(request)
+            return
+        try:
+            super().process_request(request, client_address)
+        except BaseException:
+            self.owner._connections.release()
+            raise
+
+    def process_request_thread(self, request, client_address) -> None:
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            self.owner._connections.release()
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -170,19 +215,25 @@ class _Handler(BaseHTTPRequestHandler):
 
     def do_GET(self) -> None:
         owner = self.server.owner
-        if not owner._slots.acquire(blocking=False):
-            self._send(HTTPStatus.SERVICE_UNAVAILABLE, b"too many clients\n", "text/plain")
-            return
+        path = self.path.split("?", 1)[0]
+        owner._count(path)
+        route = {"/": self._page, "/index.html": self._page, "/frame.jpg": self._frame,
+                 "/stream.mjpg": self._capped_stream, "/scene.json": self._scene, "/healthz": self._health}
         try:
-            path = self.path.split("?", 1)[0]
-            owner._count(path)
-            route = {"/": self._page, "/index.html": self._page, "/frame.jpg": self._frame,
-                     "/stream.mjpg": self._stream, "/scene.json": self._scene, "/healthz": self._health}
             route.get(path, self._not_found)()
         except (BrokenPipeError, ConnectionResetError, TimeoutError):
-            pass  # the client went away
+            pass  # the client went away, or stopped reading (the socket timeout)
+
+    def _capped_stream(self) -> None:
+        owner = self.server.owner
+        if not owner._streams.acquire(blocking=False):
+            self._send(HTTPStatus.SERVICE_UNAVAILABLE, f"too many streams (at most {owner.max_streams}); "
+                       "poll /frame.jpg instead\n".encode(), "text/plain")
+            return
+        try:
+            self._stream()
         finally:
-            owner._slots.release()
+            owner._streams.release()
 
     def _send(self, status: HTTPStatus, body: bytes, content_type: str) -> None:
         self.send_response(status)
@@ -226,29 +277,38 @@ class _Handler(BaseHTTPRequestHandler):
         self.send_header("Cache-Control", "no-store")
         self.end_headers()
         deadline = time.monotonic() + owner.stream_max_s
-        sent = -1
+        sent, last_sent = -1, time.monotonic()
         while not owner._stopping.is_set() and time.monotonic() < deadline:
             with latest.cond:
-                latest.cond.wait_for(lambda: latest.seq != sent or owner._stopping.is_set(), timeout=1.0)
+                latest.cond.wait_for(lambda: latest.seq != sent or owner._stopping.is_set(),
+                                     timeout=min(1.0, owner.stream_idle_s))
             if owner._stopping.is_set():
                 break
             seq, data = latest.jpeg()
             if data is None or seq == sent:
+                if time.monotonic() - last_sent >= owner.stream_idle_s:
+                    break  # nothing new to show: free the slot (a client that wants more reconnects)
                 continue
             self.wfile.write(b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: "
                              + str(len(data)).encode() + b"\r\n\r\n" + data + b"\r\n")
             self.wfile.flush()
-            sent = seq
+            sent, last_sent = seq, time.monotonic()
 
 
 class LiveServer:
-    """Serve the latest HUD frame and scene state. port=0 picks a free port (see .port after start())."""
+    """Serve the latest HUD frame and scene state. port=0 picks a free port (see .port after start()).
+
+    max_clients: requests served at once besides the streams; max_streams: MJPEG streams at once."""
 
     def __init__(self, port: int, host: str = "127.0.0.1", max_clients: int = 8, jpeg_quality: int = 80,
-                 poll_ms: int = 200, stream_max_s: float = 600.0) -> None:
+                 poll_ms: int = 200, stream_max_s: float = 600.0, max_streams: int = 8,
+                 stream_idle_s: float = 30.0) -> None:
         self.host, self.requested_port = host, port
-        self.poll_ms, self.stream_max_s = poll_ms, stream_max_s
-        self._slots = threading.BoundedSemaphore(max_clients)
+        self.poll_ms, self.stream_max_s, self.stream_idle_s = poll_ms, stream_max_s, stream_idle_s
+        self.max_clients, self.max_streams = max_clients, max_streams
+        self._streams = threading.BoundedSemaphore(max_streams)
+        # every stream may hold one, and max_clients are left for everything else
+        self._connections = threading.BoundedSemaphore(max_clients + max_streams)
         self._latest = _Latest(jpeg_quality)
         self._stopping = threading.Event()
         self._server: _Server | None = None
@@ -261,7 +321,17 @@ class LiveServer:
         with self._requests_lock:
             self.requests[path] += 1
 
+    def _take_connection(self) -> bool:
+        """A handler slot for the next connection, waiting for one; False once stopping."""
+        while not self._stopping.is_set():
+            if self._connections.acquire(timeout=0.2):
+                return True
+        return False
+
     def start(self) -> int:
+        warning = exposure_warning(self.host)
+        if warning:
+            print(warning, file=sys.stderr, flush=True)
         self._server = _Server((self.host, self.requested_port), _Handler, self)
         self.port = self._server.server_address[1]
         self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.2},

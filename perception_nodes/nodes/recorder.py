@@ -5,6 +5,11 @@ graph; perception_msgs included), as raw CDR, so nothing is deserialised and the
 are the bytes on the wire. The QoS follows the publishers (best effort if any publisher is).
 Log time = receive time on the node clock, as `ros2 bag record` does. close() (Ctrl-C / SIGTERM
 through run_node) finishes the file and writes metadata.yaml, so every received message is kept.
+
+Crash-safe: no received message waits longer than `flush_interval_s` before it is in the file (an MCAP
+chunk, zstd-compressed by default, or a sqlite3 commit; a timer flushes a quiet topic too), so after a
+SIGKILL `perception bag recover BAG` gets back all but the last flush_interval_s. Files split at
+`max_bag_size` bytes / `max_bag_duration` seconds (0 = off), named and listed as rosbag2 does.
 """
 from __future__ import annotations
 
@@ -23,9 +28,18 @@ PARAMS = [
     Param("output", "bag directory to create; empty: recording_<YYYYmmdd_HHMMSS> in the current directory",
           read_only=True),
     Param("storage", "storage format: mcap or sqlite3", read_only=True),
+    Param("compression", "MCAP chunk compression: zstd | lz4 | none (sqlite3 files are never compressed)",
+          read_only=True),
+    Param("flush_interval_s", "longest a received message waits in memory before it is in the file (MCAP chunk "
+          "written, sqlite3 commit): what a SIGKILL can lose [s]", 0.01, 1.0, read_only=True),
+    Param("max_bag_size", "start a new file once the current one reaches this many bytes; 0 = never",
+          0, 2**62, read_only=True),
+    Param("max_bag_duration", "start a new file once the current one spans this many seconds; 0 = never",
+          0, 10**9, read_only=True),
     Param("queue_depth", "per-topic subscription queue (reliable), room for bursts", 1, 100000),
 ]
 DISCOVERY_PERIOD_S = 0.2
+FLUSH_CHECKS_PER_INTERVAL = 4  # the flush timer's period is a quarter of flush_interval_s
 
 
 class Recorder(Node):
@@ -36,11 +50,29 @@ class Recorder(Node):
         if not self.topics:
             raise BagError("parameter 'topics' is empty: nothing to record")
         output = self.p["output"] or time.strftime("recording_%Y%m%d_%H%M%S")
-        self.writer: BagWriter | None = BagWriter(output, storage=self.p["storage"])
+        self.writer: BagWriter | None = self._open_writer(output)
         self._subs: dict[str, Any] = {}
         self._unrecordable: set[str] = set()
         self.create_timer(DISCOVERY_PERIOD_S, self._discover)
-        self.get_logger().info(f"recording {', '.join(self.topics)} to {self.writer.path} [{self.p['storage']}]")
+        self.create_timer(self.p["flush_interval_s"] / FLUSH_CHECKS_PER_INTERVAL, self._flush_due)
+        self.get_logger().info(f"recording {', '.join(self.topics)} to {self.writer.path} [{self._describe()}]")
+
+    def _open_writer(self, output: str) -> BagWriter:
+        storage, compression = self.p["storage"], self.p["compression"] or "none"
+        if storage != "mcap" and compression != "none":
+            self.get_logger().info(f"compression {compression} applies to MCAP only: {storage} uncompressed")
+            compression = "none"
+        return BagWriter(output, storage=storage, compression=compression,
+                         flush_interval_s=self.p["flush_interval_s"], max_bag_size=self.p["max_bag_size"],
+                         max_bag_duration_s=self.p["max_bag_duration"])
+
+    def _describe(self) -> str:
+        w = self.writer
+        splits = [f"{w.max_bag_size} bytes" if w.max_bag_size else "",
+                  f"{self.p['max_bag_duration']} s" if w.max_bag_duration_ns else ""]
+        split = " / ".join(s for s in splits if s)
+        return (f"{w.storage}, {w.compression if w.storage == 'mcap' else 'no'} compression, flushed within "
+                f"{w.flush_interval_s:g} s" + (f", split at {split}" if split else ""))
 
     def _qos_for(self, topic: str) -> QoSProfile:
         infos = self.get_publishers_info_by_topic(topic)
@@ -76,6 +108,12 @@ class Recorder(Node):
             with deferred_stop():  # a stop signal must not cut a record in half
                 self.writer.write(topic, self.get_clock().now().nanoseconds, raw)
 
+    def _flush_due(self) -> None:
+        """A quiet topic's last messages reach the file too (write() flushes only when a next one comes)."""
+        if self.writer is not None:
+            with deferred_stop():  # nor a chunk
+                self.writer.flush_if_due()
+
     def close(self) -> None:
         """Finish the bag; idempotent. Called by run_node on shutdown."""
         writer, self.writer = self.writer, None
@@ -85,7 +123,8 @@ class Recorder(Node):
             self.destroy_subscription(sub)
         writer.close()
         counts = ", ".join(f"{t}: {n}" for t, n in writer.counts.items()) or "nothing"
-        self.get_logger().info(f"closed {writer.path}: {counts}")
+        files = f" in {len(writer.files)} files" if len(writer.files) > 1 else ""
+        self.get_logger().info(f"closed {writer.path}{files}: {counts}")
 
 
 def main(args: list[str] | None = None) -> int:
