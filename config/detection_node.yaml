@@ -45,3 +45,5 @@ detection_node:
     hysteresis_frames: 3      # frames a light's new colour must persist before it is reported (a new light: its first reading); 1 = off
     ego_mask: auto            # the car's own hood / dashboard, whose boxes are dropped: "" off | band:F | polygon:x1,y1,... (image fractions) | calibration:PATH | auto
     ego_mask_frames: 30       # ego_mask auto: estimated from this many frames (logged as a polygon to paste above)
+    diagnostics_budget_ms: 1500.0   # /diagnostics: processing p50 over this WARN, over 2x ERROR; 0 = none
+    diagnostics_stale_s: 3.0      # /diagnostics: STALE after this long without input

@@ -25,3 +25,5 @@ lane_node:
     threads: 1
     ego_mask: auto               # the car's own hood / dashboard, cut out of the ROI: "" off | band:F | polygon:x1,y1,... | calibration:PATH | auto
     ego_mask_frames: 30         # ego_mask auto: estimated from this many frames
+    diagnostics_budget_ms: 200.0   # /diagnostics: processing p50 over this WARN, over 2x ERROR; 0 = none
+    diagnostics_stale_s: 3.0      # /diagnostics: STALE after this long without input

@@ -1,6 +1,10 @@
 """core/diagnostics.py: a node's health judged from its window of inputs, processing times and errors."""
 from __future__ import annotations
 
+import time
+
+from perception_msgs.msg import DetectionArray
+
 from perception_nodes.core.diagnostics import ERROR, OK, STALE, WARN, HealthLimits, NodeHealth
 
 
@@ -77,3 +81,34 @@ def test_stale_input_and_errors() -> None:
     assert node.report().level == STALE and values(node.report())["last error"] == "bad image on /camera/image_raw"
     node.info["weights"] = "yolov5_synth.pt"
     assert values(node.report())["weights"] == "yolov5_synth.pt"
+
+
+def test_a_node_reports_its_health_on_diagnostics(probe, ros_graph) -> None:
+    """distance_node fed detections: OK under its budget, ERROR (p50 over 2x) with a budget below its time."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from test_fusion_nodes import detections, distance_graph
+
+    def statuses_of(budget_ms: float) -> list:
+        reports = probe.subscribe("/diagnostics", DiagnosticArray,
+                                  transform=lambda a: [(s.name, s.level[0], s.message, {v.key: v.value for v in s.values})
+                                                       for s in a.status])
+        det = probe.publisher("/perception/detections", DetectionArray)
+        launcher = ros_graph(distance_graph(use_lanes=False, sync_timeout_s=0.05, diagnostics_budget_ms=budget_ms))
+        assert launcher.wait_for_log("distance", "fusing with", timeout=30), launcher.logs("distance")
+        probe.wait_for_subscribers(det, timeout=20)
+        for k in range(5):
+            det.publish(detections(k))
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:  # until a report counts every frame
+            got = [s for batch in reports.items for s in batch if s[0] == "/distance"]
+            if got and got[-1][3]["frames processed"] == "5":
+                launcher.stop()
+                return got
+            time.sleep(0.2)
+        raise AssertionError(f"no report with 5 frames: {reports.items[-3:]}")
+
+    ok = statuses_of(1000.0)[-1]
+    assert ok[1] == OK and ok[3]["frames in"] == "5" and ok[3]["budget ms"] == "1000" and ok[3]["last error"] == "none"
+    slow = statuses_of(0.0001)[-1]
+    assert slow[1] == ERROR and "over 2x the 0.0001 ms budget" in slow[2]

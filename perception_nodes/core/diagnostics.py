@@ -59,6 +59,7 @@ class NodeHealth:
         self.last_error: tuple[float, str] | None = None
         self.last_input: float | None = None
         self.info: dict[str, str] = {}  # constant facts: weights file, back-end, ...
+        self.skipped_source = None      # a callable counting the skipped frames elsewhere (a follower's gate)
 
     def frame_in(self) -> None:
         self.frames_in += 1
@@ -85,7 +86,7 @@ class NodeHealth:
                   ("budget ms", f"{self.limits.budget_ms:g}" if self.limits.budget_ms else "none"),
                   ("input rate hz", f"{self._rate():.2f}"),
                   ("frames in", str(self.frames_in)), ("frames processed", str(self.processed)),
-                  ("frames skipped", str(self.skipped)),
+                  ("frames skipped", str(self.skipped + (self.skipped_source() if self.skipped_source else 0))),
                   ("last input s ago", f"{now - self.last_input:.1f}" if self.last_input is not None else "never"),
                   ("last error", self.last_error[1] if self.last_error else "none"),
                   *self.info.items()]

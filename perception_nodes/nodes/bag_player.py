@@ -32,10 +32,20 @@ from sensor_msgs.msg import CameraInfo, Image, TimeReference
 from std_msgs.msg import Empty, Header
 
 from perception_nodes.bag import BagError, BagMessage, BagReader, ros_class
-from perception_nodes.core.image_codec import (ImageFormatError, compressed_to_bgr, image_to_bgr,
-                                               numpy_to_image)
-from perception_nodes.nodes.common import (Param, declare_parameters, ns_to_stamp, request_stop, run_node,
-                                           stamp_to_ns)
+from perception_nodes.core.image_codec import (
+    ImageFormatError,
+    compressed_to_bgr,
+    image_to_bgr,
+    numpy_to_image,
+)
+from perception_nodes.nodes.common import (
+    Param,
+    declare_parameters,
+    ns_to_stamp,
+    request_stop,
+    run_node,
+    stamp_to_ns,
+)
 
 PARAMS = [
     Param("bag", "rosbag2 bag directory (or a .mcap / .db3 file) to play", read_only=True),

@@ -20,10 +20,23 @@ from rclpy.qos import HistoryPolicy, QoSProfile
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
 
-from perception_nodes.core.frame_sources import Intrinsics, open_source, resize_frame, source_intrinsics
+from perception_nodes.core.frame_sources import (
+    Intrinsics,
+    open_source,
+    resize_frame,
+    source_intrinsics,
+)
 from perception_nodes.core.image_codec import numpy_to_image
-from perception_nodes.nodes.common import RESULTS, declare_parameters, ns_to_stamp, run_node
+from perception_nodes.nodes.common import (
+    RESULTS,
+    Stopwatch,
+    attach_health,
+    declare_parameters,
+    ns_to_stamp,
+    run_node,
+)
 from perception_nodes.params import camera_node as schema
+
 DISCOVERY_SETTLE_S = 0.5  # after our writer sees the reader, give the reader time to see our writer
 
 
@@ -55,6 +68,7 @@ class CameraNode(Node):
         self._last_ns = 0
         self._intrinsics: Intrinsics | None = None
         self._ready_since: float | None = None
+        attach_health(self, self.p, source=self.source.description)  # its input: the frames it reads
         self.timer = self.create_timer(1.0 / rate, self._tick)
         self.get_logger().info(f"publishing {self.source.description} at {rate:.3g} Hz")
 
@@ -91,16 +105,19 @@ class CameraNode(Node):
     def _tick(self) -> None:
         if self.frames == 0 and not self._subscribers_ready():
             return
-        frame = self.source.read()
-        if frame is None:
-            self.get_logger().info(f"end of {self.source.description} after {self.frames} frame(s)")
-            self.timer.cancel()
-            return
-        frame = resize_frame(frame, self.p["width"], self.p["height"])
-        header = Header(stamp=ns_to_stamp(self._stamp_ns()), frame_id=self.p["frame_id"])
-        self.image_pub.publish(numpy_to_image(frame, "bgr8", header))
-        self.info_pub.publish(self._camera_info(header, frame.shape[1], frame.shape[0]))
+        with Stopwatch() as sw:
+            frame = self.source.read()
+            if frame is None:
+                self.get_logger().info(f"end of {self.source.description} after {self.frames} frame(s)")
+                self.timer.cancel()
+                return
+            self.health.frame_in()
+            frame = resize_frame(frame, self.p["width"], self.p["height"])
+            header = Header(stamp=ns_to_stamp(self._stamp_ns()), frame_id=self.p["frame_id"])
+            self.image_pub.publish(numpy_to_image(frame, "bgr8", header))
+            self.info_pub.publish(self._camera_info(header, frame.shape[1], frame.shape[0]))
         self.frames += 1
+        self.health.done(sw.ms)
 
     def _camera_info(self, header: Header, width: int, height: int) -> CameraInfo:
         intr = self._intrinsics_for(width, height)

@@ -25,9 +25,11 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
+from perception_nodes.core.diagnostics import HealthLimits, NodeHealth
 from perception_nodes.core.ego_mask import EgoMask, EgoMaskSource
 from perception_nodes.core.launch_dir import PARENT_PID_ENV, process_alive
 from perception_nodes.core.stamp_sync import FrameGate
+
 # Param and load_defaults: re-exported for the recorder, bag_player and train_refiner, which import them from here
 from perception_nodes.params.schema import Param, check_value, load_defaults  # noqa: F401
 
@@ -79,6 +81,37 @@ def declare_parameters(node: Node, config_name: str, params: Sequence[Param], li
     return values
 
 
+DIAGNOSTICS_TOPIC = "/diagnostics"  # absolute: every node of a robot reports on the one topic
+DIAGNOSTICS_PERIOD_S = 1.0
+
+
+def attach_health(node: Node, p: dict[str, Any], **info: Any) -> NodeHealth:
+    """node.health (core.diagnostics.NodeHealth, limits from the diagnostics_* parameters) and its report on
+    /diagnostics once a second. `info`: constant facts shown with it (weights file, back-end, ...).
+    guarded() callbacks record their errors in it; subscribe_camera counts the frames in and those skipped."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    health = NodeHealth(HealthLimits(budget_ms=float(p["diagnostics_budget_ms"]),
+                                     stale_s=float(p["diagnostics_stale_s"])))
+    health.info.update({key: str(value) for key, value in info.items()})
+    publisher = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+    name = node.get_fully_qualified_name()
+
+    def publish() -> None:
+        report = health.report()
+        status = DiagnosticStatus(level=bytes([report.level]), name=name, message=report.message,
+                                  hardware_id="roadsense", values=[KeyValue(key=k, value=v) for k, v in report.values])
+        publisher.publish(DiagnosticArray(header=Header(stamp=node.get_clock().now().to_msg()), status=[status]))
+
+    node.create_timer(DIAGNOSTICS_PERIOD_S, publish)
+    node.health = health
+    return health
+
+
+def _health(node: Node) -> NodeHealth | None:
+    return getattr(node, "health", None)
+
+
 def stamp_to_ns(stamp) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
@@ -113,6 +146,8 @@ def guarded(topic: str) -> Callable:
             except Exception as error:  # a bad message must never kill the node
                 count = getattr(self, "_bad_messages", 0) + 1
                 self._bad_messages = count
+                if _health(self) is not None:
+                    _health(self).error(f"{_resolved(self, topic)}: {type(error).__name__}: {error}")
                 self.get_logger().error(
                     f"dropped message on {_resolved(self, topic)} ({type(error).__name__}: {error}); "
                     f"{count} bad message(s) so far")
@@ -126,12 +161,21 @@ def subscribe_camera(node: Node, callback: Callable[[Image], None], follow_frame
     """Subscribe callback(Image) to camera/image_raw: latest-only, or with follow_frames only the frames
     detection_node announces on FRAMES_TAKEN_TOPIC (frame and announcement in either order).
     Returns the FrameGate (its `skipped` counts the frames not taken), or None without following."""
+    def counted(msg: Image) -> None:
+        if _health(node) is not None:
+            _health(node).frame_in()
+        callback(msg)
+
     if not follow_frames:
-        node.create_subscription(Image, "camera/image_raw", callback, LATEST_ONLY)
+        node.create_subscription(Image, "camera/image_raw", counted, LATEST_ONLY)
         return None
     gate = FrameGate()
+    if _health(node) is not None:
+        _health(node).skipped_source = lambda: gate.skipped
 
     def on_image(msg: Image) -> None:
+        if _health(node) is not None:
+            _health(node).frame_in()
         if gate.add_frame(stamp_to_ns(msg.header.stamp), msg) is not None:
             callback(msg)
 

@@ -31,8 +31,17 @@ from std_msgs.msg import Header
 from perception_nodes import classes
 from perception_nodes.core.image_codec import image_to_bgr, numpy_to_image
 from perception_nodes.nodes.common import (
-    FRAMES_TAKEN_TOPIC, LATEST_ONLY, RESULTS, Stopwatch, declare_parameters, ego_mask_source, guarded, run_node,
-    update_ego_mask)
+    FRAMES_TAKEN_TOPIC,
+    LATEST_ONLY,
+    RESULTS,
+    Stopwatch,
+    attach_health,
+    declare_parameters,
+    ego_mask_source,
+    guarded,
+    run_node,
+    update_ego_mask,
+)
 from perception_nodes.params import detection_node as schema
 
 
@@ -43,7 +52,10 @@ class DetectionNode(Node):
         self.ego = ego_mask_source(self, self.p)  # a bad spec stops the node before the weights load
         import torch
 
-        from perception_nodes.detection.detector import model_specs, pipeline_from_params
+        from perception_nodes.detection.detector import (
+            model_specs,
+            pipeline_from_params,
+        )
 
         torch.set_num_threads(self.p["threads"])
         specs = model_specs(self.p)
@@ -57,6 +69,7 @@ class DetectionNode(Node):
             self.smooth_lights = LightSmoother(self.p["hysteresis_frames"])
         self.add_on_set_parameters_callback(self._on_set)
         self.model_name = " + ".join(str(getattr(s.weights, "name", s.weights)).split("/")[-1] for s in specs)
+        attach_health(self, self.p, weights=self.model_name, backend="torch")
         self.pub = self.create_publisher(DetectionArray, "perception/detections", RESULTS)
         self.debug_pub = self.create_publisher(Image, "perception/detections/debug", RESULTS)
         self.taken_pub = self.create_publisher(Header, FRAMES_TAKEN_TOPIC, RESULTS)
@@ -82,6 +95,7 @@ class DetectionNode(Node):
 
     @guarded("camera/image_raw")
     def _on_image(self, msg: Image) -> None:
+        self.health.frame_in()
         with Stopwatch() as sw:
             image = image_to_bgr(msg)
             self.pipeline.check_image(image.shape[:2])  # before the frame is announced to the followers
@@ -95,6 +109,7 @@ class DetectionNode(Node):
         out.detections = [self._to_msg(dets, i) for i in range(len(dets))]
         self.pub.publish(out)
         self.frames += 1
+        self.health.done(sw.ms)
         if self.debug_pub.get_subscription_count() > 0:
             from perception_nodes.detection.draw import draw_detections
 

@@ -26,19 +26,35 @@ import sys
 from typing import Any
 
 import numpy as np
-
+from perception_msgs.msg import (
+    DepthSegmentation,
+    Detection,
+    DetectionArray,
+    LaneArray,
+    ObjectArray,
+    ObjectDistance,
+    Scene,
+    StageLatency,
+)
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo
 
-from perception_msgs.msg import (Detection, DepthSegmentation, DetectionArray, LaneArray, ObjectArray,
-                                 ObjectDistance, Scene, StageLatency)
 from perception_nodes.core.ego_mask import is_auto, parse_ego_mask
 from perception_nodes.core.image_codec import image_to_numpy
 from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
 from perception_nodes.fusion.engine import FusionEngine, fusion_config
 from perception_nodes.fusion.scene import FusedObject, LaneInfo, SceneSummary
-from perception_nodes.nodes.common import (LATEST_ONLY, RESULTS, Stopwatch, declare_parameters, guarded, latency_ms,
-                                           run_node, stamp_to_ns)
+from perception_nodes.nodes.common import (
+    LATEST_ONLY,
+    RESULTS,
+    Stopwatch,
+    attach_health,
+    declare_parameters,
+    guarded,
+    latency_ms,
+    run_node,
+    stamp_to_ns,
+)
 from perception_nodes.params import distance_node as schema
 
 STREAMS = ("detections", "depth_seg", "lanes")
@@ -94,6 +110,7 @@ class DistanceNode(Node):
         self.partial = {"skipped upstream": 0, "timed out": 0}
         self.orphans = 0   # depth / lanes whose detections never came
         self.published = 0
+        attach_health(self, p, method=p["method"])
         self.pub_objects = self.create_publisher(ObjectArray, "perception/objects", RESULTS)
         self.pub_scene = self.create_publisher(Scene, "perception/scene", RESULTS)
         # results of other nodes: a small queue (not latest-only), so one of a pair is not lost while we fuse
@@ -120,6 +137,7 @@ class DistanceNode(Node):
 
     @guarded("perception/detections")
     def on_detections(self, msg: DetectionArray) -> None:
+        self.health.frame_in()
         self._handle(self.matcher.add("detections", stamp_to_ns(msg.header.stamp),
                                       (msg, self._stage("detection", msg))))
 
@@ -166,6 +184,7 @@ class DistanceNode(Node):
             self.depth_timeouts += 1
         out.depth_timeouts_total = self.depth_timeouts
         out.processing_ms = float(sw.ms)
+        self.health.done(sw.ms)
         self.pub_objects.publish(out)
         stages = [s for s in (det_stage, depth_stage, lanes_stage) if s is not None]
         stages.append(StageLatency(stage="fusion", latency_ms=float(latency_ms(self, det_msg.header.stamp)),

@@ -22,21 +22,36 @@ from typing import Any
 
 import cv2
 import numpy as np
-
+from perception_msgs.msg import DepthSegmentation, LaneArray, ObjectArray, Scene
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
-from perception_msgs.msg import DepthSegmentation, LaneArray, ObjectArray, Scene
 from perception_nodes.core.ego_mask import EgoMask
-from perception_nodes.core.image_codec import image_to_bgr, image_to_numpy, numpy_to_image
+from perception_nodes.core.image_codec import (
+    image_to_bgr,
+    image_to_numpy,
+    numpy_to_image,
+)
 from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
 from perception_nodes.fusion.scene import FusedObject, SceneSummary
 from perception_nodes.hud.live import LiveServer, scene_state
 from perception_nodes.hud.render import HudLanes, HudSegmentation, HudStyle, render_hud
-from perception_nodes.nodes.common import (FRAMES_TAKEN_TOPIC, LATEST_ONLY, RESULTS, Stopwatch, declare_parameters,
-                                           ego_mask_source, guarded, run_node, stamp_to_ns, update_ego_mask)
+from perception_nodes.nodes.common import (
+    FRAMES_TAKEN_TOPIC,
+    LATEST_ONLY,
+    RESULTS,
+    Stopwatch,
+    attach_health,
+    declare_parameters,
+    ego_mask_source,
+    guarded,
+    run_node,
+    stamp_to_ns,
+    update_ego_mask,
+)
 from perception_nodes.params import gui_node as schema
+
 TOPICS = {"objects": ("perception/objects", ObjectArray), "lanes": ("perception/lanes", LaneArray),
           "depth_seg": ("perception/depth_seg", DepthSegmentation), "scene": ("perception/scene", Scene)}
 
@@ -108,6 +123,7 @@ class GuiNode(Node):
             self.live = LiveServer(int(p["live_port"]), str(p["live_host"]), int(p["live_max_clients"]),
                                    int(p["jpeg_quality"]))
             self.live.start()
+        attach_health(self, p, video=self.video_path or "off", live_page=self.live.url if self.live else "off")
         self.pub = self.create_publisher(Image, "perception/hud/image", RESULTS)
         self.create_subscription(Image, "camera/image_raw", self.on_image, LATEST_ONLY)
         self.create_subscription(Header, FRAMES_TAKEN_TOPIC, self.on_taken, RESULTS)
@@ -128,6 +144,7 @@ class GuiNode(Node):
 
     @guarded("camera/image_raw")
     def on_image(self, msg: Image) -> None:
+        self.health.frame_in()
         frame = image_to_bgr(msg)  # decode now: a bad image is dropped here, not at render time
         self._handle(self.matcher.add("image", stamp_to_ns(msg.header.stamp), (msg.header, frame)))
 
@@ -145,6 +162,7 @@ class GuiNode(Node):
                 continue
             if frame.untaken and not self.draw_untaken:
                 self.counts["untaken"] += 1
+                self.health.skip()
                 continue
             try:
                 self._render(frame)
@@ -176,6 +194,7 @@ class GuiNode(Node):
                 ego_outline=ego.pixel_polygon(image.shape[1], image.shape[0]) if ego is not None else None)
         self.counts["rendered"] += 1
         self.counts["partial"] += int(bool(frame.missing))
+        self.health.done(sw.ms)
         # video and live page before the topic: a HUD seen on the topic is in the MP4 too (a Ctrl-C that
         # raised KeyboardInterrupt between publishing and writing left the last published frame out)
         self._write_video(hud)

@@ -21,16 +21,29 @@ import math
 import sys
 
 import numpy as np
-
-from rclpy.node import Node
 from geometry_msgs.msg import Point32
+from perception_msgs.msg import DepthSegmentation, Lane, LaneArray
+from rclpy.node import Node
 from sensor_msgs.msg import Image
 
-from perception_msgs.msg import DepthSegmentation, Lane, LaneArray
-from perception_nodes.core.image_codec import image_to_bgr, image_to_numpy, numpy_to_image
+from perception_nodes.core.image_codec import (
+    image_to_bgr,
+    image_to_numpy,
+    numpy_to_image,
+)
 from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
-from perception_nodes.nodes.common import (RESULTS, declare_parameters, ego_mask_source, followed_summary, guarded,
-                                           run_node, stamp_to_ns, subscribe_camera, update_ego_mask)
+from perception_nodes.nodes.common import (
+    RESULTS,
+    attach_health,
+    declare_parameters,
+    ego_mask_source,
+    followed_summary,
+    guarded,
+    run_node,
+    stamp_to_ns,
+    subscribe_camera,
+    update_ego_mask,
+)
 from perception_nodes.params import lane_node as schema
 
 
@@ -54,6 +67,7 @@ class LaneNode(Node):
         self.matcher = StampMatcher(streams, required=streams if p["dynamic_roi"] else ("image",),
                                     timeout_s=float(p["roi_timeout_s"]), max_pending=int(p["max_pending"]),
                                     anchor="image", in_order=True)
+        attach_health(self, p, weights=p["weights"] or DEFAULT_WEIGHTS, backend="torch")
         self.pub = self.create_publisher(LaneArray, "perception/lanes", RESULTS)
         self.pub_debug = self.create_publisher(Image, "perception/lanes/debug", RESULTS)
         self.gate = subscribe_camera(self, self.on_image, bool(p["follow_frames"]))
@@ -100,6 +114,7 @@ class LaneNode(Node):
                 self._process(msg, bgr, frame.items.get("seg"))
             except Exception as error:  # e.g. a 1x1 image: log, keep running
                 self._bad_messages = getattr(self, "_bad_messages", 0) + 1
+                self.health.error(f"frame {frame.stamp_ns}: {type(error).__name__}: {error}")
                 self.get_logger().error(f"dropped frame {frame.stamp_ns} ({type(error).__name__}: {error}); "
                                         f"{self._bad_messages} bad message(s) so far")
 
@@ -118,6 +133,7 @@ class LaneNode(Node):
         out.ego_offset = float(result.ego.offset) if math.isfinite(result.ego.offset) else math.nan
         out.processing_ms = float(result.timings_ms["total_ms"])
         self.pub.publish(out)
+        self.health.done(out.processing_ms)
         self.frames["dynamic" if result.roi.dynamic else "static"] += 1
         if self.pub_debug.get_subscription_count() > 0:  # drawing + encoding costs ms: only for a viewer
             from perception_nodes.lanes.draw import draw_lanes

@@ -21,7 +21,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from perception_nodes.bag import BagError, BagWriter, ros_class
-from perception_nodes.nodes.common import Param, declare_parameters, deferred_stop, run_node
+from perception_nodes.nodes.common import (
+    Param,
+    declare_parameters,
+    deferred_stop,
+    run_node,
+)
 
 PARAMS = [
     Param("topics", "topics to record; types are discovered from the graph"),

@@ -14,16 +14,22 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
-from rclpy.node import Node
 from geometry_msgs.msg import Point32, Polygon
+from perception_msgs.msg import DepthSegmentation
+from rclpy.node import Node
 from sensor_msgs.msg import Image
 
-from perception_msgs.msg import DepthSegmentation
 from perception_nodes.core.image_codec import image_to_bgr, numpy_to_image
 from perception_nodes.models.weights_file import for_parameter
-from perception_nodes.nodes.common import (RESULTS, declare_parameters, followed_summary, guarded, run_node,
-                                           subscribe_camera)
+from perception_nodes.nodes.common import (
+    RESULTS,
+    attach_health,
+    declare_parameters,
+    followed_summary,
+    guarded,
+    run_node,
+    subscribe_camera,
+)
 from perception_nodes.params import sgdepth_node as schema
 
 
@@ -37,13 +43,18 @@ class SgdepthNode(Node):
         p = declare_parameters(self, "sgdepth_node", schema.PARAMS, live=schema.LIVE)
         import torch  # heavy imports after the parameters are known to be valid
 
-        from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
+        from perception_nodes.depth.pipeline import (
+            DEFAULT_WEIGHTS,
+            DepthSegPipeline,
+            pipeline_config,
+        )
 
         torch.set_num_threads(int(p["threads"]))
         weights = Path(p["weights"]) if p["weights"] else DEFAULT_WEIGHTS
         cfg = pipeline_config(p)
         with for_parameter("weights", weights, "an SGDepth checkpoint: a roadsense bundle or the published model.pth"):
             self.pipeline = DepthSegPipeline.from_weights(weights, cfg)  # raises naming the file
+        attach_health(self, p, weights=weights, backend="torch")
         self.pub = self.create_publisher(DepthSegmentation, "perception/depth_seg", RESULTS)
         self.pub_depth = self.create_publisher(Image, "perception/depth", RESULTS)
         self.pub_seg = self.create_publisher(Image, "perception/segmentation", RESULTS)
@@ -69,6 +80,7 @@ class SgdepthNode(Node):
         out.processing_ms = float(result.processing_ms)
         self.pub.publish(out)
         self.frames += 1
+        self.health.done(out.processing_ms)
         self._publish_viewers(msg, bgr, result, out)
 
     def _publish_viewers(self, msg: Image, bgr: np.ndarray, result, out: DepthSegmentation) -> None:

@@ -1,7 +1,13 @@
 """detection_node's parameters (defaults: config/detection_node.yaml; the core from them:
 detection.detector.pipeline_from_params). The thresholds (not read_only) apply when set at run time."""
 from perception_nodes import classes
-from perception_nodes.params.schema import EGO_MASK_FRAMES_PARAM, EGO_MASK_PARAM, THREADS_PARAM, Param
+from perception_nodes.params.schema import (
+    DIAGNOSTICS_PARAMS,
+    EGO_MASK_FRAMES_PARAM,
+    EGO_MASK_PARAM,
+    THREADS_PARAM,
+    Param,
+)
 
 LIVE = True
 
@@ -73,4 +79,5 @@ PARAMS = [
           "reports its first reading); 1 = off", 1, 100, read_only=True, type=int),
     EGO_MASK_PARAM,
     EGO_MASK_FRAMES_PARAM,
+    *DIAGNOSTICS_PARAMS,
 ]

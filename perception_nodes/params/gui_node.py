@@ -1,5 +1,10 @@
 """gui_node's parameters (defaults: config/gui_node.yaml)."""
-from perception_nodes.params.schema import EGO_MASK_FRAMES_PARAM, EGO_MASK_PARAM, Param
+from perception_nodes.params.schema import (
+    DIAGNOSTICS_PARAMS,
+    EGO_MASK_FRAMES_PARAM,
+    EGO_MASK_PARAM,
+    Param,
+)
 
 LIVE = False
 PARAMS = [
@@ -24,4 +29,5 @@ PARAMS = [
           read_only=True, type=float),
     EGO_MASK_PARAM,
     EGO_MASK_FRAMES_PARAM,
+    *DIAGNOSTICS_PARAMS,
 ]

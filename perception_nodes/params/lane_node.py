@@ -1,7 +1,13 @@
 """lane_node's parameters (defaults: config/lane_node.yaml; the core's configuration from them:
 lanes.pipeline.lane_config). The post-processing ones (not read_only) apply when set at run time."""
-from perception_nodes.params.schema import (EGO_MASK_FRAMES_PARAM, EGO_MASK_PARAM, FOLLOW_FRAMES_PARAM, THREADS_PARAM,
-                                            Param)
+from perception_nodes.params.schema import (
+                                            DIAGNOSTICS_PARAMS,
+                                            EGO_MASK_FRAMES_PARAM,
+                                            EGO_MASK_PARAM,
+                                            FOLLOW_FRAMES_PARAM,
+                                            THREADS_PARAM,
+                                            Param,
+)
 
 LIVE = True
 PARAMS = [
@@ -39,4 +45,5 @@ PARAMS = [
     THREADS_PARAM,
     EGO_MASK_PARAM,
     EGO_MASK_FRAMES_PARAM,
+    *DIAGNOSTICS_PARAMS,
 ]

@@ -38,9 +38,9 @@ SHOWN = {
                       "fcw_ttc_s", "lane_departure_offset", "pedestrian_warn_m"),
     "gui_node": ("video_path", "live_port", "sync_timeout_s", "draw_untaken", "safe_zone_m"),
     "bag_player": ("bag", "topic", "rate", "wait_for", "loop", "start_offset_s", "publish_clock"),
-    "recorder": ("topics", "output", "storage"),
+    "recorder": ("topics", "output", "storage", "compression", "max_bag_size", "max_bag_duration"),
     # shared by several nodes: one row naming them all
-    "": ("ego_mask", "ego_mask_frames"),
+    "": ("ego_mask", "ego_mask_frames", "diagnostics_budget_ms", "diagnostics_stale_s"),
 }
 
 

@@ -116,4 +116,10 @@ FOLLOW_FRAMES_PARAM = Param("follow_frames", "process only the frames detection_
                             "perception/frames_taken (every result of the graph then exists for the same frames)",
                             read_only=True, type=bool)
 THREADS_PARAM = Param("threads", "torch CPU threads", 1, 64, read_only=True, type=int)
+DIAGNOSTICS_PARAMS = [
+    Param("diagnostics_budget_ms", "processing time a frame may take, judged on /diagnostics: p50 over it WARN, "
+                                   "over 2x ERROR; 0 = no budget", 0.0, 1e6, read_only=True, type=float),
+    Param("diagnostics_stale_s", "/diagnostics: STALE when no input came for this long after the first [s]",
+          0.1, 3600.0, read_only=True, type=float),
+]
 

@@ -1,6 +1,11 @@
 """sgdepth_node's parameters (defaults: config/sgdepth_node.yaml; the core's configuration from them:
 depth.pipeline.pipeline_config)."""
-from perception_nodes.params.schema import FOLLOW_FRAMES_PARAM, THREADS_PARAM, Param
+from perception_nodes.params.schema import (
+    DIAGNOSTICS_PARAMS,
+    FOLLOW_FRAMES_PARAM,
+    THREADS_PARAM,
+    Param,
+)
 
 LIVE = False
 PARAMS = [
@@ -36,4 +41,5 @@ PARAMS = [
                           "compute)", read_only=True, type=bool),
     FOLLOW_FRAMES_PARAM,
     THREADS_PARAM,
+    *DIAGNOSTICS_PARAMS,
 ]
