@@ -90,9 +90,10 @@ def test_a_node_reports_its_health_on_diagnostics(probe, ros_graph) -> None:
     from test_fusion_nodes import detections, distance_graph
 
     def statuses_of(budget_ms: float) -> list:
-        reports = probe.subscribe("/diagnostics", DiagnosticArray,
-                                  transform=lambda a: [(s.name, s.level[0], s.message, {v.key: v.value for v in s.values})
-                                                       for s in a.status])
+        def summary(array: DiagnosticArray) -> list:
+            return [(s.name, s.level[0], s.message, {v.key: v.value for v in s.values}) for s in array.status]
+
+        reports = probe.subscribe("/diagnostics", DiagnosticArray, transform=summary)
         det = probe.publisher("/perception/detections", DetectionArray)
         launcher = ros_graph(distance_graph(use_lanes=False, sync_timeout_s=0.05, diagnostics_budget_ms=budget_ms))
         assert launcher.wait_for_log("distance", "fusing with", timeout=30), launcher.logs("distance")
