@@ -136,7 +136,8 @@ def _wait_for_player(launcher: Any, progress: Progress, frames: int, timeout_s: 
         now = time.monotonic()
         if duration_s and progress.scenes and now - started >= duration_s + progress.first_scene_s:
             return ""
-        text = (f"  {progress.scenes}/{frames} frames through the graph, {now - started:.0f} s, "
+        done = f"{progress.scenes}" if duration_s else f"{progress.scenes}/{frames}"  # a looping replay has no end
+        text = (f"  {done} frames through the graph, {now - started:.0f} s, "
                 f"latest end-to-end latency {progress.latest_ms:.0f} ms" if progress.scenes else
                 f"  starting the nodes (loading the networks), {now - started:.0f} s")
         if tty:  # one updating line on a terminal, a line every 10 s in a log
