@@ -329,8 +329,14 @@ def run_graph(args: argparse.Namespace) -> int:
                      duration_s=args.duration, recorder=_recorder_overrides(args))
     _print_run(summary, f"perception run: {Path(args.bag).name}")
     write_json(out / "summary.json", summary)
+    return exit_status("perception run", summary, out)
+
+
+def exit_status(label: str, summary: dict[str, Any], out: Path) -> int:
+    """A graph command's exit status: 1, saying what went wrong and where the node logs are, when
+    summary["problem"] says something; else 0."""
     if summary["problem"]:
-        print(f"perception run: {summary['problem']}; see {out / 'graph.log'}", file=sys.stderr)
+        print(f"{label}: {summary['problem']}; see {out / 'graph.log'}", file=sys.stderr)
         return 1
     return 0
 

@@ -125,6 +125,7 @@ def print_live(summary: dict[str, Any], title: str) -> None:
 
 
 def cmd_live(args: argparse.Namespace) -> int:
+    from perception_nodes.commands.graph import exit_status
     from perception_nodes.report import write_json
 
     camera = {"source": args.source, "rate": float(args.rate), "loop": bool(args.loop)}
@@ -135,10 +136,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     if summary["topics"]:
         print_live(summary, f"perception live: {args.source}")
     write_json(out / "summary.json", summary)
-    if summary["problem"]:
-        print(f"perception live: {summary['problem']}; see {out / 'graph.log'}", file=sys.stderr)
-        return 1
-    return 0
+    return exit_status("perception live", summary, out)
 
 
 def recorded_rate_hz(bag: Path, topic: str = "") -> float:
@@ -156,7 +154,7 @@ def recorded_rate_hz(bag: Path, topic: str = "") -> float:
 
 def cmd_bench_live(args: argparse.Namespace) -> int:
     from perception_nodes.bag.results import topic_figures
-    from perception_nodes.commands.graph import replay
+    from perception_nodes.commands.graph import exit_status, replay
     from perception_nodes.report import write_json
 
     bag = Path(args.bag).expanduser().resolve()
@@ -171,10 +169,7 @@ def cmd_bench_live(args: argparse.Namespace) -> int:
         print_live(summary, f"perception bench live: {args.rate:g} Hz")
         summary["targets"] = live_targets(summary)
     write_json(args.json, summary)
-    if summary["problem"]:
-        print(f"perception bench live: {summary['problem']}; see {out / 'graph.log'}", file=sys.stderr)
-        return 1
-    return 0
+    return exit_status("perception bench live", summary, out)
 
 
 def register(groups: dict[str, argparse._SubParsersAction]) -> None:

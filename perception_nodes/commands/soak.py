@@ -103,18 +103,14 @@ def soak(bag: Path, out: Path, minutes: float, graph: str = "full.yaml", rate: f
 
 
 def bench_soak(args: argparse.Namespace) -> int:
-    import sys
-
+    from perception_nodes.commands.graph import exit_status
     from perception_nodes.report import write_json
 
     out = Path(args.out).expanduser().resolve()
     summary = soak(Path(args.bag), out, args.minutes, args.graph, args.rate)
     _print_soak(summary, summary["rss"], args.minutes)
     write_json(args.json, summary)
-    if summary["problem"]:
-        print(f"perception bench soak: {summary['problem']}; see {out / 'graph.log'}", file=sys.stderr)
-        return 1
-    return 0
+    return exit_status("perception bench soak", summary, out)
 
 
 def register(groups: dict[str, argparse._SubParsersAction]) -> None:
