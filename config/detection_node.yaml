@@ -26,6 +26,8 @@ detection_node:
     far_zoom_max_height: 30.0 # far-zoom boxes this tall or taller [px] are dropped
     far_zoom_classes: [pedestrian]
     threads: 2                # torch CPU threads
+    backend: torch            # torch | onnxruntime | openvino | auto (inference/ back-ends)
+    device: cpu               # cpu | cuda | auto
     light_classifier: true    # colour of traffic lights by the RegNetY classifier
     light_weights: ""         # "" = bundled perception_nodes/weights/regnety_lights.pt
     sign_classifier: true     # second stage: sign type from the full-resolution crop

@@ -2,6 +2,7 @@
 detection.detector.pipeline_from_params). The thresholds (not read_only) apply when set at run time."""
 from perception_nodes import classes
 from perception_nodes.params.schema import (
+    BACKEND_PARAMS,
     DIAGNOSTICS_PARAMS,
     EGO_MASK_FRAMES_PARAM,
     EGO_MASK_PARAM,
@@ -68,6 +69,7 @@ PARAMS = [
           1.0, 4096.0, read_only=True, type=float),
     Param("far_zoom_classes", "classes the far zoom reports", read_only=True, type=list[str]),
     THREADS_PARAM,
+    *BACKEND_PARAMS,
     Param("light_classifier", "classify the colour of traffic lights (RegNetY); off: LIGHT_UNKNOWN",
           read_only=True, type=bool),
     Param("light_weights", "weights of the light classifier; '' = bundled", read_only=True, type=str),

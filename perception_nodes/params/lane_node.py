@@ -1,12 +1,13 @@
 """lane_node's parameters (defaults: config/lane_node.yaml; the core's configuration from them:
 lanes.pipeline.lane_config). The post-processing ones (not read_only) apply when set at run time."""
 from perception_nodes.params.schema import (
-                                            DIAGNOSTICS_PARAMS,
-                                            EGO_MASK_FRAMES_PARAM,
-                                            EGO_MASK_PARAM,
-                                            FOLLOW_FRAMES_PARAM,
-                                            THREADS_PARAM,
-                                            Param,
+    BACKEND_PARAMS,
+    DIAGNOSTICS_PARAMS,
+    EGO_MASK_FRAMES_PARAM,
+    EGO_MASK_PARAM,
+    FOLLOW_FRAMES_PARAM,
+    THREADS_PARAM,
+    Param,
 )
 
 LIVE = True
@@ -43,6 +44,7 @@ PARAMS = [
     Param("max_pending", "frames waiting for their segmentation at most", 1, 1000, read_only=True, type=int),
     FOLLOW_FRAMES_PARAM,
     THREADS_PARAM,
+    *BACKEND_PARAMS,
     EGO_MASK_PARAM,
     EGO_MASK_FRAMES_PARAM,
     *DIAGNOSTICS_PARAMS,

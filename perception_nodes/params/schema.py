@@ -115,7 +115,17 @@ EGO_MASK_FRAMES_PARAM = Param("ego_mask_frames", "ego_mask auto: frames the esti
 FOLLOW_FRAMES_PARAM = Param("follow_frames", "process only the frames detection_node announces on "
                             "perception/frames_taken (every result of the graph then exists for the same frames)",
                             read_only=True, type=bool)
-THREADS_PARAM = Param("threads", "torch CPU threads", 1, 64, read_only=True, type=int)
+THREADS_PARAM = Param("threads", "CPU threads of the networks (torch, ONNX Runtime, OpenVINO)", 1, 64,
+                      read_only=True, type=int)
+# How the networks run (perception_nodes.inference): every network node declares these.
+BACKEND_PARAMS = [
+    Param("backend", "inference back-end of the networks: torch | onnxruntime | openvino (exported to ONNX on "
+                     "first use, cached by weights hash, input size and version) | auto (the fastest installed one, "
+                     "measured once per network and input size and recorded beside the cache)",
+          read_only=True, type=str, choices=("torch", "onnxruntime", "openvino", "auto")),
+    Param("device", "cpu | cuda (torch on the GPU, ONNX Runtime's CUDA provider) | auto (cuda where available)",
+          read_only=True, type=str, choices=("cpu", "cuda", "auto")),
+]
 DIAGNOSTICS_PARAMS = [
     Param("diagnostics_budget_ms", "processing time a frame may take, judged on /diagnostics: p50 over it WARN, "
                                    "over 2x ERROR; 0 = no budget", 0.0, 1e6, read_only=True, type=float),

@@ -1,6 +1,7 @@
 """sgdepth_node's parameters (defaults: config/sgdepth_node.yaml; the core's configuration from them:
 depth.pipeline.pipeline_config)."""
 from perception_nodes.params.schema import (
+    BACKEND_PARAMS,
     DIAGNOSTICS_PARAMS,
     FOLLOW_FRAMES_PARAM,
     THREADS_PARAM,
@@ -41,5 +42,6 @@ PARAMS = [
                           "compute)", read_only=True, type=bool),
     FOLLOW_FRAMES_PARAM,
     THREADS_PARAM,
+    *BACKEND_PARAMS,
     *DIAGNOSTICS_PARAMS,
 ]
