@@ -1,6 +1,7 @@
 """Where the project's files live, in a source checkout and in an installed package."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -33,3 +34,9 @@ def shared_dir() -> Path:
 
 def bags_dir() -> Path:
     return REPO_DIR / "bags"
+
+
+def cache_dir() -> Path:
+    """Where exported networks and back-end measurements are kept: $ROADSENSE_CACHE, else
+    ~/.cache/roadsense (never the package: an installed one may be read-only)."""
+    return Path(os.environ.get("ROADSENSE_CACHE") or Path.home() / ".cache" / "roadsense")

@@ -10,6 +10,7 @@ from typing import Any
 
 from perception_nodes.commands.datasets import add_dataset_argument
 from perception_nodes.commands.weights_check import add_reference_arguments
+from perception_nodes.inference.compare import add_backends_flag
 from perception_nodes.params.flags import add_param_flags
 
 DEFAULT_TEST_SEED = 2_000_000
@@ -49,6 +50,7 @@ def register(groups: dict[str, Any]) -> None:
     be.add_argument("--threads", type=int, default=2)
     be.add_argument("--input-size", default="", help="WxH network input (default: the size stored with the weights)")
     be.add_argument("--json", default=None, metavar="FILE")
+    add_backends_flag(be)
     be.set_defaults(func=cmd_bench)
 
     _register_check(groups["weights check"])
@@ -176,12 +178,13 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    import numpy as np
     import torch
 
     from perception_nodes import report
     from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
     from perception_nodes.depth.preprocess import preprocess
+    from perception_nodes.inference.compare import alternated, medians, side_by_side
+    from perception_nodes.inference.names import installed_backends
     from perception_nodes.models.fold_bn import describe_gain, inference_gain
     from perception_nodes.models.sgdepth import load_sgdepth
     from perception_nodes.params import load_defaults
@@ -189,32 +192,35 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     size = tuple(int(v) for v in args.input_size.lower().split("x")) if args.input_size else (0, 0)
-    defaults = load_defaults("sgdepth_node")
-    rows, figures = [], {"threads": args.threads, "input": "1280x720"}
+    defaults = {**load_defaults("sgdepth_node"), "threads": args.threads}
     images = [render_scene(DEFAULT_TEST_SEED + i, camera=CameraModel()).image for i in range(4)]
-    for method in ("fixed", "ground_plane"):
-        pipeline = DepthSegPipeline.from_weights(args.weights or DEFAULT_WEIGHTS,
-                                                 pipeline_config(defaults, input_size=size, scale_method=method))
-        for image in images[:2]:  # warm-up
-            pipeline(image)
-        total, net, post = [], [], []
-        for i in range(args.frames):
-            result = pipeline(images[i % len(images)])
-            total.append(result.processing_ms)
-            net.append(result.timings_ms["network_ms"])
-            post.append(result.timings_ms["post_ms"])
-        ms = float(np.median(total))
-        figures[method] = {"total_ms": ms, "fps": 1000 / ms, "network_ms": float(np.median(net)),
-                           "post_ms": float(np.median(post))}
-        rows.append([f"sgdepth ({method} scale)", float(np.median(net)), float(np.median(post)), ms, 1000 / ms])
+    runs, pipeline = {}, None
+    for backend in args.backends or installed_backends():
+        for method in ("fixed", "ground_plane"):
+            pipeline = DepthSegPipeline.from_weights(args.weights or DEFAULT_WEIGHTS, pipeline_config(
+                {**defaults, "backend": backend}, input_size=size, scale_method=method))
+
+            def one(i: int, pipeline: DepthSegPipeline = pipeline) -> dict[str, float]:
+                result = pipeline(images[i % len(images)])
+                return {"network": result.timings_ms["network_ms"], "post": result.timings_ms["post_ms"],
+                        "total": result.processing_ms}
+            runs[f"{backend} {method}"] = one
+    timings = alternated(runs, args.frames)
     size = pipeline.input_size
-    figures["network_input"] = f"{size[0]}x{size[1]}"
+    figures = {"threads": args.threads, "input": "1280x720", "network_input": f"{size[0]}x{size[1]}",
+               "frames": args.frames, "backends": medians(timings)}
+    first = (args.backends or installed_backends())[0]
+    for method in ("fixed", "ground_plane"):  # the first back-end's at the top level
+        ms = figures["backends"][f"{first} {method}"]
+        figures[method] = {"total_ms": ms["total"], "fps": 1000 / ms["total"], "network_ms": ms["network"],
+                           "post_ms": ms["post"]}
+    columns, rows = side_by_side(timings, ("network", "post", "total"), "total")
     report.print_table(f"SGDepth module, 1280x720 input, network {figures['network_input']}, {args.threads} thread(s), "
-                       f"median of {args.frames} frames",
-                       ["module", "pre+net ms", "post ms", "total ms", "FPS"], rows)
+                       f"median of {args.frames} frames, back-ends (and scale methods) alternated frame by frame",
+                       columns, rows)
     unfolded, _ = load_sgdepth(args.weights or DEFAULT_WEIGHTS)
     figures["inference_gain"] = inference_gain(unfolded, preprocess(images[0], size))
-    print(describe_gain(figures["inference_gain"]))
+    print(f"on torch: {describe_gain(figures['inference_gain'])}")
     report.write_json(args.json, figures)
     return 0
 

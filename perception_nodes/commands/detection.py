@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 from perception_nodes import classes
 from perception_nodes.commands.datasets import add_dataset_argument
 from perception_nodes.commands.weights_check import add_reference_arguments
+from perception_nodes.inference.compare import add_backends_flag
 from perception_nodes.params.flags import add_param_flags
 
 DEFAULT_FRAMES = 200
@@ -61,6 +63,7 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     be.add_argument("--frames", type=int, default=30)
     be.add_argument("--seed", type=int, default=None)
     be.add_argument("--json", default=None)
+    add_backends_flag(be)
     _add_pipeline_args(be)
     be.set_defaults(func=cmd_bench)
     bt = groups["bench"].add_parser(
@@ -272,40 +275,45 @@ def cmd_train_refiner(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    import time
-
-    import numpy as np
-
     from perception_nodes import report
     from perception_nodes.detection.detector import load_yolov5, model_specs
+    from perception_nodes.inference.names import installed_backends
+    from perception_nodes.inference.compare import alternated, medians, side_by_side
     from perception_nodes.models.fold_bn import describe_gain, inference_gain
     from perception_nodes.synth import DEFAULT_TEST_SEED, CameraModel, render_scene
 
-    pipeline, p = build_from_args(args)
     seed = DEFAULT_TEST_SEED if args.seed is None else args.seed
     images = [render_scene(seed + k, camera=CameraModel()).image for k in range(min(args.frames, 10))]
-    for image in images[:2]:  # warm-up
-        pipeline(image)
-    totals, parts = [], {"pre": [], "net": [], "post": [], "refiners": [], "signs": [], "lights": []}
-    for k in range(args.frames):
-        t0 = time.perf_counter()
-        dets = pipeline(images[k % len(images)])
-        totals.append((time.perf_counter() - t0) * 1e3)
-        for key in parts:
-            parts[key].append(dets.timings_ms.get(key, 0.0))
-    ms = float(np.median(totals))
+    pipelines = {}
+    for backend in args.backends or installed_backends():
+        args.backend = backend
+        pipelines[backend], p = build_from_args(args)
+
+    def run(pipeline):  # noqa: ANN001, ANN202
+        def one(i: int) -> dict[str, float]:
+            t0 = time.perf_counter()
+            dets = pipeline(images[i % len(images)])
+            return {**dets.timings_ms, "total": (time.perf_counter() - t0) * 1e3}
+        return one
+
+    timings = alternated({b: run(pl) for b, pl in pipelines.items()}, args.frames)
+    stages = ("pre", "net", "post", "refiners", "signs", "lights", "total")
+    columns, rows = side_by_side(timings, stages, "total")
+    first = next(iter(pipelines.values()))
     figures = {"frames": args.frames, "input": f"{images[0].shape[1]}x{images[0].shape[0]}",
-               "network_input": _sizes(pipeline), "threads": p["threads"],
-               "median_ms": ms, "fps": 1000.0 / ms, **{f"{k}_ms": float(np.median(v)) for k, v in parts.items()},
-               "light_classifier": pipeline.light_classifier is not None,
-               "sign_classifier": pipeline.sign_classifier is not None,
-               "refiners": sorted(pipeline.refiners)}
-    rows = [[k, figures[f"{k}_ms"]] for k in parts] + [["total", ms], ["FPS", figures["fps"]]]
+               "network_input": _sizes(first), "threads": p["threads"], "backends": medians(timings),
+               "runner": {b: pl.detectors[0].runner.backend for b, pl in pipelines.items()},
+               # the first back-end's figures at the top level, as before there were several
+               **{f"{k}_ms": v for k, v in medians(timings)[next(iter(pipelines))].items()},
+               "fps": 1000.0 / medians(timings)[next(iter(pipelines))]["total"],
+               "light_classifier": first.light_classifier is not None,
+               "sign_classifier": first.sign_classifier is not None, "refiners": sorted(first.refiners)}
     report.print_table(f"detection module at {figures['input']} ({figures['network_input']} network input, "
-                       f"{p['threads']} threads)", ["stage", "median ms"], rows)
+                       f"{p['threads']} threads, median of {args.frames} frames, back-ends alternated frame by "
+                       "frame)", columns, rows)
     unfolded, _ = load_yolov5(model_specs(p)[0].weights)
-    figures["inference_gain"] = inference_gain(unfolded, pipeline.detectors[0].preprocess(images[0])[0])
-    print(f"full-resolution pass: {describe_gain(figures['inference_gain'])}")
+    figures["inference_gain"] = inference_gain(unfolded, first.detectors[0].preprocess(images[0])[0])
+    print(f"full-resolution pass on torch: {describe_gain(figures['inference_gain'])}")
     report.write_json(args.json, figures)
     return 0
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from perception_nodes.commands.datasets import add_dataset_argument
 from perception_nodes.commands.weights_check import add_reference_arguments
+from perception_nodes.inference.compare import add_backends_flag
 from perception_nodes.params.flags import add_param_flags
 
 
@@ -27,6 +28,7 @@ def register(groups: dict) -> None:
         "lane", help="lane module FPS at 1280x720: pre-processing + PINet + post-processing (ROI, ego lane)")
     bench.add_argument("--frames", type=int, default=30)
     bench.add_argument("--warmup", type=int, default=3)
+    add_backends_flag(bench)
     add_param_flags(bench, "lane_node", ("weights", "n_blocks", "threads"), notes={
         "threads": "this machine has 2 shared cores; with 2 threads on a busy machine set OMP_WAIT_POLICY=PASSIVE, "
                    "or OpenMP spin-waiting costs ~7x"})
@@ -173,30 +175,29 @@ def _bench_frames(seed: int, n: int) -> list:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    import numpy as np
     import torch
 
     from perception_nodes import report
+    from perception_nodes.inference.compare import alternated, medians, side_by_side
+    from perception_nodes.inference.names import installed_backends
     from perception_nodes.lanes.pipeline import lane_detector
     from perception_nodes.params.flags import defaults_with_flags
 
     p = defaults_with_flags("lane_node", args)
     torch.set_num_threads(p["threads"])
-    detector = lane_detector(p)
     frames = _bench_frames(args.seed, min(args.frames, 10))
-    for i in range(args.warmup):
-        detector.detect(*frames[i % len(frames)])
-    timings = [detector.detect(*frames[i % len(frames)]).timings_ms for i in range(args.frames)]
+    detectors = {b: lane_detector({**p, "backend": b}) for b in args.backends or installed_backends()}
+    runs = {b: (lambda i, d=d: d.detect(*frames[i % len(frames)]).timings_ms) for b, d in detectors.items()}
+    timings = alternated(runs, args.frames, args.warmup)
     stages = ("pre_ms", "model_ms", "post_ms", "total_ms")
-    means = {k: float(np.mean([t[k] for t in timings])) for k in stages}
+    detector = next(iter(detectors.values()))
     h, w = detector.input_hw
     title = (f"lane module (PINet {detector.model.n_blocks} block(s), width {detector.model.width}, input {w}x{h}) "
-             f"at 1280x720, {p['threads']} thread(s), {args.frames} frames")
-    rows = [[name, means[k]] for name, k in zip(("pre-processing", "model", "post-processing (ROI, ego lane)",
-                                                 "module"), stages)]
-    rows.append(["module FPS", 1000.0 / means["total_ms"]])
-    report.print_table(title, ["stage", "mean ms"], rows)
-    report.write_json(args.json, {"lane_" + k: v for k, v in means.items()} |
-                      {"lane_fps": 1000.0 / means["total_ms"], "threads": p["threads"], "frames": args.frames,
-                       "n_blocks": detector.model.n_blocks, "input_hw": [h, w]})
+             f"at 1280x720, {p['threads']} thread(s), median of {args.frames} frames, back-ends alternated")
+    columns, rows = side_by_side(timings, stages, "total_ms")
+    names = {"pre_ms": "pre-processing", "model_ms": "model", "post_ms": "post-processing (ROI, ego lane)",
+             "total_ms": "module"}
+    report.print_table(title, columns, [[names.get(r[0], r[0])] + r[1:] for r in rows])
+    report.write_json(args.json, {"backends": medians(timings), "threads": p["threads"], "frames": args.frames,
+                                  "n_blocks": detector.model.n_blocks, "input_hw": [h, w]})
     return 0

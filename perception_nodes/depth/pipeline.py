@@ -20,6 +20,7 @@ from perception_nodes.depth.preprocess import (DEFAULT_INPUT_SIZE, PUBLISHED_INP
 from perception_nodes.depth.scale import GroundPlaneScaler, Intrinsics, disp_to_depth
 from perception_nodes.classes import ROAD, SIDEWALK
 from perception_nodes.depth.segpost import SegPostConfig, SegPostResult, clean_road_mask, postprocess_segmentation
+from perception_nodes.inference.backends import Backend, network_runner
 from perception_nodes.models.fold_bn import prepare_for_inference
 from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig, load_sgdepth
 from perception_nodes.paths import WEIGHTS_DIR
@@ -46,6 +47,7 @@ class PipelineConfig:
     sidewalk_min_area: float = SegPostConfig.min_area_frac  # sidewalk regions under this share of the image are dropped
     sidewalk_min_solidity: float = SegPostConfig.min_solidity  # below it a region keeps its contour, not its hull
     flip_average: bool = False         # average the outputs of the frame and its mirror image (2x compute)
+    backend: Backend = Backend()       # how the network runs (inference.Backend)
 
 
 def pipeline_config(p: dict[str, Any], **overrides: Any) -> PipelineConfig:
@@ -56,7 +58,8 @@ def pipeline_config(p: dict[str, Any], **overrides: Any) -> PipelineConfig:
                          cx=float(p["cx"]), cy=float(p["cy"]), hfov_deg=float(p["hfov_deg"]),
                          mask_width=int(p["mask_width"]), sidewalk_bias=float(p["sidewalk_bias"]),
                          sidewalk_min_area=float(p["sidewalk_min_area"]),
-                         sidewalk_min_solidity=float(p["sidewalk_min_solidity"]), flip_average=bool(p["flip_average"]))
+                         sidewalk_min_solidity=float(p["sidewalk_min_solidity"]), flip_average=bool(p["flip_average"]),
+                         backend=Backend.from_params(p))
     return dataclasses.replace(cfg, **overrides)
 
 
@@ -91,6 +94,9 @@ class DepthSegPipeline:
         self.fixed_factor = cfg.fixed_factor or calibrated_factor
         self.scaler = GroundPlaneScaler(cfg.camera_height_m, fallback=self.fixed_factor)
         self.seg_cfg = SegPostConfig(min_area_frac=cfg.sidewalk_min_area, min_solidity=cfg.sidewalk_min_solidity)
+        width, height = self.input_size
+        self.runner = network_runner(self.model, "sgdepth", lambda out: (out["disp_0"], out["segmentation_logits_0"]),
+                                     torch.zeros(2 if cfg.flip_average else 1, 3, height, width), cfg.backend)
 
     @classmethod
     def from_weights(cls, path: str | Path = DEFAULT_WEIGHTS, cfg: PipelineConfig = PipelineConfig()) -> "DepthSegPipeline":
@@ -129,8 +135,8 @@ class DepthSegPipeline:
         """(disparity HxW, logits CxHxW) of one frame; with flip_average, the mean with the mirrored
         frame's (mirrored back), as the original evaluation's post-processing does for disparity."""
         batch = torch.cat([tensor, tensor.flip(-1)]) if self.cfg.flip_average else tensor
-        out = self.model(batch)
-        disp, logits = out["disp_0"][:, 0], out["segmentation_logits_0"]
+        disp, logits = self.runner(batch)
+        disp = disp[:, 0]
         if self.cfg.flip_average:
             return (disp[0] + disp[1].flip(-1)) / 2, (logits[0] + logits[1].flip(-1)) / 2
         return disp[0], logits[0]  # a fresh output tensor: infer() may shift the sidewalk logit in place

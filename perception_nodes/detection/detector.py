@@ -20,6 +20,7 @@ from perception_nodes.core.ego_mask import EgoMask, is_auto, parse_ego_mask
 from perception_nodes.detection.converter import convert_official, is_official_checkpoint
 from perception_nodes.detection.letterbox import letterbox, letterbox_shape, to_tensor
 from perception_nodes.detection.nms import nms, non_max_suppression
+from perception_nodes.inference.backends import Backend, network_runner
 from perception_nodes.models.fold_bn import prepare_for_inference
 from perception_nodes.models.weights_file import LOAD_ERRORS, for_parameter, load_torch_file
 from perception_nodes.models.yolov5 import SIZES, YOLOv5
@@ -245,13 +246,16 @@ class YoloDetector:
     def __init__(self, model: YOLOv5, names: Sequence[str], input_hw: tuple[int, int] = (384, 640),
                  conf: float | Sequence[float] = 0.25, iou: float = 0.45, max_det: int = 300,
                  auto: bool = True, coarse_scale: float = 0.0, coarse_min_height: float = 0.0,
-                 zoom: ZoomPass | Sequence[ZoomPass] = ZoomPass()) -> None:
+                 zoom: ZoomPass | Sequence[ZoomPass] = ZoomPass(), backend: Backend = Backend()) -> None:
         if len(names) != model.nc:
             raise ValueError(f"{len(names)} class names for a {model.nc}-class model")
         if not 0.0 <= coarse_scale < 1.0:
             raise ValueError(f"coarse_scale = {coarse_scale}: expected 0 (off) or a fraction in (0, 1)")
         self.model, self.names = model.eval(), list(names)
         self.input_hw, self.iou, self.max_det, self.auto = tuple(input_hw), iou, max_det, auto
+        # the passes differ in size (coarse, zoom bands): an export with free height and width serves them all
+        self.runner = network_runner(self.model, "yolov5", lambda out: (out[0],), torch.zeros(1, 3, *self.input_hw),
+                                     backend, dynamic_hw=True)
         self.coarse_scale, self.coarse_min_height = coarse_scale, coarse_min_height
         self.zooms = tuple(z for z in as_passes(zoom) if z.factor > 1)  # the magnified passes that run
         for z in self.zooms:
@@ -272,9 +276,8 @@ class YoloDetector:
         padded, info = letterbox(image_bgr, input_hw or self.input_hw, auto=self.auto)
         return to_tensor(padded), info
 
-    @torch.inference_mode()
     def raw(self, tensor: torch.Tensor) -> torch.Tensor:
-        return self.model(tensor)[0]
+        return self.runner(tensor)[0]
 
     def check_image(self, image_hw: tuple[int, int]) -> None:
         """UnsupportedImageError for an image a pass of this detector cannot letterbox (checked before the
@@ -396,7 +399,7 @@ def class_thresholds(spec: ModelSpec, names: Sequence[str]) -> list[float]:
 
 def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 300,
                    auto: bool = True, coarse_scale: float = 0.0, coarse_min_height: float = 0.0,
-                   zoom: ZoomPass | Sequence[ZoomPass] = ZoomPass()) -> YoloDetector:
+                   zoom: ZoomPass | Sequence[ZoomPass] = ZoomPass(), backend: Backend = Backend()) -> YoloDetector:
     if spec.class_set not in classes.CLASS_SETS:
         raise ValueError(f"unknown class set '{spec.class_set}' (known: {', '.join(classes.CLASS_SETS)})")
     names = classes.CLASS_SETS[spec.class_set]
@@ -410,7 +413,8 @@ def build_detector(spec: ModelSpec, input_hw: tuple[int, int], max_det: int = 30
     for z in as_passes(zoom):
         kept = tuple(c for c in z.classes if c in names)  # a signs-only model has no zoom classes: no zoom
         zooms.append(replace(z, classes=kept, factor=z.factor if kept else 0.0))
-    return YoloDetector(model, names, input_hw, conf, spec.iou, max_det, auto, coarse_scale, coarse_min_height, zooms)
+    return YoloDetector(model, names, input_hw, conf, spec.iou, max_det, auto, coarse_scale, coarse_min_height, zooms,
+                        backend)
 
 
 class DetectionPipeline:
@@ -601,12 +605,14 @@ def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_de
                    coarse_scale: float = 0.0, coarse_min_height: float = 0.0,
                    zoom: ZoomPass | Sequence[ZoomPass] = ZoomPass(),
                    refiners: Sequence[tuple[str, str | Path | None, float]] = (),
-                   ego_mask: EgoMask | None = None) -> tuple[DetectionPipeline, list[str]]:
+                   ego_mask: EgoMask | None = None,
+                   backend: Backend = Backend()) -> tuple[DetectionPipeline, list[str]]:
     """Pipeline of the given models (+ the second stages when wanted); returns warnings to log.
 
     refiners: (category, weights or None = bundled, candidate score, threshold of the refiner's score)
     for each box refiner wanted. A category whose refiner does not load keeps the specs' threshold.
     ego_mask: boxes on the ego vehicle are dropped (None: none are).
+    backend: how the detectors' networks run (inference.Backend).
     """
     warnings: list[str] = []
     loaded: dict[str, tuple[Any, float]] = {}
@@ -619,7 +625,7 @@ def build_pipeline(specs: Sequence[ModelSpec], input_hw: tuple[int, int], max_de
             specs = hand_over(specs, category, candidate_conf)
             loaded[category] = (refiner, conf)
     detectors = [build_detector(spec, input_hw, max_det, coarse_scale=coarse_scale,
-                                coarse_min_height=coarse_min_height, zoom=zoom) for spec in specs]
+                                coarse_min_height=coarse_min_height, zoom=zoom, backend=backend) for spec in specs]
     light_classifier = sign_classifier = None
     if lights:
         light_classifier, warning = load_light_classifier(light_weights)
@@ -640,7 +646,8 @@ def pipeline_from_params(p: dict[str, Any]) -> tuple[DetectionPipeline, list[str
                           zoom=[zoom_from_params(p, "zoom"), zoom_from_params(p, "far_zoom")],
                           refiners=[(c, p[f"{c}_refiner_weights"] or None, float(p[f"{c}_candidate_conf"]),
                                      float(p[f"{c}_refiner_conf"])) for c in REFINER_FILES if p[f"{c}_refiner"]],
-                          ego_mask=None if is_auto(p["ego_mask"]) else parse_ego_mask(p["ego_mask"]))
+                          ego_mask=None if is_auto(p["ego_mask"]) else parse_ego_mask(p["ego_mask"]),
+                          backend=Backend.from_params(p))
 
 
 def zoom_from_params(p: dict[str, Any], prefix: str) -> ZoomPass:

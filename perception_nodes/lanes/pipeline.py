@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from perception_nodes.core.ego_mask import EgoMask, is_auto, parse_ego_mask
+from perception_nodes.inference.backends import Backend, network_runner
 from perception_nodes.lanes.ego import EgoLane, ego_lane
 from perception_nodes.lanes.postprocess import (MIN_POINTS, THRESHOLD_INSTANCE, THRESHOLD_POINT, RawLane,
                                                 fit_polyline, postprocess)
@@ -117,18 +118,22 @@ class LaneDetector:
     """PINet + post-processing for full frames; one instance per node / eval."""
 
     def __init__(self, model: PINet, input_hw: tuple[int, int], cfg: LaneConfig | None = None,
-                 resize: str = "linear") -> None:
+                 resize: str = "linear", backend: Backend = Backend()) -> None:
         if resize not in RESIZE:
             raise ValueError(f"resize must be one of {sorted(RESIZE)}, got '{resize}'")
         self.model = model.eval()
         self.input_hw = input_hw
         self.cfg = cfg or LaneConfig()
         self.resize = resize
+        # the last block's three maps: the export leaves out the earlier blocks' heads
+        self.runner = network_runner(self.model, "pinet", lambda out: out[0][-1], torch.zeros(1, 3, *input_hw),
+                                     backend)
         self.weights_defaults = {"threshold_point": self.cfg.threshold_point, "min_points": self.cfg.min_points,
                                  "lone_line_min_confidence": self.cfg.lone_line_min_confidence}
 
     @classmethod
-    def from_weights(cls, path: str, n_blocks: int | None = None, cfg: LaneConfig | None = None) -> "LaneDetector":
+    def from_weights(cls, path: str, n_blocks: int | None = None, cfg: LaneConfig | None = None,
+                     backend: Backend = Backend()) -> "LaneDetector":
         model, config = build_from_checkpoint(path, n_blocks)
         prepare_for_inference(model)
         cfg = cfg or LaneConfig()
@@ -137,12 +142,11 @@ class LaneDetector:
         # and a minimum lane length for their grid (the original's 6 points are for 32 grid rows)
         cfg.min_points = int(config.get("min_points", cfg.min_points))
         cfg.lone_line_min_confidence = float(config.get("lone_line_min_confidence", cfg.lone_line_min_confidence))
-        return cls(model, tuple(config.get("input_hw", INPUT_HW)), cfg, config.get("resize", "linear"))
+        return cls(model, tuple(config.get("input_hw", INPUT_HW)), cfg, config.get("resize", "linear"), backend)
 
-    @torch.inference_mode()
-    def infer(self, tensor: torch.Tensor) -> list[torch.Tensor]:
-        results, _ = self.model(tensor)
-        return results[-1]
+    def infer(self, tensor: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The last block's (confidence, offset, instance) maps."""
+        return self.runner(tensor)
 
     def detect(self, bgr: np.ndarray, class_ids: np.ndarray | None = None) -> LaneResult:
         t0 = time.perf_counter()
@@ -179,7 +183,7 @@ def lane_detector(p: Mapping[str, Any]) -> LaneDetector:
     with for_parameter("weights", weights, "a PINet checkpoint: a roadsense .pt or a published CULane .pkl"):
         if not weights.is_file():
             raise FileNotFoundError(f"PINet weights file {weights} does not exist")
-        detector = LaneDetector.from_weights(str(weights), int(p["n_blocks"]) or None)
+        detector = LaneDetector.from_weights(str(weights), int(p["n_blocks"]) or None, backend=Backend.from_params(p))
     ego_mask = None if is_auto(p["ego_mask"]) else parse_ego_mask(p["ego_mask"])
     detector.cfg = lane_config(p, detector.weights_defaults, ego_mask)
     return detector

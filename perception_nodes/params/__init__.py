@@ -16,7 +16,7 @@ from perception_nodes.params.schema import Param, check_value, load_defaults
 # move here once those modules are free to edit.
 _IN_NODE_MODULES = ("recorder", "bag_player")
 NODES = ("camera_node", "sgdepth_node", "lane_node", "detection_node", "distance_node", "gui_node",
-         *_IN_NODE_MODULES)
+         "foxglove_node", *_IN_NODE_MODULES)
 
 __all__ = ["NODES", "Param", "check_value", "load_defaults", "node_params", "schema_module"]
 

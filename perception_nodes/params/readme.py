@@ -40,7 +40,8 @@ SHOWN = {
     "bag_player": ("bag", "topic", "rate", "wait_for", "loop", "start_offset_s", "publish_clock"),
     "recorder": ("topics", "output", "storage", "compression", "max_bag_size", "max_bag_duration"),
     # shared by several nodes: one row naming them all
-    "": ("ego_mask", "ego_mask_frames", "diagnostics_budget_ms", "diagnostics_stale_s"),
+    "foxglove_node": ("host", "port", "channels", "jpeg_quality", "mcap_path"),
+    "": ("backend", "device", "ego_mask", "ego_mask_frames", "diagnostics_budget_ms", "diagnostics_stale_s"),
 }
 
 
