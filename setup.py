@@ -13,6 +13,7 @@ NODES = [
     "gui_node",
     "bag_player",
     "recorder",
+    "foxglove_node",
 ]
 
 setup(
@@ -29,7 +30,10 @@ setup(
     ],
     # the Python dependencies the package imports (pinned in requirements/pins.txt; the ROS ones are in
     # package.xml); test/test_package_metadata.py checks both lists against the imports
-    install_requires=["setuptools", "numpy", "opencv-python-headless", "PyYAML", "torch", "rosbags", "mcap"],
+    install_requires=["setuptools", "numpy", "opencv-python-headless", "PyYAML", "torch", "rosbags", "mcap",
+                      "foxglove-sdk", "onnxruntime", "openvino"],
+    # `perception batch --engine ray`: optional, pinned in requirements/ray.txt (.ci/run installs it)
+    extras_require={"ray": ["ray"]},
     zip_safe=False,
     maintainer="roadsense maintainers",
     maintainer_email="maintainers@roadsense.dev",

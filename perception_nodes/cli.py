@@ -36,6 +36,7 @@ COMMAND_MODULES = (
     "perception_nodes.commands.live_page",
     "perception_nodes.commands.soak",
     "perception_nodes.commands.diag",
+    "perception_nodes.commands.batch",
 )
 
 

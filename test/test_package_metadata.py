@@ -17,7 +17,9 @@ ROOT = Path(__file__).resolve().parents[1]
 # third-party imports -> the package.xml key that provides it (None: pip only) and the setup.py requirement
 PYTHON_DEPS = {"numpy": ("python3-numpy", "numpy"), "cv2": ("python3-opencv", "opencv-python-headless"),
                "yaml": ("python3-yaml", "PyYAML"), "torch": ("python3-torch", "torch"),
-               "rosbags": (None, "rosbags"), "mcap": (None, "mcap")}
+               "rosbags": (None, "rosbags"), "mcap": (None, "mcap"),
+               "foxglove": (None, "foxglove-sdk"), "onnxruntime": (None, "onnxruntime"),
+               "openvino": (None, "openvino"), "ray": (None, "ray")}
 
 
 def imported_modules(folder: Path) -> set[str]:
@@ -38,9 +40,12 @@ def declared_ros_keys() -> set[str]:
 
 
 def install_requires() -> set[str]:
+    """setup.py's install_requires and every extra's (an optional import is declared as an extra)."""
     tree = ast.parse((ROOT / "setup.py").read_text())
     call = next(n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "setup")
-    return set(ast.literal_eval(next(k.value for k in call.keywords if k.arg == "install_requires")))
+    keywords = {k.arg: k.value for k in call.keywords}
+    extras = ast.literal_eval(keywords["extras_require"]) if "extras_require" in keywords else {}
+    return set(ast.literal_eval(keywords["install_requires"])).union(*extras.values())
 
 
 def test_every_import_is_declared() -> None:
@@ -52,7 +57,7 @@ def test_every_import_is_declared() -> None:
             if key is not None and key not in ros_keys:
                 problems.append(f"{name}: package.xml lacks <exec_depend>{key}</exec_depend>")
             if requirement not in requires:
-                problems.append(f"{name}: setup.py's install_requires lacks {requirement}")
+                problems.append(f"{name}: setup.py's install_requires (or an extra) lacks {requirement}")
         elif name not in ros_keys:  # a ROS package: imported under its own name
             problems.append(f"{name}: package.xml declares no <depend> / <exec_depend> for it")
     assert not problems, problems

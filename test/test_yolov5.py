@@ -303,7 +303,7 @@ def test_bundle_round_trip_and_mismatch(tmp_path: Path) -> None:
     det = build_detector(ModelSpec(path, "objects", conf=0.3, iou=0.5), (256, 448))
     assert det.names == list(names) and det.conf.tolist() == pytest.approx([0.3] * 3)
     out = det(np.full((720, 1280, 3), 90, np.uint8))
-    assert out.boxes.shape[1] == 4 and set(out.timings_ms) == {"pre", "net", "post"}
+    assert out.boxes.shape[1] == 4 and set(out.timings_ms) == {"pre", "net", "net_full", "post"}
     with pytest.raises(WeightsError, match=str(path)):
         build_detector(ModelSpec(path, "signs"), (256, 448))
     with pytest.raises(FileNotFoundError, match="nothing.pt"):
@@ -382,7 +382,7 @@ def test_two_model_pipeline_and_light_classifier(tmp_path: Path) -> None:
     assert (out.light_states[lights] == classes.LIGHT_GREEN).all()
     assert (out.light_states[~lights] == classes.LIGHT_UNKNOWN).all()
     assert (out.sign_types[np.isin(out.labels, classes.SIGN_CLASSES)] > 0).all()
-    assert set(out.timings_ms) == {"pre", "net", "post", "refiners", "signs", "lights"}
+    assert set(out.timings_ms) == {"pre", "net", "net_full", "post", "refiners", "signs", "lights"}
 
 
 def test_eval_ignores_tiny_gt_and_scores_attributes() -> None:
@@ -623,7 +623,7 @@ def test_coarse_pass_adds_large_objects_only() -> None:
     # the whole car (coarse) suppresses the part; the far car's coarse copy (16 px) is dropped
     assert sorted(map(tuple, out.boxes.round().tolist())) == [(90.0, 92.0, 110.0, 108.0), (440.0, 210.0, 840.0, 510.0)]
     assert out.scores.tolist() == pytest.approx([0.95, 0.9])
-    assert set(out.timings_ms) == {"pre", "net", "post"}
+    assert set(out.timings_ms) == {"pre", "net", "net_full", "net_coarse", "post"}
     with pytest.raises(ValueError, match="coarse_scale"):
         YoloDetector(_ScaleAwareModel(), ["vehicle"], (736, 1280), coarse_scale=1.5)
 

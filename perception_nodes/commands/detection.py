@@ -297,7 +297,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return one
 
     timings = alternated({b: run(pl) for b, pl in pipelines.items()}, args.frames)
-    stages = ("pre", "net", "post", "refiners", "signs", "lights", "total")
+    passes = [k for k in next(iter(timings.values())) if k.startswith("net_")]
+    stages = ("pre", "net", *passes, "post", "refiners", "signs", "lights", "total")
     columns, rows = side_by_side(timings, stages, "total")
     first = next(iter(pipelines.values()))
     figures = {"frames": args.frames, "input": f"{images[0].shape[1]}x{images[0].shape[0]}",

@@ -377,57 +377,14 @@ def eval_graph(args: argparse.Namespace) -> int:
 
 
 # -- perception bench graph ------------------------------------------------------------------
-def node_parameters(graph_file: Path, node: str) -> dict[str, Any]:
-    """A node's parameters in the graph: its config/ defaults with the graph's overrides."""
-    from perception_nodes.core.launcher import load_graph
-    from perception_nodes.params import load_defaults
-
-    specs = [n for n in load_graph(graph_file).nodes if n.executable == node or n.name == node]
-    return {**load_defaults(node), **(specs[0].parameters if specs else {})}
-
-
-class SequentialBaseline:
-    """The same models (weights, input sizes, thresholds as in the graph) called one after another
-    per frame in one process, as the original script did."""
-
-    def __init__(self, graph_file: Path, threads: int) -> None:
-        import torch
-
-        from perception_nodes.depth.pipeline import DEFAULT_WEIGHTS, DepthSegPipeline, pipeline_config
-        from perception_nodes.detection.detector import pipeline_from_params
-        from perception_nodes.fusion.engine import FusionEngine, fusion_config
-        from perception_nodes.lanes.pipeline import lane_detector
-
-        torch.set_num_threads(threads)
-        depth_p, det_p = node_parameters(graph_file, "sgdepth_node"), node_parameters(graph_file, "detection_node")
-        self.depth = DepthSegPipeline.from_weights(
-            Path(depth_p["weights"]) if depth_p["weights"] else DEFAULT_WEIGHTS,
-            pipeline_config(depth_p))
-        self.lanes = lane_detector(node_parameters(graph_file, "lane_node"))  # ego_mask auto: none here
-        self.detection, _ = pipeline_from_params(det_p)
-        self.fusion = FusionEngine(fusion_config(node_parameters(graph_file, "distance_node")))
-
-    def __call__(self, t: float, bgr: Any) -> None:
-        from perception_nodes.fusion.scene import FusedObject, LaneInfo
-
-        depth = self.depth(bgr)
-        lanes = self.lanes.detect(bgr, depth.class_ids)
-        dets = self.detection(bgr)
-        objects = [FusedObject(box=tuple(float(v) for v in box), category=int(cat), label=label, score=float(score),
-                               light_state=int(light), light_confidence=float(conf), sign_type=int(sign))
-                   for box, cat, label, score, light, conf, sign in zip(
-                       dets.boxes, dets.categories, dets.labels, dets.scores, dets.light_states,
-                       dets.light_confidences, dets.sign_types)]
-        self.fusion.process(t, objects, (bgr.shape[1], bgr.shape[0]), depth.depth, depth.class_ids,
-                            LaneInfo(ego_polygon=lanes.ego.polygon, ego_offset=float(lanes.ego.offset)))
-
-
 def run_baseline(bag: str | Path, topic: str, frames: int, threads: int, graph_file: Path) -> dict[str, Any]:
-    """Sequential baseline over the first `frames` frames of the bag: FPS and per-frame latency."""
+    """Sequential baseline over the first `frames` frames of the bag: FPS and per-frame latency. The baseline
+    is perception batch's pipeline (batch/pipeline.py): the same cores one after another in one process."""
     import numpy as np
 
     from perception_nodes.bag import BagReader
     from perception_nodes.bag.results import percentiles
+    from perception_nodes.batch.pipeline import SequentialBaseline
     from perception_nodes.core.image_codec import compressed_to_bgr, image_to_bgr
 
     baseline = SequentialBaseline(graph_file, threads)

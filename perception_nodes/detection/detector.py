@@ -290,8 +290,10 @@ class YoloDetector:
         return tuple(max(MAX_STRIDE, int(round(v * self.coarse_scale / MAX_STRIDE)) * MAX_STRIDE)
                      for v in self.input_hw)
 
-    def _predict(self, image_bgr: np.ndarray, input_hw: tuple[int, int], timings: dict[str, float]) -> torch.Tensor:
-        """Raw [N, 5+nc] predictions of one pass with xywh in original-image pixels."""
+    def _predict(self, image_bgr: np.ndarray, input_hw: tuple[int, int], timings: dict[str, float],
+                 name: str = "full") -> torch.Tensor:
+        """Raw [N, 5+nc] predictions of one pass with xywh in original-image pixels; its network time goes
+        to timings["net"] and timings["net_<name>"]."""
         t0 = time.perf_counter()
         tensor, info = self.preprocess(image_bgr, input_hw)
         t1 = time.perf_counter()
@@ -300,7 +302,9 @@ class YoloDetector:
         pred[:, 1] -= info.pad_y
         pred[:, :4] /= info.gain
         timings["pre"] += (t1 - t0) * 1e3
-        timings["net"] += (time.perf_counter() - t1) * 1e3
+        net_ms = (time.perf_counter() - t1) * 1e3
+        timings["net"] += net_ms
+        timings[f"net_{name}"] = timings.get(f"net_{name}", 0.0) + net_ms
         return pred
 
     def _zoom_predict(self, image_bgr: np.ndarray, zoom: ZoomPass, not_zoomed: torch.Tensor,
@@ -311,7 +315,8 @@ class YoloDetector:
         if x1 <= x0 or y1 <= y0:  # an image too small for a band
             return torch.zeros((0, 5 + len(self.names)))
         band = cv2.resize(image_bgr[y0:y1, x0:x1], None, fx=f, fy=f, interpolation=cv2.INTER_LINEAR)
-        pred = self._predict(band, tuple(-(-side // MAX_STRIDE) * MAX_STRIDE for side in band.shape[:2]), timings)
+        pred = self._predict(band, tuple(-(-side // MAX_STRIDE) * MAX_STRIDE for side in band.shape[:2]), timings,
+                             f"zoom_{f:g}x")
         pred[:, :4] /= f
         pred[:, 0] += x0
         pred[:, 1] += y0
@@ -327,7 +332,7 @@ class YoloDetector:
         timings = {"pre": 0.0, "net": 0.0}
         pred = self._predict(image_bgr, self.input_hw, timings)
         if self.coarse_scale > 0:
-            coarse = self._predict(image_bgr, self.coarse_hw(), timings)
+            coarse = self._predict(image_bgr, self.coarse_hw(), timings, "coarse")
             pred = torch.cat((pred, coarse[coarse[:, 3] >= self.coarse_min_height]))
         for zoom, not_zoomed in zip(self.zooms, self._not_zoomed):
             pred = torch.cat((pred, self._zoom_predict(image_bgr, zoom, not_zoomed, timings)))
@@ -445,7 +450,8 @@ class DetectionPipeline:
     def __call__(self, image_bgr: np.ndarray) -> Detections:
         parts = [d(image_bgr) for d in self.detectors]
         out = Detections.concat(parts)
-        timings = {k: sum(p.timings_ms.get(k, 0.0) for p in parts) for k in ("pre", "net", "post")}
+        keys = dict.fromkeys(k for p in parts for k in p.timings_ms)  # pre, net, net_<pass>..., post
+        timings = {k: sum(p.timings_ms.get(k, 0.0) for p in parts) for k in keys}
         t0 = time.perf_counter()
         for category, (refiner, conf) in self.refiners.items():
             out = self._refine(image_bgr, out, category, refiner, conf)
