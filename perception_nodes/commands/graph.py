@@ -17,6 +17,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable, TextIO
 
+from perception_nodes.inference.compare import backends_arg
+
 DEMO_SEED = 2_500_000  # test split, away from the eval drives that start at 2_000_000
 DOMAIN_LOCKS = Path("/tmp/roadsense-ros-domains")  # shared with test/harness.py: no two graphs meet
 DOMAINS = range(10, 102)
@@ -57,16 +59,20 @@ def lease_domain() -> tuple[int, TextIO | None]:
     raise RuntimeError(f"every ROS domain in {DOMAINS} is in use")
 
 
-def build_graph(graph_file: Path, bag: Path, topic: str, out: Path) -> Any:
-    """The graph of graph_file with the bag, its topic and the output paths filled in."""
+def build_graph(graph_file: Path, bag: Path, topic: str, out: Path, foxglove_port: int | None = None) -> Any:
+    """The graph of graph_file with the bag, its topic and the output paths filled in; with foxglove_port,
+    foxglove_node serving the results on it (a taken port is not cured by restarting: never restarted)."""
     from dataclasses import replace
 
-    from perception_nodes.core.launcher import load_graph
+    from perception_nodes.core.launcher import NodeSpec, RestartPolicy, load_graph
 
     graph = load_graph(graph_file)
     fill = {"bag_player": {"bag": str(bag), "topic": topic}, "gui_node": {"video_path": str(out / "hud.mp4")},
             "recorder": {"output": str(out / "results")}}
     graph.nodes = [replace(n, parameters={**n.parameters, **fill.get(n.name, {})}) for n in graph.nodes]
+    if foxglove_port is not None:
+        graph.nodes.append(NodeSpec("foxglove_node", "foxglove_node", parameters={"port": foxglove_port},
+                                    policy=RestartPolicy(restart="never")))
     return graph
 
 
@@ -179,7 +185,7 @@ def _video_frames(path: Path) -> int:
 def replay(bag: str | Path, out: Path, topic: str = "", graph_name: str = "full.yaml", frames: int = 0,
            timeout_s: float = 1800.0, label: str = "perception run", rate: float = 0.0,
            duration_s: float = 0.0, recorder: dict[str, Any] | None = None,
-           watch: Callable[[Any, Any], None] | None = None) -> dict[str, Any]:
+           watch: Callable[[Any, Any], None] | None = None, foxglove_port: int | None = None) -> dict[str, Any]:
     """Replay `bag` through the graph; results bag, HUD video, graph.log in `out`; the run's summary.
 
     rate 0: the graph file's mode (full.yaml: lockstep, no frame dropped); rate > 0: that many
@@ -203,7 +209,7 @@ def replay(bag: str | Path, out: Path, topic: str = "", graph_name: str = "full.
     out.mkdir(parents=True, exist_ok=True)
     _clear_previous(out)
     domain, _lease = lease_domain()
-    graph = build_graph(resolve_graph_path(graph_name), bag_path, info.name, out)
+    graph = build_graph(resolve_graph_path(graph_name), bag_path, info.name, out, foxglove_port)
     player = {"max_frames": frames}
     if rate > 0:  # live-like: nodes skip what they cannot take and use their live sync timeouts
         player.update(rate=rate, wait_for=[""], loop=duration_s > 0)
@@ -326,7 +332,7 @@ def run_graph(args: argparse.Namespace) -> int:
     out = Path(args.out).expanduser().resolve()
     bag = footage_bag(Path(args.bag), out, args.fps, args.calibration, args.frames)
     summary = replay(bag, out, args.topic, args.graph, args.frames, args.timeout, rate=args.rate,
-                     duration_s=args.duration, recorder=_recorder_overrides(args))
+                     duration_s=args.duration, recorder=_recorder_overrides(args), foxglove_port=args.foxglove)
     _print_run(summary, f"perception run: {Path(args.bag).name}")
     write_json(out / "summary.json", summary)
     return exit_status("perception run", summary, out)
@@ -407,26 +413,62 @@ def run_baseline(bag: str | Path, topic: str, frames: int, threads: int, graph_f
             "latency_ms": percentiles(latencies), "threads": threads}
 
 
+NETWORK_NODES = ("sgdepth_node", "lane_node", "detection_node")
+
+
+def add_foxglove_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--foxglove", type=int, default=None, metavar="PORT", nargs="?", const=8765,
+                        help="also serve the results live to the Foxglove app on ws://127.0.0.1:PORT "
+                             "(foxglove_node; PORT default 8765)")
+
+
+def graph_with_backend(graph_file: Path, backend: str, folder: Path) -> Path:
+    """A copy of the graph file whose network nodes run on `backend` (written into folder)."""
+    import yaml
+
+    graph = yaml.safe_load(graph_file.read_text())
+    for spec in graph["nodes"]:
+        if spec.get("executable") in NETWORK_NODES:
+            spec["parameters"] = {**(spec.get("parameters") or {}), "backend": backend}
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"graph_{backend}.yaml"
+    path.write_text(yaml.safe_dump(graph, sort_keys=False))
+    return path
+
+
 def bench_graph(args: argparse.Namespace) -> int:
+    """The graph and the sequential baseline per back-end: the graphs one after another, then the baselines."""
+    from perception_nodes.commands.launch import resolve_graph_path
     from perception_nodes.report import print_table, write_json
 
     out = Path(args.out).expanduser().resolve()
-    graph = replay(args.bag, out, args.topic, args.graph, args.frames, args.timeout, "perception bench graph",
-                   rate=args.rate, duration_s=args.duration)
-    if graph["problem"]:
-        print(f"perception bench graph: {graph['problem']}; see {out / 'graph.log'}", file=sys.stderr)
-        return 1
-    from perception_nodes.commands.launch import resolve_graph_path
-
-    baseline = run_baseline(args.bag, args.topic, args.frames, args.threads, resolve_graph_path(args.graph))
-    e2e = graph["stage_latency_ms"].get("fusion", {"p50": float("nan"), "p95": float("nan")})
-    rows = [["graph (one process per node, lockstep)", graph["scenes"], graph["graph_fps"], e2e["p50"], e2e["p95"]],
-            [f"sequential baseline ({args.threads} threads)", baseline["frames"], baseline["fps"],
-             baseline["latency_ms"]["p50"], baseline["latency_ms"]["p95"]]]
-    print_table("whole system", ["system", "frames", "FPS", "latency p50 ms", "latency p95 ms"], rows)
-    ratio = graph["graph_fps"] / baseline["fps"] if baseline["fps"] else float("nan")
-    print(f"graph FPS / baseline FPS = {ratio:.2f} (target >= 0.9)", flush=True)
-    write_json(args.json, {"graph": graph, "baseline": baseline, "fps_ratio": ratio})
+    graph_file = resolve_graph_path(args.graph)
+    files = {b: graph_with_backend(graph_file, b, out / "graphs") for b in args.backends} if args.backends \
+        else {"as configured": graph_file}
+    graphs, baselines = {}, {}
+    for backend, path in files.items():
+        run_out = out / backend.replace(" ", "_") if args.backends else out
+        graphs[backend] = replay(args.bag, run_out, args.topic, str(path), args.frames, args.timeout,
+                                 f"perception bench graph ({backend})", rate=args.rate, duration_s=args.duration)
+        if graphs[backend]["problem"]:
+            print(f"perception bench graph: {graphs[backend]['problem']}; see {run_out / 'graph.log'}",
+                  file=sys.stderr)
+            return 1
+    for backend, path in files.items():
+        baselines[backend] = run_baseline(args.bag, args.topic, args.frames, args.threads, path)
+    rows, figures = [], {}
+    for backend in files:
+        graph, baseline = graphs[backend], baselines[backend]
+        e2e = graph["stage_latency_ms"].get("fusion", {"p50": float("nan"), "p95": float("nan")})
+        ratio = graph["graph_fps"] / baseline["fps"] if baseline["fps"] else float("nan")
+        rows += [[backend, "graph (one process per node, lockstep)", graph["scenes"], graph["graph_fps"], e2e["p50"],
+                  e2e["p95"], ratio],
+                 [backend, f"sequential baseline ({args.threads} threads)", baseline["frames"], baseline["fps"],
+                  baseline["latency_ms"]["p50"], baseline["latency_ms"]["p95"], ""]]
+        figures[backend] = {"graph": graph, "baseline": baseline, "fps_ratio": ratio}
+    print_table("whole system", ["back-end", "system", "frames", "FPS", "latency p50 ms", "latency p95 ms",
+                                 "graph / baseline FPS (target >= 0.9)"], rows)
+    write_json(args.json, figures if args.backends else figures["as configured"])
     return 0
 
 
@@ -471,6 +513,7 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
                     "(as fast as the slowest node, no frame dropped) and write to --out: hud.mp4, "
                     "results/ (rosbag2 MCAP of every perception topic), summary.json.")
     _replay_arguments(run, "run_output")
+    add_foxglove_flag(run)
     run.add_argument("--fps", type=float, default=0.0,
                      help="a video or image folder as BAG: its frame rate (default: the video's own; a folder 10)")
     run.add_argument("--calibration", type=Path, default=None,
@@ -499,4 +542,7 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
                        help="torch threads of the baseline (default 1, like each node in full.yaml; more threads "
                             "than free cores makes torch spin: 10x slower on this shared 2-core machine)")
     bench.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
+    bench.add_argument("--backends", type=backends_arg, default=None, metavar="B1,B2",
+                       help="run the graph and the baseline once per back-end (the network nodes' backend "
+                            "parameter), e.g. torch,auto (default: the graph's own settings)")
     bench.set_defaults(func=bench_graph)

@@ -22,7 +22,7 @@ SCENES_PER_DETECTION_TARGET = 0.98
 LATENCY_OVER_DETECTOR_TARGET = 1.2
 
 
-def live_graph(graph_file: Path, camera: dict[str, Any], out: Path) -> Any:
+def live_graph(graph_file: Path, camera: dict[str, Any], out: Path, foxglove_port: int | None = None) -> Any:
     """graph_file's graph with camera_node (`camera`: its parameters) in place of bag_player, each node on
     its live settings (the replay-only waits dropped), and the recorder taking the frames' CameraInfo.
     The camera holds its first frame until as many nodes subscribe as the player would wait for (the
@@ -30,7 +30,7 @@ def live_graph(graph_file: Path, camera: dict[str, Any], out: Path) -> Any:
     from perception_nodes.commands.graph import REPLAY_ONLY_PARAMETERS, _without, build_graph
     from perception_nodes.core.launcher import NodeSpec, RestartPolicy
 
-    graph = build_graph(graph_file, Path(""), "", out)
+    graph = build_graph(graph_file, Path(""), "", out, foxglove_port)
     player = next((n.parameters for n in graph.nodes if n.name == "bag_player"), {})
     camera = {"wait_for_subscribers": int(player.get("min_subscribers", 0)), **camera}
     nodes = [_without(n, *REPLAY_ONLY_PARAMETERS.get(n.name, ())) for n in graph.nodes if n.name != "bag_player"]
@@ -67,7 +67,7 @@ def _wait_live(launcher: Any, progress: Any, seconds: float, timeout_s: float) -
 
 
 def run_live(camera: dict[str, Any], out: Path, seconds: float, graph_name: str = "full.yaml",
-             timeout_s: float = 3600.0) -> dict[str, Any]:
+             timeout_s: float = 3600.0, foxglove_port: int | None = None) -> dict[str, Any]:
     """The live graph from camera_node for `seconds` (0: until a finite source ends); the run's summary."""
     from perception_nodes.bag import BagReader
     from perception_nodes.bag.results import summarize_results, topic_figures
@@ -77,7 +77,7 @@ def run_live(camera: dict[str, Any], out: Path, seconds: float, graph_name: str 
     out.mkdir(parents=True, exist_ok=True)
     _clear_previous(out)
     domain, _lease = lease_domain()
-    graph = live_graph(resolve_graph_path(graph_name), camera, out)
+    graph = live_graph(resolve_graph_path(graph_name), camera, out, foxglove_port)
     print(f"perception live: {camera['source']} at {camera['rate'] or 'its own'} Hz through {len(graph.nodes)} "
           f"nodes (ROS_DOMAIN_ID {domain}); node logs in {out / 'graph.log'}", flush=True)
     problem, _ = launch_and_wait(graph, domain, out, lambda launcher, progress: _wait_live(
@@ -132,7 +132,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     if args.calibration is not None:
         camera["calibration_file"] = str(Path(args.calibration).expanduser().resolve())
     out = Path(args.out).expanduser().resolve()
-    summary = run_live(camera, out, args.seconds, args.graph, args.timeout)
+    summary = run_live(camera, out, args.seconds, args.graph, args.timeout, foxglove_port=args.foxglove)
     if summary["topics"]:
         print_live(summary, f"perception live: {args.source}")
     write_json(out / "summary.json", summary)
@@ -173,6 +173,8 @@ def cmd_bench_live(args: argparse.Namespace) -> int:
 
 
 def register(groups: dict[str, argparse._SubParsersAction]) -> None:
+    from perception_nodes.commands.graph import add_foxglove_flag
+
     from perception_nodes.paths import bags_dir
 
     live = groups[""].add_parser(
@@ -191,6 +193,7 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     live.add_argument("--out", type=Path, default=Path("live_output"), help="output folder (default ./live_output)")
     live.add_argument("--graph", default="full.yaml", help="graph file (default config/graphs/full.yaml)")
     live.add_argument("--timeout", type=float, default=3600.0, help="give up after this many seconds")
+    add_foxglove_flag(live)
     live.set_defaults(func=cmd_live)
 
     bench = groups["bench"].add_parser(
