@@ -7,6 +7,26 @@ from pathlib import Path
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_DIR = PACKAGE_DIR.parent
 WEIGHTS_DIR = PACKAGE_DIR / "weights"
+# The bundled weights, every one of them: what each network loads when its weights parameter is '' (each
+# file in WEIGHTS_DIR with its card <name>.md). Code takes the paths from bundled_weights(), nowhere else.
+BUNDLED_WEIGHTS = {
+    "sgdepth": "sgdepth_synth.pt",                # depth + segmentation (sgdepth_node)
+    "pinet": "pinet_synth.pt",                    # lanes (lane_node)
+    "yolov5": "yolov5_synth.pt",                  # detector, class set "all" (detection_node)
+    "lights": "regnety_lights.pt",                # traffic-light colour classifier (RegNetY)
+    "signs": "yolov5_synth_signs_cls.pt",         # sign-type classifier
+    "refiner_pedestrian": "refiner_pedestrian.pt",  # box refiners, one per category (classes.REFINER_CATEGORIES)
+    "refiner_sign": "refiner_sign.pt",
+    "refiner_traffic_light": "refiner_traffic_light.pt",
+}
+
+
+def bundled_weights(network: str) -> Path:
+    """The bundled weights file of `network` (a key of BUNDLED_WEIGHTS)."""
+    try:
+        return WEIGHTS_DIR / BUNDLED_WEIGHTS[network]
+    except KeyError:
+        raise KeyError(f"no bundled weights for '{network}' (known: {', '.join(BUNDLED_WEIGHTS)})") from None
 
 
 def _first_existing(*candidates: Path) -> Path:

@@ -67,9 +67,9 @@ def test_mismatched_checkpoint_is_named_in_plain_words():
     state["extra.weight"] = torch.zeros(1)
     problems = check_state_dict(PINet(), state)
     text = "; ".join(problems)
-    assert "1 missing key(s) (layer2.re2.bias)" in text
-    assert "1 unexpected key(s) (extra.weight)" in text
-    assert "layer1.re3.weight (64, 1, 1, 1) vs (128, 1, 1, 1)" in text
+    assert "1 key(s) missing from the checkpoint: layer2.re2.bias" in text
+    assert "1 unexpected key(s), in the checkpoint but not in the network: extra.weight" in text
+    assert "wrong shape for layer1.re3.weight: checkpoint has [64, 1, 1, 1], network needs [128, 1, 1, 1]" in text
     with pytest.raises(ValueError, match="missing"):
         load_pinet_state_dict(PINet(), state)
 
@@ -295,7 +295,7 @@ def test_weights_check_cli_runs_the_network_and_saves_every_block(tmp_path, caps
     bad = {k: v for k, v in model.state_dict().items() if "re3" not in k}
     torch.save(bad, ckpt)
     assert main(["weights", "check", "pinet", str(ckpt)]) == 1
-    assert "missing key(s) (layer1.re3.weight" in capsys.readouterr().out
+    assert "missing from the checkpoint: layer1.re3.weight" in capsys.readouterr().out
 
 
 # ---------------------------------------------------------------- the original's forward pass

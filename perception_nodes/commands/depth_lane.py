@@ -9,7 +9,7 @@ import time
 from typing import Any
 
 from perception_nodes.commands.datasets import add_dataset_argument
-from perception_nodes.commands.weights_check import add_reference_arguments
+from perception_nodes.commands.weights_check import add_check
 from perception_nodes.inference.compare import add_backends_flag
 from perception_nodes.params.flags import add_param_flags
 
@@ -57,11 +57,21 @@ def register(groups: dict[str, Any]) -> None:
 
 
 def _register_check(sub: argparse._SubParsersAction) -> None:
-    sg = sub.add_parser("sgdepth", help="SGDepth model.pth (published layout) or ours")
-    sg.add_argument("checkpoint")
-    add_reference_arguments(sg, input_help="a saved input tensor (N,3,H,W normalised RGB, as the original feeds it)",
-                            saves_help="save disp_0..disp_3, segmentation_logits_0 here")
-    sg.set_defaults(func=cmd_weights_check)
+    add_check(sub, "sgdepth", _sgdepth_target, help="SGDepth model.pth (published layout) or ours",
+              checkpoint_help="model.pth or our .pt",
+              input_help="a saved input tensor (N,3,H,W normalised RGB, as the original feeds it)",
+              saves_help="save disp_0..disp_3, segmentation_logits_0 here")
+
+
+def _sgdepth_target(args: argparse.Namespace):
+    from perception_nodes.commands.weights_check import Target
+    from perception_nodes.models.sgdepth import OUTPUT_KEYS, sgdepth_checkpoint
+
+    checkpoint = sgdepth_checkpoint(args.checkpoint)
+    config = checkpoint.model.config
+    return Target(checkpoint, f"{len(checkpoint.state)} entries; SGDepth(base_width={config.base_width}, decoder "
+                              f"{list(config.decoder_channels)})",
+                  lambda model, x: {k: v for k, v in model(x).items() if k in OUTPUT_KEYS})
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -223,23 +233,3 @@ def cmd_bench(args: argparse.Namespace) -> int:
     print(f"on torch: {describe_gain(figures['inference_gain'])}")
     report.write_json(args.json, figures)
     return 0
-
-
-def cmd_weights_check(args: argparse.Namespace) -> int:
-
-    from perception_nodes.commands.weights_check import run_input_checks
-    from perception_nodes.models.sgdepth import OUTPUT_KEYS, SGDepth, compare_state_dict, read_checkpoint
-
-    state_dict, config, _ = read_checkpoint(args.checkpoint)
-    model = SGDepth(config)
-    result = compare_state_dict(model, state_dict)
-    print(f"{args.checkpoint}: SGDepth(base_width={config.base_width}, decoder {list(config.decoder_channels)})")
-    print(result.describe())
-    if not result.ok:
-        print("NOT loadable strictly")
-        return 1
-    print("loads strictly (every inference key present with the right shape)")
-    model.load_state_dict({k: v.float() if v.is_floating_point() else v
-                           for k, v in state_dict.items() if k not in result.skipped})
-    model.eval()
-    return run_input_checks(args, lambda x: {k: v for k, v in model(x).items() if k in OUTPUT_KEYS})

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from perception_nodes import classes
 from perception_nodes.commands.datasets import add_dataset_argument
-from perception_nodes.commands.weights_check import add_reference_arguments
+from perception_nodes.commands.weights_check import add_check
 from perception_nodes.inference.compare import add_backends_flag
 from perception_nodes.params.flags import add_param_flags
 
@@ -104,15 +104,24 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
 
 
 def _register_check(sub: argparse._SubParsersAction) -> None:
-    yc = sub.add_parser("yolov5", help="YOLOv5 state dict, our bundle, or an official ultralytics .pt",
-                        description="Loads strictly into our YOLOv5 (architecture inferred from the shapes); "
-                                    "an official .pt goes through the restricted converter (no code from "
-                                    "the file runs). With --input, runs the network in eval mode and saves "
-                                    "{'pred': [1, N, 5+nc]} (before NMS) to --save-outputs.")
-    yc.add_argument("checkpoint")
-    add_reference_arguments(yc, input_help="saved input tensor [1,3,H,W] RGB in [0,1] (letterboxed)",
-                            saves_help="where to save {'pred': tensor}")
-    yc.set_defaults(func=cmd_weights_check)
+    add_check(sub, "yolov5", _yolov5_target, help="YOLOv5 state dict, our bundle, or an official ultralytics .pt",
+              description="Loads strictly into our YOLOv5 (architecture inferred from the shapes); an official .pt "
+                          "goes through the restricted converter (no code from the file runs). With --input, runs "
+                          "the network in eval mode and saves {'pred': [1, N, 5+nc]} (before NMS) to --save-outputs.",
+              checkpoint_help="our bundle, a YOLOv5 state dict or an official ultralytics .pt",
+              input_help="saved input tensor [1,3,H,W] RGB in [0,1] (letterboxed)",
+              saves_help="where to save {'pred': tensor}")
+
+
+def _yolov5_target(args: argparse.Namespace):
+    from perception_nodes.commands.weights_check import Target
+    from perception_nodes.detection.detector import yolov5_checkpoint
+
+    checkpoint = yolov5_checkpoint(args.checkpoint)
+    info = checkpoint.info
+    about = (f"{info['meta'].get('source', 'state dict')}, {len(info['state_dict'])} tensors; YOLOv5 with "
+             f"{info['nc']} classes, depth x{info['depth']:.2f}, width x{info['width']:.3f}")
+    return Target(checkpoint, about, lambda model, x: {"pred": model(x)[0]})
 
 
 def build_from_args(args: argparse.Namespace):
@@ -339,25 +348,3 @@ def cmd_bench_training(args: argparse.Namespace) -> int:
                         f"speed vs {args.loader_workers[0]} workers"], rows)
     report.write_json(args.json, {"device": args.device, "amp": args.amp, "threads": args.threads, "records": records})
     return 0
-
-
-def cmd_weights_check(args: argparse.Namespace) -> int:
-
-    from perception_nodes.commands.weights_check import run_input_checks
-    from perception_nodes.detection.detector import read_weights, strict_load_report
-    from perception_nodes.models.yolov5 import YOLOv5
-
-    info = read_weights(args.checkpoint)
-    model = YOLOv5(nc=info["nc"], depth_multiple=info["depth"], width_multiple=info["width"])
-    print(f"{args.checkpoint}: {info['meta'].get('source', 'state dict')}, {len(info['state_dict'])} tensors; "
-          f"YOLOv5 with {info['nc']} classes, depth x{info['depth']:.2f}, width x{info['width']:.3f}")
-    problems = strict_load_report(model, info["state_dict"])
-    if problems:
-        print(f"does NOT load strictly: {len(problems)} problem(s)")
-        for problem in problems:
-            print(f"  {problem}")
-        return 1
-    model.load_state_dict(info["state_dict"], strict=True)
-    n_params = sum(t.numel() for t in model.parameters())
-    print(f"loads strictly: every key present, none unexpected, every shape matches ({n_params:,} parameters)")
-    return run_input_checks(args, lambda x: {"pred": model.eval()(x)[0]})

@@ -12,7 +12,7 @@ import argparse
 from pathlib import Path
 
 from perception_nodes.commands.datasets import add_dataset_argument
-from perception_nodes.commands.weights_check import add_reference_arguments
+from perception_nodes.commands.weights_check import add_check
 from perception_nodes.inference.compare import add_backends_flag
 from perception_nodes.params.flags import add_param_flags
 
@@ -122,48 +122,29 @@ def _eval_dataset(args: argparse.Namespace) -> int:
 
 
 def _register_check(sub: argparse._SubParsersAction) -> None:
-    parser = sub.add_parser("pinet", help="PINet, CULane .pkl layout (or our .pt)")
-    parser.add_argument("checkpoint", type=Path, help="<epoch>_<loss>_lane_detection_network.pkl or ours")
+    parser = add_check(sub, "pinet", _pinet_target, help="PINet, CULane .pkl layout (or our .pt)",
+                       checkpoint_help="<epoch>_<loss>_lane_detection_network.pkl or ours",
+                       input_help="saved input tensor N x 3 x 256 x 512 (BGR / 255, as the original feeds it)",
+                       saves_help="save every block's outputs under the reference's key names "
+                                  "(block{i}.confidence / .offset / .instance / .feature, resizing) and "
+                                  "the last block's confidence / offset / instance")
     parser.add_argument("--n-blocks", type=int, default=None, help="cut to N blocks (default: all)")
-    add_reference_arguments(parser, input_help="saved input tensor N x 3 x 256 x 512 (BGR / 255, as the original "
-                                               "feeds it)",
-                            saves_help="save every block's outputs under the reference's key names "
-                                       "(block{i}.confidence / .offset / .instance / .feature, resizing) and "
-                                       "the last block's confidence / offset / instance")
-    parser.set_defaults(func=_check)
+
+
+def _pinet_target(args: argparse.Namespace):
+    from perception_nodes.commands.weights_check import Target
+    from perception_nodes.models.pinet import named_outputs, pinet_checkpoint
+
+    checkpoint = pinet_checkpoint(args.checkpoint, args.n_blocks or None)
+    info = checkpoint.info
+    return Target(checkpoint, f"{info['entries']} entries; PINet with {info['blocks']} hourglass block(s), width "
+                              f"{checkpoint.model.width}", named_outputs)
 
 
 def _train(args: argparse.Namespace) -> int:
     from perception_nodes.training import train_pinet
 
     return train_pinet.main(args.train_args)
-
-
-def _check(args: argparse.Namespace) -> int:
-
-    from perception_nodes.commands.weights_check import run_input_checks
-    from perception_nodes.models.pinet import PINet, check_state_dict, infer_config, named_outputs, read_checkpoint
-
-    if not args.checkpoint.is_file():
-        raise FileNotFoundError(f"checkpoint {args.checkpoint} does not exist")
-    state, _, _ = read_checkpoint(str(args.checkpoint))
-    config = infer_config(state)
-    n_blocks = args.n_blocks or config["n_blocks"]
-    model = PINet(n_blocks=n_blocks, width=config["width"])
-    cut = [k for k in state if k.startswith("layer") and int(k.split(".")[0][5:]) > n_blocks]
-    kept = {k: v.float() if v.is_floating_point() else v for k, v in state.items() if k not in set(cut)}
-    problems = check_state_dict(model, kept)
-    print(f"{args.checkpoint}: {len(state)} entries; PINet with {config['n_blocks']} hourglass block(s), "
-          f"width {config['width']}")
-    if problems:
-        print("does NOT load strictly:\n  " + "\n  ".join(problems))
-        return 1
-    model.load_state_dict(kept, strict=True)
-    n_params = sum(p.numel() for p in model.parameters())
-    print(f"loads strictly into PINet(n_blocks={n_blocks}, width={config['width']}): every key present with "
-          f"its shape, nothing unexpected; {len(kept)} entries, {n_params:,} parameters"
-          + (f"; {len(cut)} entries of the cut-off blocks not used" if cut else ""))
-    return run_input_checks(args, lambda x: named_outputs(model.eval(), x))
 
 
 def _bench_frames(seed: int, n: int) -> list:

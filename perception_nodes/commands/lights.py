@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from perception_nodes.commands.weights_check import add_reference_arguments
+from perception_nodes.commands.weights_check import add_check
 
 
 def register(groups: dict) -> None:
@@ -47,12 +47,22 @@ def _register_eval(group: argparse._SubParsersAction) -> None:
 
 
 def _register_check(sub: argparse._SubParsersAction) -> None:
-    parser = sub.add_parser("regnety", help="RegNetY-200MF (timm regnety_002 layout, 4 classes)")
-    parser.add_argument("checkpoint", type=Path, help="a state-dict .pt (plain or under 'state_dict'/'model')")
+    parser = add_check(sub, "regnety", _regnety_target, help="RegNetY-200MF (timm regnety_002 layout, 4 classes)",
+                       checkpoint_help="a state-dict .pt (plain or under 'state_dict'/'model')",
+                       input_help="a saved input tensor N x 3 x H x W (.pt)",
+                       saves_help="save the raw network's output as {'logits': tensor} here")
     parser.add_argument("--num-classes", type=int, default=4)
-    add_reference_arguments(parser, input_help="a saved input tensor N x 3 x H x W (.pt)",
-                            saves_help="save the raw network's output as {'logits': tensor} here")
-    parser.set_defaults(func=_check)
+
+
+def _regnety_target(args: argparse.Namespace):
+    from perception_nodes.commands.weights_check import Target
+    from perception_nodes.detection.lights import classifier_checkpoint, classifier_input_hw
+
+    checkpoint = classifier_checkpoint(args.checkpoint, args.num_classes)
+    height, width = classifier_input_hw(checkpoint.info["file"])
+    return Target(checkpoint, f"{len(checkpoint.state)} tensors; RegNetY-200MF expects "
+                              f"{len(checkpoint.model.state_dict())}; the light classifier resizes crops to "
+                              f"{height}x{width} (H x W) for it", lambda model, x: {"logits": model(x)})
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -92,41 +102,6 @@ def _train(args: argparse.Namespace) -> int:
     from perception_nodes.training import train_lights
 
     return train_lights.main(args.train_args)
-
-
-def _check(args: argparse.Namespace) -> int:
-    import torch
-
-    from perception_nodes.commands.weights_check import run_input_checks
-    from perception_nodes.detection.lights import classifier_input_hw
-    from perception_nodes.models.regnety import RegNetY, compare_state_dict, extract_state_dict, load_strict
-
-    if not args.checkpoint.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {args.checkpoint}")
-    checkpoint = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
-    state = extract_state_dict(checkpoint)
-    model = RegNetY(num_classes=args.num_classes)
-    missing, unexpected, misshaped = compare_state_dict(model, state)
-    height, width = classifier_input_hw(checkpoint)
-    print(f"{args.checkpoint}: {len(state)} tensors; RegNetY-200MF expects {len(model.state_dict())}; "
-          f"the light classifier resizes crops to {height}x{width} (H x W) for it")
-    _print_keys("missing from the checkpoint", missing)
-    _print_keys("unexpected in the checkpoint (not in our network)", unexpected)
-    _print_keys("present but with the wrong shape", misshaped)
-    if missing or unexpected or misshaped:
-        print("strict load: FAILED")
-        return 1
-    load_strict(model, state)
-    print("strict load: OK (every key and shape matches)")
-    return run_input_checks(args, lambda x: {"logits": model.eval()(x)})
-
-
-def _print_keys(what: str, keys: list[str], limit: int = 20) -> None:
-    print(f"  {len(keys)} key(s) {what}")
-    for key in keys[:limit]:
-        print(f"    {key}")
-    if len(keys) > limit:
-        print(f"    ... and {len(keys) - limit} more")
 
 
 def _bench(args: argparse.Namespace) -> int:

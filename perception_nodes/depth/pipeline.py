@@ -23,9 +23,9 @@ from perception_nodes.depth.segpost import SegPostConfig, SegPostResult, clean_r
 from perception_nodes.inference.backends import Backend, network_runner
 from perception_nodes.models.fold_bn import prepare_for_inference
 from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig, load_sgdepth
-from perception_nodes.paths import WEIGHTS_DIR
+from perception_nodes.paths import bundled_weights
 
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "sgdepth_synth.pt"
+DEFAULT_WEIGHTS = bundled_weights("sgdepth")
 # DepthSegmentation.SCALE_* values
 SCALE_RELATIVE, SCALE_FIXED_FACTOR, SCALE_GROUND_PLANE = 0, 1, 2
 SCALE_METHODS = {"relative": SCALE_RELATIVE, "fixed": SCALE_FIXED_FACTOR, "ground_plane": SCALE_GROUND_PLANE}

@@ -22,19 +22,15 @@ from perception_nodes.detection.letterbox import letterbox, letterbox_shape, to_
 from perception_nodes.detection.nms import nms, non_max_suppression
 from perception_nodes.inference.backends import Backend, network_runner
 from perception_nodes.models.fold_bn import prepare_for_inference
-from perception_nodes.models.weights_file import LOAD_ERRORS, for_parameter, load_torch_file
+from perception_nodes.models.weights_file import (LOAD_ERRORS, Checkpoint, WeightsError, compare_state, for_parameter,
+                                                load_torch_file, require_file)
 from perception_nodes.models.yolov5 import SIZES, YOLOv5
+from perception_nodes.paths import bundled_weights
 
 BUNDLE_FORMAT = "roadsense-yolov5"
 DEFAULT_INPUT_HW = (640, 640)  # detect.py's --imgsz when the weights do not say
-SIGN_CLASSIFIER_FILE = "yolov5_synth_signs_cls.pt"
-REFINER_FILES = {c: f"refiner_{c}.pt" for c in classes.REFINER_CATEGORIES}  # bundled, per category
 DEPTH_BY_BOTTLENECKS = {1: 0.33, 2: 0.67, 3: 1.0}  # model.2 has round(3 * gd) bottlenecks
 YOLO_EXPECTED = "YOLOv5 weights: a roadsense bundle, a YOLOv5 state dict or an official ultralytics .pt"
-
-
-class WeightsError(ValueError):
-    """Weights that are missing or do not fit the network; the message names the file."""
 
 
 class UnsupportedImageError(ValueError):
@@ -91,14 +87,15 @@ def empty_detections() -> Detections:
     return Detections(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), [], np.zeros(0, np.int64))
 
 
-def _infer_architecture(sd: dict[str, torch.Tensor]) -> tuple[int, float, float]:
+def _infer_architecture(sd: dict[str, torch.Tensor], path: Path) -> tuple[int, float, float]:
     """(nc, depth_multiple, width_multiple) from an official-layout state dict's shapes."""
     try:
         head = sd["model.24.m.0.weight"].shape[0]
         # the widest layer is exact: stem channels are rounded up to a multiple of 8
         width = sd["model.24.m.2.weight"].shape[1] / 1024
     except KeyError as error:
-        raise WeightsError(f"not a YOLOv5 state dict: key {error} is missing") from None
+        raise WeightsError(path, f"is not a YOLOv5 state dict: key {error} is missing", (error.args[0],),
+                           YOLO_EXPECTED) from None
     n_bottlenecks = len({k.split(".")[3] for k in sd if k.startswith("model.2.m.")})
     return head // 3 - 5, DEPTH_BY_BOTTLENECKS.get(n_bottlenecks, 0.33), width
 
@@ -116,9 +113,7 @@ def read_weights(path: str | Path) -> dict[str, Any]:
     Accepts our bundle (dict with format roadsense-yolov5), a plain state dict, or an official
     ultralytics .pt (through the restricted converter; nothing in it is executed).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"YOLOv5 weights file not found: {path}")
+    path = require_file(path, YOLO_EXPECTED)
     meta: dict[str, Any] = {}
     if is_official_checkpoint(path):
         converted = convert_official(path)
@@ -132,43 +127,40 @@ def read_weights(path: str | Path) -> dict[str, Any]:
         elif isinstance(obj, dict) and all(isinstance(v, torch.Tensor) for v in obj.values()):
             sd, names = obj, None
         else:
-            raise WeightsError(f"{path}: not a YOLOv5 state dict, bundle or official checkpoint; "
-                               f"expected {YOLO_EXPECTED}")
+            raise WeightsError(path, "is not a YOLOv5 state dict, bundle or official checkpoint",
+                               expected=YOLO_EXPECTED)
     sd = OrderedDict((k, v.float() if v.is_floating_point() else v) for k, v in sd.items())
-    try:
-        nc, depth, width = _infer_architecture(sd)
-    except WeightsError as error:
-        raise WeightsError(f"{path}: {error}; expected {YOLO_EXPECTED}") from None
+    nc, depth, width = _infer_architecture(sd, path)
     if names is not None and len(names) != nc:
-        raise WeightsError(f"{path}: {len(names)} class names but the head has {nc} classes")
+        raise WeightsError(path, f"has {len(names)} class names but the head has {nc} classes")
     return {"state_dict": sd, "nc": nc, "names": list(names) if names else None,
             "depth": meta.get("depth_multiple", depth), "width": meta.get("width_multiple", width),
             "meta": meta}
 
 
+def yolov5_checkpoint(path: str | Path) -> Checkpoint:
+    """The file matched with the YOLOv5 its shapes describe, not loaded yet; info: read_weights' dict."""
+    info = read_weights(path)
+    model = YOLOv5(nc=info["nc"], depth_multiple=info["depth"], width_multiple=info["width"])
+    return Checkpoint(path, f"YOLOv5(nc={info['nc']}, depth x{info['depth']:.2f}, width x{info['width']:.3f})",
+                      model, info["state_dict"], YOLO_EXPECTED, info=info)
+
+
 def strict_load_report(model: torch.nn.Module, sd: dict[str, torch.Tensor]) -> list[str]:
     """Plain-words problems of loading sd into model strictly (empty list = it fits exactly)."""
-    own = model.state_dict()
-    problems = [f"missing from the checkpoint: {k} {tuple(v.shape)}" for k, v in own.items() if k not in sd]
-    problems += [f"unexpected in the checkpoint: {k} {tuple(v.shape)}" for k, v in sd.items() if k not in own]
-    problems += [f"wrong shape: {k} is {tuple(sd[k].shape)} in the checkpoint, the network has "
-                 f"{tuple(v.shape)}" for k, v in own.items() if k in sd and sd[k].shape != v.shape]
-    return problems
+    return compare_state(model, sd).problems(limit=None)
 
 
 def load_yolov5(path: str | Path, expected_names: Sequence[str] | None = None) -> tuple[YOLOv5, dict]:
     """Strictly loaded YOLOv5 in eval mode + its info; WeightsError naming the file on mismatch."""
-    info = read_weights(path)
-    model = YOLOv5(nc=info["nc"], depth_multiple=info["depth"], width_multiple=info["width"])
-    problems = strict_load_report(model, info["state_dict"])
-    if problems:
-        raise WeightsError(f"{path} does not fit YOLOv5 ({len(problems)} problem(s)): " + "; ".join(problems[:5]))
-    model.load_state_dict(info["state_dict"], strict=True)
+    checkpoint = yolov5_checkpoint(path)
+    checkpoint.load()
+    info = checkpoint.info
     names = info["names"] or [str(i) for i in range(info["nc"])]
     if expected_names is not None and list(expected_names) != list(names):
-        raise WeightsError(f"{path} has classes {names}, expected {list(expected_names)}")
+        raise WeightsError(path, f"has classes {names}, expected {list(expected_names)}")
     info["names"] = names
-    return model.eval(), info
+    return checkpoint.model.eval(), info
 
 
 @dataclass(frozen=True)
@@ -375,16 +367,11 @@ class ModelSpec:
     param: str = ""                     # the parameter that named the weights: said when they fail to load
 
 
-DEFAULT_DETECTOR_FILE = "yolov5_synth.pt"   # bundled, in perception_nodes/weights
-
-
 def model_specs(p: dict[str, Any]) -> list[ModelSpec]:
     """ModelSpecs from detection_node's parameters (the node and the CLI share them)."""
     per_class = {"pedestrian": float(p["conf_pedestrians"]), "traffic_light": float(p["conf_lights"])}
     if p["mode"] == "single":
-        from perception_nodes.paths import WEIGHTS_DIR
-
-        return [ModelSpec(p["weights"] or WEIGHTS_DIR / DEFAULT_DETECTOR_FILE, p["class_set"], p["conf_objects"],
+        return [ModelSpec(p["weights"] or bundled_weights("yolov5"), p["class_set"], p["conf_objects"],
                           p["iou_objects"], sign_conf=p["conf_signs"], class_conf=per_class, param="weights")]
     if p["mode"] == "two_models":
         missing = [k for k in ("objects_weights", "signs_weights") if not p[k]]
@@ -537,11 +524,10 @@ def load_light_classifier(weights: str | Path | None = None, param: str = "light
 def load_sign_classifier(weights: str | Path | None = None, param: str = "sign_weights") -> tuple[Any, str | None]:
     """(classifier or None, warning or None): without it the detector's own sign classes are kept."""
     from perception_nodes.detection.signs import SignTypeClassifier
-    from perception_nodes.paths import WEIGHTS_DIR
 
     try:
         with for_parameter(param, weights or "'' (bundled)"):
-            return SignTypeClassifier(weights or WEIGHTS_DIR / SIGN_CLASSIFIER_FILE), None
+            return SignTypeClassifier(weights or bundled_weights("signs")), None
     except LOAD_ERRORS as error:
         return None, f"sign-type classifier not loaded ({error}); sign types come from the detector"
 
@@ -555,12 +541,11 @@ def load_refiner(category: str, weights: str | Path | None = None, param: str | 
     """(refiner or None, warning or None): without it the category's boxes are the detector's own.
     `param` (default: detection_node's CATEGORY_refiner_weights) is said in the warning."""
     from perception_nodes.detection.refiner import BoxRefiner
-    from perception_nodes.paths import WEIGHTS_DIR
 
     param = f"{category}_refiner_weights" if param is None else param
     try:
         with for_parameter(param, weights or "'' (bundled)"):
-            refiner = BoxRefiner(weights or WEIGHTS_DIR / REFINER_FILES[category])
+            refiner = BoxRefiner(weights or bundled_weights(f"refiner_{category}"))
     except LOAD_ERRORS as error:
         return None, f"{category} refiner not loaded ({error}); {category} boxes come from the detector alone"
     if refiner.category != category:
@@ -651,7 +636,8 @@ def pipeline_from_params(p: dict[str, Any]) -> tuple[DetectionPipeline, list[str
                           coarse_scale=p["coarse_scale"], coarse_min_height=p["coarse_min_height"],
                           zoom=[zoom_from_params(p, "zoom"), zoom_from_params(p, "far_zoom")],
                           refiners=[(c, p[f"{c}_refiner_weights"] or None, float(p[f"{c}_candidate_conf"]),
-                                     float(p[f"{c}_refiner_conf"])) for c in REFINER_FILES if p[f"{c}_refiner"]],
+                                     float(p[f"{c}_refiner_conf"]))
+                                    for c in classes.REFINER_CATEGORIES if p[f"{c}_refiner"]],
                           ego_mask=None if is_auto(p["ego_mask"]) else parse_ego_mask(p["ego_mask"]),
                           backend=Backend.from_params(p))
 
@@ -665,5 +651,5 @@ def zoom_from_params(p: dict[str, Any], prefix: str) -> ZoomPass:
 def thresholds_from_params(pipeline: DetectionPipeline, p: dict[str, Any]) -> None:
     """The score / NMS thresholds of detection_node's parameters p on a pipeline built from p (whose
     models, passes and stages stay): the node applies them when they are set at run time."""
-    set_thresholds(pipeline, model_specs(p), {c: float(p[f"{c}_refiner_conf"]) for c in REFINER_FILES},
-                   {c: float(p[f"{c}_candidate_conf"]) for c in REFINER_FILES})
+    set_thresholds(pipeline, model_specs(p), {c: float(p[f"{c}_refiner_conf"]) for c in classes.REFINER_CATEGORIES},
+                   {c: float(p[f"{c}_candidate_conf"]) for c in classes.REFINER_CATEGORIES})

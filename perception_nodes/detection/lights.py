@@ -7,7 +7,7 @@ returns one classes.LIGHT_* state (red 1, yellow 2, green 3, off 4) and a confid
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Hashable, Sequence
+from typing import Hashable, Mapping, Sequence
 
 import cv2
 import numpy as np
@@ -15,11 +15,11 @@ import torch
 
 from perception_nodes import classes
 from perception_nodes.models.fold_bn import prepare_for_inference
-from perception_nodes.models.regnety import IMAGENET_MEAN, IMAGENET_STD, RegNetY, extract_state_dict, load_strict
-from perception_nodes.models.weights_file import WeightsFileError, load_torch_file
-from perception_nodes.paths import WEIGHTS_DIR
+from perception_nodes.models.regnety import IMAGENET_MEAN, IMAGENET_STD, RegNetY, extract_state_dict
+from perception_nodes.models.weights_file import Checkpoint, WeightsError, load_torch_file, state_dict_of
+from perception_nodes.paths import bundled_weights
 
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "regnety_lights.pt"
+DEFAULT_WEIGHTS = bundled_weights("lights")
 LIGHT_WEIGHTS_EXPECTED = "a RegNetY traffic-light colour state dict (plain, or {state_dict, input_hw})"
 INPUT_HW = (56, 28)  # a vertical light: twice as tall as wide
 MIN_INPUT_SIDE = 16  # px: below this the network's stride-32 stages see a single padded pixel
@@ -75,20 +75,31 @@ def classifier_input_hw(checkpoint: object) -> tuple[int, int]:
     return int(hw[0]), int(hw[1])
 
 
+def classifier_checkpoint(weights_path: str | Path | None = None, num_classes: int = len(STATES)) -> Checkpoint:
+    """The file (default: the bundled one) matched with RegNetY-200MF of `num_classes` outputs, not loaded yet;
+    info: {"file": what the file holds (for classifier_input_hw)}."""
+    path = Path(weights_path) if weights_path is not None else DEFAULT_WEIGHTS
+    checkpoint = load_torch_file(path, LIGHT_WEIGHTS_EXPECTED)
+    state = extract_state_dict(checkpoint) if isinstance(checkpoint, Mapping) else checkpoint
+    state = state_dict_of(state, path, "a RegNetY state-dict", LIGHT_WEIGHTS_EXPECTED)
+    return Checkpoint(path, f"RegNetY-200MF({num_classes} classes)", RegNetY(num_classes=num_classes), state,
+                      LIGHT_WEIGHTS_EXPECTED, info={"file": checkpoint})
+
+
 def load_classifier(weights_path: str | Path | None = None, device: str = "cpu") -> RegNetY:
     """RegNetY with 4 outputs, strictly loaded from a state-dict (fp16 or fp32), in eval mode.
 
     The file is a plain state-dict or {"state_dict": ..., "input_hw": [H, W]}; the model's `input_hw`
     attribute is the crop size to resize to (classifier_input_hw).
     """
-    path = Path(weights_path) if weights_path is not None else DEFAULT_WEIGHTS
-    checkpoint = load_torch_file(path, LIGHT_WEIGHTS_EXPECTED)
-    model = RegNetY(num_classes=len(STATES))
+    checkpoint = classifier_checkpoint(weights_path)
+    checkpoint.load()
+    model = checkpoint.model
     try:
-        load_strict(model, extract_state_dict(checkpoint))
-        model.input_hw = classifier_input_hw(checkpoint)
-    except (ValueError, AttributeError) as error:  # AttributeError: values that are not tensors
-        raise WeightsFileError(f"{path}: {error}; expected {LIGHT_WEIGHTS_EXPECTED}") from None
+        model.input_hw = classifier_input_hw(checkpoint.info["file"])
+    except ValueError as error:
+        raise WeightsError(checkpoint.file, f"has a bad input_hw: {error}", ("input_hw",),
+                           LIGHT_WEIGHTS_EXPECTED) from None
     return model.to(device).eval()
 
 

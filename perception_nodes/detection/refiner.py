@@ -22,7 +22,8 @@ from perception_nodes.detection.nms import nms
 from perception_nodes.detection.signs import crops_to_tensor
 from perception_nodes.models.box_refiner import WINDOW_HEIGHTS, RefinerNet
 from perception_nodes.models.fold_bn import prepare_for_inference
-from perception_nodes.models.weights_file import WeightsFileError, load_state_strict, load_torch_file, require_keys
+from perception_nodes.models.weights_file import (WeightsError, load_strict, load_torch_file, require_keys,
+                                                state_dict_of)
 
 BUNDLE_FORMAT = "roadsense-box-refiner"
 CROP_HW = {"pedestrian": (64, 32), "sign": (32, 32), "traffic_light": (64, 32)}  # network input (H x W) per category
@@ -90,13 +91,14 @@ class BoxRefiner:
         expected = f"a box refiner bundle (format {BUNDLE_FORMAT}, from perception train refiner)"
         bundle = require_keys(load_torch_file(path, expected), path, (), expected)
         if bundle.get("format") != BUNDLE_FORMAT:
-            raise WeightsFileError(f"{path}: not a box refiner bundle (format {bundle.get('format')!r}); "
-                                   f"expected {expected}")
+            raise WeightsError(path, f"is not a box refiner bundle (format {bundle.get('format')!r})", ("format",),
+                               expected)
         require_keys(bundle, path, ("category", "width", "crop_hw", "state_dict"), expected)
         self.category = str(bundle["category"])
         self.model = RefinerNet(int(bundle["width"]), tuple(int(v) for v in bundle["crop_hw"]),
                                 float(bundle.get("window_heights", WINDOW_HEIGHTS)))
-        load_state_strict(self.model, bundle["state_dict"], path, expected)
+        load_strict(self.model, state_dict_of(bundle["state_dict"], path, "a state dict", expected), path,
+                    f"RefinerNet(width={self.model.width}, crop {list(self.model.crop_hw)})", expected)
         prepare_for_inference(self.model)
         self.score_power = float(bundle.get("score_power", 1.0) if score_power is None else score_power)
         self.iou = iou

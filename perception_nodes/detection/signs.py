@@ -18,7 +18,7 @@ from perception_nodes import classes
 from perception_nodes.detection.letterbox import padded_window
 from perception_nodes.models.fold_bn import prepare_for_inference
 from perception_nodes.models.sign_type import SignTypeNet
-from perception_nodes.models.weights_file import load_state_strict, load_torch_file, require_keys
+from perception_nodes.models.weights_file import load_strict, load_torch_file, require_keys, state_dict_of
 
 CROP = 32        # classifier input (square, px)
 PAD = 0.15       # box grown by this share of its size on each side before cropping
@@ -49,8 +49,10 @@ class SignTypeClassifier:
         path = Path(weights)
         bundle = require_keys(load_torch_file(path, SIGN_WEIGHTS_EXPECTED), path, ("state_dict",),
                               SIGN_WEIGHTS_EXPECTED)
-        self.model = SignTypeNet(width=int(bundle.get("width", 32)))
-        load_state_strict(self.model, bundle["state_dict"], path, SIGN_WEIGHTS_EXPECTED)
+        width = int(bundle.get("width", 32))
+        self.model = SignTypeNet(width=width)
+        load_strict(self.model, state_dict_of(bundle["state_dict"], path, "a state dict", SIGN_WEIGHTS_EXPECTED),
+                    path, f"SignTypeNet(width={width})", SIGN_WEIGHTS_EXPECTED)
         prepare_for_inference(self.model)
 
     @torch.inference_mode()

@@ -22,11 +22,11 @@ from perception_nodes.lanes.postprocess import (MIN_POINTS, THRESHOLD_INSTANCE, 
                                                 fit_polyline, postprocess)
 from perception_nodes.lanes.roi import Roi, road_roi, static_trapezoid
 from perception_nodes.models.fold_bn import prepare_for_inference
-from perception_nodes.models.pinet import INPUT_HW, PINet, build_from_checkpoint
+from perception_nodes.models.pinet import INPUT_HW, PINET_EXPECTED, PINet, build_from_checkpoint
 from perception_nodes.models.weights_file import for_parameter
-from perception_nodes.paths import WEIGHTS_DIR
+from perception_nodes.paths import bundled_weights
 
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "pinet_synth.pt"
+DEFAULT_WEIGHTS = bundled_weights("pinet")
 
 
 @dataclass
@@ -180,9 +180,7 @@ def lane_detector(p: Mapping[str, Any]) -> LaneDetector:
     """The LaneDetector lane_node's parameters p describe (the node, eval / bench lane and the graph baseline
     share it). ego_mask 'auto' leaves cfg.ego_mask None: the node sets it once it is estimated."""
     weights = Path(p["weights"]) if p["weights"] else DEFAULT_WEIGHTS
-    with for_parameter("weights", weights, "a PINet checkpoint: a roadsense .pt or a published CULane .pkl"):
-        if not weights.is_file():
-            raise FileNotFoundError(f"PINet weights file {weights} does not exist")
+    with for_parameter("weights", weights, PINET_EXPECTED):
         detector = LaneDetector.from_weights(str(weights), int(p["n_blocks"]) or None, backend=Backend.from_params(p))
     ego_mask = None if is_auto(p["ego_mask"]) else parse_ego_mask(p["ego_mask"])
     detector.cfg = lane_config(p, detector.weights_defaults, ego_mask)

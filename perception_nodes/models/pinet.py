@@ -15,11 +15,14 @@ small bundled model; the published layout needs width=128.
 """
 from __future__ import annotations
 
-import os
+from pathlib import Path
 from typing import Mapping
 
 import torch
 from torch import nn
+
+from perception_nodes.models.weights_file import (Checkpoint, WeightsError, compare_state, load_torch_file,
+                                                state_dict_of)
 
 Results = list[list[torch.Tensor]]  # per block: [confidence Nx1xHxW, offset Nx2xHxW, instance NxKxHxW]
 
@@ -249,12 +252,16 @@ def named_outputs(model: PINet, x: torch.Tensor) -> dict[str, torch.Tensor]:
     return {**dict(zip(OUTPUT_NAMES, result)), **named}
 
 
-def load_pinet_state_dict(model: PINet, state: Mapping[str, torch.Tensor]) -> list[str]:
-    """Strictly load `state` into `model`; blocks beyond model.n_blocks may be present (cut network).
+PINET_EXPECTED = "a PINet checkpoint: a roadsense .pt or a published CULane .pkl"
+CUT_NOTE = "{n} entries of the cut-off blocks not used"
 
-    Returns the unused keys of the cut-off blocks. Raises ValueError naming missing, unexpected
-    and mis-shaped keys in plain words.
-    """
+
+def network_name(model: PINet) -> str:
+    return f"PINet(n_blocks={model.n_blocks}, width={model.width})"
+
+
+def _fitted(model: PINet, state: Mapping[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], list[str]]:
+    """(state without a DataParallel "module." prefix, the keys of blocks beyond model.n_blocks: a cut)."""
     state = dict(state)
     if any(k.startswith("module.") for k in state):  # DataParallel-saved: strip the prefix
         state = {k[len("module."):] if k.startswith("module.") else k: v for k, v in state.items()}
@@ -262,73 +269,68 @@ def load_pinet_state_dict(model: PINet, state: Mapping[str, torch.Tensor]) -> li
     unused = sorted(k for k in state if any(k.startswith(p) for p in cut))
     if unused and not any(k.startswith(f"layer{model.n_blocks}.") for k in state):
         unused = []  # not a cut: those keys are plainly unexpected
-    kept = {k: v for k, v in state.items() if k not in set(unused)}
-    problems = check_state_dict(model, kept)
-    if problems:
-        raise ValueError("checkpoint does not match PINet"
-                         f"(n_blocks={model.n_blocks}, width={model.width}): " + "; ".join(problems))
-    model.load_state_dict(kept, strict=True)
-    return unused
+    return state, unused
+
+
+def pinet_checkpoint_of(model: PINet, state: Mapping[str, torch.Tensor], source: str = "checkpoint",
+                        info: dict | None = None) -> Checkpoint:
+    """`state` matched with `model`; blocks beyond model.n_blocks may be present (cut network): not used."""
+    state, unused = _fitted(model, state)
+    return Checkpoint(source, network_name(model), model, state, PINET_EXPECTED, unused, CUT_NOTE, info or {})
+
+
+def load_pinet_state_dict(model: PINet, state: Mapping[str, torch.Tensor], source: str = "checkpoint") -> list[str]:
+    """Strictly load `state` into `model`; blocks beyond model.n_blocks may be present (cut network).
+
+    Returns the unused keys of the cut-off blocks. Raises WeightsError naming missing, unexpected
+    and mis-shaped keys in plain words.
+    """
+    return pinet_checkpoint_of(model, state, source).load().skipped
 
 
 def check_state_dict(model: nn.Module, state: Mapping[str, torch.Tensor], limit: int = 5) -> list[str]:
     """Plain-words list of mismatches between `state` and model.state_dict() (empty when it loads strictly)."""
-    own = model.state_dict()
-    missing = [k for k in own if k not in state]
-    unexpected = [k for k in state if k not in own]
-    shaped = [f"{k} {tuple(state[k].shape)} vs {tuple(own[k].shape)}" for k in own
-              if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
-
-    def words(what: str, keys: list[str]) -> str:
-        more = f" and {len(keys) - limit} more" if len(keys) > limit else ""
-        return f"{len(keys)} {what} ({', '.join(keys[:limit])}{more})"
-
-    problems = []
-    if missing:
-        problems.append(words("missing key(s)", missing))
-    if unexpected:
-        problems.append(words("unexpected key(s)", unexpected))
-    if shaped:
-        problems.append(words("mis-shaped key(s) [checkpoint vs network]", shaped))
-    return problems
+    return compare_state(model, state).problems(limit)
 
 
-def read_checkpoint(path: str) -> tuple[dict[str, torch.Tensor], dict, dict]:
+def read_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict, dict]:
     """A published .pkl (flat state dict) or our .pt ({'state_dict', 'config', 'meta'}) -> (state, config, meta)."""
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # truncated file, not a torch file, pickled classes: say which file
-        raise ValueError(f"{path} is not a readable PINet checkpoint ({type(error).__name__}: {error})") from None
-    if not isinstance(obj, Mapping):
-        raise ValueError(f"{path}: expected a state dict or a dict with 'state_dict', got {type(obj).__name__}")
-    if "state_dict" in obj:
-        return dict(obj["state_dict"]), dict(obj.get("config", {})), dict(obj.get("meta") or {})
-    return dict(obj), {}, {}
+    obj = load_torch_file(path, PINET_EXPECTED)
+    if isinstance(obj, Mapping) and "state_dict" in obj:
+        state, config, meta = obj["state_dict"], dict(obj.get("config", {})), dict(obj.get("meta") or {})
+    else:
+        state, config, meta = obj, {}, {}
+    return state_dict_of(state, path, "a PINet state dict or a dict with 'state_dict'", PINET_EXPECTED), config, meta
 
 
-def infer_config(state: Mapping[str, torch.Tensor]) -> dict:
+def infer_config(state: Mapping[str, torch.Tensor], source: str | Path = "the state dict") -> dict:
     """n_blocks and width read off a state dict's keys and shapes."""
     blocks = {int(k.split(".")[0][5:]) for k in state if k.startswith("layer") and k.split(".")[0][5:].isdigit()}
     conv3 = state.get("resizing.conv3.cbr_unit.weight")
     if not blocks or conv3 is None:
-        raise ValueError("not a PINet state dict: no 'resizing.conv3.cbr_unit.weight' / 'layerN.' keys")
+        raise WeightsError(source, "is not a PINet state dict: no 'resizing.conv3.cbr_unit.weight' / 'layerN.' keys",
+                           ("resizing.conv3.cbr_unit.weight",), PINET_EXPECTED)
     return {"n_blocks": max(blocks), "width": int(conv3.shape[0])}
 
 
-def build_from_checkpoint(path: str, n_blocks: int | None = None) -> tuple[PINet, dict]:
-    """Build a PINet matching the checkpoint (optionally cut to n_blocks), load strictly, eval mode."""
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"PINet weights file {path} does not exist")
+def pinet_checkpoint(path: str | Path, n_blocks: int | None = None) -> Checkpoint:
+    """The file matched with the PINet its keys and shapes describe (cut to n_blocks), not loaded yet;
+    info: {"config": the file's config with n_blocks and width, "entries": how many the file holds,
+    "blocks": how many hourglass blocks it holds}."""
     state, config, _ = read_checkpoint(path)
-    config = {**config, **infer_config(state)}  # the keys and shapes are authoritative
+    config = {**config, **infer_config(state, path)}  # the keys and shapes are authoritative
+    blocks = config["n_blocks"]
     if n_blocks is not None:
         if n_blocks > config["n_blocks"]:
-            raise ValueError(f"{path} has {config['n_blocks']} hourglass block(s); cannot run {n_blocks}")
+            raise WeightsError(path, f"has {config['n_blocks']} hourglass block(s); cannot run {n_blocks}")
         config["n_blocks"] = n_blocks
     model = PINet(n_blocks=config["n_blocks"], width=config["width"])
-    state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
-    try:
-        load_pinet_state_dict(model, state)
-    except ValueError as error:
-        raise ValueError(f"{path}: {error}") from None
-    return model.eval(), config
+    return pinet_checkpoint_of(model, state, str(path), {"config": config, "entries": len(state),
+                                                        "blocks": blocks})
+
+
+def build_from_checkpoint(path: str | Path, n_blocks: int | None = None) -> tuple[PINet, dict]:
+    """Build a PINet matching the checkpoint (optionally cut to n_blocks), load strictly, eval mode."""
+    checkpoint = pinet_checkpoint(path, n_blocks)
+    checkpoint.load()
+    return checkpoint.model.eval(), checkpoint.info["config"]

@@ -12,6 +12,9 @@ from typing import Mapping, Sequence
 import torch
 from torch import nn
 
+from perception_nodes.models import weights_file
+from perception_nodes.models.weights_file import compare_state
+
 STEM_WIDTH = 32
 DEPTHS = (1, 1, 4, 7)
 WIDTHS = (24, 56, 152, 368)
@@ -150,20 +153,13 @@ def extract_state_dict(obj: object) -> Mapping[str, torch.Tensor]:
 def compare_state_dict(model: nn.Module, state: Mapping[str, torch.Tensor]
                        ) -> tuple[list[str], list[str], list[str]]:
     """(missing, unexpected, mis-shaped) keys of `state` against `model`; mis-shaped as text."""
-    own = model.state_dict()
-    missing = [k for k in own if k not in state]
-    unexpected = [k for k in state if k not in own]
-    misshaped = [f"{k}: checkpoint {list(state[k].shape)} vs model {list(own[k].shape)}"
-                 for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
-    return missing, unexpected, misshaped
+    report = compare_state(model, state)
+    return report.missing, report.unexpected, [f"{k}: checkpoint {list(got)} vs model {list(want)}"
+                                               for k, got, want in report.mismatched]
 
 
-def load_strict(model: nn.Module, state: Mapping[str, torch.Tensor]) -> None:
-    """Load with every key and shape matching (fp16 tensors are cast to the model's dtype)."""
-    missing, unexpected, misshaped = compare_state_dict(model, state)
-    if missing or unexpected or misshaped:
-        raise ValueError(f"state-dict does not match RegNetY: {len(missing)} missing, "
-                         f"{len(unexpected)} unexpected, {len(misshaped)} mis-shaped "
-                         f"(first: {(missing + unexpected + misshaped)[0]})")
-    own = model.state_dict()
-    model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=True)
+def load_strict(model: nn.Module, state: Mapping[str, torch.Tensor], source: str = "state-dict",
+                expected: str = "") -> None:
+    """Load with every key and shape matching (fp16 tensors are cast to the model's dtype); a mismatch is a
+    WeightsError naming `source` and the keys."""
+    weights_file.load_strict(model, state, source, "RegNetY-200MF", expected)

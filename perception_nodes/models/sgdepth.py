@@ -17,7 +17,7 @@ The network does not normalise its input (ImageNet normalisation is done outside
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -25,6 +25,8 @@ import torch
 from torch import nn
 
 from perception_nodes.models.resnet import ResnetEncoder
+from perception_nodes.models.weights_file import (Checkpoint, LoadReport, WeightsError, compare_state, load_strict,
+                                                load_torch_file, state_dict_of)
 
 LOG = logging.getLogger(__name__)
 PUBLISHED_DEC_CHANNELS = (16, 32, 64, 128, 256)  # fine -> coarse, as monodepth2's num_ch_dec
@@ -203,68 +205,35 @@ class SGDepth(nn.Module):
 
 
 # ---------------------------------------------------------------- checkpoints
+# Read, matched and loaded through models/weights_file.py; here only the layout: the file's widths (ours) or
+# the published ones, and pose.*, the training-only network, left out.
 
-class CheckpointMismatchError(ValueError):
-    """A checkpoint whose keys or shapes do not fit the network; the message says which, in plain words."""
+SGDEPTH_EXPECTED = "an SGDepth checkpoint: a roadsense bundle or the published model.pth"
+POSE_NOTE = "{n} training-only pose.* entries skipped"
+CheckpointMismatchError = WeightsError  # the name this module's callers used
 
 
-@dataclass
-class LoadReport:
-    missing: list[str] = field(default_factory=list)
-    unexpected: list[str] = field(default_factory=list)
-    mismatched: list[tuple[str, tuple[int, ...], tuple[int, ...]]] = field(default_factory=list)
-    skipped: list[str] = field(default_factory=list)
-    loaded: int = 0
-    meta: dict = field(default_factory=dict)   # the file's own meta (our bundles); {} for a published model.pth
+def network_name(model: nn.Module) -> str:
+    return f"SGDepth(base_width={getattr(model, 'config', SGDepthConfig()).base_width})"
 
-    @property
-    def ok(self) -> bool:
-        return not (self.missing or self.unexpected or self.mismatched)
 
-    def describe(self, limit: int = 8) -> str:
-        """Plain-words summary, e.g. for `perception weights check`."""
-        lines = [f"{self.loaded} entries match the network"]
-        if self.skipped:
-            lines.append(f"{len(self.skipped)} training-only pose.* entries skipped")
-        for title, keys in (("missing from the checkpoint", self.missing),
-                            ("in the checkpoint but not in the network", self.unexpected)):
-            if keys:
-                shown = ", ".join(keys[:limit]) + (f", ... ({len(keys) - limit} more)" if len(keys) > limit else "")
-                lines.append(f"{len(keys)} key(s) {title}: {shown}")
-        for key, got, want in self.mismatched[:limit]:
-            lines.append(f"wrong shape for {key}: checkpoint has {list(got)}, network needs {list(want)}")
-        if len(self.mismatched) > limit:
-            lines.append(f"... and {len(self.mismatched) - limit} more key(s) with a wrong shape")
-        return "\n".join(lines)
+def training_only(model: nn.Module, state_dict: Mapping[str, torch.Tensor]) -> list[str]:
+    """The pose.* entries of `state_dict` when `model` has no pose network: left out, not loaded."""
+    if any(k.startswith(TRAINING_ONLY_PREFIX) for k in model.state_dict()):
+        return []
+    return [k for k in state_dict if k.startswith(TRAINING_ONLY_PREFIX)]
 
 
 def compare_state_dict(model: nn.Module, state_dict: Mapping[str, torch.Tensor]) -> LoadReport:
     """What loading `state_dict` into `model` would do, without loading it."""
-    want = model.state_dict()
-    report = LoadReport()
-    for key, value in state_dict.items():
-        if key.startswith(TRAINING_ONLY_PREFIX) and not any(k.startswith(TRAINING_ONLY_PREFIX) for k in want):
-            report.skipped.append(key)
-        elif key not in want:
-            report.unexpected.append(key)
-        elif tuple(value.shape) != tuple(want[key].shape):
-            report.mismatched.append((key, tuple(value.shape), tuple(want[key].shape)))
-        else:
-            report.loaded += 1
-    report.missing = [k for k in want if k not in state_dict]
-    return report
+    return compare_state(model, state_dict, training_only(model, state_dict), POSE_NOTE)
 
 
 def load_state_dict_strict(model: nn.Module, state_dict: Mapping[str, torch.Tensor],
                            source: str = "checkpoint") -> LoadReport:
-    """Load every inference key strictly; skip pose.* (one log line); raise CheckpointMismatchError otherwise."""
-    report = compare_state_dict(model, state_dict)
-    if not report.ok:
-        raise CheckpointMismatchError(
-            f"{source} does not fit SGDepth(base_width={getattr(model, 'config', SGDepthConfig()).base_width}):\n"
-            + report.describe())
-    wanted = {k: v for k, v in state_dict.items() if k not in report.skipped}
-    model.load_state_dict(wanted, strict=True)
+    """Load every inference key strictly; skip pose.* (one log line); raise WeightsError otherwise."""
+    report = load_strict(model, state_dict, source, network_name(model), SGDEPTH_EXPECTED,
+                         training_only(model, state_dict), POSE_NOTE)
     if report.skipped:
         LOG.info("%s: skipped %d training-only pose.* entries", source, len(report.skipped))
     return report
@@ -272,34 +241,30 @@ def load_state_dict_strict(model: nn.Module, state_dict: Mapping[str, torch.Tens
 
 def read_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], SGDepthConfig, dict]:
     """A published model.pth (flat state dict -> published widths, meta {}) or ours ({config, state_dict, meta})."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"SGDepth weights file {path} does not exist")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:
-        raise CheckpointMismatchError(f"SGDepth weights file {path} cannot be read: {error}") from error
-    if not isinstance(data, Mapping):
-        raise CheckpointMismatchError(f"SGDepth weights file {path} holds a {type(data).__name__}, not a state dict")
-    if "state_dict" in data and "config" in data:
-        state, config, meta = dict(data["state_dict"]), SGDepthConfig.from_dict(data["config"]), data.get("meta")
+    data = load_torch_file(path, SGDEPTH_EXPECTED)
+    if isinstance(data, Mapping) and "state_dict" in data and "config" in data:
+        state, config, meta = data["state_dict"], SGDepthConfig.from_dict(data["config"]), data.get("meta")
     else:
-        state, config, meta = dict(data), SGDepthConfig(), {}
-    other = sorted(str(k) for k, v in state.items() if not torch.is_tensor(v))
-    if other:  # e.g. another network's bundle: its format / names entries
-        raise CheckpointMismatchError(f"SGDepth weights file {path} is not an SGDepth state dict: "
-                                      f"{', '.join(other[:5])} {'is' if len(other) == 1 else 'are'} not tensors")
-    return state, config, dict(meta or {})
+        state, config, meta = data, SGDepthConfig(), {}
+    return state_dict_of(state, path, "an SGDepth state dict", SGDEPTH_EXPECTED), config, dict(meta or {})
+
+
+def sgdepth_checkpoint(path: str | Path, config: SGDepthConfig | None = None) -> Checkpoint:
+    """The file matched with SGDepth(config, else the file's own), not loaded yet; info: {"meta"}."""
+    state_dict, file_config, meta = read_checkpoint(path)
+    model = SGDepth(config or file_config)
+    return Checkpoint(path, network_name(model), model, state_dict, SGDEPTH_EXPECTED,
+                      training_only(model, state_dict), POSE_NOTE, {"meta": meta})
 
 
 def load_sgdepth(path: str | Path, config: SGDepthConfig | None = None) -> tuple[SGDepth, LoadReport]:
     """Build the network (from the file's config unless given) and load the file strictly, eval mode, fp32."""
-    state_dict, file_config, meta = read_checkpoint(path)
-    model = SGDepth(config or file_config)
-    report = load_state_dict_strict(model, {k: v.float() if v.is_floating_point() else v
-                                            for k, v in state_dict.items()}, source=str(path))
-    report.meta = meta
-    return model.eval(), report
+    checkpoint = sgdepth_checkpoint(path, config)
+    report = checkpoint.load()
+    if report.skipped:
+        LOG.info("%s: skipped %d training-only pose.* entries", path, len(report.skipped))
+    report.meta = checkpoint.info["meta"]
+    return checkpoint.model.eval(), report
 
 
 def save_checkpoint(model: SGDepth, path: str | Path, half: bool = True, meta: dict | None = None) -> None:

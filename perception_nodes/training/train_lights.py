@@ -45,7 +45,7 @@ from perception_nodes.datasets import DatasetError
 from perception_nodes.detection.lights import (INPUT_HW, MIN_INPUT_SIDE, crop_box, crops_to_tensor,
                                                flip_averaged_softmax, load_classifier, resize_crop)
 from perception_nodes.models.regnety import RegNetY
-from perception_nodes.paths import REPO_DIR, WEIGHTS_DIR, shared_dir
+from perception_nodes.paths import REPO_DIR, bundled_weights, shared_dir
 from perception_nodes.training.real_data import refuse_validation
 from perception_nodes.training.run_args import add_run_arguments
 
@@ -350,7 +350,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     add_run_arguments(parser, out=REPO_DIR / "runs" / "lights", batch=64, lr=2e-3, steps=2500, max_minutes=15.0,
                       helps={"batch": "crops per step (real and synthetic, --synth-fraction)",
                              "export": "when finished, write the fp16 state-dict here "
-                                       f"(e.g. {WEIGHTS_DIR / 'regnety_lights.pt'})"})
+                                       f"(e.g. {bundled_weights('lights')})"})
     parser.add_argument("--weight-decay", type=float, default=0.05)
     parser.add_argument("--synth-fraction", type=float, default=0.3, help="share of synthetic crops per batch")
     parser.add_argument("--scenes", type=int, default=300,
