@@ -16,6 +16,7 @@
   <depend>geometry_msgs</depend>
   <depend>rosgraph_msgs</depend>
   <depend>diagnostic_msgs</depend>
+  <depend>lifecycle_msgs</depend>
   <depend>perception_msgs</depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
@@ -25,8 +26,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <!-- torch: rosdep's python3-torch where the platform has it; else `pip install torch` (setup.py lists it) -->
   <exec_depend>python3-torch</exec_depend>
-  <!-- rosbags and mcap have no rosdep keys: pip install them (setup.py's install_requires, pinned in
-       requirements/pins.txt) -->
+  <!-- rosbags, mcap, foxglove-sdk (nodes/foxglove_node.py), onnxruntime and openvino (inference/) have no rosdep keys: pip install them
+       (setup.py's install_requires, pinned in requirements/pins.txt) -->
 
   <test_depend>python3-pytest</test_depend>
 

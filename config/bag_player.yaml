@@ -19,3 +19,5 @@ bag_player:
     startup_timeout_s: 30.0        # longest wait for subscribers / wait_for publishers before starting anyway
     done_topic: /bag_player/done   # std_msgs/Empty (transient local) once the bag has played
     exit_when_done: true           # exit with code 0 after the last frame (ignored when looping)
+    diagnostics_budget_ms: 0.0     # /diagnostics: a frame's decoding + publishing p50 over this WARN, over 2x ERROR; 0 = none
+    diagnostics_stale_s: 10.0      # /diagnostics: STALE after this long without a frame read (a lockstep wait counts)

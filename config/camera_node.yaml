@@ -16,5 +16,6 @@ camera_node:
     hfov_deg: 65.0
     wait_for_subscribers: 0   # >0: hold the first frame until that many image subscribers
     qos_depth: 10             # publisher history; 0 = keep all (never lose a frame, may slow down)
+    autostart: true             # configure + activate at start; false: wait for lifecycle transitions
     diagnostics_budget_ms: 0.0   # /diagnostics: processing p50 over this WARN, over 2x ERROR; 0 = none
     diagnostics_stale_s: 3.0      # /diagnostics: STALE after this long without input

@@ -26,7 +26,7 @@ detection_node:
     far_zoom_max_height: 30.0 # far-zoom boxes this tall or taller [px] are dropped
     far_zoom_classes: [pedestrian]
     threads: 2                # torch CPU threads
-    backend: torch            # torch | onnxruntime | openvino | auto (inference/ back-ends)
+    backend: auto             # torch | onnxruntime | openvino | auto: the fastest installed, measured once (inference/)
     device: cpu               # cpu | cuda | auto
     light_classifier: true    # colour of traffic lights by the RegNetY classifier
     light_weights: ""         # "" = bundled perception_nodes/weights/regnety_lights.pt
@@ -47,5 +47,6 @@ detection_node:
     hysteresis_frames: 3      # frames a light's new colour must persist before it is reported (a new light: its first reading); 1 = off
     ego_mask: auto            # the car's own hood / dashboard, whose boxes are dropped: "" off | band:F | polygon:x1,y1,... (image fractions) | calibration:PATH | auto
     ego_mask_frames: 30       # ego_mask auto: estimated from this many frames (logged as a polygon to paste above)
+    autostart: true             # configure + activate at start; false: wait for lifecycle transitions
     diagnostics_budget_ms: 1500.0   # /diagnostics: processing p50 over this WARN, over 2x ERROR; 0 = none
     diagnostics_stale_s: 3.0      # /diagnostics: STALE after this long without input

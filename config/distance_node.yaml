@@ -37,5 +37,6 @@ distance_node:
     sign_min_score: 0.3
     ego_overlap: 0.3            # share of the box's bottom edge inside the ego lane
     ego_mask: auto              # the car's own hood / dashboard: its detections get no distance; "" off | band:F | polygon:... | calibration:PATH | auto (= detection_node's)
+    autostart: true             # configure + activate at start; false: wait for lifecycle transitions
     diagnostics_budget_ms: 100.0   # /diagnostics: processing p50 over this WARN, over 2x ERROR; 0 = none
     diagnostics_stale_s: 3.0      # /diagnostics: STALE after this long without input

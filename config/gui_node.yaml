@@ -18,5 +18,6 @@ gui_node:
     safe_zone_m: 40.0        # no vehicle nearer than this -> "SAFE ZONE"
     ego_mask: auto           # the car's own hood / dashboard: outlined, nothing drawn on it; "" off | band:F | polygon:... | calibration:PATH | auto
     ego_mask_frames: 30      # ego_mask auto: estimated from this many frames
+    autostart: true             # configure + activate at start; false: wait for lifecycle transitions
     diagnostics_budget_ms: 200.0   # /diagnostics: processing p50 over this WARN, over 2x ERROR; 0 = none
     diagnostics_stale_s: 3.0      # /diagnostics: STALE after this long without input

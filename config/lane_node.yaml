@@ -23,9 +23,10 @@ lane_node:
     max_pending: 30
     follow_frames: false        # true: only the frames detection_node announces (config/graphs/full.yaml sets it)
     threads: 1
-    backend: torch            # torch | onnxruntime | openvino | auto (inference/ back-ends)
+    backend: auto             # torch | onnxruntime | openvino | auto: the fastest installed, measured once (inference/)
     device: cpu               # cpu | cuda | auto
     ego_mask: auto               # the car's own hood / dashboard, cut out of the ROI: "" off | band:F | polygon:x1,y1,... | calibration:PATH | auto
     ego_mask_frames: 30         # ego_mask auto: estimated from this many frames
+    autostart: true             # configure + activate at start; false: wait for lifecycle transitions
     diagnostics_budget_ms: 200.0   # /diagnostics: processing p50 over this WARN, over 2x ERROR; 0 = none
     diagnostics_stale_s: 3.0      # /diagnostics: STALE after this long without input

@@ -19,7 +19,8 @@ sgdepth_node:
     flip_average: false      # true: mean of the frame's and its mirror's outputs (the original's eval post-processing; 2x compute)
     follow_frames: false     # true: only the frames detection_node announces (config/graphs/full.yaml sets it)
     threads: 1
-    backend: torch            # torch | onnxruntime | openvino | auto (inference/ back-ends)
+    backend: auto             # torch | onnxruntime | openvino | auto: the fastest installed, measured once (inference/)
     device: cpu               # cpu | cuda | auto
+    autostart: true             # configure + activate at start; false: wait for lifecycle transitions
     diagnostics_budget_ms: 400.0   # /diagnostics: processing p50 over this WARN, over 2x ERROR; 0 = none
     diagnostics_stale_s: 3.0      # /diagnostics: STALE after this long without input

@@ -46,6 +46,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # `from harness import ...` in every test
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+# exported networks and back-end measurements (inference/): the tests' own, kept between runs (build/ is ignored)
+os.environ.setdefault("ROADSENSE_CACHE", str(Path(__file__).resolve().parents[1] / "build" / "test-cache"))
 os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
 
 from harness import DomainLease, Probe, processes_in_groups  # noqa: E402

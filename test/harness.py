@@ -61,16 +61,27 @@ class Collector:
         self._cond = threading.Condition()
         self.items: list[Any] = []
         self.arrivals: list[float] = []  # time.monotonic() of each message
+        self.infos: list[dict] = []      # rmw message info of each message (subscribe(..., info=True) only)
         self.count = 0
 
     def on_message(self, msg: Any) -> None:
+        self._store(msg, None)
+
+    def on_message_info(self, msg: Any, info: dict) -> None:
+        self._store(msg, info)
+
+    def _store(self, msg: Any, info: dict | None) -> None:
         item = self._transform(msg) if self._transform else msg
         with self._cond:
             self.count += 1
             self.items.append(item)
             self.arrivals.append(time.monotonic())
+            if info is not None:
+                self.infos.append(info)
             if self._keep is not None and len(self.items) > self._keep:
                 del self.items[0], self.arrivals[0]
+                if self.infos:
+                    del self.infos[0]
             self._cond.notify_all()
 
     def wait_for(self, n: int = 1, timeout: float = 10.0) -> list[Any]:
@@ -120,11 +131,15 @@ class Probe:
             time.sleep(0)  # let the test thread take the lock
 
     def subscribe(self, topic: str, msg_type: type, *, qos: QoSProfile = PROBE_QOS,
-                  transform: Callable[[Any], Any] | None = None, keep: int | None = None) -> Collector:
-        """Collect messages of `topic` (all of them, or the last `keep`)."""
+                  transform: Callable[[Any], Any] | None = None, keep: int | None = None,
+                  info: bool = False) -> Collector:
+        """Collect messages of `topic` (all of them, or the last `keep`); with `info`, also each message's
+        rmw message info in collector.infos (e.g. publication_sequence_number: how many messages the
+        writer had published, counting those no reader got)."""
         collector = Collector(topic, transform, keep)
+        callback = collector.on_message_info if info else collector.on_message
         with self._lock:
-            collector.subscription = self.node.create_subscription(msg_type, topic, collector.on_message, qos)
+            collector.subscription = self.node.create_subscription(msg_type, topic, callback, qos)
         return collector
 
     def publisher(self, topic: str, msg_type: type, qos: QoSProfile = PROBE_QOS):
@@ -176,6 +191,24 @@ def _poll(condition: Callable[[], bool], timeout: float, describe: Callable[[], 
         if time.monotonic() >= deadline:
             raise AssertionError(f"timed out after {timeout} s: {describe()}")
         time.sleep(interval)
+
+
+def wait_until(condition: Callable[[], Any], timeout: float, what: str | Callable[[], str]) -> None:
+    """Block until condition() is true, polling every 50 ms; AssertionError naming `what` after `timeout` s.
+
+    The shared replacement for a fixed sleep: wait for the thing itself (a file, a process gone, a count),
+    with a bound generous enough for a loaded machine."""
+    _poll(condition, timeout, what if callable(what) else lambda: f"waiting for {what}")
+
+
+def poll_until(condition: Callable[[], Any], timeout: float, interval: float = 0.05) -> bool:
+    """Like wait_until, but returns whether condition() became true instead of raising (for retry loops)."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(interval)
+    return True
 
 
 def alive(pid: int) -> bool:

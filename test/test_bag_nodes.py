@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from harness import node
+from harness import node, wait_until
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosgraph_msgs.msg import Clock
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -189,8 +189,10 @@ def test_recorder_keeps_every_message_on_sigterm(probe, tmp_path: Path) -> None:
         for i in range(30):
             pub.publish(Scene(header=Header(stamp=ns_to_time(stamp_ns(i)), frame_id="cam"), warnings=i,
                               warning_texts=[f"w{i}"], nearest_distance_m=float(i)))
-            time.sleep(0.01)
-        time.sleep(0.5)
+            time.sleep(0.01)  # a 100 Hz publisher (the pace of the input)
+        # every message taken by the recorder: it flushes at least twice a second, so its file gets them all
+        wait_until(lambda: _mcap_messages_so_far(out) >= 30, 30,
+                   lambda: f"30 messages in {out}, {_mcap_messages_so_far(out)} there")
         recorder.send_signal(signal.SIGTERM)
         log, _ = recorder.communicate(timeout=20)
     finally:
@@ -201,6 +203,25 @@ def test_recorder_keeps_every_message_on_sigterm(probe, tmp_path: Path) -> None:
         scenes = [bag.to_ros(m) for m in bag.messages(["/perception/scene"])]
     assert [s.warnings for s in scenes] == list(range(30)) and scenes[-1].warning_texts == ["w29"]
     assert type(scenes[0]).__module__.startswith("perception_msgs.msg")
+
+
+def _mcap_messages_so_far(folder: Path) -> int:
+    """Messages in the complete records of the MCAP files a recorder is still writing (no summary yet)."""
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    count = 0
+    for path in folder.glob("*.mcap"):
+        with open(path, "rb") as handle:
+            try:
+                for record in StreamReader(handle, skip_magic=False).records:
+                    if isinstance(record, Chunk):
+                        count += sum(isinstance(r, Message) for r in breakup_chunk(record))
+                    elif isinstance(record, Message):
+                        count += 1
+            except Exception:  # the record being written is cut short: count the complete ones
+                pass
+    return count
 
 
 def ns_to_time(ns: int):

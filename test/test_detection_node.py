@@ -1,7 +1,6 @@
 """detection_node as a real process: detections carry the source stamp, bad input is survived."""
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +9,7 @@ from perception_msgs.msg import DetectionArray
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
-from harness import node
+from harness import node, poll_until
 from perception_nodes import classes
 from perception_nodes.core.image_codec import numpy_to_image
 from perception_nodes.nodes.common import ns_to_stamp, stamp_to_ns
@@ -91,20 +90,29 @@ def test_detections_keep_source_stamp_and_survive_bad_message(probe, ros_graph, 
 
 def test_debug_image_only_while_subscribed(probe, ros_graph, tiny_weights: Path) -> None:
     results, pub, launcher = started_with_tiny_weights(probe, ros_graph, tiny_weights)
-    pub.publish(frame(0, 1_000))
-    results.wait_for(1, timeout=30)
-    debug = probe.subscribe("/perception/detections/debug", Image,
-                            transform=lambda m: (stamp_to_ns(m.header.stamp), m.width, m.height, m.encoding))
-    deadline = time.monotonic() + 30   # generous: discovery is slow on a loaded 2-core machine
-    k = 1
-    while debug.count == 0 and time.monotonic() < deadline:  # discovery of the new reader takes a moment
+    before = 3
+    for k in range(before):            # nobody reads the debug topic: no debug image may be drawn or sent
         pub.publish(frame(k, 1_000 + k))
+        results.wait_for(k + 1, timeout=30)
+    debug = probe.subscribe("/perception/detections/debug", Image, info=True,
+                            transform=lambda m: (stamp_to_ns(m.header.stamp), m.width, m.height, m.encoding))
+    k = before
+    while debug.count == 0:            # until the node has matched the new reader (slow on a loaded machine)
+        assert k < before + 60, f"no debug image for frames {before}..{k - 1}: {launcher.logs('detection')}"
+        pub.publish(frame(k, 1_000 + k))
+        results.wait_for(k + 1, timeout=30)
+        poll_until(lambda: debug.count > 0, 1.0)
         k += 1
-        time.sleep(0.5)
-    first = debug.wait_for(1, timeout=10)[0]
-    # frame 0's own debug image may come too: the node checks for readers after publishing its results,
-    # and on a loaded machine this reader can be discovered in between
-    assert first[1:] == (640, 360, "bgr8") and first[0] >= 1_000
+    stamp_ns, width, height, encoding = debug.items[0]
+    assert (width, height, encoding) == (640, 360, "bgr8")
+    seq = debug.infos[0]["publication_sequence_number"]
+    assert 0 < seq < 2**63, f"this RMW gives no publication sequence numbers: {debug.infos[0]}"
+    # the writer counts every debug image the node sent, read or not. The frames before the reader existed
+    # sent none: at most the frames from the last of them on (the node checks for readers after publishing
+    # that frame's results, when this reader may already be there) up to this one can have
+    index = stamp_ns - 1_000
+    assert before - 1 <= index < k and seq <= index - (before - 1) + 1, (stamp_ns, seq)
+    assert launcher.status()["detection"].exit_codes == ()
 
 
 def test_thresholds_set_at_run_time_apply_to_the_next_frame(probe, ros_graph, tiny_weights: Path) -> None:
@@ -156,3 +164,53 @@ def test_bundled_weights_detect_synthetic_scene(probe, ros_graph) -> None:
     found = {b[4] for b in boxes}
     # scene 2,000,000 has several clearly visible pedestrians and a near traffic light
     assert found & {"pedestrian", "traffic_light"}, boxes
+
+
+def _demo_frames(first: int, last: int) -> list[Image]:
+    """Frames first..last of the bundled demo drive (bags/demo_drive), decoded to bgr8 Images."""
+    from perception_nodes.bag import BagReader
+    from perception_nodes.core.image_codec import any_image_to_bgr
+    from perception_nodes.paths import bags_dir
+
+    out = []
+    with BagReader(bags_dir() / "demo_drive") as bag:
+        for i, m in enumerate(bag.messages(["/camera/image_raw/compressed"])):
+            if first <= i <= last:
+                msg = bag.to_ros(m)
+                out.append(numpy_to_image(any_image_to_bgr(msg), "bgr8", msg.header))
+            if i >= last:
+                break
+    return out
+
+
+@pytest.mark.parametrize("hysteresis_frames, reported", [
+    (1, [1, 1, 1, 1, 3, 3, 3, 3]),     # off: the classifier's reading of each frame
+    (3, [1, 1, 1, 1, 1, 1, 3, 3]),     # the new colour reported once it has held for 3 frames
+])
+def test_light_colour_hysteresis_in_the_node(probe, ros_graph, hysteresis_frames: int, reported: list) -> None:
+    """The bundled detector and light classifier on demo-drive frames 199-206: the near light (right of the
+    image, ~26 x 55 px) turns from red to green at frame 203 (bags/demo_drive_gt.json; the classifier reads
+    red on 199-202 and green on 203-206). detection_node's LightSmoother must hold red for 2 more frames."""
+    from perception_nodes.paths import WEIGHTS_DIR
+
+    if not (WEIGHTS_DIR / "yolov5_synth.pt").is_file():
+        pytest.skip("bundled perception_nodes/weights/yolov5_synth.pt is absent")
+    frames = _demo_frames(199, 206)
+    results = probe.subscribe("/perception/detections", DetectionArray, transform=summary)
+    pub = probe.publisher("/camera/image_raw", Image)
+    fast = {"threads": 1, "zoom_factor": 1.0, "far_zoom_factor": 1.0, "pedestrian_refiner": False,
+            "sign_refiner": False, "sign_classifier": False, "ego_mask": ""}   # lights only: quicker
+    launcher = ros_graph({"nodes": [node("detection_node", "detection", restart="never", parameters={
+        **fast, "light_classifier": True, "hysteresis_frames": hysteresis_frames})]})
+    assert launcher.wait_for_log("detection", "detecting with", timeout=120), launcher.logs("detection")
+    probe.wait_for_subscribers(pub, timeout=30)
+    for k, msg in enumerate(frames):      # one at a time: the node's input is latest-only
+        pub.publish(msg)
+        results.wait_for(k + 1, timeout=120)
+    near = []
+    for stamp_ns, _, _, _, boxes in results.items:
+        lights = [b for b in boxes if b[4] == "traffic_light" and b[0] > 900]
+        assert len(lights) == 1, boxes
+        near.append(lights[0][7])
+    assert [r[0] for r in results.items] == [stamp_to_ns(m.header.stamp) for m in frames]
+    assert near == reported

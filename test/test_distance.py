@@ -338,3 +338,243 @@ def test_ground_contact_distance_falls_back_to_the_in_box_quantile() -> None:
     # nearer than contact_near_m by its own depths: the quantile, even with the ground visible
     depth[45:60, 80:120] = 6.0
     assert ground_contact_distance(depth, far, (200, 100), classes) == pytest.approx(6.0)
+
+
+# ---------------------------------------------------------------- boundaries, dtypes, parameters (issue 30)
+def test_scale_box_edges() -> None:
+    assert scale_box((0, 0, 1, 1), (1, 1), (10, 10)) == (0, 0, 10, 10)        # a 1 px image is an image
+    assert scale_box((0, 0, 1, 1), (0, 10), (10, 10)) is None                  # no width
+    assert scale_box((0, 0, 1, 1), (10, 0), (10, 10)) is None                  # no height
+    assert scale_box((5, 5, 9, 5), (100, 100), (10, 10)) is None               # no height of the box
+    assert scale_box((200, 0, 300, 5), (100, 100), (10, 10)) is None           # outside in x only
+    assert scale_box((0, 200, 5, 300), (100, 100), (10, 10)) is None           # outside in y only
+    assert scale_box((100, 0, 150, 5), (100, 100), (10, 10)) is None           # starts on the right edge
+    assert scale_box((0, 100, 5, 150), (100, 100), (10, 10)) is None           # starts on the bottom edge
+
+
+def test_crops_are_float32_copies() -> None:
+    depth = np.arange(16, dtype=np.float32).reshape(4, 4)
+    crop = crop_depth(depth, (1, 1, 3, 3))
+    crop[:] = -1.0
+    assert depth[1, 1] == 5.0                                                   # a copy, not a view
+    assert crop_depth(depth.astype(np.float64), (1, 1, 3, 3)).dtype == np.float32
+    assert crop_depth(depth, None).dtype == np.float32
+    out = invalid_to_nan(np.array([[0.5, 1.0], [0.0, 3.0]]))                   # float64 in
+    assert out.dtype == np.float32 and out[0, 0] == 0.5 and out[0, 1] == 1.0 and np.isnan(out[1, 0])
+    masked = mask_by_classes(np.ones((2, 2)), np.array([[CAR, ROAD], [ROAD, ROAD]]), [CAR])
+    assert masked.dtype == np.float32 and masked[0, 0] == 1.0 and np.isnan(masked[1]).all()
+    with pytest.raises(ValueError, match=r"depth crop \(2, 2\) and class crop \(1, 2\) differ in shape"):
+        mask_by_classes(np.ones((2, 2)), np.ones((1, 2)), [CAR])
+
+
+def test_min_pool_sizes_and_dtypes() -> None:
+    crop = np.array([[5.0, 1.0, 7.0], [3.0, 9.0, 2.0], [8.0, 6.0, 4.0]])       # float64 in
+    # size 2: window rows i-1..i, columns j-1..j (pad 1 before, 0 after)
+    two = min_pool(crop, 2)
+    assert two.dtype == np.float32 and two.tolist() == [[5, 1, 1], [3, 1, 1], [3, 3, 2]]
+    one = min_pool(crop, 1)
+    assert one.dtype == np.float32 and one.tolist() == crop.tolist()
+    assert min_pool(crop, 3).dtype == np.float32
+    big = np.arange(25, dtype=np.float32).reshape(5, 5)
+    five = min_pool(big, 5)                                                     # pad 2 each side
+    assert five[0, 0] == 0 and five[2, 2] == 0 and five[4, 4] == 12 and five[4, 2] == 10 and five[2, 4] == 2
+
+
+def test_gaussian_inliers_keep_the_float32_contract() -> None:
+    out = gaussian_inliers(np.array([1.0, 1.0, 1.0, 1.0, 9.0]), 1.0)            # mean 2.6, std 3.2
+    assert out.dtype == np.float32 and np.isnan(out[4]) and (out[:4] == 1.0).all()
+
+
+def test_average_pool_edges() -> None:
+    assert average_pool(np.array([[5.0]]), 2).tolist() == [[5.0]]              # a single pixel is a group
+    empty = average_pool(np.empty((0, 0)), 2)
+    assert empty.shape == (0, 0) and empty.dtype == np.float32
+    assert average_pool(np.ones((3, 3)), 2).dtype == np.float32
+    assert grouped_average_pool(np.ones((2, 2)), ()).shape == (0,)
+    assert grouped_average_pool(np.ones((2, 2)), ()).dtype == np.float32
+
+
+def test_hierarchical_from_crop_uses_its_config() -> None:
+    assert hierarchical_from_crop(np.array([[7.0]], np.float32)) == 7.0
+    crop = np.array([[10.0, 20.0], [20.0, 20.0]], np.float32)
+    assert hierarchical_from_crop(crop) == pytest.approx(10.0)                  # min-pool: all 10
+    assert hierarchical_from_crop(crop, DistanceConfig(min_pool_size=1)) == pytest.approx(17.5)
+    # inliers: mean 17.5, std 4.33; sigmas 1 drops the 10 (7.5 away), not the 20s (2.5); sigmas 2 keeps it
+    assert hierarchical_from_crop(crop, DistanceConfig(min_pool_size=1, inlier_sigmas=1.0)) == pytest.approx(20.0)
+    # kernels (2, 3, 5) pool [10, 10 | 10, 30], [10, 10, 10 | 30], [all]: mean of 10, 20, 10, 30, 15 = 17;
+    # kernels (1,): the mean of the pixels, 15
+    row = np.array([[10.0, 10.0, 10.0, 30.0]], np.float32)
+    cfg = DistanceConfig(min_pool_size=1, inlier_sigmas=10.0)
+    assert hierarchical_from_crop(row, cfg) == pytest.approx(17.0)
+    assert hierarchical_from_crop(row, DistanceConfig(min_pool_size=1, inlier_sigmas=10.0,
+                                                      pool_kernels=(1,))) == pytest.approx(15.0)
+
+
+def test_box_depth_mask_and_exclusion_edges() -> None:
+    depth = np.full((10, 10), 20.0, np.float32)
+    depth[0, 0] = 5.0
+    classes = np.full((10, 10), ROAD, np.uint8)
+    classes[0, 0] = CAR                                                          # one vehicle pixel
+    masked = DistanceConfig(use_mask=True)
+    # exactly min_valid_pixels (1) left by the mask: the mask is used
+    assert median_distance(depth, (0, 0, 10, 10), (10, 10), classes, masked) == 5.0
+    assert quantile_distance(depth, (0, 0, 10, 10), (10, 10), classes, masked) == 5.0
+    assert hierarchical_distance(depth, (0, 0, 10, 10), (10, 10), classes, masked) == 5.0
+    # mask off: the class map is ignored
+    assert median_distance(depth, (0, 0, 10, 10), (10, 10), classes, DistanceConfig()) == 20.0
+    with pytest.raises(ValueError, match=r"class ids \(5, 5\) and depth \(10, 10\) differ in size"):
+        box_depth(depth, (0, 0, 10, 10), (10, 10), np.zeros((5, 5), np.uint8), masked)
+    # exclusion leaving exactly one pixel is used; a box outside the image with exclusions is just empty
+    cover = [(1, 0, 10, 10), (0, 1, 1, 10)]                                     # all but pixel (0, 0)
+    assert median_distance(depth, (0, 0, 10, 10), (10, 10), exclude=cover) == 5.0
+    assert box_depth(depth, (0, 0, 10, 10), (10, 10), exclude=cover).valid_pixels == 1
+    assert math.isnan(hierarchical_distance(depth, (50, 50, 60, 60), (10, 10), exclude=cover))
+    assert math.isnan(median_distance(depth, (50, 50, 60, 60), (10, 10), exclude=cover))
+
+
+def test_min_valid_pixels_is_inclusive() -> None:
+    depth = np.zeros((4, 4), np.float32)
+    depth[0, :3] = 9.0                                                           # 3 valid pixels
+    for fn in (median_distance, quantile_distance):
+        assert fn(depth, (0, 0, 4, 4), (4, 4), config=DistanceConfig(min_valid_pixels=3)) == 9.0
+        assert math.isnan(fn(depth, (0, 0, 4, 4), (4, 4), config=DistanceConfig(min_valid_pixels=4)))
+    one = np.zeros((4, 4), np.float32)
+    one[1, 1] = 4.0
+    assert median_distance(one, (0, 0, 4, 4), (4, 4)) == 4.0                    # the default: 1 pixel is enough
+
+
+def test_exclude_boxes_with_an_offset_crop() -> None:
+    # crop of depth rows 20..30, columns 10..20 of a 40 x 40 map (image 80 x 80: factor 1/2)
+    crop = np.ones((10, 10), np.float32)
+    bounds = (10, 20, 20, 30)
+    out = exclude_boxes(crop, bounds, [(20, 40, 30, 50)], (80, 80), (40, 40))   # depth cols 10..15, rows 20..25
+    assert np.isnan(out[0:5, 0:5]).all() and np.isfinite(out[5:, :]).all() and np.isfinite(out[:, 5:]).all()
+    out = exclude_boxes(crop, bounds, [(30, 20, 34, 40)], (80, 80), (40, 40))   # ends exactly at the crop top
+    assert np.isfinite(out).all()
+    out = exclude_boxes(crop, bounds, [(0, 44, 30, 48)], (80, 80), (40, 40))    # starts left of the crop
+    assert np.isnan(out[2:4, 0:5]).all() and np.isfinite(out[:2]).all() and np.isfinite(out[4:]).all()
+    assert np.isfinite(out[2:4, 5:]).all()
+    out = exclude_boxes(crop, bounds, [(24, 0, 28, 80)], (80, 80), (40, 40))    # a column band, all rows
+    assert np.isnan(out[:, 2:4]).all() and np.isfinite(out[:, :2]).all() and np.isfinite(out[:, 4:]).all()
+
+
+def test_occluders_edges() -> None:
+    target = (100, 100, 200, 180)                                               # not square, not at 0
+    assert occluders(target, [(199.5, 150, 300, 190)]) == [(199.5, 150, 300, 190)]   # overlap 0.5 px in x
+    assert occluders(target, [(200, 150, 300, 190)]) == []                      # touching in x
+    assert occluders(target, [(150, 179.5, 250, 190)]) == [(150, 179.5, 250, 190)]   # overlap 0.5 px in y
+    assert occluders(target, [(150, 180, 250, 190)]) == []                      # touching in y
+    assert occluders(target, [(150, 120, 250, 182)]) == []                      # bottom exactly 2 px lower
+    assert occluders(target, [(150, 120, 250, 183)]) == [(150, 120, 250, 183)]
+    assert occluders(target, [(150, 120, 250, 181)]) == []                      # 1 px lower: not in front
+    assert occluders(target, [(150, 120, 250, 183)], margin_px=5.0) == []
+    # a box right of x = 180 (box[3]) but left of x = 200 (box[2]) overlaps
+    assert occluders(target, [(185, 120, 250, 190)]) == [(185, 120, 250, 190)]
+    tall = (100, 300, 120, 400)                                                  # x 100..120, y 300..400
+    assert occluders(tall, [(110, 350, 130, 420)]) == [(110, 350, 130, 420)]
+    assert occluders(tall, [(90, 350, 105, 420)]) == [(90, 350, 105, 420)]
+
+
+def test_visible_columns_scale_and_margin() -> None:
+    from perception_nodes.fusion.distance import _visible_columns
+
+    # depth columns 10..29; an object at image x 30..40 with sx 0.5 -> depth 15..20, 1 px margin: 14..20 hidden
+    visible = _visible_columns(10, 30, [(30, 0, 40, 0)], 0.5)
+    assert visible.tolist() == [True] * 4 + [False] * 7 + [True] * 9
+    assert _visible_columns(10, 30, [(100, 0, 120, 0)], 0.5).all()               # right of the band
+    assert not _visible_columns(10, 30, [(0, 0, 100, 0)], 0.5).any()             # covers it all
+
+
+def test_fit_inverse_depth_rows_two_rows_and_iterations() -> None:
+    rows = np.array([60.5, 60.5, 61.5, 61.5])
+    a, b = fit_inverse_depth_rows(rows, 600.0 / (rows - 40.0))                   # two rows define the line
+    assert a == pytest.approx(1 / 600.0) and b == pytest.approx(-40.0 / 600.0)
+    a, b = fit_inverse_depth_rows(rows[1:3], 600.0 / (rows[1:3] - 40.0))         # two pixels, two rows
+    assert a == pytest.approx(1 / 600.0)
+    assert fit_inverse_depth_rows(rows, np.ones(4), iterations=0) == (0.0, 0.0)
+    assert fit_inverse_depth_rows(np.array([60.5]), np.ones(1)) is None
+
+
+def test_contact_depth_edges_of_the_image_and_box() -> None:
+    depth, classes = _road_scene()
+    expected = 600.0 / 20.25
+    box = (80.0, 45.0, 120.0, 60.25)
+    assert math.isnan(contact_depth(depth, box, (0, 100), classes))
+    assert math.isnan(contact_depth(depth, box, (200, 0), classes))
+    with pytest.raises(ValueError, match=r"class ids \(50, 200\) and depth \(100, 200\) differ in size"):
+        contact_depth(depth, box, (200, 100), classes[:50])
+    # a 1 px wide image over the 200 px depth map (sx = 200)
+    assert contact_depth(depth, (0.4, 45.0, 0.6, 60.25), (1, 100), classes) == pytest.approx(expected, rel=1e-3)
+    # bottom exactly 2 rows above the image bottom: truncated; 2.5 rows above: measured
+    assert math.isnan(contact_depth(depth, (80.0, 45.0, 120.0, 98.0), (200, 100), classes))
+    assert math.isfinite(contact_depth(depth, (80.0, 45.0, 120.0, 97.5), (200, 100), classes))
+    # a box left of the image centre whose x_max (30) is under its y_min (45)
+    assert contact_depth(depth, (10.0, 45.0, 30.0, 60.25), (200, 100), classes) == pytest.approx(expected, rel=1e-3)
+    assert math.isnan(contact_depth(depth, (80.5, 45.0, 80.5, 60.25), (200, 100), classes))   # no width
+
+
+def test_contact_depth_band_pixels_and_visibility_limits() -> None:
+    depth, classes = _road_scene()
+    expected = 600.0 / 20.25
+    box = (80.0, 45.0, 120.0, 60.25)
+    assert contact_depth(depth, box, (200, 100), classes, DistanceConfig(contact_band=2)) == pytest.approx(
+        expected, rel=1e-3)                                                      # 2 rows are enough
+    # a box at the left edge: columns 0..1, 6 rows -> 12 ground pixels
+    edge = (0.0, 45.0, 2.0, 60.25)
+    assert math.isfinite(contact_depth(depth, edge, (200, 100), classes, DistanceConfig(contact_min_pixels=12)))
+    assert math.isnan(contact_depth(depth, edge, (200, 100), classes, DistanceConfig(contact_min_pixels=13)))
+    # exactly the share of visible columns asked for (24 of 40 columns: 0.6)
+    front = (60.0, 50.0, 95.0, 90.0)
+    assert math.isfinite(contact_depth(depth, box, (200, 100), classes, DistanceConfig(contact_min_visible=0.6),
+                                       exclude=[front]))
+
+
+def test_contact_depth_uses_only_positive_finite_ground_in_the_box_columns() -> None:
+    depth, classes = _road_scene()
+    expected = 600.0 / 20.25
+    box = (80.0, 45.0, 120.0, 60.25)
+    depth[60, 80:120] = 0.0                                                      # no depth in the first band row
+    assert contact_depth(depth, box, (200, 100), classes) == pytest.approx(expected, rel=1e-3)
+    depth, classes = _road_scene()
+    depth[:, 120:] *= 3.0                                                        # another plane right of the box
+    doubled = tuple(2 * v for v in box)                                          # sx = 0.5
+    assert contact_depth(depth, doubled, (400, 200), classes) == pytest.approx(expected, rel=1e-3)
+    near, near_classes = _road_scene(f_h=15.0)                                   # depths under 1 m are depths
+    assert contact_depth(near, box, (200, 100), near_classes) == pytest.approx(15.0 / 20.25, rel=1e-3)
+
+
+def test_contact_depth_rejects_fits_that_do_not_recede() -> None:
+    depth, classes = _road_scene()
+    box = (80.0, 45.0, 120.0, 60.25)
+    only_first = classes.copy()
+    only_first[61:, :] = CAR                                                     # ground in one band row: no fit
+    assert math.isnan(contact_depth(depth, box, (200, 100), only_first))
+    wall = np.full_like(depth, 12.0)                                             # constant depth: slope 0
+    assert math.isnan(contact_depth(wall, box, (200, 100), classes))
+    rising = depth.copy()
+    rows = np.arange(100, dtype=np.float64)[:, None] + 0.5
+    rising[:] = (1.0 / np.maximum(0.01, (110.0 - rows) / 600.0)).astype(np.float32)   # nearer upwards
+    assert math.isnan(contact_depth(rising, box, (200, 100), classes))
+    # receding, but the fit's inverse depth at the bottom edge (60.25) is negative: horizon at 60.3
+    cut = depth.copy()
+    cut[60:70] = (600.0 / (rows[60:70] - 60.3)).astype(np.float32)
+    assert math.isnan(contact_depth(cut, box, (200, 100), classes))
+
+
+def test_ground_contact_distance_passes_mask_exclusion_and_near_limit_on() -> None:
+    depth, classes = _road_scene()
+    far = (80.0, 45.0, 120.0, 60.0)
+    depth[45:60, 80:120], classes[45:60, 80:120] = 80.0, CAR
+    # in the box: 8 m exactly (== contact_near_m): not nearer, so the ground contact is read
+    depth[45:60, 80:120] = 8.0
+    assert ground_contact_distance(depth, far, (200, 100), classes) == pytest.approx(30.0, rel=1e-3)
+    # the contact hidden by an object in front: the in-box quantile (of the unexcluded pixels)
+    front = (70.0, 50.0, 125.0, 90.0)
+    assert ground_contact_distance(depth, far, (200, 100), classes, exclude=[front]) == pytest.approx(8.0)
+    # with the mask on, the in-box quantile reads only the vehicle pixels
+    depth2, classes2 = _road_scene()
+    depth2[45:60, 80:120], classes2[45:60, 80:120] = 80.0, CAR
+    depth2[45:60, 80:84] = 4.0                                                   # 10 %: not vehicle pixels
+    classes2[45:60, 80:84] = ROAD
+    cfg = DistanceConfig(use_mask=True, quantile=5.0)
+    assert ground_contact_distance(depth2, far, (200, 100), classes2, cfg, exclude=[front]) == pytest.approx(80.0)

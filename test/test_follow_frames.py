@@ -11,7 +11,7 @@ from perception_msgs.msg import DepthSegmentation, LaneArray
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
-from harness import node
+from harness import node, poll_until, wait_until
 from perception_nodes.nodes.common import ns_to_stamp, stamp_to_ns
 from test_lane_node import synthetic_frame
 
@@ -48,10 +48,15 @@ def test_followers_process_only_the_announced_frames(probe, ros_graph) -> None:
         warm += 1_000_000
         images.publish(synthetic_frame(warm))
         announce(taken, warm)
-        time.sleep(1.0)
-    depth.wait_quiet(1.5)
-    lanes.wait_quiet(1.5)
-    n_depth, n_lanes = depth.count, lanes.count
+        poll_until(lambda: depth.count and lanes.count, 1.0)
+    # then one more warm-up frame through both: every earlier warm-up frame is decided once its results
+    # are in (the followers take frames in stamp order), so none is counted below
+    warm += 1_000_000
+    images.publish(synthetic_frame(warm))
+    announce(taken, warm)
+    wait_until(lambda: warm in depth.items and any(s == warm for s, _ in lanes.items), 60,
+               lambda: f"warm-up frame {warm}: {launcher.logs('sgdepth')} {launcher.logs('lane')}")
+    n_depth, n_lanes = depth.items.index(warm) + 1, [s for s, _ in lanes.items].index(warm) + 1
 
     stamps = [T0 + k * 100_000_000 for k in range(12)]
     announced = stamps[::3]
@@ -63,12 +68,17 @@ def test_followers_process_only_the_announced_frames(probe, ros_graph) -> None:
             images.publish(synthetic_frame(stamp))
             if stamp in announced:
                 announce(taken, stamp)
-        time.sleep(0.1)
-    got_depth = depth.wait_for(n_depth + len(announced), timeout=60)[n_depth:]
-    got_lanes = lanes.wait_for(n_lanes + len(announced), timeout=60)[n_lanes:]
-    time.sleep(1.5)  # nothing else may follow: the other frames were not taken
-    assert depth.count == n_depth + len(announced) and lanes.count == n_lanes + len(announced)
-    assert sorted(got_depth) == announced
-    assert sorted(s for s, _ in got_lanes) == announced
+        time.sleep(0.1)  # a 10 Hz camera (the pace of the input, not a wait for anything)
+    # a last announced frame after all the others: once its results are in, every frame before it has been
+    # decided (taken or dropped), so "nothing else" is an event, not a quiet period
+    sentinel = stamps[-1] + 100_000_000
+    images.publish(synthetic_frame(sentinel))
+    announce(taken, sentinel)
+    wait_until(lambda: sentinel in depth.items and any(s == sentinel for s, _ in lanes.items), 60,
+               lambda: f"sentinel frame: {launcher.logs('sgdepth')} {launcher.logs('lane')}")
+    got_depth = depth.items[n_depth:]
+    got_lanes = lanes.items[n_lanes:]
+    assert sorted(got_depth) == announced + [sentinel]
+    assert sorted(s for s, _ in got_lanes) == announced + [sentinel]
     assert all(source == LaneArray.ROI_DYNAMIC for _, source in got_lanes)  # paired with the same frame's seg
     assert set(launcher.status()[n].exit_codes for n in ("sgdepth", "lane")) == {()}

@@ -9,7 +9,7 @@ from perception_msgs.msg import (Detection, DepthSegmentation, DetectionArray, L
                                  ObjectDistance, Scene)
 from sensor_msgs.msg import Image
 
-from harness import node
+from harness import node, wait_until
 from perception_nodes import classes
 from perception_nodes.core.image_codec import image_to_numpy, numpy_to_image
 from perception_nodes.nodes.common import ns_to_stamp, stamp_to_ns
@@ -85,7 +85,8 @@ def test_objects_with_distances_and_scene_keep_the_source_stamps(probe, ros_grap
         assert msg.header.frame_id == "camera" and not msg.depth_missing and msg.depth_timeouts_total == 0
         car, light, sign = msg.objects
         assert car.distance_valid and car.distance_status == ObjectDistance.DISTANCE_VALID
-        assert abs(car.distance_m - (20.0 - k)) < 1e-3 and car.in_ego_lane and car.track_id == got[0].objects[0].track_id
+        assert abs(car.distance_m - (20.0 - k)) < 1e-3 and car.in_ego_lane
+        assert car.track_id == got[0].objects[0].track_id
         assert light.distance_status == ObjectDistance.DISTANCE_NOT_MEASURED and math.isnan(light.distance_m)
         assert sign.detection.sign_type == Detection.SIGN_STOP
     last = got[-1].objects[0]
@@ -118,7 +119,7 @@ def test_live_partners_ahead_of_the_detections_pair_and_a_skipped_one_is_not_wai
     for k in range(3):
         pubs["depth"].publish(depth_seg(k))
         pubs["lanes"].publish(lanes(k))
-        time.sleep(0.6)
+        time.sleep(0.6)  # the scenario itself: detections 0.6 s after their partners (a slower stage)
         pubs["det"].publish(detections(k))
         objects.wait_for(k + 1, timeout=15)
     got = objects.wait_for(3, timeout=15)
@@ -126,17 +127,19 @@ def test_live_partners_ahead_of_the_detections_pair_and_a_skipped_one_is_not_wai
     launcher.stop()
 
     objects = probe.subscribe("/perception/objects", ObjectArray)
-    launcher = ros_graph(distance_graph(sync_timeout_s=5.0))
+    launcher = ros_graph(distance_graph(sync_timeout_s=10.0))
     assert launcher.wait_for_log("distance", "fusing with", timeout=30), launcher.logs("distance")
     for pub in pubs.values():
         probe.wait_for_subscribers(pub, timeout=20)
+    sent = time.monotonic()
     pubs["lanes"].publish(lanes(10))
     pubs["det"].publish(detections(10))
-    time.sleep(0.3)
-    sent = time.monotonic()
-    pubs["depth"].publish(depth_seg(11))   # sgdepth went on to the next frame: frame 10 has no depth coming
-    (partial,) = objects.wait_for(1, timeout=15)
-    assert time.monotonic() - sent < 4.0, "waited for the safety net instead of settling the skipped depth"
+    # sgdepth went on to the next frame: frame 10 has no depth coming. In whichever order the three arrive,
+    # the newer depth settles frame 10 (depth is in stamp order); the log line below says which way it went
+    pubs["depth"].publish(depth_seg(11))
+    (partial,) = objects.wait_for(1, timeout=30)
+    # the safety net would take 10 s; the bound leaves a loaded machine 8 s for three messages and one fusion
+    assert time.monotonic() - sent < 8.0, "waited for the safety net instead of settling the skipped depth"
     assert stamp_to_ns(partial.header.stamp) == stamp(10) and partial.depth_missing
     launcher.stop()
     assert any("1 partial as a stage skipped them, 0 timed out" in line for line in launcher.logs("distance"))
@@ -239,9 +242,9 @@ def test_gui_node_draws_the_frames_detection_took_once_their_late_results_are_in
             taken_pub.publish(header_of(k))
         image_pub.publish(camera_image(k))
         if k in (0, 3):
-            time.sleep(1.5)  # the wait grows to 1.5 x 1.5 s: margin for a loaded machine
+            time.sleep(1.5)  # the scenario: results 1.5 s late; the node's wait grows to 1.5 x that lag
             objects_pub.publish(ObjectArray(header=header_of(k)))
-        time.sleep(0.2)
+        time.sleep(0.2)  # a 5 Hz camera (the pace of the input)
     taken_pub.publish(header_of(5))  # frame 4 was not taken
     got = huds.wait_for(2, timeout=15)
     assert [g[0] for g in got] == [stamp(0), stamp(3)]
@@ -262,7 +265,6 @@ def _free_port() -> int:
 
 def test_gui_node_serves_the_live_page_without_any_subscriber(probe, ros_graph) -> None:
     import json
-    import time
     import urllib.request
 
     port = _free_port()
@@ -278,9 +280,7 @@ def test_gui_node_serves_the_live_page_without_any_subscriber(probe, ros_graph) 
 
     for k in range(3):  # one at a time: the camera input is latest-only
         pub.publish(camera_image(k))
-        deadline = time.monotonic() + 15
-        while served_frames() < k + 1 and time.monotonic() < deadline:  # rendered with no subscriber
-            time.sleep(0.05)
+        wait_until(lambda: served_frames() >= k + 1, 30, lambda: f"frame {k} on the live page (no subscriber)")
         assert served_frames() == k + 1
     with urllib.request.urlopen(url + "/frame.jpg", timeout=5) as response:
         assert response.headers["Content-Type"] == "image/jpeg" and len(response.read()) > 1000

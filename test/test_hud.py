@@ -5,7 +5,6 @@ import http.client
 import itertools
 import json
 import threading
-import time
 import urllib.error
 import urllib.request
 
@@ -182,10 +181,12 @@ def test_mjpeg_stream_delivers_new_frames_and_ends_on_stop() -> None:
         second = cv2.imdecode(np.frombuffer(_read_mjpeg_part(response), np.uint8), cv2.IMREAD_COLOR)
         assert abs(int(first.mean()) - 10) < 5 and abs(int(second.mean()) - 200) < 5
     finally:
-        started = time.monotonic()
-        server.stop()
-        assert time.monotonic() - started < 3.0  # the open stream does not block shutdown
-        conn.close()
+        server.stop()  # returns although a stream is open ...
+    # ... and ends that stream: the client reads it to its end (EOF) instead of running into its own 5 s
+    # socket timeout (socket.timeout here), which is what a stream left open by stop() would do
+    response.read()
+    assert response.isclosed()
+    conn.close()
 
 
 def test_live_server_bounds_streams_but_not_the_other_requests() -> None:

@@ -11,7 +11,7 @@ import pytest
 from perception_msgs.msg import DepthSegmentation, LaneArray
 from sensor_msgs.msg import Image
 
-from harness import node
+from harness import node, poll_until
 from perception_nodes.core.image_codec import numpy_to_image
 from perception_nodes.nodes.common import ns_to_stamp, stamp_to_ns
 
@@ -207,15 +207,27 @@ def test_bundled_weights_find_the_ego_lane(probe, ros_graph) -> None:
 
 def test_debug_image_only_while_subscribed(probe, ros_graph, tiny_weights: Path) -> None:
     launcher, results, images, segs = start(probe, ros_graph, tiny_weights)
-    debug = probe.subscribe("/perception/lanes/debug", Image,
-                            transform=lambda m: (stamp_to_ns(m.header.stamp), m.width, m.height, m.encoding))
-    deadline = time.monotonic() + 10
-    k = 100
-    while debug.count == 0 and time.monotonic() < deadline:  # discovery of the new reader takes a moment
+    before = 3
+    for k in range(before):            # nobody reads the debug topic: no overlay may be drawn or sent
         images.publish(synthetic_frame(T0 + k))
         segs.publish(depth_seg(T0 + k))
+        results.wait_for(k + 1, timeout=30)
+    debug = probe.subscribe("/perception/lanes/debug", Image, info=True,
+                            transform=lambda m: (stamp_to_ns(m.header.stamp), m.width, m.height, m.encoding))
+    k = before
+    while debug.count == 0:            # until the node has matched the new reader (slow on a loaded machine)
+        assert k < before + 60, f"no debug image for frames {before}..{k - 1}: {launcher.logs('lane')}"
+        images.publish(synthetic_frame(T0 + k))
+        segs.publish(depth_seg(T0 + k))
+        results.wait_for(k + 1, timeout=30)
+        poll_until(lambda: debug.count > 0, 1.0)
         k += 1
-        time.sleep(0.5)
-    first = debug.wait_for(1, timeout=10)[0]
-    assert first[1:] == (W, H, "bgr8") and first[0] >= T0 + 100
+    stamp_ns, width, height, encoding = debug.items[0]
+    assert (width, height, encoding) == (W, H, "bgr8")
+    seq = debug.infos[0]["publication_sequence_number"]
+    assert 0 < seq < 2**63, f"this RMW gives no publication sequence numbers: {debug.infos[0]}"
+    # the writer counts every overlay the node sent, read or not: none for the frames before this reader
+    # (the warm-up's and the first `before`), except perhaps the last of them (see test_detection_node)
+    index = stamp_ns - T0
+    assert before - 1 <= index < k and seq <= index - (before - 1) + 1, (stamp_ns, seq)
     assert launcher.status()["lane"].exit_codes == ()

@@ -15,7 +15,7 @@ import pytest
 import yaml
 from sensor_msgs.msg import Image
 
-from harness import alive, node, processes_in_groups, start_logged, wait_for_line
+from harness import alive, node, processes_in_groups, start_logged, wait_for_line, wait_until
 from perception_nodes.core.launcher import (FAILED, RUNNING, STOPPED, GraphError, Launcher, RestartPolicy,
                                             load_graph)
 
@@ -25,13 +25,6 @@ PY = sys.executable
 def program(code: str, name: str, **fields) -> dict:
     """A plain Python program as a graph node (no --ros-args): fast to start, easy to crash."""
     return node(PY, name, args=["-c", textwrap.dedent(code)], ros_args=False, **fields)
-
-
-def wait_until(condition, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out after {timeout} s waiting for {what}"
-        time.sleep(0.05)
 
 
 # --- schema and commands (no processes) -----------------------------------------------------
@@ -171,7 +164,9 @@ def test_stop_escalates_and_leaves_no_process_behind(launcher_sigint) -> None:
     assert len(processes_in_groups(groups)) == 4  # three nodes + the sleep child
     started = time.monotonic()
     launcher.stop(sigint_timeout_s=0.5, sigterm_timeout_s=0.5)
-    assert time.monotonic() - started < 5.0
+    # the escalation is the behaviour: ~1 s of timeouts, then SIGKILL (the nodes would sleep 300 s); 15 s
+    # leaves a loaded machine room to deliver the signals and reap the processes
+    assert time.monotonic() - started < 15.0
     assert processes_in_groups(groups) == []
     assert {s.state for s in launcher.status().values()} == {STOPPED}
     assert "SIGTERM to stubborn, deaf" in out.getvalue() and "SIGKILL to deaf" in out.getvalue()

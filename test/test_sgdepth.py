@@ -291,7 +291,14 @@ def test_eval_segmentation_cli_writes_the_figures_and_takes_the_sidewalk_bias(tm
     figures = json.loads(out.read_text())
     assert figures["sidewalk_frames"] == 1
     assert figures["sidewalk_iou"] == 0.0 and figures["sidewalk_mask_iou"] == 0.0  # the bias left no sidewalk
-    assert 0.0 <= figures["depth_fixed_absrel"] < 100.0
+    # random weights: no calibrated factor, no road, so the ground-plane fit falls back to the fixed factor
+    # and both scale methods give the same figures; the net's depths are far too near (no pixel within 25 %),
+    # which puts AbsRel = mean |p - g| / g just under 1
+    assert figures["fixed_factor"] == 1.0 and figures["ground_plane_fitted_share"] == 0.0
+    assert figures["road_iou"] == 0.0 and figures["vehicles_scored"] == 2
+    for key in ("absrel", "delta", "vehicle_absrel", "vehicle_median_err", "vehicles_within_10pct"):
+        assert figures[f"depth_ground_plane_{key}"] == figures[f"depth_fixed_{key}"], key
+    assert figures["depth_fixed_delta"] == 0.0 and 0.9 < figures["depth_fixed_absrel"] < 1.0
 
 
 def test_flip_average_makes_the_outputs_mirror_with_the_input():

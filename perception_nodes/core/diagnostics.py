@@ -8,9 +8,11 @@ status in diagnostic_msgs' terms, the way Autoware's perception nodes report:
 - STALE  inputs came before but none for stale_s;
 - OK     otherwise, also before the first input (the message says it is waiting).
 The values are strings (DiagnosticStatus.values are KeyValue string pairs), in a fixed order.
+Thread-safe: a node may count from its own thread (bag_player's playback) while the executor reports.
 """
 from __future__ import annotations
 
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -60,23 +62,32 @@ class NodeHealth:
         self.last_input: float | None = None
         self.info: dict[str, str] = {}  # constant facts: weights file, back-end, ...
         self.skipped_source = None      # a callable counting the skipped frames elsewhere (a follower's gate)
+        self._lock = threading.Lock()
 
     def frame_in(self) -> None:
-        self.frames_in += 1
-        self.last_input = self.clock()
-        self._inputs.append(self.last_input)
+        with self._lock:
+            self.frames_in += 1
+            self.last_input = self.clock()
+            self._inputs.append(self.last_input)
 
     def done(self, processing_ms: float) -> None:
-        self.processed += 1
-        self._processing.append((self.clock(), float(processing_ms)))
+        with self._lock:
+            self.processed += 1
+            self._processing.append((self.clock(), float(processing_ms)))
 
     def skip(self, frames: int = 1) -> None:
-        self.skipped += frames
+        with self._lock:
+            self.skipped += frames
 
     def error(self, text: str) -> None:
-        self.last_error = (self.clock(), text)
+        with self._lock:
+            self.last_error = (self.clock(), text)
 
     def report(self) -> HealthReport:
+        with self._lock:
+            return self._report()
+
+    def _report(self) -> HealthReport:
         now = self.clock()
         self._forget(now)
         times = [ms for _, ms in self._processing]

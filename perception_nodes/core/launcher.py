@@ -14,10 +14,20 @@ its parent-death signal and watches the launcher's pid itself (PARENT_PID_ENV, s
 the temporary params folder is removed by its janitor (core/launch_dir.py); a starting launcher
 also removes the folders of launchers that are gone.
 
+Managed (lifecycle) nodes: given a lifecycle client (``Launcher(graph, lifecycle=client)``, e.g.
+nodes/lifecycle_client.LifecycleClient, which `perception launch` passes) and a graph with ``lifecycle: true``
+(the default), the managed nodes start with ``-p autostart:=false`` and ``bring_up()`` configures each in graph
+order, then activates each, reporting every transition; a failed one is reported with the node's reason and
+bring_up() returns False. ``stop()`` first deactivates, then shuts down the managed nodes in reverse order
+(a finalized node exits by itself), then signals what is left. A managed node that crashes is restarted with
+autostart (it configures and activates itself: the rest of the graph is up). Without a client every node
+starts as a plain node (autostart), as the tests' and `perception run`'s launchers do.
+
 Graph schema (all keys but ``nodes`` / ``name`` / ``executable`` optional)::
 
     env:                          # environment for every node (values become strings)
       ROS_DOMAIN_ID: 7
+    lifecycle: true               # drive the managed nodes' transitions (when the launcher has a client)
     defaults:                     # restart policy for every node (a node may override each key)
       restart: on-failure         # on-failure | always | never
       max_restarts: 3             # consecutive restarts before the node is given up (FAILED)
@@ -34,6 +44,7 @@ Graph schema (all keys but ``nodes`` / ``name`` / ``executable`` optional)::
         args: []                  # extra program arguments, placed before --ros-args
         env: {}                   # this node's environment on top of the graph's
         ros_args: true            # false: a plain program, nothing is appended
+        lifecycle: true           # a managed node (default: the roadsense nodes of MANAGED_EXECUTABLES)
 
 Core library: no rclpy here, only subprocess / threads.
 """
@@ -59,9 +70,19 @@ from perception_nodes.core.launch_dir import PARENT_PID_ENV, LaunchDir, remove_s
 
 RESTART_POLICIES = ("on-failure", "always", "never")
 NODE_KEYS = {"name", "executable", "params", "parameters", "namespace", "remaps", "args", "env",
-             "ros_args", "restart", "max_restarts", "backoff_s", "backoff_max_s", "stable_s"}
+             "ros_args", "lifecycle", "restart", "max_restarts", "backoff_s", "backoff_max_s", "stable_s"}
 POLICY_KEYS = {"restart", "max_restarts", "backoff_s", "backoff_max_s", "stable_s"}
 LOG_LINES_KEPT = 2000
+# The roadsense nodes that are managed (nodes/common.ManagedNode); a graph node may say `lifecycle:` itself.
+MANAGED_EXECUTABLES = ("camera_node", "sgdepth_node", "lane_node", "detection_node", "distance_node", "gui_node")
+AUTOSTART_OFF = ["-p", "autostart:=false"]
+LIFECYCLE_READY_S = 120.0   # longest wait for a started node's lifecycle services
+TRANSITION_S = 600.0        # longest configure / activate (loading weights, a first ONNX export)
+STOP_TRANSITION_S = 5.0     # longest deactivate / shutdown while stopping (then the signals)
+REASON_WAIT_S = 2.0         # how long a failed transition's reason may take to reach the node's log
+# Each lifecycle transition (lifecycle_msgs/Transition label) and the primary state it leads to.
+GOALS = {"configure": "inactive", "activate": "active", "deactivate": "inactive", "cleanup": "unconfigured",
+         "shutdown": "finalized"}
 
 # Node states
 PENDING, RUNNING, RESTARTING, EXITED, FAILED, STOPPED = (
@@ -100,6 +121,7 @@ class NodeSpec:
     args: tuple[str, ...] = ()
     env: dict[str, str] = field(default_factory=dict)
     ros_args: bool = True
+    managed: bool = False
     policy: RestartPolicy = RestartPolicy()
 
     @property
@@ -112,10 +134,11 @@ class Graph:
     nodes: list[NodeSpec]
     env: dict[str, str] = field(default_factory=dict)
     source: str = "<dict>"
+    lifecycle: bool = True
 
     def with_env(self, **env: Any) -> "Graph":
         """A copy with more graph-wide environment (e.g. ROS_DOMAIN_ID for a test)."""
-        return Graph(self.nodes, {**self.env, **_str_env(env)}, self.source)
+        return Graph(self.nodes, {**self.env, **_str_env(env)}, self.source, self.lifecycle)
 
 
 @dataclass(frozen=True)
@@ -173,6 +196,8 @@ def _parse_node(data: Any, index: int, defaults: RestartPolicy) -> NodeSpec:
         remaps={str(k): str(v) for k, v in (data.get("remaps") or {}).items()},
         args=_as_tuple(data.get("args"), f"{where}.args"), env=_str_env(data.get("env")),
         ros_args=bool(data.get("ros_args", True)),
+        managed=bool(data.get("lifecycle", Path(str(data["executable"])).name in MANAGED_EXECUTABLES))
+        and bool(data.get("ros_args", True)),
         policy=_parse_policy(data, defaults, f"{where} ({data['name']})"))
 
 
@@ -180,7 +205,7 @@ def parse_graph(data: dict[str, Any], source: str = "<dict>") -> Graph:
     """Validate a graph mapping (the YAML schema above) into a Graph."""
     if not isinstance(data, dict) or not isinstance(data.get("nodes"), list) or not data["nodes"]:
         raise GraphError(f"{source}: a graph needs a non-empty 'nodes' list")
-    unknown = set(data) - {"env", "defaults", "nodes"}
+    unknown = set(data) - {"env", "defaults", "nodes", "lifecycle"}
     if unknown:
         raise GraphError(f"{source}: unknown top-level key(s) {sorted(unknown)}")
     defaults = _parse_policy(data.get("defaults") or {}, RestartPolicy(), f"{source}: defaults")
@@ -189,7 +214,7 @@ def parse_graph(data: dict[str, Any], source: str = "<dict>") -> Graph:
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
         raise GraphError(f"{source}: duplicate node name(s) {duplicates}")
-    return Graph(nodes, _str_env(data.get("env")), source)
+    return Graph(nodes, _str_env(data.get("env")), source, bool(data.get("lifecycle", True)))
 
 
 def load_graph(graph: Graph | dict[str, Any] | str | Path) -> Graph:
@@ -259,6 +284,14 @@ def _child_setup(launcher_pid: int) -> None:
         os._exit(1)
 
 
+def _without(argv: list[str], part: list[str]) -> list[str]:
+    """argv with the first occurrence of the sequence `part` removed."""
+    for i in range(len(argv) - len(part) + 1):
+        if argv[i:i + len(part)] == part:
+            return argv[:i] + argv[i + len(part):]
+    return list(argv)
+
+
 def _signal_group(pid: int, sig: int) -> bool:
     """Send sig to the process group led by pid; False when the group is gone."""
     try:
@@ -281,9 +314,10 @@ class _Supervisor:
     """One node: spawn, pump its output, restart on crash, stop on request."""
 
     def __init__(self, spec: NodeSpec, command: list[str], env: dict[str, str],
-                 emit: Callable[[str, str], None]) -> None:
+                 emit: Callable[[str, str], None], restart_command: list[str] | None = None) -> None:
         self.spec = spec
         self.command = command
+        self.restart_command = restart_command or command  # a managed node restarts with autostart
         self.env = env
         self._emit = emit
         self._lock = threading.Lock()
@@ -332,8 +366,8 @@ class _Supervisor:
             if self._stopping.is_set():
                 return None
             self.proc = subprocess.Popen(
-                self.command, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT, start_new_session=True,
+                self.restart_command if self.pids else self.command, env=self.env, stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
                 preexec_fn=functools.partial(_child_setup, os.getpid()))
             self.pids.append(self.proc.pid)
             self.state = RUNNING
@@ -409,10 +443,14 @@ class Launcher:
 
     `output` receives the prefixed log lines (default: the current sys.stdout, looked up
     per line so pytest's capture sees them); `env` is laid over the graph's env.
+    `lifecycle`: a factory of a lifecycle client (get_state / change_state / wait_ready, e.g.
+    nodes/lifecycle_client.LifecycleClient), called once by bring_up(): the managed nodes are then started
+    unconfigured and driven by bring_up() and stop(); None: every node starts as a plain node.
     """
 
     def __init__(self, graph: Graph | dict[str, Any] | str | Path, *, env: dict[str, Any] | None = None,
-                 output: TextIO | None = None, config_root: Path | None = None) -> None:
+                 output: TextIO | None = None, config_root: Path | None = None,
+                 lifecycle: Callable[[], Any] | None = None, transition_timeout_s: float = TRANSITION_S) -> None:
         self.graph = load_graph(graph)
         self._env = _str_env(env)
         self._output = output
@@ -421,6 +459,10 @@ class Launcher:
         self._tmpdir: LaunchDir | None = None
         self._sups: dict[str, _Supervisor] = {}
         self.warnings: list[str] = []
+        self._lifecycle_factory = lifecycle
+        self._client: Any = None
+        self._transition_timeout_s = transition_timeout_s
+        self._reached: set[str] = set()  # fqn of the managed nodes whose lifecycle services answered
 
     # --- building the commands ----------------------------------------------------
     def _config_dir(self) -> Path:
@@ -458,6 +500,8 @@ class Launcher:
             argv += ["--params-file", str(path)]
         if spec.parameters:
             argv += ["--params-file", str(self._inline_params(spec))]
+        if spec.fqn in {m.fqn for m in self.managed()}:
+            argv += AUTOSTART_OFF  # bring_up() drives it
         for source, target in spec.remaps.items():
             argv += ["-r", f"{source}:={target}"]
         return argv
@@ -491,17 +535,20 @@ class Launcher:
         for warning in self.warnings:
             self.emit("launch", f"warning: {warning}")
         for spec in self.graph.nodes:
-            sup = _Supervisor(spec, commands[spec.name], self._node_env(spec), self.emit)
+            command = commands[spec.name]
+            sup = _Supervisor(spec, command, self._node_env(spec), self.emit, _without(command, AUTOSTART_OFF))
             self._sups[spec.name] = sup
         for sup in self._sups.values():
             sup.thread.start()
         return self
 
     def stop(self, sigint_timeout_s: float = 5.0, sigterm_timeout_s: float = 3.0) -> None:
-        """SIGINT each node's group, then SIGTERM, then SIGKILL; wait for all supervisors."""
+        """Deactivate, then shut down the managed nodes (reverse graph order); then SIGINT each node's
+        group, then SIGTERM, then SIGKILL; wait for all supervisors."""
         sups = list(self._sups.values())
         for sup in sups:
-            sup.begin_stop()
+            sup.begin_stop()  # a node that ends now (a finalized one) is not restarted
+        self._bring_down()
         for sig, timeout in ((signal.SIGINT, sigint_timeout_s), (signal.SIGTERM, sigterm_timeout_s),
                              (signal.SIGKILL, 5.0)):
             signalled = [sup for sup in sups if sup.signal(sig)]
@@ -515,6 +562,105 @@ class Launcher:
         if self._tmpdir is not None:
             self._tmpdir.cleanup()
             self._tmpdir = None
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+
+    # --- managed nodes: the lifecycle transitions ---------------------------------
+    def managed(self) -> list[NodeSpec]:
+        """The nodes this launcher drives through their transitions, in graph order (none without a client
+        or with `lifecycle: false`)."""
+        if self._lifecycle_factory is None or not self.graph.lifecycle:
+            return []
+        return [spec for spec in self.graph.nodes if spec.managed]
+
+    def bring_up(self, stop: threading.Event | None = None) -> bool:
+        """Configure every managed node in graph order, then activate each, reporting each transition.
+        False, reported with the node's reason, when one fails, a node dies or `stop` is set; stop() then
+        brings down, in reverse order, what came up."""
+        managed = self.managed()
+        if not managed:
+            return True
+        if self._client is None:
+            self._client = self._lifecycle_factory()
+        for transition in ("configure", "activate"):
+            for spec in managed:
+                if (stop is not None and stop.is_set()) or not self._transition(spec, transition, stop):
+                    return False
+        self.emit("launch", f"lifecycle: {len(managed)} managed node(s) active")
+        return True
+
+    def _bring_down(self) -> None:
+        if self._client is None:
+            return
+        down = [spec for spec in reversed(self.managed()) if spec.fqn in self._reached]
+        for transition in ("deactivate", "shutdown"):
+            for spec in down:
+                sup = self._sups[spec.name]
+                if sup.status().state != RUNNING:
+                    continue
+                state = self._client.get_state(spec.fqn, STOP_TRANSITION_S, lambda: sup.status().state == RUNNING)
+                if state == "active" or (transition == "shutdown" and state in ("unconfigured", "inactive")):
+                    self._transition(spec, transition, timeout=STOP_TRANSITION_S)
+        for spec in down:  # a finalized node exits by itself: give it the moment it takes
+            self._sups[spec.name].wait_for(lambda s: s.state != RUNNING, 2.0)
+
+    def _transition(self, spec: NodeSpec, transition: str, stop: threading.Event | None = None,
+                    timeout: float | None = None) -> bool:
+        """One transition of one node, reported: `lifecycle: NAME TRANSITION -> STATE (T s)` or why not."""
+        sup, name = self._sups[spec.name], spec.name
+        timeout = self._transition_timeout_s if timeout is None else timeout
+
+        def alive() -> bool:
+            return sup.status().state == RUNNING and not (stop is not None and stop.is_set())
+
+        if spec.fqn not in self._reached:
+            if not self._client.wait_ready(spec.fqn, LIFECYCLE_READY_S, alive):
+                self.emit("launch", f"lifecycle: {name} {transition} not possible: {self._why_not(sup, stop)}")
+                return False
+            self._reached.add(spec.fqn)
+        mark, started = sup.line_count, time.monotonic()
+        done = self._client.change_state(spec.fqn, transition, timeout, alive)
+        took = time.monotonic() - started
+        exited = sup.status().exit_codes
+        if done is None and transition == "shutdown" and not alive() and exited and exited[-1] == 0:
+            done = True  # it finalized and exited before its answer reached us
+        if done:
+            self.emit("launch", f"lifecycle: {name} {transition} -> {GOALS[transition]} ({took:.1f} s)")
+            return True
+        if done is None:
+            why = f"no answer within {timeout:g} s" if alive() else self._why_not(sup, stop)
+            self.emit("launch", f"lifecycle: {name} {transition} FAILED: {why}")
+            return False
+        state = self._client.get_state(spec.fqn, STOP_TRANSITION_S, alive) or "unknown"
+        self.emit("launch", f"lifecycle: {name} {transition} FAILED (now {state}): "
+                            f"{self._reason(sup, mark, transition)}")
+        return False
+
+    @staticmethod
+    def _why_not(sup: _Supervisor, stop: threading.Event | None) -> str:
+        if stop is not None and stop.is_set():
+            return "interrupted"
+        status = sup.status()
+        if status.state == RUNNING:
+            return f"its lifecycle services did not come up within {LIFECYCLE_READY_S:g} s"
+        last = sup.lines[-1] if sup.lines else ""
+        exit_text = describe_exit(status.exit_codes[-1]) if status.exit_codes else f"is {status.state}"
+        return f"the node {exit_text}" + (f" ({last.strip()})" if last else "")
+
+    @staticmethod
+    def _reason(sup: _Supervisor, mark: int, transition: str) -> str:
+        """The `<transition> failed: <reason>` the node logged (nodes/common.ManagedNode) since line `mark`."""
+        key = f"{transition} failed: "
+
+        def found(s: _Supervisor) -> list[str]:
+            fresh = list(s.lines)[-(s.line_count - mark):] if s.line_count > mark else []
+            return [line for line in fresh if key in line]
+
+        sup.wait_for(lambda s: bool(found(s)), REASON_WAIT_S)
+        with sup._lock:
+            lines = found(sup)
+        return lines[-1].split(key, 1)[1].strip() if lines else "the node gave no reason"
 
     def wait(self, timeout: float | None = None) -> int | None:
         """Block until every node has ended; 0 when none FAILED, else 1; None on timeout."""

@@ -14,6 +14,10 @@ later stage than every camera consumer (each has taken its queued frame before t
 arrives); a consumer that answers itself inside its callback can lose frames then. When the bag has played (and not `loop`), it publishes std_msgs/Empty on `done_topic`
 (transient local), logs "done: ..." and, with `exit_when_done`, exits with code 0. A bag that
 cannot be played (missing, truncated, no image topic) exits with code 1 and a message naming it.
+/diagnostics (attach_health): frames read and sent (decoding + publishing time against diagnostics_budget_ms),
+unreadable frames skipped, lockstep timeouts, the bag; a bag that fails to play is the last error.
+A plain node, not a managed one: it is a finite source with its own start gate (min_subscribers, wait_for),
+which under `perception launch` already holds the first frame until the managed consumers are active.
 """
 from __future__ import annotations
 
@@ -40,12 +44,15 @@ from perception_nodes.core.image_codec import (
 )
 from perception_nodes.nodes.common import (
     Param,
+    Stopwatch,
+    attach_health,
     declare_parameters,
     ns_to_stamp,
     request_stop,
     run_node,
     stamp_to_ns,
 )
+from perception_nodes.params.schema import DIAGNOSTICS_PARAMS
 
 PARAMS = [
     Param("bag", "rosbag2 bag directory (or a .mcap / .db3 file) to play", read_only=True),
@@ -73,6 +80,7 @@ PARAMS = [
           0.0, 3600.0),
     Param("done_topic", "std_msgs/Empty published (transient local) once the bag has played"),
     Param("exit_when_done", "exit with code 0 after the last frame (ignored when looping)"),
+    *DIAGNOSTICS_PARAMS,
 ]
 OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
@@ -152,6 +160,8 @@ class BagPlayer(Node):
         self.infos = self._load_camera_infos() if self.info_pub is not None else {}
         self.sent = self.skipped = self.timeouts = self.timeouts_in_a_row = 0
         self.failed = False
+        attach_health(self, self.p, bag=self.bag.path, topic=self.topic.name)
+        self.health.info["lockstep timeouts"] = "0"
         self._stop = threading.Event()
         self.create_timer(0.2, self._subscribe_wait_topics)
         self.get_logger().info(
@@ -223,6 +233,7 @@ class BagPlayer(Node):
                 self._finish(time.monotonic() - started)
         except BagError as error:
             self.failed = True
+            self.health.error(str(error))
             self.get_logger().error(str(error))
             request_stop()  # run_node closes us, with the logger still valid
 
@@ -232,13 +243,14 @@ class BagPlayer(Node):
         for message in self.bag.messages([self.topic.name], start_ns=self.start_ns):
             if self._stop.is_set() or (self.p["max_frames"] and self.sent - sent_before >= self.p["max_frames"]):
                 return
-            converted = self._convert(message)  # before pacing: decoding must not push frames late
+            with Stopwatch() as decoding:
+                converted = self._convert(message)  # before pacing: decoding must not push frames late
             if converted is None:
                 continue
             if first_bag_ns is None:
                 first_bag_ns, first_wall = message.timestamp_ns, time.monotonic()
             self._pace(message.timestamp_ns - first_bag_ns, first_wall)
-            self._send(*converted)
+            self._send(*converted, decoding_ms=decoding.ms)
 
     def _pace(self, bag_offset_ns: int, first_wall: float) -> None:
         if self.p["rate"] > 0:
@@ -247,15 +259,18 @@ class BagPlayer(Node):
                 self._stop.wait(delay)
 
     def _convert(self, message: BagMessage) -> tuple[Image, int] | None:
+        self.health.frame_in()
         try:
             return self._to_image(message)
         except (ImageFormatError, ValueError) as error:
             self.skipped += 1
+            self.health.skip()
             self.get_logger().warning(f"skipped an unreadable frame at {message.timestamp_ns} ns: {error}")
             return None
 
-    def _send(self, image: Image, recorded_ns: int) -> None:
+    def _send(self, image: Image, recorded_ns: int, decoding_ms: float = 0.0) -> None:
         self._drain(self.p["max_in_flight"] - 1)
+        sending_started = time.perf_counter()
         if self.p["restamp"]:  # stamped as it goes out, so latencies start at the send
             image.header.stamp = self.get_clock().now().to_msg()
         stamp_ns = stamp_to_ns(image.header.stamp)
@@ -267,6 +282,7 @@ class BagPlayer(Node):
         if self.info_pub is not None:  # before the image: consumers know the size when it lands
             self.info_pub.publish(self._camera_info(image, recorded_ns))
         self.publisher.publish(image)
+        self.health.done(decoding_ms + (time.perf_counter() - sending_started) * 1e3)
         self.sent += 1
         if self.wait_topics:
             self.in_flight.append(stamp_ns)
@@ -284,6 +300,7 @@ class BagPlayer(Node):
     def _timed_out(self, stamp_ns: int, missing: list[str]) -> None:
         self.timeouts += 1
         self.timeouts_in_a_row += 1
+        self.health.info["lockstep timeouts"] = str(self.timeouts)
         self.get_logger().warning(f"frame {stamp_ns}: no answer from {', '.join(missing)} "
                                   f"within {self.p['wait_timeout_s']} s")
         limit = self.p["max_consecutive_timeouts"]

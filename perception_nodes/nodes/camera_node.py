@@ -5,8 +5,9 @@ Sources (parameter `source`): a video file, an image folder (sorted), a V4L2 dev
 Topic names are relative (camera/image_raw): a namespace moves them (`-r __ns:=/front` gives
 /front/camera/image_raw), remapping renames them (`-r camera/image_raw:=/cam0/image_raw`).
 Intrinsics: calibration_file, else fx/fy/cx/cy, else the synthetic camera's own, else hfov_deg.
-Stamps come from the node clock and always rise. A missing file / folder / device
-makes the node exit 1 with an error naming it.
+Stamps come from the node clock and always rise. A managed node (nodes/common.ManagedNode): configure
+opens the source (a missing file / folder / device fails it, named; with autostart, the default, the node
+exits 1), activate starts publishing, deactivate stops, cleanup closes the source (a device is free again).
 
     camera_node --ros-args -p source:=video.mp4 -p rate:=30.0 -p loop:=false
 """
@@ -15,7 +16,6 @@ from __future__ import annotations
 import sys
 import time
 
-from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
@@ -29,9 +29,8 @@ from perception_nodes.core.frame_sources import (
 from perception_nodes.core.image_codec import numpy_to_image
 from perception_nodes.nodes.common import (
     RESULTS,
+    ManagedNode,
     Stopwatch,
-    attach_health,
-    declare_parameters,
     ns_to_stamp,
     run_node,
 )
@@ -50,25 +49,27 @@ def _publisher_qos(depth: int) -> QoSProfile:
                       durability=RESULTS.durability)
 
 
-class CameraNode(Node):
-    def __init__(self) -> None:
-        super().__init__("camera_node")
-        self.p = declare_parameters(self, "camera_node", schema.PARAMS, live=schema.LIVE)
+class CameraNode(ManagedNode):
+    NAME, SCHEMA = "camera_node", schema
+
+    def configure(self, p: dict) -> None:
         self.source, note = open_source(
-            self.p["source"], loop=self.p["loop"], seed=self.p["seed"], width=self.p["width"],
-            height=self.p["height"], fps=self.p["rate"] or 30.0)
+            p["source"], loop=p["loop"], seed=p["seed"], width=p["width"], height=p["height"],
+            fps=p["rate"] or 30.0)
         if note:
             self.get_logger().warning(note)
-        rate = self.p["rate"] or self.source.fps or 30.0
-        qos = _publisher_qos(self.p["qos_depth"])
-        # relative names: /camera/... in the root namespace, /<ns>/camera/... under a namespace
-        self.image_pub = self.create_publisher(Image, "camera/image_raw", qos)
-        self.info_pub = self.create_publisher(CameraInfo, "camera/camera_info", qos)
         self.frames = 0
         self._last_ns = 0
         self._intrinsics: Intrinsics | None = None
+        self.describe(source=self.source.description)  # its input: the frames it reads
+
+    def activate(self, p: dict) -> None:
+        rate = p["rate"] or self.source.fps or 30.0
+        qos = _publisher_qos(p["qos_depth"])
+        # relative names: /camera/... in the root namespace, /<ns>/camera/... under a namespace
+        self.image_pub = self.create_publisher(Image, "camera/image_raw", qos)
+        self.info_pub = self.create_publisher(CameraInfo, "camera/camera_info", qos)
         self._ready_since: float | None = None
-        attach_health(self, self.p, source=self.source.description)  # its input: the frames it reads
         self.timer = self.create_timer(1.0 / rate, self._tick)
         self.get_logger().info(f"publishing {self.source.description} at {rate:.3g} Hz")
 
@@ -124,7 +125,7 @@ class CameraNode(Node):
         return CameraInfo(header=header, width=width, height=height, distortion_model=intr.distortion_model,
                           d=list(intr.d), k=list(intr.k), r=list(intr.r), p=list(intr.projection()))
 
-    def close(self) -> None:
+    def release(self) -> None:
         self.source.close()
 
 

@@ -1,4 +1,5 @@
-"""What every roadsense node shares: parameters from config/ YAML, QoS, safe callbacks, main().
+"""What every roadsense node shares: parameters from config/ YAML, QoS, safe callbacks, main(), and
+ManagedNode: the lifecycle (configure / activate / deactivate / cleanup / shutdown) of every processing node.
 
 Parameter defaults live in config/<node>.yaml (a plain ROS params file); each parameter's type, range
 and description in perception_nodes/params/ (no rclpy). A params file given with
@@ -19,13 +20,14 @@ from typing import Any, Callable, Iterator, NoReturn, Sequence
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
-from perception_nodes.core.diagnostics import HealthLimits, NodeHealth
+from perception_nodes.core.diagnostics import ERROR, OK, HealthLimits, NodeHealth
 from perception_nodes.core.ego_mask import EgoMask, EgoMaskSource
 from perception_nodes.core.launch_dir import PARENT_PID_ENV, process_alive
 from perception_nodes.core.stamp_sync import FrameGate
@@ -88,7 +90,9 @@ DIAGNOSTICS_PERIOD_S = 1.0
 def attach_health(node: Node, p: dict[str, Any], **info: Any) -> NodeHealth:
     """node.health (core.diagnostics.NodeHealth, limits from the diagnostics_* parameters) and its report on
     /diagnostics once a second. `info`: constant facts shown with it (weights file, back-end, ...).
-    guarded() callbacks record their errors in it; subscribe_camera counts the frames in and those skipped."""
+    guarded() callbacks record their errors in it; subscribe_camera counts the frames in and those skipped.
+    A managed node (ManagedNode) adds its lifecycle state; while not active it reports OK "<state>: not
+    processing" rather than STALE (an ERROR, e.g. a failed configure, stays ERROR)."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
     health = NodeHealth(HealthLimits(budget_ms=float(p["diagnostics_budget_ms"]),
@@ -99,8 +103,14 @@ def attach_health(node: Node, p: dict[str, Any], **info: Any) -> NodeHealth:
 
     def publish() -> None:
         report = health.report()
-        status = DiagnosticStatus(level=bytes([report.level]), name=name, message=report.message,
-                                  hardware_id="roadsense", values=[KeyValue(key=k, value=v) for k, v in report.values])
+        level, message, values = report.level, report.message, list(report.values)
+        state = getattr(node, "lifecycle_state", None)
+        if state is not None:
+            values.append(("lifecycle state", state))
+            if state != "active" and level != ERROR:
+                level, message = OK, f"{state}: not processing"
+        status = DiagnosticStatus(level=bytes([level]), name=name, message=message, hardware_id="roadsense",
+                                  values=[KeyValue(key=k, value=v) for k, v in values])
         publisher.publish(DiagnosticArray(header=Header(stamp=node.get_clock().now().to_msg()), status=[status]))
 
     node.create_timer(DIAGNOSTICS_PERIOD_S, publish)
@@ -381,3 +391,180 @@ def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None
     if args is None:
         _exit_now(code)
     return code
+
+
+# --- managed (lifecycle) nodes ----------------------------------------------------------------
+# Each transition's entities, in the order they are released: (Node property, Node.destroy_* method).
+_ENTITY_KINDS = (("timers", "destroy_timer"), ("subscriptions", "destroy_subscription"),
+                 ("publishers", "destroy_publisher"), ("services", "destroy_service"), ("clients", "destroy_client"))
+FINALIZED_EXIT_S = 0.3  # a finalized node exits this long after its shutdown (the answer goes out first)
+
+
+class _Built:
+    """What configure() or activate() made: ROS entities, on-set callbacks, attributes set on the node."""
+
+    def __init__(self) -> None:
+        self.entities: list[tuple[str, Any]] = []  # (destroy method, entity), in creation order
+        self.on_set: list[Callable] = []
+        self.attributes: set[str] = set()
+
+
+class ManagedNode(LifecycleNode):
+    """A roadsense managed (lifecycle) node. A subclass names its parameters and says what two transitions do:
+
+        class MyNode(ManagedNode):
+            NAME = "my_node"              # config/my_node.yaml, default node name
+            SCHEMA = params.my_node       # PARAMS (with AUTOSTART_PARAMS, DIAGNOSTICS_PARAMS), LIVE
+            def configure(self, p): ...   # load weights, build the pipeline; raise = the transition fails
+            def activate(self, p): ...    # publishers, subscriptions (subscribe_camera), timers
+            def release(self): ...        # optional, at cleanup / shutdown: non-ROS resources configure
+                                          # opened (files, sockets) and the node's summary log line
+
+    The parameters are declared and /diagnostics attached (attach_health) at construction, in every state;
+    `self.describe(weights=..., backend=...)` in configure adds facts to the report. Whatever configure /
+    activate create is recorded and released here, so no node repeats it: deactivate destroys activate's
+    publishers / subscriptions / timers; cleanup runs release(), destroys configure's entities, removes its
+    on-set parameter callbacks and deletes every attribute set since configure began (the pipeline with
+    them); shutdown does what the state it comes from needs, then the process ends (exit 0).
+    A failed configure (a bad weights file) logs `configure failed: <reason>`, records it on /diagnostics
+    and leaves the node alive in 'unconfigured'. With `autostart` (the default) the node configures and
+    activates itself at construction and a failure raises the error, so run_node exits 1 naming it.
+    """
+
+    NAME = "node"
+    SCHEMA: Any = None
+
+    def __init__(self) -> None:
+        super().__init__(self.NAME)
+        self._built: dict[str, _Built] = {}
+        self._recording: str | None = None
+        self._raise_failures = False
+        self.failure: Exception | None = None  # the last failed transition's error
+        self.p = declare_parameters(self, self.NAME, self.SCHEMA.PARAMS, live=getattr(self.SCHEMA, "LIVE", False))
+        attach_health(self, self.p)
+        self._base_info = dict(self.health.info)
+        if self.p["autostart"]:
+            self._raise_failures = True
+            for trigger in (self.trigger_configure, self.trigger_activate):
+                if trigger() != TransitionCallbackReturn.SUCCESS:
+                    raise self.failure or RuntimeError("lifecycle transition failed")
+            self._raise_failures = False
+
+    # --- what a node says ---------------------------------------------------------------------
+    def configure(self, p: dict[str, Any]) -> None:
+        """Load weights and build the pipeline (raise to fail the transition)."""
+
+    def activate(self, p: dict[str, Any]) -> None:
+        """Create the publishers, subscriptions and timers."""
+
+    def release(self) -> None:
+        """At cleanup: close what configure opened outside ROS; log the summary."""
+
+    def describe(self, **info: Any) -> None:
+        """Facts shown on /diagnostics until cleanup (weights file, back-end, ...)."""
+        self.health.info.update({key: str(value) for key, value in info.items()})
+
+    @property
+    def lifecycle_state(self) -> str:
+        """'unconfigured', 'inactive', 'active', 'finalized' (or a transition's label while in one)."""
+        return self._state_machine.current_state[1]
+
+    # --- bookkeeping --------------------------------------------------------------------------
+    def add_on_set_parameters_callback(self, callback: Callable) -> None:
+        super().add_on_set_parameters_callback(callback)
+        if getattr(self, "_recording", None):
+            self._built[self._recording].on_set.append(callback)
+
+    def _build(self, phase: str, step: Callable[[dict[str, Any]], None]) -> None:
+        """Run configure / activate, recording what it creates (also when it raises)."""
+        before = {kind: set(getattr(self, kind)) for kind, _ in _ENTITY_KINDS}
+        attributes = set(vars(self))
+        built = self._built.setdefault(phase, _Built())
+        self._recording = phase
+        try:
+            step(dict(self.p))
+        finally:
+            self._recording = None
+            built.entities += [(destroy, entity) for kind, destroy in _ENTITY_KINDS
+                               for entity in getattr(self, kind) if entity not in before[kind]]
+            built.attributes |= set(vars(self)) - attributes
+
+    def _release(self, phase: str) -> None:
+        built = self._built.pop(phase, None)
+        if built is None:
+            return
+        for destroy, entity in reversed(built.entities):
+            getattr(self, destroy)(entity)
+        for callback in built.on_set:
+            self.remove_on_set_parameters_callback(callback)
+        if phase == "activate":  # its attributes (a gate, a publisher) stay until cleanup: release() may read them
+            self._built.setdefault("configure", _Built()).attributes |= built.attributes
+            return
+        for name in built.attributes:
+            self.__dict__.pop(name, None)
+        self.health.info = dict(self._base_info)
+
+    def _deactivate_now(self) -> None:
+        self._release("activate")
+
+    def _cleanup_now(self, run_release: bool = True) -> None:
+        if "configure" not in self._built:
+            return
+        try:
+            if run_release:
+                self.release()
+        finally:
+            self._release("configure")
+
+    def _failed(self, transition: str, error: Exception) -> TransitionCallbackReturn:
+        self.failure = error
+        self.health.error(f"{transition} failed: {type(error).__name__}: {error}")
+        if not self._raise_failures:  # with autostart run_node reports it (fatal, exit 1)
+            self.get_logger().error(f"{transition} failed: {type(error).__name__}: {error}")
+        return TransitionCallbackReturn.FAILURE
+
+    # --- the transitions (rclpy.lifecycle callbacks) ------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self._build("configure", self.configure)
+        except Exception as error:  # the node stays alive, unconfigured, the reason logged
+            self._deactivate_now()
+            self._cleanup_now(run_release=False)
+            return self._failed("configure", error)
+        self.failure = None
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self._build("activate", self.activate)
+        except Exception as error:  # back to inactive
+            self._deactivate_now()
+            return self._failed("activate", error)
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._deactivate_now()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._deactivate_now()
+        try:
+            self._cleanup_now()
+        except Exception as error:  # released all the same (unconfigured); the log says what did not close
+            self.get_logger().error(f"cleanup: release failed: {type(error).__name__}: {error}")
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self.close()
+        except Exception as error:  # finalized all the same; the log says what did not close
+            self.get_logger().error(f"shutdown: release failed: {type(error).__name__}: {error}")
+        stop = threading.Timer(FINALIZED_EXIT_S, request_stop)  # nothing left to do: run_node ends
+        stop.daemon = True
+        stop.start()
+        return super().on_shutdown(state)
+
+    def close(self) -> None:
+        """run_node's stop (and shutdown): release what the current state holds; idempotent."""
+        self._deactivate_now()
+        self._cleanup_now()

@@ -9,10 +9,12 @@ One model with all classes (mode single) or two models, objects + signs (mode tw
 Detections on the ego vehicle (ego_mask: the car's own hood / dashboard, core.ego_mask's box rule) are
 dropped before anything is published; with ego_mask auto the mask is estimated from the first frames
 (none until then) and logged once as a polygon spec.
-Missing, unreadable or mismatched weights: the node exits 1 with an error naming the file, the parameter
-and what was expected (a second stage that does not load is a warning saying the same, and is off). An
-image of an aspect ratio the network input cannot take (e.g. 10000x10) is dropped with a message saying
-its size and the supported range; the node lives on. The thresholds
+A managed node (nodes/common.ManagedNode): configure loads the weights and builds the pipeline, activate
+subscribes and publishes. Missing, unreadable or mismatched weights fail configure with an error naming the
+file, the parameter and what was expected (with autostart, the default, the node exits 1); a second stage
+that does not load is a warning saying the same, and is off. An image of an aspect ratio the network input
+cannot take (e.g. 10000x10) is dropped with a message saying its size and the supported range; the node
+lives on. The thresholds
 (conf_*, iou_*, *_candidate_conf, *_refiner_conf) may be set at run time and apply from the next
 frame; the other parameters are read-only.
 
@@ -23,20 +25,18 @@ from __future__ import annotations
 
 import sys
 
-from perception_msgs.msg import Detection, DetectionArray
-from rclpy.node import Node
+from perception_msgs.msg import DetectionArray
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
-from perception_nodes import classes
+from perception_nodes.bag.messages import detection_array_message
 from perception_nodes.core.image_codec import image_to_bgr, numpy_to_image
 from perception_nodes.nodes.common import (
     FRAMES_TAKEN_TOPIC,
     LATEST_ONLY,
     RESULTS,
+    ManagedNode,
     Stopwatch,
-    attach_health,
-    declare_parameters,
     ego_mask_source,
     guarded,
     run_node,
@@ -45,11 +45,11 @@ from perception_nodes.nodes.common import (
 from perception_nodes.params import detection_node as schema
 
 
-class DetectionNode(Node):
-    def __init__(self) -> None:
-        super().__init__("detection_node")
-        self.p = declare_parameters(self, "detection_node", schema.PARAMS, live=schema.LIVE)
-        self.ego = ego_mask_source(self, self.p)  # a bad spec stops the node before the weights load
+class DetectionNode(ManagedNode):
+    NAME, SCHEMA = "detection_node", schema
+
+    def configure(self, p: dict) -> None:
+        self.ego = ego_mask_source(self, self.p)  # a bad spec fails configure before the weights load
         import torch
 
         from perception_nodes.detection.detector import (
@@ -69,14 +69,16 @@ class DetectionNode(Node):
             self.smooth_lights = LightSmoother(self.p["hysteresis_frames"])
         self.add_on_set_parameters_callback(self._on_set)
         self.model_name = " + ".join(str(getattr(s.weights, "name", s.weights)).split("/")[-1] for s in specs)
-        attach_health(self, self.p, weights=self.model_name, backend="torch")
+        self.describe(weights=self.model_name, backend="torch")
+        self.frames = 0
+        sizes = ", ".join(f"{d.input_hw[1]}x{d.input_hw[0]}" for d in self.pipeline.detectors)
+        self.get_logger().info(f"detecting with {self.model_name} at input {sizes}")
+
+    def activate(self, p: dict) -> None:
         self.pub = self.create_publisher(DetectionArray, "perception/detections", RESULTS)
         self.debug_pub = self.create_publisher(Image, "perception/detections/debug", RESULTS)
         self.taken_pub = self.create_publisher(Header, FRAMES_TAKEN_TOPIC, RESULTS)
         self.sub = self.create_subscription(Image, "camera/image_raw", self._on_image, LATEST_ONLY)
-        self.frames = 0
-        sizes = ", ".join(f"{d.input_hw[1]}x{d.input_hw[0]}" for d in self.pipeline.detectors)
-        self.get_logger().info(f"detecting with {self.model_name} at input {sizes}")
 
     def _on_set(self, params: list):
         """Thresholds apply from the next frame on (the others are read-only)."""
@@ -105,8 +107,7 @@ class DetectionNode(Node):
             dets = self.pipeline(image)  # without the boxes on the ego mask
             if self.smooth_lights is not None:
                 self.smooth_lights(dets)
-        out = DetectionArray(header=msg.header, model=self.model_name, processing_ms=float(sw.ms))
-        out.detections = [self._to_msg(dets, i) for i in range(len(dets))]
+        out = detection_array_message(msg.header, self.model_name, dets, sw.ms)
         self.pub.publish(out)
         self.frames += 1
         self.health.done(sw.ms)
@@ -114,16 +115,6 @@ class DetectionNode(Node):
             from perception_nodes.detection.draw import draw_detections
 
             self.debug_pub.publish(numpy_to_image(draw_detections(image, dets), "bgr8", msg.header))
-
-    @staticmethod
-    def _to_msg(dets, i: int) -> Detection:
-        x0, y0, x1, y1 = (float(v) for v in dets.boxes[i])
-        label = dets.labels[i]
-        return Detection(
-            x_min=x0, y_min=y0, x_max=x1, y_max=y1, class_id=int(dets.class_ids[i]), label=label,
-            category=classes.category_of_class(label), score=float(dets.scores[i]),
-            light_state=int(dets.light_states[i]), light_confidence=float(dets.light_confidences[i]),
-            sign_type=classes.sign_type_of_class(label))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -18,10 +18,11 @@ The algorithms live in perception_nodes.fusion.
 Detections on ego_mask (the car's own hood / dashboard; core.ego_mask's box rule, on the source image size) get
 no distance and are left out of the objects (counted): an unmasked upstream must not make the hood an obstacle.
 With ego_mask auto this node, which sees no images, relies on detection_node's estimate.
+A managed node (nodes/common.ManagedNode): configure builds the fusion engine and the stamp matcher (a bad
+ego_mask fails it), activate subscribes and publishes.
 """
 from __future__ import annotations
 
-import math
 import sys
 from typing import Any
 
@@ -32,24 +33,21 @@ from perception_msgs.msg import (
     DetectionArray,
     LaneArray,
     ObjectArray,
-    ObjectDistance,
     Scene,
     StageLatency,
 )
-from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo
 
+from perception_nodes.bag.messages import lane_info, to_fused, to_object_msg, to_scene_msg
 from perception_nodes.core.ego_mask import is_auto, parse_ego_mask
 from perception_nodes.core.image_codec import image_to_numpy
 from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
 from perception_nodes.fusion.engine import FusionEngine, fusion_config
-from perception_nodes.fusion.scene import FusedObject, LaneInfo, SceneSummary
 from perception_nodes.nodes.common import (
     LATEST_ONLY,
     RESULTS,
+    ManagedNode,
     Stopwatch,
-    attach_health,
-    declare_parameters,
     guarded,
     latency_ms,
     run_node,
@@ -60,42 +58,10 @@ from perception_nodes.params import distance_node as schema
 STREAMS = ("detections", "depth_seg", "lanes")
 
 
-def to_fused(d: Detection) -> FusedObject:
-    return FusedObject(box=(float(d.x_min), float(d.y_min), float(d.x_max), float(d.y_max)),
-                       category=int(d.category), label=d.label, score=float(d.score),
-                       light_state=int(d.light_state), light_confidence=float(d.light_confidence),
-                       sign_type=int(d.sign_type))
+class DistanceNode(ManagedNode):
+    NAME, SCHEMA = "distance_node", schema
 
-
-def lane_info(msg: LaneArray | None) -> LaneInfo | None:
-    if msg is None:
-        return None
-    polygon = np.array([[p.x, p.y] for p in msg.ego_lane_polygon], np.float32).reshape(-1, 2)
-    return LaneInfo(ego_polygon=polygon, ego_offset=float(msg.ego_offset))
-
-
-def to_object_msg(det: Detection, obj: FusedObject) -> ObjectDistance:
-    valid = obj.distance_status == ObjectDistance.DISTANCE_VALID
-    return ObjectDistance(detection=det, distance_m=float(obj.distance_m) if valid else math.nan,
-                          distance_valid=valid, distance_status=int(obj.distance_status),
-                          track_id=int(obj.track_id), smoothed_distance_m=float(obj.smoothed_distance_m),
-                          range_rate_mps=float(obj.range_rate_mps), ttc_s=float(obj.ttc_s),
-                          in_ego_lane=bool(obj.in_ego_lane))
-
-
-def to_scene_msg(summary: SceneSummary, header, latency: list[StageLatency]) -> Scene:
-    return Scene(header=header, light_state=int(summary.light_state),
-                 light_confidence=float(summary.light_confidence),
-                 signs_ahead=[int(s) for s in summary.signs_ahead], vehicle_ahead=bool(summary.vehicle_ahead),
-                 nearest_track_id=int(summary.nearest_track_id),
-                 nearest_distance_m=float(summary.nearest_distance_m), nearest_ttc_s=float(summary.nearest_ttc_s),
-                 warnings=int(summary.warnings), warning_texts=list(summary.warning_texts), latency=latency)
-
-
-class DistanceNode(Node):
-    def __init__(self) -> None:
-        super().__init__("distance_node")
-        p = declare_parameters(self, "distance_node", schema.PARAMS, live=schema.LIVE)
+    def configure(self, p: dict) -> None:
         try:
             self.ego_mask = None if is_auto(p["ego_mask"]) else parse_ego_mask(p["ego_mask"])
         except ValueError as error:
@@ -110,7 +76,14 @@ class DistanceNode(Node):
         self.partial = {"skipped upstream": 0, "timed out": 0}
         self.orphans = 0   # depth / lanes whose detections never came
         self.published = 0
-        attach_health(self, p, method=p["method"])
+        self.describe(method=p["method"])
+        self.get_logger().info(
+            f"fusing with the {p['method']} method, mask {'on' if p['use_mask'] else 'off'}, occluders "
+            f"{'excluded' if p['exclude_occluders'] else 'kept'}, lanes "
+            f"{'on' if p['use_lanes'] else 'off'}, sync timeout {p['sync_timeout_s']} s; ego mask "
+            f"{self.ego_mask.spec if self.ego_mask else 'from upstream' if is_auto(p['ego_mask']) else 'off'}")
+
+    def activate(self, p: dict) -> None:
         self.pub_objects = self.create_publisher(ObjectArray, "perception/objects", RESULTS)
         self.pub_scene = self.create_publisher(Scene, "perception/scene", RESULTS)
         # results of other nodes: a small queue (not latest-only), so one of a pair is not lost while we fuse
@@ -120,11 +93,6 @@ class DistanceNode(Node):
             self.create_subscription(LaneArray, "perception/lanes", self.on_lanes, RESULTS)
         self.create_subscription(CameraInfo, "camera/camera_info", self.on_camera_info, LATEST_ONLY)
         self.create_timer(0.02, self.on_timer)
-        self.get_logger().info(
-            f"fusing with the {p['method']} method, mask {'on' if p['use_mask'] else 'off'}, occluders "
-            f"{'excluded' if p['exclude_occluders'] else 'kept'}, lanes "
-            f"{'on' if p['use_lanes'] else 'off'}, sync timeout {p['sync_timeout_s']} s; ego mask "
-            f"{self.ego_mask.spec if self.ego_mask else 'from upstream' if is_auto(p['ego_mask']) else 'off'}")
 
     def _stage(self, stage: str, msg: Any) -> StageLatency:
         return StageLatency(stage=stage, latency_ms=float(latency_ms(self, msg.header.stamp)),
@@ -201,7 +169,7 @@ class DistanceNode(Node):
         self.on_ego += int((~keep).sum())
         return [d for d, k in zip(detections, keep) if k]
 
-    def close(self) -> None:
+    def release(self) -> None:
         self.get_logger().info(
             f"published {self.published} frame(s) ({self.partial['skipped upstream']} partial as a stage skipped "
             f"them, {self.partial['timed out']} timed out), {self.depth_timeouts} without depth, {self.on_ego} "

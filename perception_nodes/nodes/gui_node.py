@@ -12,6 +12,8 @@ no results: they are not drawn (counted), unless draw_untaken. Without announcem
 a taken one.
 ego_mask (the car's own hood / dashboard) is outlined faintly, and no result is drawn on it (objects by
 core.ego_mask's box rule, lane points inside it); with ego_mask auto it is estimated from the first frames drawn.
+A managed node (nodes/common.ManagedNode): configure builds the matcher and starts the live page, activate
+subscribes and publishes; cleanup finishes the MP4 and stops the page.
 """
 from __future__ import annotations
 
@@ -23,7 +25,6 @@ from typing import Any
 import cv2
 import numpy as np
 from perception_msgs.msg import DepthSegmentation, LaneArray, ObjectArray, Scene
-from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
@@ -41,9 +42,8 @@ from perception_nodes.nodes.common import (
     FRAMES_TAKEN_TOPIC,
     LATEST_ONLY,
     RESULTS,
+    ManagedNode,
     Stopwatch,
-    attach_health,
-    declare_parameters,
     ego_mask_source,
     guarded,
     run_node,
@@ -103,10 +103,10 @@ def off_ego(ego: EgoMask, objects: list[FusedObject] | None, lanes: HudLanes | N
     return objects, lanes
 
 
-class GuiNode(Node):
-    def __init__(self) -> None:
-        super().__init__("gui_node")
-        p = declare_parameters(self, "gui_node", schema.PARAMS, live=schema.LIVE)
+class GuiNode(ManagedNode):
+    NAME, SCHEMA = "gui_node", schema
+
+    def configure(self, p: dict) -> None:
         self.ego = ego_mask_source(self, p)
         self.style = HudStyle(safe_zone_m=float(p["safe_zone_m"]))
         enabled = [name for name in TOPICS if p[f"use_{name}"]]
@@ -123,17 +123,20 @@ class GuiNode(Node):
             self.live = LiveServer(int(p["live_port"]), str(p["live_host"]), int(p["live_max_clients"]),
                                    int(p["jpeg_quality"]))
             self.live.start()
-        attach_health(self, p, video=self.video_path or "off", live_page=self.live.url if self.live else "off")
-        self.pub = self.create_publisher(Image, "perception/hud/image", RESULTS)
-        self.create_subscription(Image, "camera/image_raw", self.on_image, LATEST_ONLY)
-        self.create_subscription(Header, FRAMES_TAKEN_TOPIC, self.on_taken, RESULTS)
-        for name in enabled:
-            topic, kind = TOPICS[name]
-            self.create_subscription(kind, topic, self._result_callback(name, topic), RESULTS)
-        self.create_timer(0.02, self.on_timer)
+        self.enabled = enabled
+        self.describe(video=self.video_path or "off", live_page=self.live.url if self.live else "off")
         live = self.live.url if self.live else "off"
         self.get_logger().info(f"rendering HUD: waiting for {enabled or 'nothing'} up to {p['sync_timeout_s']} s; "
                                f"video {self.video_path or 'off'}; live page {live}")
+
+    def activate(self, p: dict) -> None:
+        self.pub = self.create_publisher(Image, "perception/hud/image", RESULTS)
+        self.create_subscription(Image, "camera/image_raw", self.on_image, LATEST_ONLY)
+        self.create_subscription(Header, FRAMES_TAKEN_TOPIC, self.on_taken, RESULTS)
+        for name in self.enabled:
+            topic, kind = TOPICS[name]
+            self.create_subscription(kind, topic, self._result_callback(name, topic), RESULTS)
+        self.create_timer(0.02, self.on_timer)
 
     def _result_callback(self, name: str, topic: str):
         @guarded(topic)
@@ -231,7 +234,7 @@ class GuiNode(Node):
             return
         self.writer.write(hud)
 
-    def close(self) -> None:
+    def release(self) -> None:
         if self.writer is not None:
             self.writer.release()
             self.writer = None

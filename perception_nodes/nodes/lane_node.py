@@ -12,20 +12,19 @@ announces on /perception/frames_taken (std_msgs/Header) are processed (images ar
 few deep instead of latest-only).
 ego_mask (the car's own hood / dashboard) is cut out of the ROI: no lane point, polyline or ego-lane
 area on it; with ego_mask auto it is estimated from the first processed frames (none until then).
-A missing or mismatched weights file stops the node at start-up naming it (exit 1); a bad message
-is logged and dropped, the node keeps running.
+A managed node (nodes/common.ManagedNode): configure loads the weights and builds the detector, activate
+subscribes and publishes. A missing or mismatched weights file fails configure naming it (with autostart,
+the default, the node exits 1); a bad message is logged and dropped, the node keeps running.
 """
 from __future__ import annotations
 
-import math
 import sys
 
 import numpy as np
-from geometry_msgs.msg import Point32
-from perception_msgs.msg import DepthSegmentation, Lane, LaneArray
-from rclpy.node import Node
+from perception_msgs.msg import DepthSegmentation, LaneArray
 from sensor_msgs.msg import Image
 
+from perception_nodes.bag.messages import lane_array_message
 from perception_nodes.core.image_codec import (
     image_to_bgr,
     image_to_numpy,
@@ -34,8 +33,7 @@ from perception_nodes.core.image_codec import (
 from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
 from perception_nodes.nodes.common import (
     RESULTS,
-    attach_health,
-    declare_parameters,
+    ManagedNode,
     ego_mask_source,
     followed_summary,
     guarded,
@@ -47,14 +45,10 @@ from perception_nodes.nodes.common import (
 from perception_nodes.params import lane_node as schema
 
 
-def points32(points: np.ndarray) -> list[Point32]:
-    return [Point32(x=float(x), y=float(y), z=0.0) for x, y in np.asarray(points).reshape(-1, 2)]
+class LaneNode(ManagedNode):
+    NAME, SCHEMA = "lane_node", schema
 
-
-class LaneNode(Node):
-    def __init__(self) -> None:
-        super().__init__("lane_node")
-        p = declare_parameters(self, "lane_node", schema.PARAMS, live=schema.LIVE)
+    def configure(self, p: dict) -> None:
         self.ego = ego_mask_source(self, p)
         import torch  # heavy imports after the parameters are known to be valid
 
@@ -67,7 +61,13 @@ class LaneNode(Node):
         self.matcher = StampMatcher(streams, required=streams if p["dynamic_roi"] else ("image",),
                                     timeout_s=float(p["roi_timeout_s"]), max_pending=int(p["max_pending"]),
                                     anchor="image", in_order=True)
-        attach_health(self, p, weights=p["weights"] or DEFAULT_WEIGHTS, backend="torch")
+        self.describe(weights=p["weights"] or DEFAULT_WEIGHTS, backend="torch")
+        self.frames = {"dynamic": 0, "static": 0}
+        self.get_logger().info(f"PINet from {p['weights'] or DEFAULT_WEIGHTS} ({self.detector.model.n_blocks} "
+                               f"block(s), input {self.detector.input_hw[1]}x{self.detector.input_hw[0]}); dynamic ROI "
+                               f"{bool(p['dynamic_roi'])}, timeout {p['roi_timeout_s']} s")
+
+    def activate(self, p: dict) -> None:
         self.pub = self.create_publisher(LaneArray, "perception/lanes", RESULTS)
         self.pub_debug = self.create_publisher(Image, "perception/lanes/debug", RESULTS)
         self.gate = subscribe_camera(self, self.on_image, bool(p["follow_frames"]))
@@ -75,10 +75,6 @@ class LaneNode(Node):
             # a small queue: a segmentation that arrives while we process a frame must not be lost
             self.create_subscription(DepthSegmentation, "perception/depth_seg", self.on_seg, RESULTS)
         self.create_timer(0.02, self.on_timer)
-        self.frames = {"dynamic": 0, "static": 0}
-        self.get_logger().info(f"PINet from {p['weights'] or DEFAULT_WEIGHTS} ({self.detector.model.n_blocks} "
-                               f"block(s), input {self.detector.input_hw[1]}x{self.detector.input_hw[0]}); dynamic ROI "
-                               f"{bool(p['dynamic_roi'])}, timeout {p['roi_timeout_s']} s")
 
     def _on_set(self, params: list):
         from rcl_interfaces.msg import SetParametersResult
@@ -122,16 +118,7 @@ class LaneNode(Node):
         if self.ego.estimating:
             self.detector.cfg.ego_mask = update_ego_mask(self, self.ego, bgr)
         result = self.detector.detect(bgr, class_ids)
-        out = LaneArray()
-        out.header = msg.header
-        out.lanes = [Lane(points=points32(line.points), confidence=float(min(max(line.confidence, 0.0), 1.0)),
-                          position=int(line.position)) for line in result.lines]
-        out.roi_polygon = points32(result.roi.polygon)
-        out.roi_source = LaneArray.ROI_DYNAMIC if result.roi.dynamic else LaneArray.ROI_STATIC
-        out.ego_lane_polygon = points32(result.ego.polygon)
-        out.ego_lane_area_px = float(result.ego.area_px)
-        out.ego_offset = float(result.ego.offset) if math.isfinite(result.ego.offset) else math.nan
-        out.processing_ms = float(result.timings_ms["total_ms"])
+        out = lane_array_message(msg.header, result)
         self.pub.publish(out)
         self.health.done(out.processing_ms)
         self.frames["dynamic" if result.roi.dynamic else "static"] += 1
@@ -140,9 +127,9 @@ class LaneNode(Node):
 
             self.pub_debug.publish(numpy_to_image(draw_lanes(bgr, result), "bgr8", msg.header))
 
-    def close(self) -> None:
+    def release(self) -> None:
         self.get_logger().info(f"frames: {self.frames['dynamic']} with dynamic ROI, {self.frames['static']} "
-                               f"static{followed_summary(self.gate)}")
+                               f"static{followed_summary(getattr(self, 'gate', None))}")
 
 
 def main(args: list[str] | None = None) -> int:

@@ -10,6 +10,10 @@ Crash-safe: no received message waits longer than `flush_interval_s` before it i
 chunk, zstd-compressed by default, or a sqlite3 commit; a timer flushes a quiet topic too), so after a
 SIGKILL `perception bag recover BAG` gets back all but the last flush_interval_s. Files split at
 `max_bag_size` bytes / `max_bag_duration` seconds (0 = off), named and listed as rosbag2 does.
+/diagnostics (attach_health): messages in and written (the write time against diagnostics_budget_ms), STALE
+when nothing came for diagnostics_stale_s, the bag and a topic it cannot record as the last error.
+A plain node, not a managed one: it records from its start, before the graph's managed nodes are
+activated, so nothing they publish is missed, and a deactivated recorder would only lose messages.
 """
 from __future__ import annotations
 
@@ -23,10 +27,13 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from perception_nodes.bag import BagError, BagWriter, ros_class
 from perception_nodes.nodes.common import (
     Param,
+    Stopwatch,
+    attach_health,
     declare_parameters,
     deferred_stop,
     run_node,
 )
+from perception_nodes.params.schema import DIAGNOSTICS_PARAMS
 
 PARAMS = [
     Param("topics", "topics to record; types are discovered from the graph"),
@@ -42,6 +49,7 @@ PARAMS = [
     Param("max_bag_duration", "start a new file once the current one spans this many seconds; 0 = never",
           0, 10**9, read_only=True),
     Param("queue_depth", "per-topic subscription queue (reliable), room for bursts", 1, 100000),
+    *DIAGNOSTICS_PARAMS,
 ]
 DISCOVERY_PERIOD_S = 0.2
 FLUSH_CHECKS_PER_INTERVAL = 4  # the flush timer's period is a quarter of flush_interval_s
@@ -58,6 +66,7 @@ class Recorder(Node):
         self.writer: BagWriter | None = self._open_writer(output)
         self._subs: dict[str, Any] = {}
         self._unrecordable: set[str] = set()
+        attach_health(self, self.p, bag=self.writer.path, storage=self.writer.storage)
         self.create_timer(DISCOVERY_PERIOD_S, self._discover)
         self.create_timer(self.p["flush_interval_s"] / FLUSH_CHECKS_PER_INTERVAL, self._flush_due)
         self.get_logger().info(f"recording {', '.join(self.topics)} to {self.writer.path} [{self._describe()}]")
@@ -102,6 +111,7 @@ class Recorder(Node):
             cls = ros_class(msgtype)
         except (BagError, ImportError, AttributeError, ValueError) as error:
             self._unrecordable.add(topic)
+            self.health.error(f"cannot record {topic} ({msgtype}): {error}")
             self.get_logger().error(f"cannot record {topic} ({msgtype}): {error}")
             return
         self._subs[topic] = self.create_subscription(
@@ -110,8 +120,10 @@ class Recorder(Node):
 
     def _write(self, topic: str, raw: bytes) -> None:
         if self.writer is not None:
-            with deferred_stop():  # a stop signal must not cut a record in half
+            self.health.frame_in()
+            with Stopwatch() as sw, deferred_stop():  # a stop signal must not cut a record in half
                 self.writer.write(topic, self.get_clock().now().nanoseconds, raw)
+            self.health.done(sw.ms)
 
     def _flush_due(self) -> None:
         """A quiet topic's last messages reach the file too (write() flushes only when a next one comes)."""

@@ -5,8 +5,9 @@ In:  /camera/image_raw (sensor_msgs/Image, latest-only; with follow_frames a few
 Out: /perception/depth_seg (perception_msgs/DepthSegmentation, one message per processed frame,
      the source header), and, only while someone subscribes, /perception/depth (32FC1 m),
      /perception/segmentation (mono8 train ids) and /perception/depth_seg/debug (bgr8).
-A missing or mismatched weights file stops the node at start-up with a message naming it (exit 1);
-a bad image message is logged and dropped.
+A managed node (nodes/common.ManagedNode): configure loads the weights and builds the pipeline, activate
+subscribes and publishes. A missing or mismatched weights file fails configure with a message naming it
+(with autostart, the default, the node exits 1); a bad image message is logged and dropped.
 """
 from __future__ import annotations
 
@@ -14,17 +15,15 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from geometry_msgs.msg import Point32, Polygon
 from perception_msgs.msg import DepthSegmentation
-from rclpy.node import Node
 from sensor_msgs.msg import Image
 
+from perception_nodes.bag.messages import depth_seg_message
 from perception_nodes.core.image_codec import image_to_bgr, numpy_to_image
 from perception_nodes.models.weights_file import for_parameter
 from perception_nodes.nodes.common import (
     RESULTS,
-    attach_health,
-    declare_parameters,
+    ManagedNode,
     followed_summary,
     guarded,
     run_node,
@@ -33,14 +32,10 @@ from perception_nodes.nodes.common import (
 from perception_nodes.params import sgdepth_node as schema
 
 
-def to_polygon(points: np.ndarray) -> Polygon:
-    return Polygon(points=[Point32(x=float(x), y=float(y), z=0.0) for x, y in points])
+class SgdepthNode(ManagedNode):
+    NAME, SCHEMA = "sgdepth_node", schema
 
-
-class SgdepthNode(Node):
-    def __init__(self) -> None:
-        super().__init__("sgdepth_node")
-        p = declare_parameters(self, "sgdepth_node", schema.PARAMS, live=schema.LIVE)
+    def configure(self, p: dict) -> None:
         import torch  # heavy imports after the parameters are known to be valid
 
         from perception_nodes.depth.pipeline import (
@@ -54,30 +49,24 @@ class SgdepthNode(Node):
         cfg = pipeline_config(p)
         with for_parameter("weights", weights, "an SGDepth checkpoint: a roadsense bundle or the published model.pth"):
             self.pipeline = DepthSegPipeline.from_weights(weights, cfg)  # raises naming the file
-        attach_health(self, p, weights=weights, backend="torch")
-        self.pub = self.create_publisher(DepthSegmentation, "perception/depth_seg", RESULTS)
-        self.pub_depth = self.create_publisher(Image, "perception/depth", RESULTS)
-        self.pub_seg = self.create_publisher(Image, "perception/segmentation", RESULTS)
-        self.pub_debug = self.create_publisher(Image, "perception/depth_seg/debug", RESULTS)
-        self.gate = subscribe_camera(self, self.on_image, bool(p["follow_frames"]))
+        self.describe(weights=weights, backend="torch")
         self.frames = 0
         width, height = self.pipeline.input_size
         self.get_logger().info(f"SGDepth from {weights}, input {width}x{height}, "
                                f"scale {cfg.scale_method} (fixed factor {self.pipeline.fixed_factor:.3f})")
 
+    def activate(self, p: dict) -> None:
+        self.pub = self.create_publisher(DepthSegmentation, "perception/depth_seg", RESULTS)
+        self.pub_depth = self.create_publisher(Image, "perception/depth", RESULTS)
+        self.pub_seg = self.create_publisher(Image, "perception/segmentation", RESULTS)
+        self.pub_debug = self.create_publisher(Image, "perception/depth_seg/debug", RESULTS)
+        self.gate = subscribe_camera(self, self.on_image, bool(p["follow_frames"]))
+
     @guarded("camera/image_raw")
     def on_image(self, msg: Image) -> None:
         bgr = image_to_bgr(msg)  # ImageFormatError on a bad encoding / buffer
         result = self.pipeline(bgr)  # ValueError on a too-small image
-        out = DepthSegmentation()
-        out.header = msg.header
-        out.depth = numpy_to_image(result.depth, "32FC1", msg.header)
-        out.class_ids = numpy_to_image(result.class_ids, "mono8", msg.header)
-        out.scale_method = int(result.scale_method)
-        out.scale_factor = float(result.scale_factor)
-        out.road_polygon = to_polygon(result.seg.road_polygon)
-        out.sidewalk_polygons = [to_polygon(poly) for poly in result.seg.sidewalk_polygons]
-        out.processing_ms = float(result.processing_ms)
+        out = depth_seg_message(msg.header, result)
         self.pub.publish(out)
         self.frames += 1
         self.health.done(out.processing_ms)
@@ -94,8 +83,8 @@ class SgdepthNode(Node):
 
             self.pub_debug.publish(numpy_to_image(debug_image(bgr, result), "bgr8", msg.header))
 
-    def close(self) -> None:
-        self.get_logger().info(f"frames: {self.frames} processed{followed_summary(self.gate)}")
+    def release(self) -> None:
+        self.get_logger().info(f"frames: {self.frames} processed{followed_summary(getattr(self, 'gate', None))}")
 
 
 def main(args: list[str] | None = None) -> int:

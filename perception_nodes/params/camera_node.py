@@ -1,5 +1,5 @@
 """camera_node's parameters (defaults: config/camera_node.yaml)."""
-from perception_nodes.params.schema import DIAGNOSTICS_PARAMS, Param
+from perception_nodes.params.schema import AUTOSTART_PARAMS, DIAGNOSTICS_PARAMS, Param
 
 LIVE = False
 PARAMS = [
@@ -25,5 +25,6 @@ PARAMS = [
           "(0 = start at once); makes a finite source deliver every frame", 0, 100, read_only=True, type=int),
     Param("qos_depth", "history depth of the publishers; 0 = keep all (a slow reliable subscriber "
           "slows the camera down instead of losing frames)", 0, 1000, read_only=True, type=int),
+    *AUTOSTART_PARAMS,
     *DIAGNOSTICS_PARAMS,
 ]

@@ -3,6 +3,7 @@ detection.detector.pipeline_from_params). The thresholds (not read_only) apply w
 from perception_nodes import classes
 from perception_nodes.params.schema import (
     BACKEND_PARAMS,
+    AUTOSTART_PARAMS,
     DIAGNOSTICS_PARAMS,
     EGO_MASK_FRAMES_PARAM,
     EGO_MASK_PARAM,
@@ -81,5 +82,6 @@ PARAMS = [
           "reports its first reading); 1 = off", 1, 100, read_only=True, type=int),
     EGO_MASK_PARAM,
     EGO_MASK_FRAMES_PARAM,
+    *AUTOSTART_PARAMS,
     *DIAGNOSTICS_PARAMS,
 ]

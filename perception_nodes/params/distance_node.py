@@ -1,6 +1,6 @@
 """distance_node's parameters (defaults: config/distance_node.yaml; the core's configuration from them:
 fusion.engine.fusion_config)."""
-from perception_nodes.params.schema import DIAGNOSTICS_PARAMS, EGO_MASK_PARAM, Param
+from perception_nodes.params.schema import AUTOSTART_PARAMS, DIAGNOSTICS_PARAMS, EGO_MASK_PARAM, Param
 
 LIVE = False
 PARAMS = [
@@ -53,5 +53,6 @@ PARAMS = [
     Param("ego_overlap", "share of a box's bottom edge inside the ego lane to count as in lane", 0.0, 1.0,
           read_only=True, type=float),
     EGO_MASK_PARAM,
+    *AUTOSTART_PARAMS,
     *DIAGNOSTICS_PARAMS,
 ]

@@ -1,5 +1,6 @@
 """gui_node's parameters (defaults: config/gui_node.yaml)."""
 from perception_nodes.params.schema import (
+    AUTOSTART_PARAMS,
     DIAGNOSTICS_PARAMS,
     EGO_MASK_FRAMES_PARAM,
     EGO_MASK_PARAM,
@@ -29,5 +30,6 @@ PARAMS = [
           read_only=True, type=float),
     EGO_MASK_PARAM,
     EGO_MASK_FRAMES_PARAM,
+    *AUTOSTART_PARAMS,
     *DIAGNOSTICS_PARAMS,
 ]

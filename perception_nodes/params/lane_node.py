@@ -2,6 +2,7 @@
 lanes.pipeline.lane_config). The post-processing ones (not read_only) apply when set at run time."""
 from perception_nodes.params.schema import (
     BACKEND_PARAMS,
+    AUTOSTART_PARAMS,
     DIAGNOSTICS_PARAMS,
     EGO_MASK_FRAMES_PARAM,
     EGO_MASK_PARAM,
@@ -47,5 +48,6 @@ PARAMS = [
     *BACKEND_PARAMS,
     EGO_MASK_PARAM,
     EGO_MASK_FRAMES_PARAM,
+    *AUTOSTART_PARAMS,
     *DIAGNOSTICS_PARAMS,
 ]

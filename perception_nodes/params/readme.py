@@ -41,7 +41,8 @@ SHOWN = {
     "recorder": ("topics", "output", "storage", "compression", "max_bag_size", "max_bag_duration"),
     # shared by several nodes: one row naming them all
     "foxglove_node": ("host", "port", "channels", "jpeg_quality", "mcap_path"),
-    "": ("backend", "device", "ego_mask", "ego_mask_frames", "diagnostics_budget_ms", "diagnostics_stale_s"),
+    "": ("backend", "device", "ego_mask", "ego_mask_frames", "autostart", "diagnostics_budget_ms",
+         "diagnostics_stale_s"),
 }
 
 

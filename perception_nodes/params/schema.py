@@ -126,6 +126,12 @@ BACKEND_PARAMS = [
     Param("device", "cpu | cuda (torch on the GPU, ONNX Runtime's CUDA provider) | auto (cuda where available)",
           read_only=True, type=str, choices=("cpu", "cuda", "auto")),
 ]
+# Managed (lifecycle) nodes, nodes/common.ManagedNode: every processing node declares these.
+AUTOSTART_PARAMS = [
+    Param("autostart", "configure and activate at start (a plain node); false: wait in 'unconfigured' for the "
+                       "lifecycle transitions (perception launch drives them in graph order)",
+          read_only=True, type=bool),
+]
 DIAGNOSTICS_PARAMS = [
     Param("diagnostics_budget_ms", "processing time a frame may take, judged on /diagnostics: p50 over it WARN, "
                                    "over 2x ERROR; 0 = no budget", 0.0, 1e6, read_only=True, type=float),

@@ -2,6 +2,7 @@
 depth.pipeline.pipeline_config)."""
 from perception_nodes.params.schema import (
     BACKEND_PARAMS,
+    AUTOSTART_PARAMS,
     DIAGNOSTICS_PARAMS,
     FOLLOW_FRAMES_PARAM,
     THREADS_PARAM,
@@ -43,5 +44,6 @@ PARAMS = [
     FOLLOW_FRAMES_PARAM,
     THREADS_PARAM,
     *BACKEND_PARAMS,
+    *AUTOSTART_PARAMS,
     *DIAGNOSTICS_PARAMS,
 ]

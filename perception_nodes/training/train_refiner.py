@@ -70,7 +70,7 @@ def candidate_detectors(category: str, candidate_conf: float, detector_weights: 
     pipeline hands a refiner its candidates, no refiner (with the sign classifier's score merging)."""
     from perception_nodes.detection.detector import (
         hand_over, model_specs, pipeline_from_params, set_detector_thresholds)
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.params import load_defaults
 
     p = load_defaults("detection_node")
     p.update({"weights": detector_weights or p["weights"], "light_classifier": False,
