@@ -1,0 +1,92 @@
+"""A small client of managed nodes' lifecycle services (`<node>/get_state`, `<node>/change_state`).
+
+`perception launch` drives its graph's managed nodes with it (core/launcher.py takes it as `lifecycle=`,
+duck-typed, so the core imports no rclpy); the tests walk nodes through their transitions with it.
+Its own Context on the given domain, no background thread: each call spins until its answer comes, the
+timeout passes or `alive()` says the node's process is gone.
+
+    client = LifecycleClient(domain_id=7)
+    client.wait_ready("/sgdepth_node", timeout=60)
+    client.change_state("/sgdepth_node", "configure", timeout=120)   # True, False (refused / failed), None
+    client.get_state("/sgdepth_node")                                  # 'inactive'
+    client.close()
+"""
+from __future__ import annotations
+
+import os
+import time
+from typing import Callable
+
+import rclpy
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+
+from perception_nodes.core.launcher import GOALS
+
+# The transitions by label (lifecycle_msgs/Transition); "shutdown" is valid from every primary state.
+# GOALS: the primary state each leads to.
+TRANSITIONS = tuple(GOALS)
+POLL_S = 0.05
+
+
+class LifecycleClient:
+    def __init__(self, domain_id: int | None = None, name: str = "perception_lifecycle") -> None:
+        if domain_id is None and os.environ.get("ROS_DOMAIN_ID", "").isdigit():
+            domain_id = int(os.environ["ROS_DOMAIN_ID"])
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(name, context=self.context)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._clients: dict[tuple[str, str], object] = {}
+
+    def _client(self, fqn: str, kind: type, service: str):
+        key = (fqn, service)
+        if key not in self._clients:
+            self._clients[key] = self.node.create_client(kind, f"{fqn.rstrip('/')}/{service}")
+        return self._clients[key]
+
+    def wait_ready(self, fqn: str, timeout: float, alive: Callable[[], bool] | None = None) -> bool:
+        """True once the node's change_state and get_state services are there; False on timeout / death."""
+        clients = (self._client(fqn, ChangeState, "change_state"), self._client(fqn, GetState, "get_state"))
+        deadline = time.monotonic() + timeout
+        while not all(c.service_is_ready() for c in clients):
+            if time.monotonic() >= deadline or (alive is not None and not alive()):
+                return False
+            self._executor.spin_once(timeout_sec=POLL_S)
+        return True
+
+    def _call(self, client, request, timeout: float, alive: Callable[[], bool] | None):
+        if not client.service_is_ready() and not client.wait_for_service(timeout_sec=min(timeout, 5.0)):
+            return None
+        future = client.call_async(request)
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            if time.monotonic() >= deadline or (alive is not None and not alive()):
+                future.cancel()
+                client.remove_pending_request(future)
+                return None
+            self._executor.spin_once(timeout_sec=POLL_S)
+        return future.result()
+
+    def get_state(self, fqn: str, timeout: float = 5.0, alive: Callable[[], bool] | None = None) -> str | None:
+        """The node's state label ('unconfigured', 'inactive', 'active', 'finalized'); None without answer."""
+        response = self._call(self._client(fqn, GetState, "get_state"), GetState.Request(), timeout, alive)
+        return None if response is None else response.current_state.label
+
+    def change_state(self, fqn: str, transition: str, timeout: float = 30.0,
+                     alive: Callable[[], bool] | None = None) -> bool | None:
+        """Ask for `transition` (a label of TRANSITIONS): True done, False refused or failed, None no answer."""
+        if transition not in TRANSITIONS:
+            raise ValueError(f"unknown transition '{transition}' (one of {', '.join(TRANSITIONS)})")
+        request = ChangeState.Request(transition=Transition(label=transition))
+        response = self._call(self._client(fqn, ChangeState, "change_state"), request, timeout, alive)
+        return None if response is None else bool(response.success)
+
+    def close(self) -> None:
+        self._executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
