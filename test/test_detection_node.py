@@ -22,7 +22,9 @@ def tiny_weights(tiny_detector_weights: Path) -> Path:
 
 
 def detection_graph(**parameters) -> dict:
-    base = {"input_width": 320, "input_height": 192, "threads": 1, "light_classifier": False,
+    # backend torch: random weights at threshold 0 give near-tied scores, whose top max_det the back-ends'
+    # 1e-5 differences reorder; these tests are about the node, test_inference.py about the back-ends
+    base = {"input_width": 320, "input_height": 192, "threads": 1, "light_classifier": False, "backend": "torch",
             "sign_classifier": False,
             "conf_objects": 0.0, "conf_pedestrians": 0.0, "conf_lights": 0.0, "conf_signs": 0.0, "max_det": 10,
             **{f"{c}_refiner_conf": 0.0 for c in classes.REFINER_CATEGORIES}}
@@ -161,9 +163,17 @@ def test_bundled_weights_detect_synthetic_scene(probe, ros_graph) -> None:
     pub.publish(msg)
     stamp, frame_id, model, _, boxes = results.wait_for(1, timeout=90)[0]
     assert (stamp, frame_id, model) == (42_000_000_123, "camera", "yolov5_synth.pt")
-    found = {b[4] for b in boxes}
-    # scene 2,000,000 has several clearly visible pedestrians and a near traffic light
-    assert found & {"pedestrian", "traffic_light"}, boxes
+    # scene 2,000,000: every object of its ground truth in plain view (occlusion under 0.5) - the car, 3
+    # pedestrians, the near traffic light (green) - has a box of its class with IoU >= 0.5, the light its colour
+    from perception_nodes.metrics import box_iou
+
+    visible = [o for o in scene.objects if o.occlusion < 0.5 and o.label in ("vehicle", "pedestrian", "traffic_light")]
+    assert sorted(o.label for o in visible) == ["pedestrian"] * 3 + ["traffic_light", "vehicle"]
+    for o in visible:
+        same = [b for b in boxes if b[4] == o.label and box_iou(b[:4], o.box) >= 0.5]
+        assert same, (o, boxes)
+        if o.label == "traffic_light":
+            assert same[0][7] == o.light_state == classes.LIGHT_GREEN, (o, same)
 
 
 def _demo_frames(first: int, last: int) -> list[Image]:

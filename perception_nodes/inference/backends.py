@@ -78,7 +78,15 @@ class Selected(nn.Module):
         return tuple(self.select(self.model(x)))
 
 
-class TorchRunner:
+class Described:
+    backend: str
+    device: str
+
+    def __str__(self) -> str:
+        return f"{self.backend} on {self.device}"
+
+
+class TorchRunner(Described):
     backend = "torch"
 
     def __init__(self, net: Selected, device: str) -> None:
@@ -90,7 +98,7 @@ class TorchRunner:
         return tuple(o.cpu() for o in outputs) if self.device != "cpu" else outputs
 
 
-class OnnxRuntimeRunner:
+class OnnxRuntimeRunner(Described):
     backend = "onnxruntime"
 
     def __init__(self, path: Any, threads: int, device: str) -> None:
@@ -116,7 +124,7 @@ class OnnxRuntimeRunner:
         return tuple(torch.from_numpy(o) for o in outputs)
 
 
-class OpenVinoRunner:
+class OpenVinoRunner(Described):
     backend = "openvino"
 
     def __init__(self, path: Any, threads: int, device: str) -> None:
@@ -172,7 +180,9 @@ def exported_runner(net: Selected, name: str, weights: str, example: torch.Tenso
     for attempt in (1, 2):
         path = cache.exported(name, parts, lambda p: export_onnx(net, example, dynamic_hw, p))
         try:
-            return RUNNERS[backend](path, threads, device)
+            runner = RUNNERS[backend](path, threads, device)
+            runner(example)  # compiled / warmed here: the first frame does not pay for it
+            return runner
         except BackendError:
             raise
         except Exception as e:  # noqa: BLE001 - any refusal of the file means: make it again

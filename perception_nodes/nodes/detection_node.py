@@ -69,10 +69,11 @@ class DetectionNode(ManagedNode):
             self.smooth_lights = LightSmoother(self.p["hysteresis_frames"])
         self.add_on_set_parameters_callback(self._on_set)
         self.model_name = " + ".join(str(getattr(s.weights, "name", s.weights)).split("/")[-1] for s in specs)
-        self.describe(weights=self.model_name, backend="torch")
+        backend = ", ".join(sorted({str(d.runner) for d in self.pipeline.detectors}))
+        self.describe(weights=self.model_name, backend=backend)
         self.frames = 0
         sizes = ", ".join(f"{d.input_hw[1]}x{d.input_hw[0]}" for d in self.pipeline.detectors)
-        self.get_logger().info(f"detecting with {self.model_name} at input {sizes}")
+        self.get_logger().info(f"detecting with {self.model_name} at input {sizes} ({backend})")
 
     def activate(self, p: dict) -> None:
         self.pub = self.create_publisher(DetectionArray, "perception/detections", RESULTS)

@@ -61,10 +61,11 @@ class LaneNode(ManagedNode):
         self.matcher = StampMatcher(streams, required=streams if p["dynamic_roi"] else ("image",),
                                     timeout_s=float(p["roi_timeout_s"]), max_pending=int(p["max_pending"]),
                                     anchor="image", in_order=True)
-        self.describe(weights=p["weights"] or DEFAULT_WEIGHTS, backend="torch")
+        self.describe(weights=p["weights"] or DEFAULT_WEIGHTS, backend=str(self.detector.runner))
         self.frames = {"dynamic": 0, "static": 0}
-        self.get_logger().info(f"PINet from {p['weights'] or DEFAULT_WEIGHTS} ({self.detector.model.n_blocks} "
-                               f"block(s), input {self.detector.input_hw[1]}x{self.detector.input_hw[0]}); dynamic ROI "
+        height, width = self.detector.input_hw
+        self.get_logger().info(f"PINet from {p['weights'] or DEFAULT_WEIGHTS} ({self.detector.runner}, "
+                               f"{self.detector.model.n_blocks} block(s), input {width}x{height}); dynamic ROI "
                                f"{bool(p['dynamic_roi'])}, timeout {p['roi_timeout_s']} s")
 
     def activate(self, p: dict) -> None:

@@ -49,10 +49,10 @@ class SgdepthNode(ManagedNode):
         cfg = pipeline_config(p)
         with for_parameter("weights", weights, "an SGDepth checkpoint: a roadsense bundle or the published model.pth"):
             self.pipeline = DepthSegPipeline.from_weights(weights, cfg)  # raises naming the file
-        self.describe(weights=weights, backend="torch")
+        self.describe(weights=weights, backend=str(self.pipeline.runner))
         self.frames = 0
         width, height = self.pipeline.input_size
-        self.get_logger().info(f"SGDepth from {weights}, input {width}x{height}, "
+        self.get_logger().info(f"SGDepth from {weights} ({self.pipeline.runner}), input {width}x{height}, "
                                f"scale {cfg.scale_method} (fixed factor {self.pipeline.fixed_factor:.3f})")
 
     def activate(self, p: dict) -> None:
