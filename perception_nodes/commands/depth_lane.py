@@ -25,7 +25,7 @@ def register(groups: dict[str, Any]) -> None:
     add_dataset_argument(ev, "road / sidewalk IoU and Cityscapes' per-class IoU (segmentation labels), metric depth "
                              "AbsRel (depth labels: kitti-raw)")
     add_param_flags(ev, "sgdepth_node", ("scale_method", "camera_height_m", "mask_width", "sidewalk_bias",
-                                         "sidewalk_min_area", "sidewalk_min_solidity"), notes={
+                                         "sidewalk_min_area", "sidewalk_min_solidity", "backend", "device"), notes={
         "scale_method": "with --dataset; the synthetic eval reports fixed and ground_plane",
         "camera_height_m": "with --dataset; KITTI's camera: 1.65",
         "sidewalk_bias": "choose it on val seeds: --seed 1000000"})

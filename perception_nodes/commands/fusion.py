@@ -24,7 +24,8 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     add_dataset_argument(p, "score SGDepth's distances to the labelled vehicles (KITTI 3D boxes; the frame's "
                             "calibration as intrinsics)")
-    add_param_flags(p, "sgdepth_node", ("scale_method", "camera_height_m"), rename={"camera_height_m": "camera_height"},
+    add_param_flags(p, "sgdepth_node", ("scale_method", "camera_height_m", "backend", "device"),
+                    rename={"camera_height_m": "camera_height"},
                     notes={"camera_height_m": "the synthetic camera's; KITTI's: 1.65"})
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     p.set_defaults(func=eval_distance)

@@ -5,7 +5,8 @@ import argparse
 
 
 def register(groups: dict) -> None:
-    ex = groups["synth"].add_parser("export", help="write a synthetic dataset (format: perception_nodes/synth/dataset.py)")
+    ex = groups["synth"].add_parser("export",
+                                    help="write a synthetic dataset (format: perception_nodes/synth/dataset.py)")
     ex.add_argument("--out", required=True, help="output directory")
     ex.add_argument("--frames", type=int, default=100)
     ex.add_argument("--seed", type=int, default=None, help="first scene seed (default: start of --split)")
@@ -22,6 +23,14 @@ def register(groups: dict) -> None:
     cs.add_argument("--rows", type=int, default=8)
     cs.add_argument("--seed", type=int, default=None, help="first candidate seed (default DEFAULT_TEST_SEED)")
     cs.add_argument("--cell-width", type=int, default=480)
+    # the trainers' scene options (synth/variety.py add_arguments; not imported here: --help stays light)
+    cs.add_argument("--wide-world", action="store_true", help="the wide world's roads (World(seed, wide=True))")
+    cs.add_argument("--parked-cars", action="store_true", help="cars parked at the kerbs (World(seed, parked=True))")
+    cs.add_argument("--random-camera", action="store_true",
+                    help="each scene through synth.camera.random_camera(seed) (GT drawn on the image too, the "
+                         "hood's ego mask outlined)")
+    cs.add_argument("--sensor-effects", type=float, default=0.0, metavar="STRENGTH",
+                    help="the images through synth.sensor.sensor_effects at this strength (0 off .. 1)")
     cs.set_defaults(func=_contact_sheet)
 
     bs = groups["bench"].add_parser("synth", help="render speed of the synthetic world (frames/s, one core)")
@@ -75,7 +84,11 @@ def _contact_sheet(args: argparse.Namespace) -> int:
     from perception_nodes.synth import DEFAULT_TEST_SEED
     from perception_nodes.synth.viz import contact_sheet
 
-    sheet = contact_sheet(DEFAULT_TEST_SEED if args.seed is None else args.seed, args.rows, args.cell_width)
+    if not 0.0 <= args.sensor_effects <= 1.0:
+        raise ValueError(f"--sensor-effects {args.sensor_effects} must be in [0, 1]")
+    sheet = contact_sheet(DEFAULT_TEST_SEED if args.seed is None else args.seed, args.rows, args.cell_width,
+                          random_camera=args.random_camera, sensor_strength=args.sensor_effects,
+                          wide=args.wide_world, parked=args.parked_cars)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(args.out, sheet)
     print(f"wrote {args.out} ({sheet.shape[1]}x{sheet.shape[0]})", flush=True)

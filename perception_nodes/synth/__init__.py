@@ -1,6 +1,8 @@
 """Synthetic driving world with exact ground truth (API: docs/SYNTH_API.md).
 
-camera.py   CameraModel (pinhole over a flat ground plane, .scaled(w, h))
+camera.py   CameraModel (over a flat ground plane: pinhole, roll, radial distortion, the ego hood; .scaled(w, h)),
+            random_camera(seed); lens.py the distorted frame and the hood after the pinhole render
+sensor.py   sensor_effects(image, rng, strength) for training frames; variety.py the trainers' scene options
 world.py    scene configuration, road geometry, actors, roadside chunks, ego motion
 render.py   one instant of a World -> SynthFrame (ground pass, props, lighting, sensor, GT)
 raster.py   z-buffered rasteriser of planar polygons (image, depth, class and instance ids)

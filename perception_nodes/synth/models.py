@@ -37,11 +37,15 @@ def _shade(color: tuple, f: float) -> tuple[int, int, int]:
 CAR_STYLES = {   # name -> (height factor, cabin start / end as share of length, body-top share of height)
     "sedan": (1.0, 0.18, 0.78, 0.52), "hatch": (1.02, 0.05, 0.75, 0.55), "suv": (1.15, 0.06, 0.8, 0.58),
     "van": (1.3, 0.02, 0.82, 0.5),
+    # the parked cars' extra shapes (World(parked=True)): long roof, low coupe, pickup (open bed behind the cab)
+    "estate": (1.02, 0.03, 0.8, 0.52), "coupe": (0.9, 0.25, 0.72, 0.55), "pickup": (1.18, 0.5, 0.8, 0.55),
 }
+BASE_STYLES = ("sedan", "sedan", "hatch", "hatch", "suv", "van")
+PARKED_STYLES = BASE_STYLES + ("estate", "estate", "coupe", "pickup")
 
 
-def car(w: float, length: float, h: float, paint: tuple, rng) -> list[Box]:
-    style = CAR_STYLES[rng.choice(["sedan", "sedan", "hatch", "hatch", "suv", "van"])]
+def car(w: float, length: float, h: float, paint: tuple, rng, styles: tuple[str, ...] = BASE_STYLES) -> list[Box]:
+    style = CAR_STYLES[rng.choice(list(styles))]
     h *= style[0]
     body_top = style[3] * h + 0.1
     tail = (40, 40, 170)
@@ -111,4 +115,7 @@ VEHICLE_DIMS = {   # kind -> (w range, length range, height range)
 BUILDERS = {"car": car, "bus": bus, "truck": truck}
 CAR_PAINTS = [(200, 200, 200), (30, 30, 30), (90, 90, 95), (150, 150, 155), (40, 40, 160), (150, 70, 20),
               (40, 90, 40), (230, 230, 235), (40, 140, 200), (70, 50, 120), (20, 60, 110)]
+# more paints for the parked cars: reds, yellow, beige, dark blue, teal, brown, orange, metallic blue (BGR)
+EXTRA_PAINTS = [(30, 30, 200), (20, 20, 130), (40, 200, 230), (150, 190, 210), (90, 40, 20), (120, 130, 30),
+                (30, 60, 90), (20, 120, 240), (170, 110, 60), (60, 60, 60), (180, 180, 175)]
 BUS_PAINTS = [(40, 40, 190), (30, 170, 230), (220, 220, 220), (150, 90, 20), (60, 130, 60)]

@@ -287,8 +287,8 @@ class Canvas:
         inside = max(min(hx, w) - max(lx, 0.0), 0.0) * max(min(hy, h) - max(ly, 0.0), 0.0)
         return float(min(max(1.0 - inside / area, 0.0), 1.0))
 
-    def object_stats(self, inst: int) -> tuple[tuple[float, float, float, float], float, int] | None:
-        """Tight box of the unoccluded silhouette (in image), occlusion share, visible pixels."""
+    def silhouette(self, inst: int) -> tuple[int, int, np.ndarray] | None:
+        """The object's unoccluded silhouette in the image: (x0, y0, bool mask of its bounding region)."""
         parts = self.silhouettes.get(inst)
         if not parts:
             return None
@@ -299,6 +299,15 @@ class Canvas:
         union = np.zeros((by1 - by0, bx1 - bx0), bool)
         for px, py, m in parts:
             union[py - by0:py - by0 + m.shape[0], px - bx0:px - bx0 + m.shape[1]] |= m
+        return bx0, by0, union
+
+    def object_stats(self, inst: int) -> tuple[tuple[float, float, float, float], float, int] | None:
+        """Tight box of the unoccluded silhouette (in image), occlusion share, visible pixels."""
+        sil = self.silhouette(inst)
+        if sil is None:
+            return None
+        bx0, by0, union = sil
+        by1, bx1 = by0 + union.shape[0], bx0 + union.shape[1]
         total = int(union.sum())
         if total == 0:
             return None

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 
 from .. import classes as C
+from . import lens
 from . import models as M
 from . import textures as T
 from .camera import CameraModel
@@ -29,6 +30,7 @@ class Ctx:
     def __init__(self, world: World, t: float, cam: CameraModel) -> None:
         cfg = world.cfg
         self.world, self.cfg, self.t, self.cam = world, cfg, t, cam
+        self.out_cam = cam        # the frame's camera (cam is the pinhole it is drawn with: render_camera())
         self.s_ego, self.v_ego, self.tau = world.ego_state(t)
         lateral = cfg.drift_amp * math.sin(2 * math.pi * t / 9.0 + cfg.drift_phase)
         self.road = RoadFrame(cfg, self.s_ego, lateral)
@@ -77,7 +79,13 @@ def _sky_image(cam: CameraModel, tod: str, variant: int) -> np.ndarray:
     top, hor = (np.array(c, np.float32) for c in SKY[tod])
     sh, sw = max(cam.height // 8, 8), max(cam.width // 8, 8)
     hv = cam.horizon_v() * sh / cam.height
-    f = np.clip((np.arange(sh) - (hv - sh * 0.6)) / (sh * 0.6), 0, 1)[:, None, None]
+    if cam.roll_deg:   # the gradient follows the tilted horizon
+        hv_cols = np.interp((np.arange(sw) + 0.5) * cam.width / sw - 0.5, np.arange(cam.width),
+                            cam.horizon_rows()) * sh / cam.height
+        f = np.clip((np.arange(sh)[:, None] - (hv_cols[None, :] - sh * 0.6)) / (sh * 0.6), 0, 1)[..., None]
+        hv = float(hv_cols.min())
+    else:
+        f = np.clip((np.arange(sh) - (hv - sh * 0.6)) / (sh * 0.6), 0, 1)[:, None, None]
     sky = np.broadcast_to(top * (1 - f) + hor * f + (variant - 3) * 4.0, (sh, sw, 3)).copy()
     rng = np.random.default_rng([variant, len(tod)])
     cover = variant / 6.0   # 0 clear .. 1 cloudy
@@ -116,6 +124,8 @@ def _fill(img: np.ndarray, uv: np.ndarray, value) -> None:
 @lru_cache(maxsize=8)
 def _ground_depth(cam: CameraModel) -> tuple[np.ndarray, np.ndarray]:
     """Full-frame z-depth of the road plane and of the raised (kerb height) plane."""
+    if cam.roll_deg:
+        return cam.ground_depth_map(0.0), cam.ground_depth_map(SIDE_Y)
     size = (cam.width, cam.height)
     d0 = cv2.resize(cam.ground_depth_rows(0.0)[:, None], size, interpolation=cv2.INTER_NEAREST)
     d1 = cv2.resize(cam.ground_depth_rows(SIDE_Y)[:, None], size, interpolation=cv2.INTER_NEAREST)
@@ -127,7 +137,14 @@ def draw_ground(ctx: Ctx) -> None:
     hv = cam.horizon_v()
     first = max(int(math.floor(hv)) + 1, 0)
     ds = np.concatenate([[-2.0], np.geomspace(1.0, GROUND_FAR, 70)])
-    if first < cam.height:
+    below = None   # rolled camera: the pixels below the tilted horizon
+    if cam.roll_deg:
+        below = np.isfinite(_ground_depth(cam)[0])
+        rows_below = np.flatnonzero(below.any(axis=1))
+        first = int(rows_below[0]) if len(rows_below) else cam.height
+        cv.image[below] = ctx.lit(cfg.terrain_color)
+        cv.label[below] = TERRAIN
+    elif first < cam.height:
         cv2.rectangle(cv.image, (0, first), (cam.width, cam.height), ctx.lit(cfg.terrain_color), -1)
         cv.label[first:] = TERRAIN
     rl, rr = world.road_left, world.road_right
@@ -155,11 +172,14 @@ def draw_ground(ctx: Ctx) -> None:
     draw_markings(ctx)
     draw_crosswalks(ctx)
     draw_shadows(ctx)
-    _ground_haze(ctx, first)
+    _ground_haze(ctx, first, below)
     if ctx.night:  # the ego's low beams light the road ahead
         cv2.multiply(cv.image, _headlight_gain(cam), dst=cv.image, scale=1 / 64.0)
     d0, d1 = _ground_depth(cam)
-    if first < cam.height:
+    if below is not None:
+        np.copyto(cv.depth, d1, where=below)
+        np.copyto(cv.depth, d0, where=below & (cv.label == C.ROAD))
+    elif first < cam.height:
         rows = slice(first, cam.height)
         np.copyto(cv.depth[rows], d1[rows])
         np.copyto(cv.depth[rows], d0[rows], where=cv.label[rows] == C.ROAD)
@@ -186,12 +206,19 @@ def _draw_paving(ctx: Ctx, lat_a: float, lat_b: float) -> None:
             cv2.polylines(image, [uv], False, joint, 1, cv2.LINE_8, shift=3)
 
 
-def _ground_haze(ctx: Ctx, first: int) -> None:
+def _ground_haze(ctx: Ctx, first: int, below: np.ndarray | None = None) -> None:
     """Blend the ground towards the haze colour by its per-row distance (rows near the horizon).
 
-    Rows are grouped by their haze share quantised to 1/32, one OpenCV blend per group."""
+    Rows are grouped by their haze share quantised to 1/32, one OpenCV blend per group. A rolled camera
+    (below: its ground pixels) blends each pixel by its own distance."""
     cam = ctx.cam
     if first >= cam.height:
+        return
+    if below is not None:
+        d = _ground_depth(cam)[0][first:].astype(np.float64)
+        k = np.where(below[first:], np.round((1.0 - np.exp(-d / ctx.cfg.fog_dist)) * 32) / 32.0, 0.0)[..., None]
+        img = ctx.canvas.image[first:]
+        img[:] = np.clip(img * (1.0 - k) + ctx.fog_col[None, None, :] * k + 0.5, 0, 255).astype(np.uint8)
         return
     d = cam.ground_depth_rows(0.0)[first:].astype(np.float64)
     q = np.round((1.0 - np.exp(-d / ctx.cfg.fog_dist)) * 32).astype(int)
@@ -272,8 +299,9 @@ def draw_crosswalks(ctx: Ctx) -> None:
             _fill(cv.image, _ground_poly(ctx, ds, lat, lat + 0.5, 0.0), col)
             lat += 1.0
         stop = np.array([ds0 - 1.5, ds0 - 1.1])
-        _fill(cv.image, _ground_poly(ctx, stop, world.lane_boundary(ctx.cfg.n_lanes // 2 if ctx.cfg.bidirectional else 0),
-                                     world.lane_boundary(ctx.cfg.n_lanes), 0.0), col)
+        first = ctx.cfg.n_lanes // 2 if ctx.cfg.bidirectional else 0
+        _fill(cv.image, _ground_poly(ctx, stop, world.lane_boundary(first), world.lane_boundary(ctx.cfg.n_lanes), 0.0),
+              col)
 
 
 def draw_shadows(ctx: Ctx) -> None:
@@ -437,7 +465,7 @@ def _draw_vehicle_at(ctx: Ctx, v: Vehicle, origin: np.ndarray, yaw: float, near_
     near_face = ctx.to_cam(_local_to_world(origin, yaw, np.array([near_local], np.float64)))[0]
     inst = ctx.add_object(category=C.CATEGORY_VEHICLE, label="vehicle", kind=v.kind, track_id=v.track_id,
                           distance=float(near_face[2]))
-    lights_on = ctx.dark or braking
+    lights_on = (ctx.dark or braking) and not v.kerb   # cars parked at the kerb: lamps off
     px = ctx.cam.fx * 2.0 / max(near_face[2], 0.3)   # on-screen width of the vehicle [px]
     if px < 16:   # level of detail: one box of the full silhouette with its lamps
         draw_box(ctx, _lod_box(v), origin, yaw, VEHICLE_CLS[v.kind], inst, emissive_on=lights_on, detail=px >= 6)
@@ -501,7 +529,7 @@ def _lod_box(v: Vehicle) -> M.Box:
     box = getattr(v, "_lod", None)
     if box is None:
         body = v.boxes[0]
-        lamps = {k: [l for l in body.layers.get(k, ()) if l[2]] for k in ("rear", "front")}
+        lamps = {k: [layer for layer in body.layers.get(k, ()) if layer[2]] for k in ("rear", "front")}
         box = M.Box(body.x0, body.x1, 0.15, v.height * 0.92, 0.0, v.length, body.color, lamps)
         v._lod = box
     return box
@@ -707,7 +735,7 @@ def draw_light(ctx: Ctx, p: Prop) -> None:
         _local_to_world(origin, yaw, np.array([[hx, hy + LAMP_HEIGHT[state], -0.3]])))
     # the colour is labelled only where it can be seen: a lit lamp outside the frame (a light cut by
     # the image edge) leaves the state unknown, though the light itself is labelled
-    seen = state if lamp is None or _in_image(ctx.cam, lamp[0]) else C.LIGHT_UNKNOWN
+    seen = state if lamp is None or _in_image(ctx.out_cam, lamp[0]) else C.LIGHT_UNKNOWN
     inst = ctx.add_object(category=C.CATEGORY_TRAFFIC_LIGHT, label="traffic_light", kind="traffic_light",
                           track_id=p.track_id, light_state=seen, distance=float(centre[2]))
     tex = T.light_texture(state, int(round(ctx.amb * 20)), ctx.night)
@@ -844,9 +872,16 @@ def draw_background(ctx: Ctx) -> None:
 @lru_cache(maxsize=8)
 def _headlight_gain(cam: CameraModel) -> np.ndarray:
     """Multiplicative gain (x/64) of the ego's low beams on the scene (night)."""
-    d = cam.ground_depth_rows(0.0)[:, None].astype(np.float32)
-    d = np.where(np.isfinite(d), d, 1e4)
-    x = ((np.arange(cam.width) - cam.cx) / cam.fx)[None, :] * d
+    if cam.roll_deg:   # each pixel's ground point: its depth and lateral offset (unrolled camera x)
+        d = cam.ground_depth_map(0.0)
+        d = np.where(np.isfinite(d), d, 1e4)
+        xn = ((np.arange(cam.width) - cam.cx) / cam.fx)[None, :]
+        yn = ((np.arange(cam.height) - cam.cy) / cam.fy)[:, None]
+        x = (xn * math.cos(cam.roll) - yn * math.sin(cam.roll)) * d
+    else:
+        d = cam.ground_depth_rows(0.0)[:, None].astype(np.float32)
+        d = np.where(np.isfinite(d), d, 1e4)
+        x = ((np.arange(cam.width) - cam.cx) / cam.fx)[None, :] * d
     cone = np.exp(-(x / (0.35 * d + 1.2)) ** 2) * np.clip(1 - d / 55.0, 0, 1)
     gain = 64 * (1 + 2.2 * cone)
     return np.repeat(gain.clip(0, 255).astype(np.uint8)[..., None], 3, axis=2)
@@ -895,14 +930,21 @@ def _noise_banks(h: int, w: int) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(np.clip(n * s, 0, 255).astype(np.uint8), np.clip(-n * s, 0, 255).astype(np.uint8)) for s in NOISE_LEVELS]
 
 
-def sensor_effects(ctx: Ctx, rng: np.random.Generator) -> None:
-    cv, cfg, cam = ctx.canvas, ctx.cfg, ctx.cam
+def optics(ctx: Ctx) -> None:
+    """Light halos and the lens's blur, on the pinhole canvas (before distortion); blur scaled by the frame's width."""
+    cv, cfg = ctx.canvas, ctx.cfg
     _draw_halos(ctx)
     if cfg.blur > 0:
-        sigma = cfg.blur * cam.width / 1280.0
+        sigma = cfg.blur * ctx.out_cam.width / 1280.0
         if sigma > 0.3:
             k = 3 if sigma < 0.8 else 5
             cv2.GaussianBlur(cv.image, (k, k), sigma, dst=cv.image)
+
+
+def sensor_noise(ctx: Ctx, rng: np.random.Generator) -> None:
+    """The scene's sensor noise on the frame (after distortion and the hood). Stronger, varied sensor effects
+    for training: synth/sensor.py."""
+    cv, cfg, cam = ctx.canvas, ctx.cfg, ctx.canvas.cam
     level = int(np.argmin([abs(cfg.noise - v) for v in NOISE_LEVELS]))
     pos, neg = _noise_banks(cam.height, cam.width)[level]
     oy, ox = int(rng.integers(0, 32)), int(rng.integers(0, 32))
@@ -915,19 +957,28 @@ def sensor_effects(ctx: Ctx, rng: np.random.Generator) -> None:
 # ground truth
 # ---------------------------------------------------------------------------------------
 def lane_gt(ctx: Ctx) -> tuple[list[LaneGT], np.ndarray]:
-    cfg, world, cam = ctx.cfg, ctx.world, ctx.cam
+    """Lane polylines and the ego-lane polygon in the frame: projected through the pinhole, then through the lens
+    (to_frame) for a distorted camera; points on the hood are dropped and the polygon ends at the hood's edge."""
+    cfg, world, cam, out = ctx.cfg, ctx.world, ctx.cam, ctx.out_cam
     if cfg.unmarked:
         return [], np.zeros((0, 2), np.float32)
     ds = np.geomspace(1.0, LANE_FAR, 80)
     e = cfg.ego_lane
     positions = {e - 1: -2, e: -1, e + 1: 1, e + 2: 2}
+    first = out.hood_first_rows() if out.has_hood else None
     lanes = []
     for j, pos in positions.items():
         if not 0 <= j <= cfg.n_lanes or cfg.markings[j] == "none":
             continue
         world_pts = ctx.road.point(ds, world.lane_boundary(j), 0.0)
         uv = cam.project(ctx.to_cam(world_pts))
-        keep = (uv[:, 0] >= 0) & (uv[:, 0] <= cam.width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= cam.height - 1)
+        if out.distorted:
+            uv = _clip_to_canvas(cam, uv)
+            uv = lens.to_frame(out, uv)
+        with np.errstate(invalid="ignore"):
+            keep = (uv[:, 0] >= 0) & (uv[:, 0] <= out.width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= out.height - 1)
+        if first is not None:
+            keep[keep] = uv[keep, 1] < first[np.round(uv[keep, 0]).astype(np.int64)]
         if keep.sum() < 2:
             continue
         lanes.append(LaneGT(uv[keep].astype(np.float32), world_pts[keep][:, [0, 2]].astype(np.float32),
@@ -935,18 +986,41 @@ def lane_gt(ctx: Ctx) -> tuple[list[LaneGT], np.ndarray]:
     left = cam.project(ctx.to_cam(ctx.road.point(ds, world.lane_boundary(e), 0.0)))
     right = cam.project(ctx.to_cam(ctx.road.point(ds, world.lane_boundary(e + 1), 0.0)))
     poly = np.concatenate([left, right[::-1]])
-    for axis, value, greater in ((0, 0.0, True), (0, cam.width - 1.0, False), (1, 0.0, True), (1, cam.height - 1.0, False)):
+    if out.distorted:   # inside the pinhole canvas (where the lens model holds), then through the lens
+        for axis, value, greater in ((0, 0.0, True), (0, cam.width - 1.0, False), (1, 0.0, True),
+                                     (1, cam.height - 1.0, False)):
+            poly = clip_polygon(poly, axis, value, greater)
+        poly = lens.to_frame(out, poly)
+        poly = poly[np.isfinite(poly).all(axis=1)]
+    for axis, value, greater in ((0, 0.0, True), (0, out.width - 1.0, False), (1, 0.0, True),
+                                 (1, out.height - 1.0, False)):
         poly = clip_polygon(poly, axis, value, greater)
+    if first is not None:   # the hood's highest row: the ego lane lies above it
+        poly = clip_polygon(poly, 1, float(first.min()) - 0.5, False)
     return lanes, poly.astype(np.float32).reshape(-1, 2)
+
+
+def _clip_to_canvas(cam: CameraModel, uv: np.ndarray) -> np.ndarray:
+    """Pinhole points outside the canvas (beyond the frame's view, where the lens model may fold) -> NaN."""
+    inside = (uv[:, 0] >= -1) & (uv[:, 0] <= cam.width) & (uv[:, 1] >= -1) & (uv[:, 1] <= cam.height)
+    return np.where(inside[:, None], uv, np.nan)
 
 
 def objects_gt(ctx: Ctx) -> list[ObjectGT]:
     out = []
+    first = ctx.out_cam.hood_first_rows() if ctx.out_cam.has_hood else None
     for inst, info in enumerate(ctx.objects):
-        stats = ctx.canvas.object_stats(inst)
-        if stats is None:
-            continue
-        box, occ, visible = stats
+        under_hood = 0.0
+        if first is not None:   # the hood is the frame's border: its share is truncation, not occlusion
+            stats = lens.hood_stats(ctx.canvas, inst, first)
+            if stats is None:
+                continue
+            box, occ, visible, under_hood = stats
+        else:
+            stats = ctx.canvas.object_stats(inst)
+            if stats is None:
+                continue
+            box, occ, visible = stats
         if visible < 4 or box[3] - box[1] < 2:
             continue
         dist = info["distance"]
@@ -955,13 +1029,20 @@ def objects_gt(ctx: Ctx) -> list[ObjectGT]:
         out.append(ObjectGT(box=box, category=info["category"], label=info["label"], kind=info["kind"],
                             sign_type=info.get("sign_type", 0), light_state=info.get("light_state", 0),
                             occlusion=float(occ), distance_m=float(dist), track_id=int(info["track_id"]),
-                            truncation=ctx.canvas.truncation(inst)))
+                            truncation=_combined(ctx.canvas.truncation(inst), under_hood)))
     return out
+
+
+def _combined(truncation: float, under_hood: float) -> float:
+    return truncation if under_hood == 0.0 else float(1.0 - (1.0 - truncation) * (1.0 - under_hood))
 
 
 # ---------------------------------------------------------------------------------------
 def render_world(world: World, t: float, cam: CameraModel, frame_index: int = 0) -> SynthFrame:
-    ctx = Ctx(world, t, cam)
+    """One instant of world seen by cam: drawn through cam.render_camera() (the pinhole), then the lens
+    (lens.DistortedCanvas) and the hood (lens.draw_hood), then the sensor noise, then the ground truth."""
+    ctx = Ctx(world, t, cam.render_camera())
+    ctx.out_cam = cam
     ctx.points_glow = []
     ctx.vehicle_poses = vehicle_poses(ctx)
     ctx.cross = [(p.s, p.s + p.params["width"]) for p in visible_props(ctx, ("cross_street",))]
@@ -984,7 +1065,13 @@ def render_world(world: World, t: float, cam: CameraModel, frame_index: int = 0)
     draw_background(ctx)
     ctx.fog = 0.0
     rng = np.random.default_rng([world.seed, 4, frame_index])
-    sensor_effects(ctx, rng)
+    optics(ctx)
+    if cam.distorted:
+        ctx.canvas = lens.DistortedCanvas(ctx.canvas, cam)
+    if cam.has_hood:
+        sky = tuple(c * g for c, g in zip(SKY[ctx.cfg.time_of_day][1], ctx.gain))
+        lens.draw_hood(ctx.canvas, cam, ctx.gain, sky)
+    sensor_noise(ctx, rng)
     lanes, ego_poly = lane_gt(ctx)
     objects = objects_gt(ctx)
     cfg = world.cfg
@@ -993,4 +1080,6 @@ def render_world(world: World, t: float, cam: CameraModel, frame_index: int = 0)
             "bidirectional": cfg.bidirectional, "urban": cfg.urban, "sidewalk_left": cfg.sidewalk_l > 0,
             "sidewalk_right": cfg.sidewalk_r > 0, "t": float(t), "frame_index": int(frame_index),
             "ego_speed": float(ctx.v_ego), "ego_s": float(ctx.s_ego)}
+    if cam.has_hood:
+        meta["ego_mask"] = cam.ego_mask_spec()
     return SynthFrame(ctx.canvas.image, ctx.canvas.depth, ctx.canvas.cls, lanes, ego_poly, objects, meta, cam)

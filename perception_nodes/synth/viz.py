@@ -76,20 +76,42 @@ def _pick_seeds(start: int, rows: int) -> list[int]:
     return chosen
 
 
-def contact_sheet(start_seed: int, rows: int = 8, cell_width: int = 480) -> np.ndarray:
-    """Rows of [image | depth | class ids with GT overlay] for varied scenes."""
+def contact_sheet(start_seed: int, rows: int = 8, cell_width: int = 480, random_camera: bool = False,
+                  sensor_strength: float = 0.0, wide: bool = False, parked: bool = False) -> np.ndarray:
+    """Rows of [image | depth | class ids with GT overlay] for varied scenes.
+
+    random_camera: each scene through camera.random_camera(seed) at cell_width (rows as tall as its aspect),
+    the GT also drawn on the image and the hood's ego mask outlined in yellow; sensor_strength > 0: the image
+    through sensor.sensor_effects(image, seed, strength); wide / parked: World's options."""
+    from .camera import random_camera as sample_camera
+    from .sensor import sensor_effects
+
     full = CameraModel()
     cell_h = int(round(cell_width * full.height / full.width))
     cam = full.scaled(cell_width, cell_h)
     lines = []
     for seed in _pick_seeds(start_seed, rows):
-        f = render_scene(seed, cam)
+        f = render_scene(seed, sample_camera(seed, width=cell_width) if random_camera else cam, wide=wide,
+                         parked=parked)
         label = f"seed {seed}  {f.meta['time_of_day']}  lanes {f.meta['n_lanes']}" + (
             "  unmarked" if f.meta["unmarked"] else "") + f"  k={f.meta['curvature']:.4f}"
         img = f.image.copy()
+        if sensor_strength > 0:
+            img = sensor_effects(img, seed, sensor_strength)
+        gt = draw_gt(colour_classes(f.class_ids), f)
+        if random_camera:
+            c = f.camera
+            label += (f"  hfov {2 * np.degrees(np.arctan(c.width / 2 / c.fx)):.0f}  roll {c.roll_deg:.1f}"
+                      f"  k1 {c.k1:.2f}")
+            img = draw_gt(img, f)
+            if c.has_hood:
+                from perception_nodes.core.ego_mask import parse_ego_mask
+                poly = parse_ego_mask(f.meta["ego_mask"]).pixel_polygon(c.width, c.height) - 0.5
+                for panel in (img, gt):
+                    cv2.polylines(panel, [np.round(poly).astype(np.int32)], True, (0, 255, 255), 1, cv2.LINE_AA)
         cv2.putText(img, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, cv2.LINE_AA)
         cv2.putText(img, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
-        lines.append(np.hstack([img, colour_depth(f.depth), draw_gt(colour_classes(f.class_ids), f)]))
+        lines.append(np.hstack([img, colour_depth(f.depth), gt]))
     header = np.zeros((28, lines[0].shape[1], 3), np.uint8)
     for i, title in enumerate(("image (BGR, with noise / blur)", "z-depth (log scale 2-80 m, sky black)",
                                "class ids (Cityscapes) + boxes + lanes + ego lane")):

@@ -66,6 +66,8 @@ class RoadConfig:
     left_edge_color: tuple[int, int, int] | None = None   # None: marking_color (US divided roads: yellow)
     double_centre: bool = False       # a solid centre line drawn double
     paving: float = 0.0               # sidewalk paving slabs of this size [m] with darker joints; 0 flat
+    parking_l: bool = False           # a parking lane at the left / right kerb (World(parked=True))
+    parking_r: bool = False
 
 
 YELLOW = (40, 190, 230)  # BGR of yellow road paint
@@ -95,6 +97,27 @@ def widen_config(cfg: RoadConfig, rng: Dice) -> RoadConfig:
     return replace(cfg, **changes)
 
 
+PARKING_SHARE = {True: 0.65, False: 0.35}   # urban / rural: share of kerbs (sides with a sidewalk) with parking
+PARKING_LANE = (2.1, 2.6)    # its width [m] (the shoulder, widened where narrower)
+PARKED_FILL = 0.75           # share of the slots along a parking lane that hold a car
+PARKED_GAP = (1.05, 3.0)     # gap between parked cars [m] (the renderer drops cars closer than 1 m in a
+                             # lane); an empty slot is 3-8 m
+PARKED_KERB = (0.12, 0.4)    # a parked car's side from the kerb [m]
+PARKED_RANGE = (-35.0, 160.0)  # arc lengths along which cars are parked at t = 0 [m]
+PARKED_TID = 500             # parked cars' track ids from here
+
+
+def park_config(cfg: RoadConfig, rng: Dice) -> RoadConfig:
+    """Parking lanes at the kerbs (sides with a sidewalk): the shoulder there widened to a parking lane."""
+    changes: dict = {}
+    for side, walk, shoulder in (("l", cfg.sidewalk_l, cfg.shoulder_l), ("r", cfg.sidewalk_r, cfg.shoulder_r)):
+        lane_w = float(rng.uniform(*PARKING_LANE))
+        if walk > 0 and rng.random() < PARKING_SHARE[cfg.urban]:
+            changes[f"parking_{side}"] = True
+            changes[f"shoulder_{side}"] = max(shoulder, lane_w)
+    return replace(cfg, **changes)
+
+
 def _col(rng: Dice, base: tuple, jitter: float) -> tuple[int, int, int]:
     return tuple(int(min(max(b + rng.normal(0, jitter), 0), 255)) for b in base)
 
@@ -111,7 +134,9 @@ def make_config(rng: Dice) -> RoadConfig:
     for j in range(1, n):
         centre = bidir and j == n // 2
         inner.append("solid" if (centre and rng.random() < 0.5) or rng.random() < 0.15 else "dashed")
-    edge = lambda: "solid" if rng.random() < 0.85 else "none"
+    def edge() -> str:
+        return "solid" if rng.random() < 0.85 else "none"
+
     markings = [edge()] + inner + [edge()]
     if unmarked:
         markings = ["none"] * (n + 1)
@@ -126,7 +151,8 @@ def make_config(rng: Dice) -> RoadConfig:
         marking_color=(225, 225, 225) if rng.random() < 0.9 else (40, 190, 230),
         centre_color=(40, 190, 230) if bidir and rng.random() < 0.3 else (225, 225, 225),
         dash_len=float(rng.uniform(2.0, 4.0)), dash_gap=float(rng.uniform(4.0, 9.0)),
-        shoulder_l=float(rng.uniform(0.2, 0.8)), shoulder_r=float(rng.choice([rng.uniform(0.2, 0.8), rng.uniform(2.0, 2.6)])),
+        shoulder_l=float(rng.uniform(0.2, 0.8)),
+        shoulder_r=float(rng.choice([rng.uniform(0.2, 0.8), rng.uniform(2.0, 2.6)])),
         sidewalk_l=float(rng.uniform(1.5, 4.0)) if rng.random() < (0.8 if urban else 0.3) else 0.0,
         sidewalk_r=float(rng.uniform(1.5, 4.0)) if rng.random() < (0.9 if urban else 0.4) else 0.0,
         urban=urban,
@@ -199,6 +225,7 @@ class Vehicle:
     lead_period: float = 30.0
     braking: bool = False
     parked: bool = False
+    kerb: bool = False         # parked at the kerb (World(parked=True)): stationary, lamps off
 
 
 @dataclass
@@ -212,8 +239,10 @@ class Prop:
 
 
 class World:
-    def __init__(self, seed: int, wide: bool = False) -> None:
-        """wide: the wide world's road surfaces and markings (widen_config) over the base world's scene."""
+    def __init__(self, seed: int, wide: bool = False, parked: bool = False) -> None:
+        """wide: the wide world's road surfaces and markings (widen_config) over the base world's scene.
+        parked: cars parked along the kerbs (park_config: parking lanes where there is a sidewalk), from their own
+        dice; the base world's actors stay, its roadside moves out with a widened shoulder."""
         self.seed = int(seed)
         rng = Dice([self.seed, 1])
         self.cfg = make_config(rng)
@@ -222,6 +251,10 @@ class World:
         self.vehicles = self._make_vehicles(rng)
         self._chunks: dict[int, list[Prop]] = {}
         self._track = [(0.0, 0.0, self.cfg.ego_speed, 0.0)]   # (t, s, v, moving time) every TRACK_DT
+        if parked:
+            park_rng = Dice([self.seed, 3])
+            self.cfg = park_config(self.cfg, park_rng)
+            self.vehicles += self._kerb_cars(park_rng)
 
     # -- ego motion: cruise at ego_speed, stop at red / yellow lights -------------------
     def ego_state(self, t: float) -> tuple[float, float, float]:
@@ -304,6 +337,43 @@ class World:
                 out.append(v)
                 tid += 1
         return out
+
+    def _kerb_cars(self, rng: Dice) -> list[Vehicle]:
+        """Rows of stationary cars along the parking lanes (none across side streets or before crosswalks). On a
+        two-way road the left kerb's cars face the other way (parked in their direction of travel)."""
+        cfg, out, tid = self.cfg, [], PARKED_TID
+        for side, on in ((-1, cfg.parking_l), (1, cfg.parking_r)):
+            if not on:
+                continue
+            kerb = self.road_left if side < 0 else self.road_right
+            ds = float(rng.uniform(PARKED_RANGE[0], PARKED_RANGE[0] + 8.0))
+            while ds < PARKED_RANGE[1]:
+                if rng.random() >= PARKED_FILL:
+                    ds += float(rng.uniform(3.0, 8.0))
+                    continue
+                (w0, w1), (l0, l1), (h0, h1) = M.VEHICLE_DIMS["car"]
+                w, length, h = rng.uniform(w0, w1), rng.uniform(l0, l1), rng.uniform(h0, h1)
+                paints = M.CAR_PAINTS + M.EXTRA_PAINTS
+                paint = _col(rng, paints[int(rng.integers(len(paints)))], 8)
+                boxes = M.car(w, length, h, paint, rng, styles=M.PARKED_STYLES)
+                lat = kerb - side * (w / 2 + float(rng.uniform(*PARKED_KERB)))
+                gap = float(rng.uniform(*PARKED_GAP))
+                if not self._must_stay_clear(ds - 1.0, ds + length + 1.0):
+                    out.append(Vehicle(tid, "car", lat, ds, -cfg.ego_speed, side < 0 and cfg.bidirectional, boxes,
+                                       length, max(b.y1 for b in boxes), parked=True, kerb=True))
+                    tid += 1
+                ds += length + gap
+        return out
+
+    def _must_stay_clear(self, s0: float, s1: float) -> bool:
+        """Whether the arc range [s0, s1] (at t = 0) overlaps a side street or the approach to a crosswalk."""
+        for idx in range(int(math.floor(s0 / CHUNK)) - 1, int(math.floor(s1 / CHUNK)) + 1):
+            for p in self.chunk(idx):
+                if p.kind == "cross_street" and s0 < p.s + p.params["width"] + 1.0 and p.s - 1.0 < s1:
+                    return True
+                if p.kind == "crosswalk" and s0 < p.s + p.params["width"] + 1.0 and p.s - 8.0 < s1:
+                    return True
+        return False
 
     def _vehicle(self, rng, tid: int, lane: int, ds0: float, v_rel: float, kind: str | None = None) -> Vehicle:
         kind = kind or str(rng.choice(["car", "bus", "truck"], p=[0.7, 0.12, 0.18]))
@@ -437,7 +507,8 @@ def _chunk_walkers(world: World, rng: Dice, s0: float, props: list[Prop], next_i
 
 def _person_params(rng: Dice, crossing: bool) -> dict:
     return {
-        "height": float(rng.uniform(1.5, 1.95)), "speed": float(rng.uniform(0.8, 1.7)) * (1 if rng.random() < 0.5 else -1),
+        "height": float(rng.uniform(1.5, 1.95)),
+        "speed": float(rng.uniform(0.8, 1.7)) * (1 if rng.random() < 0.5 else -1),
         "phase": float(rng.uniform(0, 100)), "shirt": _col(rng, M.CAR_PAINTS[int(rng.integers(len(M.CAR_PAINTS)))], 30),
         "pants": _col(rng, (60, 50, 45), 25),
         "skin": _col(rng, [(150, 175, 225), (110, 140, 190), (70, 95, 140), (45, 60, 95)][int(rng.integers(4))], 6),

@@ -38,6 +38,8 @@ from perception_nodes import classes
 from perception_nodes.datasets import LabelledFrame
 from perception_nodes.detection.letterbox import boxes_to_input, letterbox
 from perception_nodes.models.yolov5 import YOLOv5
+from perception_nodes.synth.variety import SceneVariety
+from perception_nodes.synth.variety import add_arguments as add_scene_arguments
 from perception_nodes.training import real_data
 from perception_nodes.training.run_args import PeriodicExport, add_run_arguments, resolve_device
 
@@ -161,21 +163,25 @@ def frame_targets(objects: Sequence[Any], names: Sequence[str], min_px: float = 
 
 
 class FrameStore:
-    """Full-resolution synthetic frames cached on disk as .npz (image, boxes, labels) by seed."""
+    """Full-resolution synthetic frames cached on disk as .npz (image, boxes, labels) by seed.
 
-    def __init__(self, root: Path, names: Sequence[str]) -> None:
+    variety (synth.variety.SceneVariety, default: none): the scenes' opt-in options; a random camera keeps the
+    1280 px width (objects at the scale of inference's letterbox), its height follows its aspect."""
+
+    def __init__(self, root: Path, names: Sequence[str], variety: SceneVariety | None = None) -> None:
         self.root, self.names = root, tuple(names)
+        self.variety = variety or SceneVariety()
         root.mkdir(parents=True, exist_ok=True)
 
     def path(self, seed: int) -> Path:
         return self.root / f"{seed}.npz"
 
     def render(self, seed: int) -> None:
-        from perception_nodes.synth import CameraModel, render_scene
+        from perception_nodes.synth import CameraModel
 
         if self.path(seed).exists():
             return
-        frame = render_scene(seed, camera=CameraModel().scaled(*FULL_WH))
+        frame = self.variety.render(seed, CameraModel().scaled(*FULL_WH))  # no options: render_scene(seed)
         boxes, labels = frame_targets(frame.objects, self.names)
         tmp = self.root / f"{seed}.tmp.npz"
         np.savez(tmp, image=frame.image, boxes=boxes, labels=labels)
@@ -189,13 +195,14 @@ class FrameStore:
         return data["image"], data["boxes"], data["labels"]
 
 
-def render_worker(root: str, names: Sequence[str], seeds: Sequence[int], threads: int = 1) -> None:
+def render_worker(root: str, names: Sequence[str], seeds: Sequence[int], threads: int = 1,
+                  variety: SceneVariety | None = None) -> None:
     """Background process: render every seed not yet cached (the trainer samples what exists)."""
     import os
 
     os.nice(5)
     torch.set_num_threads(threads)
-    store = FrameStore(Path(root), names)
+    store = FrameStore(Path(root), names, variety)
     for seed in seeds:
         store.render(int(seed))
 
@@ -502,6 +509,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--task", choices=("detector", "sign-classifier"), default="detector")
     p.add_argument("--frames-dir", default="runs/detector_all/frames",
                    help="sign-classifier: cached full-resolution frames (the detector run's)")
+    add_scene_arguments(p)  # the detector's frames: OUT/frames, or OUT/frames-TAG with any of these options
     p.add_argument("--sign-width", type=int, default=16, help="sign-classifier base width")
     real_data.add_data_arguments(p, "detection", "a real sample is cropped and jittered as a synthetic one, its "
                                  "DontCare regions and unmapped classes are no targets")
@@ -553,7 +561,10 @@ def train(args: argparse.Namespace) -> Path:
     if resumed:  # weights, optimiser, EMA, step and time spent so far
         _log(out, {"resumed": True, "step": step, "elapsed_s": elapsed})
     loss_fn = YoloLoss(model, input_hw)
-    store = FrameStore(out / "frames", names)
+    scenes = SceneVariety.from_args(args)
+    store = FrameStore(out / ("frames-" + scenes.tag if scenes.tag else "frames"), names, scenes)
+    if scenes.tag:
+        _log(out, {"scenes": scenes.tag, "frames": str(store.root)})
     seeds = list(range(args.seed_base, args.seed_base + args.train_scenes))
     if args.render_workers <= 0:  # no one else will render them: the trainer does, before its first step
         missing = [seed for seed in seeds if not store.path(seed).exists()]
@@ -808,8 +819,8 @@ def _start_render_workers(store: FrameStore, names: Sequence[str], seeds: Sequen
 
     todo = [s for s in seeds if not store.path(s).exists()]
     ctx = mp.get_context("spawn")  # a clean interpreter: no torch threads inherited from the trainer
-    workers = [ctx.Process(target=render_worker, args=(str(store.root), list(names), todo[i::n]), daemon=True)
-               for i in range(n) if todo]
+    workers = [ctx.Process(target=render_worker, args=(str(store.root), list(names), todo[i::n], 1, store.variety),
+                           daemon=True) for i in range(n) if todo]
     for worker in workers:
         worker.start()
     return workers

@@ -41,6 +41,8 @@ import torch
 
 from perception_nodes.lanes.groundtruth import lane_targets
 from perception_nodes.models.pinet import PINet, load_pinet_state_dict, read_checkpoint
+from perception_nodes.synth.variety import SceneVariety
+from perception_nodes.synth.variety import add_arguments as add_scene_arguments
 from perception_nodes.training import real_data
 from perception_nodes.training.run_args import PeriodicExport, add_run_arguments
 
@@ -59,6 +61,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--wide-world", action="store_true",
                    help="render the wide world's roads (light concrete, yellow edges, double centre lines, worn "
                         "paint: synth.world.widen_config) over the base world's scenes")
+    add_scene_arguments(p, wide_world=False)  # a random camera renders --render-w wide (at least --render-h tall)
     p.add_argument("--pool", type=int, default=1500, help="frames kept in the in-memory pool")
     p.add_argument("--pool-init", type=int, default=48, help="frames rendered before the first step")
     p.add_argument("--render-per-step", type=float, default=0.5, help="new scenes rendered per step")
@@ -142,6 +145,7 @@ class ScenePool:
 
         self.args = args
         self.camera = CameraModel().scaled(args.render_w, args.render_h)
+        self.variety = SceneVariety.from_args(args)
         self.split = SPLITS["train"]
         self.next_seed = next_seed
         self.items: list[tuple[bytes, list[np.ndarray]]] = []
@@ -151,16 +155,15 @@ class ScenePool:
         self.real_items = real_data.ArrayCache(128 << 20)  # (image, lanes) at input size, by frame index
 
     def render_one(self) -> None:
-        from perception_nodes.synth import render_scene
-
         t0 = time.perf_counter()
         seed = self.split.start + (self.next_seed % len(self.split))
-        frame = render_scene(seed, camera=self.camera, wide=self.args.wide_world)
-        self.next_seed += 1
         a = self.args
-        # INTER_AREA (anti-aliased): the same input whatever the source resolution (inference does the same)
+        frame = self.variety.render(seed, self.camera, min_height=a.render_h)   # no options: render_scene(seed)
+        self.next_seed += 1
+        # INTER_AREA (anti-aliased): the same input whatever the source resolution (inference does the same);
+        # a random camera's frame of any aspect is resized whole, as inference resizes a camera's frame
         image = cv2.resize(frame.image, (a.input_w, a.input_h), interpolation=cv2.INTER_AREA)
-        scale = np.array([a.input_w / a.render_w, a.input_h / a.render_h])
+        scale = np.array([a.input_w / frame.image.shape[1], a.input_h / frame.image.shape[0]])
         lanes = [np.asarray(l.points_px, np.float64) * scale for l in frame.lanes if len(l.points_px) >= 2]
         ok, jpg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 95])
         item = (jpg.tobytes(), lanes)
@@ -288,6 +291,11 @@ def train(args: argparse.Namespace) -> int:
         if trained_wide != args.wide_world:
             raise ValueError(f"{last} was trained {'with' if trained_wide else 'without'} --wide-world: resume it "
                              "the same way, or start a new run in another --out from its exported weights")
+        trained = SceneVariety.from_args(argparse.Namespace(**ckpt["meta"]["args"]))
+        if trained != SceneVariety.from_args(args):
+            raise ValueError(f"{last} was trained with scenes '{trained.tag or 'default'}', not "
+                             f"'{SceneVariety.from_args(args).tag or 'default'}' (--parked-cars / --random-camera / "
+                             "--sensor-effects): resume it the same way, or start a new run in another --out")
         model.load_state_dict(ckpt["state_dict"])
         opt.load_state_dict(ckpt["optimizer"])
         step, trained_s, next_seed = ckpt["step"], ckpt["trained_s"], ckpt["next_seed"]

@@ -21,6 +21,10 @@ triplets, never on them). The datasets (format, path, frames) and the share are 
 checkpoint (a resume with other --data is refused) and in the export's meta under 'real_data'.
 Without --data the batches are exactly those of earlier versions, so existing runs resume unchanged.
 
+Scenes (synth.variety, all off by default): --wide-world, --parked-cars, --random-camera (each frame through its
+own random camera, at least the input's height, resized whole to the input as inference resizes a camera's frame),
+--sensor-effects STRENGTH; the frame cache is keyed by them.
+
     python -m perception_nodes.training.train_sgdepth --out runs/sgdepth --max-minutes 60
 """
 from __future__ import annotations
@@ -30,6 +34,7 @@ import json
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
@@ -44,6 +49,7 @@ if TYPE_CHECKING:  # annotations only: the imports below stay inside the functio
     import torch
 
     from perception_nodes.models.sgdepth import SGDepth, SGDepthConfig
+    from perception_nodes.synth.variety import SceneVariety
 
 # torch is imported inside the functions so that `perception --help` (which registers
 # this script's arguments) stays instant.
@@ -69,6 +75,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wide-world", action="store_true",
                    help="render the wide world's roads and sidewalks (light concrete, grey paving, yellow edges, "
                         "double centre lines, worn paint: synth.world.widen_config) over the base world's scenes")
+    from perception_nodes.synth.variety import add_arguments as add_scene_arguments
+    add_scene_arguments(p, wide_world=False)  # a random camera's frame (of any aspect) is resized to the input
     p.add_argument("--seg-weight", type=float, default=1.0)
     p.add_argument("--vehicle-depth-weight", type=float, default=3.0, help="depth-loss weight of vehicle pixels")
     p.add_argument("--sidewalk-weight", type=float, default=2.0, help="cross-entropy weight of the sidewalk class")
@@ -89,13 +97,19 @@ class FrameCache:
     """Disk-backed arrays of rendered frames (image BGR uint8, depth fp16 with inf sky, ids uint8)."""
 
     def __init__(self, folder: Path, capacity: int, size: tuple[int, int], seed_base: int,
-                 wide: bool = False) -> None:
+                 wide: bool = False, variety: SceneVariety | None = None) -> None:
+        """variety: the scenes' other opt-in options (synth.variety; wide is this argument)."""
+        from perception_nodes.synth.variety import SceneVariety as Variety
+
         folder.mkdir(parents=True, exist_ok=True)
         w, h = size
         self.capacity, self.size, self.seed_base, self.wide = capacity, size, seed_base, wide
+        self.variety = replace(variety or Variety(), wide=wide)
         self.meta_path = folder / "cache.json"
         meta = json.loads(self.meta_path.read_text()) if self.meta_path.exists() else {}
-        frames_key = [w, h, seed_base] + (["wide"] if wide else [])  # what the rendered frames are
+        others = replace(self.variety, wide=False).tag
+        # what the rendered frames are
+        frames_key = [w, h, seed_base] + (["wide"] if wide else []) + ([others] if others else [])
         if self._grows(meta.get("key"), capacity, frames_key):
             self._enlarge(folder, capacity, meta)
             meta["key"] = [capacity, *frames_key]
@@ -132,12 +146,14 @@ class FrameCache:
         return self._camera
 
     def render_more(self, count: int) -> None:
-        from perception_nodes.synth import render_scene
+        from perception_nodes.synth.variety import fit_frame
         for _ in range(min(count, self.capacity - self.filled)):
-            frame = render_scene(self.seed_base + self.filled, camera=self.camera(), wide=self.wide)
-            self.images[self.filled] = frame.image
-            self.depth[self.filled] = np.minimum(frame.depth, 60000.0).astype(np.float16)
-            self.ids[self.filled] = frame.class_ids
+            # no options: render_scene(seed) at the input size; a random camera's frame is resized whole
+            frame = self.variety.render(self.seed_base + self.filled, self.camera(), min_height=self.size[1])
+            image, depth, ids, _ = fit_frame(frame, self.size)
+            self.images[self.filled] = image
+            self.depth[self.filled] = np.minimum(depth, 60000.0).astype(np.float16)
+            self.ids[self.filled] = ids
             self.filled += 1
 
     def save(self) -> None:
@@ -453,8 +469,9 @@ def train(args: argparse.Namespace) -> int:
     elif args.init:
         model.load_state_dict(initial_weights(Path(args.init), cfg))
         log(out, f"initialised from {args.init}")
+    from perception_nodes.synth.variety import SceneVariety
     cache = FrameCache(out / "cache", args.cache_frames, size, TRAIN_SEED_BASE + args.seed * 100_000,
-                       wide=args.wide_world)
+                       wide=args.wide_world, variety=SceneVariety.from_args(args))
     real_frames = RealSegFrames(real, size) if real is not None else None
     if real is not None:
         log(out, f"real frames: {real.sources}, share {real.share}")
