@@ -2,6 +2,9 @@
 
 Used through the fixtures in conftest.py (read its docstring first). Every wait has
 a timeout and fails with a message saying what did (not) arrive, so no test hangs.
+Wait for the condition, not for the clock: Collector.wait_for / wait_quiet for messages,
+Probe.wait_for_subscribers / wait_for_publishers for discovery, wait_until(condition, timeout, what)
+for anything else (a file, a process gone, a page served), poll_until for a bounded retry loop.
 """
 from __future__ import annotations
 

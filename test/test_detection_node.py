@@ -208,7 +208,7 @@ def test_light_colour_hysteresis_in_the_node(probe, ros_graph, hysteresis_frames
     frames = _demo_frames(199, 206)
     results = probe.subscribe("/perception/detections", DetectionArray, transform=summary)
     pub = probe.publisher("/camera/image_raw", Image)
-    fast = {"threads": 1, "zoom_factor": 1.0, "far_zoom_factor": 1.0, "pedestrian_refiner": False,
+    fast = {"threads": 1, "backend": "torch", "zoom_factor": 1.0, "far_zoom_factor": 1.0, "pedestrian_refiner": False,
             "sign_refiner": False, "sign_classifier": False, "ego_mask": ""}   # lights only: quicker
     launcher = ros_graph({"nodes": [node("detection_node", "detection", restart="never", parameters={
         **fast, "light_classifier": True, "hysteresis_frames": hysteresis_frames})]})

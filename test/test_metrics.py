@@ -277,3 +277,9 @@ def test_lane_area_mask_roi_edges_and_missing_lines():
     assert M.lane_area_mask(left, right, (10, 10, 3)).shape == (10, 10)
     missing = M.lane_area_mask(left[:1], right, (10, 10, 3))
     assert missing.shape == (10, 10) and missing.dtype == bool and not missing.any()
+
+
+def test_depth_metrics_default_range_is_1_mm_to_80_m():
+    gt = np.array([80.5, 80.0, 0.5, 0.0005])                 # 80.5 m and 0.5 mm are out, 80 m and 0.5 m in
+    s = M.depth_metrics(gt.copy(), gt)
+    assert s["n"] == 2 and s["abs_rel"] == 0.0 and s["delta1"] == 1.0

@@ -181,3 +181,129 @@ def test_frame_gate_drops_frames_the_leader_skipped_and_stays_bounded() -> None:
     for stamp in (100, 101, 102, 103):
         gate.announce(stamp)                                # announcements are bounded too
     assert gate.add_frame(100, "x") is None and gate.add_frame(103, "y") == "y"
+
+
+# ---------------------------------------------------------------- defaults, counters, bounds (issue 30)
+def test_defaults_and_the_wait_cap() -> None:
+    matcher = StampMatcher(["a", "b"])
+    assert (matcher.timeout_s, matcher.max_pending, matcher.max_wait_s) == (0.5, 30, 5.0)   # max(10 x 0.5, 2)
+    assert StampMatcher(["a"], timeout_s=0.1).max_wait_s == 2.0                           # at least 2 s
+    assert StampMatcher(["a"], timeout_s=0.4).max_wait_s == pytest.approx(4.0)
+    assert StampMatcher(["a"], timeout_s=0.1, max_wait_s=0.7).max_wait_s == 0.7
+    gate = FrameGate()
+    for stamp in range(11):                                 # keeps the 10 most recent by default
+        gate.add_frame(stamp, stamp)
+    assert gate.skipped == 1 and gate.announce(0) is None and gate.announce(1) == 1
+
+
+def test_counters_count_every_frame() -> None:
+    matcher = StampMatcher(["a", "b"])
+    for k in (1, 2):
+        matcher.add("a", k * MS, "a", now_s=0.0)
+        matcher.add("b", k * MS, "b", now_s=0.0)
+    assert (matcher.released_complete, matcher.released_partial) == (2, 0)
+    matcher.add("a", 1 * MS, "again", now_s=0.1)
+    matcher.add("b", 2 * MS, "again", now_s=0.1)
+    assert matcher.dropped_late == 2
+    gate = FrameGate()
+    gate.announce(1)
+    gate.announce(2)
+    assert gate.add_frame(1, "x") == "x" and gate.add_frame(2, "y") == "y" and gate.passed == 2
+
+
+def test_without_a_given_time_the_monotonic_clock_is_used() -> None:
+    matcher = StampMatcher(["a", "b"], timeout_s=1000.0)
+    assert matcher.add("a", 1 * MS, "a") == [] and matcher.expire() == []     # not waited 1000 s yet
+    (frame,) = matcher.add("b", 1 * MS, "b")
+    assert frame.complete and not frame.timed_out
+
+
+def test_the_bound_releases_the_oldest_frames_as_timed_out() -> None:
+    matcher = StampMatcher(["a", "b"], max_pending=2)
+    assert matcher.add("a", 1 * MS, 1, now_s=0) == [] and matcher.add("a", 2 * MS, 2, now_s=0) == []
+    (forced,) = matcher.add("a", 3 * MS, 3, now_s=0)
+    assert forced.stamp_ns == 1 * MS and forced.timed_out and not forced.complete and forced.missing == ["b"]
+    assert matcher.pending() == 2
+
+
+def test_released_and_announced_stamps_are_remembered_up_to_four_times_the_bound() -> None:
+    matcher = StampMatcher(["a", "b"], required=["a"], max_pending=2)
+    for k in range(1, 10):                              # 9 frames released at once (b is optional)
+        (frame,) = matcher.add("a", k * MS, k, now_s=0)
+        assert frame.complete
+    # 4 x 2 = 8 remembered: the newest 8 (2..9); stamp 1 was forgotten, so its late item is pending again
+    assert matcher.add("b", 2 * MS, "late", now_s=0) == [] and matcher.dropped_late == 1
+    assert matcher.add("b", 1 * MS, "late", now_s=0) == [] and matcher.pending() == 1
+    assert matcher.dropped_late == 1
+
+
+def test_a_lag_is_measured_from_the_anchor_and_only_for_partners() -> None:
+    matcher = StampMatcher(["image", "objects"], timeout_s=0.5, anchor="image", max_wait_s=10.0)
+    matcher.add("objects", 1 * MS, "o1", now_s=5.0)           # before its anchor: no lag (the anchor waits)
+    matcher.add("image", 1 * MS, "i1", now_s=5.0)
+    assert matcher.wait_s({"image": 1}) == 0.5
+    matcher.add("image", 2 * MS, "i2", now_s=6.0)
+    matcher.add("objects", 2 * MS, "o2", now_s=7.0)           # 1 s after its anchor
+    assert matcher.wait_s({"image": 1}) == pytest.approx(1.5)   # 1.5 x the lag, not 1.5 x (7 + 6)
+    assert matcher.wait_s({"image": 1, "objects": 1}) == 0.5  # nothing missing: the timeout
+    free = StampMatcher(["image", "objects"], timeout_s=0.5)  # no anchor: no lags kept
+    free.add("image", 1 * MS, "i1", now_s=0.0)
+    free.add("objects", 1 * MS, "o1", now_s=3.0)
+    assert free.wait_s({"image": 1}) == 0.5
+
+
+def test_the_lag_window_forgets_old_lags() -> None:
+    from perception_nodes.core.stamp_sync import LAG_WINDOW
+
+    matcher = StampMatcher(["image", "objects"], timeout_s=0.1, anchor="image", max_wait_s=100.0)
+    matcher.add("image", 1 * MS, "i", now_s=0.0)
+    matcher.add("objects", 1 * MS, "o", now_s=2.0)            # one 2 s lag ...
+    for k in range(2, 2 + LAG_WINDOW):                        # ... then LAG_WINDOW lags of 0.2 s
+        matcher.add("image", k * MS, "i", now_s=10.0 * k)
+        matcher.add("objects", k * MS, "o", now_s=10.0 * k + 0.2)
+    assert matcher.wait_s({"image": 1}) == pytest.approx(0.3)  # 1.5 x 0.2: the 2 s lag fell out of the window
+
+
+def test_restart_detection_needs_a_jump_of_more_than_a_second() -> None:
+    matcher = StampMatcher(["det", "depth"], anchor="det", in_order=True)
+    matcher.add("depth", 5000 * MS, "z", now_s=0)
+    matcher.add("det", 5000 * MS, "d", now_s=0)
+    # 1 s back exactly is not a restart: depth's newest (5 s) is after 4 s, so frame 4 s is settled at once
+    (frame,) = matcher.add("det", 4000 * MS, "d4", now_s=1)
+    assert not frame.complete and frame.missing == ["depth"]
+    # an anchorless first item of a stream does not reset anything
+    fresh = StampMatcher(["det", "depth"], anchor="det", in_order=True)
+    assert fresh.add("det", 10 * MS, "d", now_s=0) == [] and fresh.pending() == 1
+
+
+def test_settling_needs_a_strictly_later_stamp_and_an_announcement_after() -> None:
+    matcher = StampMatcher(["det", "depth"], anchor="det", in_order=True)
+    matcher.add("depth", 10 * MS, "z10", now_s=0)
+    (frame,) = matcher.add("det", 10 * MS, "d10", now_s=0)
+    assert frame.complete
+    assert matcher.add("det", 20 * MS, "d20", now_s=0) == []    # depth's newest is 10: not after 20
+    gated = StampMatcher(["image", "objects"], anchor="image", announced_streams=["objects"])
+    gated.announce(5 * MS)
+    assert gated.add("image", 5 * MS, "i5", now_s=0) == []      # announced: its objects will come
+    assert gated.add("image", 4 * MS, "i4", now_s=0)[0].untaken  # older, not announced: untaken
+    assert gated.add("image", 7 * MS, "i7", now_s=0) == []      # newer than every announcement: it waits
+    assert gated.pending() == 2
+
+
+def test_announcements_are_remembered_up_to_four_times_the_bound() -> None:
+    matcher = StampMatcher(["image", "objects"], anchor="image", announced_streams=["objects"], max_pending=1)
+    for k in range(1, 6):
+        matcher.announce(k * MS)                     # 5 announcements, 4 kept: 2..5
+    (frame,) = matcher.add("image", 1 * MS, "i1", now_s=0)
+    assert frame.untaken                             # 1 was forgotten: older than 5, not announced
+    assert matcher.add("image", 2 * MS, "i2", now_s=0) == []   # 2 is remembered: its objects will come
+
+
+def test_frame_gate_counts_passes_both_ways_and_skips_only_frames() -> None:
+    gate = FrameGate(keep=2)
+    gate.add_frame(1, "a")
+    gate.add_frame(2, "b")
+    assert gate.announce(1) == "a" and gate.announce(2) == "b" and gate.passed == 2
+    for stamp in (10, 11, 12):                       # announcements overflow the buffer: not skipped frames
+        gate.announce(stamp)
+    assert gate.skipped == 0

@@ -3,6 +3,7 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 
 from perception_nodes.cli import main
 from perception_nodes.synth.dataset import SynthDataset
@@ -46,4 +47,11 @@ def test_bench_json(tmp_path, monkeypatch):
     out = tmp_path / "bench.json"
     assert main(["bench", "synth", "--frames", "1", "--json", str(out)]) == 0
     figures = json.loads(out.read_text())
-    assert figures["scenes_1280x720"]["fps_cpu"] > 0 and figures["scenes_320x180"]["width"] == 320
+    assert (figures["frames"], figures["seed"]) == (1, 2_000_000)   # one frame of the test split's first scene
+    for key, (w, h, drive) in {"scenes_1280x720": (1280, 720, False), "drive_1280x720": (1280, 720, True),
+                               "scenes_320x180": (320, 180, False)}.items():
+        r = figures[key]
+        assert (r["width"], r["height"], r["drive"]) == (w, h, drive), key
+        # one frame: frames/s is 1000 / its ms, on both clocks
+        assert r["fps_cpu"] == pytest.approx(1000.0 / r["ms_per_frame_cpu"]) and r["ms_per_frame_cpu"] > 0
+        assert r["fps_wall"] == pytest.approx(1000.0 / r["ms_per_frame_wall"]) and r["ms_per_frame_wall"] > 0
