@@ -96,7 +96,7 @@ def test_a_killed_recorder_loses_at_most_the_last_second(probe, tmp_path: Path, 
 
 def test_recorder_params_and_defaults_agree() -> None:
     from perception_nodes.nodes import recorder
-    from perception_nodes.nodes.common import load_defaults
+    from perception_nodes.params import load_defaults
 
     defaults = load_defaults("recorder")
     assert [p.name for p in recorder.PARAMS] == list(defaults)

@@ -32,8 +32,7 @@ from perception_nodes.core.ego_mask import EgoMask, EgoMaskSource
 from perception_nodes.core.launch_dir import PARENT_PID_ENV, process_alive
 from perception_nodes.core.stamp_sync import FrameGate
 
-# Param and load_defaults: re-exported for the recorder, bag_player and train_refiner, which import them from here
-from perception_nodes.params.schema import Param, check_value, load_defaults  # noqa: F401
+from perception_nodes.params.schema import Param, check_value, load_defaults
 
 # Perception inputs: a slow node skips frames instead of building a queue.
 LATEST_ONLY = QoSProfile(

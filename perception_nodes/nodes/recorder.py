@@ -26,31 +26,14 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from perception_nodes.bag import BagError, BagWriter, ros_class
 from perception_nodes.nodes.common import (
-    Param,
     Stopwatch,
     attach_health,
     declare_parameters,
     deferred_stop,
     run_node,
 )
-from perception_nodes.params.schema import DIAGNOSTICS_PARAMS
+from perception_nodes.params.recorder import PARAMS
 
-PARAMS = [
-    Param("topics", "topics to record; types are discovered from the graph"),
-    Param("output", "bag directory to create; empty: recording_<YYYYmmdd_HHMMSS> in the current directory",
-          read_only=True),
-    Param("storage", "storage format: mcap or sqlite3", read_only=True),
-    Param("compression", "MCAP chunk compression: zstd | lz4 | none (sqlite3 files are never compressed)",
-          read_only=True),
-    Param("flush_interval_s", "longest a received message waits in memory before it is in the file (MCAP chunk "
-          "written, sqlite3 commit): what a SIGKILL can lose [s]", 0.01, 1.0, read_only=True),
-    Param("max_bag_size", "start a new file once the current one reaches this many bytes; 0 = never",
-          0, 2**62, read_only=True),
-    Param("max_bag_duration", "start a new file once the current one spans this many seconds; 0 = never",
-          0, 10**9, read_only=True),
-    Param("queue_depth", "per-topic subscription queue (reliable), room for bursts", 1, 100000),
-    *DIAGNOSTICS_PARAMS,
-]
 DISCOVERY_PERIOD_S = 0.2
 FLUSH_CHECKS_PER_INTERVAL = 4  # the flush timer's period is a quarter of flush_interval_s
 

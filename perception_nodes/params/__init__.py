@@ -12,11 +12,8 @@ from types import ModuleType
 
 from perception_nodes.params.schema import Param, check_value, load_defaults
 
-# The recorder's and bag_player's schemas are still in their node modules (which import rclpy): they
-# move here once those modules are free to edit.
-_IN_NODE_MODULES = ("recorder", "bag_player")
 NODES = ("camera_node", "sgdepth_node", "lane_node", "detection_node", "distance_node", "gui_node",
-         "foxglove_node", *_IN_NODE_MODULES)
+         "foxglove_node", "recorder", "bag_player")
 
 __all__ = ["NODES", "Param", "check_value", "load_defaults", "node_params", "schema_module"]
 
@@ -25,8 +22,7 @@ def schema_module(node: str) -> ModuleType:
     """The module with the node's PARAMS (and LIVE)."""
     if node not in NODES:
         raise ValueError(f"no parameter schema for '{node}' (nodes: {', '.join(NODES)})")
-    package = "nodes" if node in _IN_NODE_MODULES else "params"
-    return importlib.import_module(f"perception_nodes.{package}.{node}")
+    return importlib.import_module(f"perception_nodes.params.{node}")
 
 
 def node_params(node: str) -> list[Param]:

@@ -21,8 +21,8 @@ from perception_nodes.paths import config_dir
 class Param:
     """Declaration of one parameter; its default comes from config/<node>.yaml.
 
-    type: bool, int, float, str or list[bool | int | float | str]; None where not declared yet (the
-    recorder's and bag_player's, in their node modules). min / max bound a number, or each item of a list.
+    type: bool, int, float, str or list[bool | int | float | str]. min / max bound a number, or each item
+    of a list.
     read_only: never settable at run time; the others are only where the node applies them (its LIVE).
     """
 
