@@ -379,8 +379,9 @@ def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None
         pass
     except Exception as error:
         # Not fatal: the context was shut down (by another thread) while spin_once was building its
-        # wait set, where rclpy raises RCLError instead of ExternalShutdownException.
-        if node is None or rclpy.ok():
+        # wait set, where rclpy raises RCLError instead of ExternalShutdownException; or a stop signal's
+        # NodeStop was raised inside one of rclpy's C++ calls, which pybind11 turns into a RuntimeError.
+        if not _StopState.stopping and (node is None or rclpy.ok()):
             print(f"[{label}] fatal: {type(error).__name__}: {error}", file=sys.stderr, flush=True)
             code = 1
     finally:
