@@ -109,10 +109,12 @@ def test_an_image_less_bag_fails_alone_and_the_exit_status_counts_failures(
 
 @pytest.mark.skipif(not _ray_available(), reason="Ray is not installed (pip install -r requirements/ray.txt)")
 def test_the_ray_engine_gives_the_same_bytes(bags: Path, local_run: tuple[Path, dict], tmp_path: Path) -> None:
-    import ray
-
-    index = run_batch([bags], tmp_path, engine="ray", workers=2)  # a local Ray of 2 CPUs, shut down after
-    assert not ray.is_initialized()
+    # in its own process, as a user runs it: a Ray driver leaves native threads behind after ray.shutdown(),
+    # which must not live on in the test process beside the later tests
+    run = subprocess.run([sys.executable, "-m", "perception_nodes.cli", "batch", str(bags), "--out", str(tmp_path),
+                          "--engine", "ray", "--workers", "2"], capture_output=True, text=True, timeout=900)
+    assert run.returncode == 1, run.stdout[-2000:] + run.stderr[-2000:]  # the one corrupt bag
+    index = json.loads((tmp_path / INDEX_JSON).read_text())
     assert {r["name"]: r["status"] for r in index["bags"]} == {**{n: "ok" for n in GOOD}, "drive_bad": "failed"}
     assert _results(tmp_path) == _results(local_run[0])
 
