@@ -31,9 +31,9 @@ setup(
     # the Python dependencies the package imports (pinned in requirements/pins.txt; the ROS ones are in
     # package.xml); test/test_package_metadata.py checks both lists against the imports
     install_requires=["setuptools", "numpy", "opencv-python-headless", "PyYAML", "torch", "rosbags", "mcap",
-                      "foxglove-sdk", "onnxruntime", "openvino"],
+                      "foxglove-sdk", "onnxruntime"],
     # `perception batch --engine ray`: optional, pinned in requirements/ray.txt (.ci/run installs it)
-    extras_require={"ray": ["ray"]},
+    extras_require={"ray": ["ray"], "openvino": ["openvino"]},
     zip_safe=False,
     maintainer="roadsense maintainers",
     maintainer_email="maintainers@roadsense.dev",

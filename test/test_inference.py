@@ -28,7 +28,8 @@ def own_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 def needs(backend: str) -> None:
     if backend not in installed_backends():
-        pytest.skip(f"{backend} is not installed (requirements/pins.txt installs it)")
+        pytest.skip(f"{backend} is not installed (onnxruntime: requirements/pins.txt; openvino: optional, "
+                    "requirements/openvino.txt)")
 
 
 def seeded(model: torch.nn.Module, seed: int = 0) -> torch.nn.Module:
