@@ -143,6 +143,9 @@ def test_nodes_under_input_stop_within_2_s_and_finish_their_files(probe, ros_gra
     launcher = ros_graph(every_node_kind(tmp_path, tiny_weights, busy=True))
     wait_until_up(launcher, list(READY))
     scenes.wait_for(3, timeout=180)  # camera -> the three networks -> distance: the graph is flowing
+    # the recorder subscribes once it has discovered the topic's type: scenes after that reach its file
+    assert launcher.wait_for_log("recorder", "recording /perception/scene (", 60), launcher.logs("recorder")[-5:]
+    scenes.wait_for(8, timeout=180)
     replayed.wait_for(2, timeout=30)
     # downstream first, so each node still has its input when it is stopped
     order = ["recorder", "gui", "distance", "lane", "sgdepth", "detection", "player", "camera"]
