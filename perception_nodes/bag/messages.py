@@ -1,10 +1,12 @@
 """The perception result messages, built from the cores' outputs: one definition shared by the nodes (which
-publish them) and `perception batch` (which writes them into a results bag without a ROS graph). No rclpy:
+publish them) and `perception batch` (which writes them into a results bag without a ROS graph); and back
+into the cores' types for the viewers (gui_node, foxglove_node). No rclpy:
 the generated message classes are plain Python objects; `to_cdr` serialises one with the bag typestore.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -112,6 +114,22 @@ def to_fused(d: Detection) -> FusedObject:
                        category=int(d.category), label=d.label, score=float(d.score),
                        light_state=int(d.light_state), light_confidence=float(d.light_confidence),
                        sign_type=int(d.sign_type))
+
+
+def objects_from_msg(msg: ObjectArray) -> list[FusedObject]:
+    """An ObjectArray back into FusedObjects (the viewers draw them)."""
+    return [replace(to_fused(o.detection), distance_m=float(o.distance_m), distance_status=int(o.distance_status),
+                    track_id=int(o.track_id), smoothed_distance_m=float(o.smoothed_distance_m),
+                    range_rate_mps=float(o.range_rate_mps), ttc_s=float(o.ttc_s), in_ego_lane=bool(o.in_ego_lane))
+            for o in msg.objects]
+
+
+def scene_from_msg(msg: Scene) -> SceneSummary:
+    return SceneSummary(light_state=int(msg.light_state), light_confidence=float(msg.light_confidence),
+                        signs_ahead=[int(s) for s in msg.signs_ahead], vehicle_ahead=bool(msg.vehicle_ahead),
+                        nearest_track_id=int(msg.nearest_track_id), nearest_distance_m=float(msg.nearest_distance_m),
+                        nearest_ttc_s=float(msg.nearest_ttc_s), warnings=int(msg.warnings),
+                        warning_texts=list(msg.warning_texts))
 
 
 def lane_info(msg: LaneArray | None) -> LaneInfo | None:

@@ -25,8 +25,8 @@ from perception_msgs.msg import DepthSegmentation, DetectionArray, LaneArray, Ob
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 
+from perception_nodes.bag.messages import objects_from_msg, scene_from_msg, to_fused
 from perception_nodes.core.image_codec import image_to_bgr, image_to_numpy
-from perception_nodes.fusion.scene import FusedObject, SceneSummary
 from perception_nodes.hud import foxglove as fx
 from perception_nodes.hud.live import is_loopback
 from perception_nodes.nodes.common import (
@@ -46,33 +46,6 @@ SYNC_PERIOD_S = 0.2  # how often the ROS subscriptions follow the Foxglove clien
 
 def _points(points) -> np.ndarray:
     return np.array([[p.x, p.y] for p in points], np.float64).reshape(-1, 2)
-
-
-def detections_from_msg(msg: DetectionArray) -> list[FusedObject]:
-    return [FusedObject(box=(d.x_min, d.y_min, d.x_max, d.y_max), category=int(d.category), label=d.label,
-                        score=float(d.score), light_state=int(d.light_state), sign_type=int(d.sign_type))
-            for d in msg.detections]
-
-
-def objects_from_msg(msg: ObjectArray) -> list[FusedObject]:
-    out = []
-    for o in msg.objects:
-        d = o.detection
-        out.append(FusedObject(box=(d.x_min, d.y_min, d.x_max, d.y_max), category=int(d.category), label=d.label,
-                               score=float(d.score), light_state=int(d.light_state), sign_type=int(d.sign_type),
-                               distance_m=float(o.distance_m), distance_status=int(o.distance_status),
-                               track_id=int(o.track_id), smoothed_distance_m=float(o.smoothed_distance_m),
-                               range_rate_mps=float(o.range_rate_mps), ttc_s=float(o.ttc_s),
-                               in_ego_lane=bool(o.in_ego_lane)))
-    return out
-
-
-def scene_from_msg(msg: Scene) -> SceneSummary:
-    return SceneSummary(light_state=int(msg.light_state), light_confidence=float(msg.light_confidence),
-                        signs_ahead=[int(s) for s in msg.signs_ahead], vehicle_ahead=bool(msg.vehicle_ahead),
-                        nearest_track_id=int(msg.nearest_track_id), nearest_distance_m=float(msg.nearest_distance_m),
-                        nearest_ttc_s=float(msg.nearest_ttc_s), warnings=int(msg.warnings),
-                        warning_texts=list(msg.warning_texts))
 
 
 class Stream:
@@ -158,7 +131,8 @@ class FoxgloveNode(Node):
 
     @staticmethod
     def _detections(msg: DetectionArray) -> Any:
-        return fx.annotations_message(fx.boxes_annotations(stamp_to_ns(msg.header.stamp), detections_from_msg(msg)))
+        boxes = [to_fused(d) for d in msg.detections]
+        return fx.annotations_message(fx.boxes_annotations(stamp_to_ns(msg.header.stamp), boxes))
 
     @staticmethod
     def _objects(msg: ObjectArray) -> Any:

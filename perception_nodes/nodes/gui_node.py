@@ -28,6 +28,7 @@ from perception_msgs.msg import DepthSegmentation, LaneArray, ObjectArray, Scene
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
+from perception_nodes.bag.messages import objects_from_msg, scene_from_msg
 from perception_nodes.core.ego_mask import EgoMask
 from perception_nodes.core.image_codec import (
     image_to_bgr,
@@ -35,7 +36,7 @@ from perception_nodes.core.image_codec import (
     numpy_to_image,
 )
 from perception_nodes.core.stamp_sync import MatchedFrame, StampMatcher
-from perception_nodes.fusion.scene import FusedObject, SceneSummary
+from perception_nodes.fusion.scene import FusedObject
 from perception_nodes.hud.live import LiveServer, scene_state
 from perception_nodes.hud.render import HudLanes, HudSegmentation, HudStyle, render_hud
 from perception_nodes.nodes.common import (
@@ -56,19 +57,6 @@ TOPICS = {"objects": ("perception/objects", ObjectArray), "lanes": ("perception/
           "depth_seg": ("perception/depth_seg", DepthSegmentation), "scene": ("perception/scene", Scene)}
 
 
-def objects_from_msg(msg: ObjectArray) -> list[FusedObject]:
-    out = []
-    for o in msg.objects:
-        d = o.detection
-        out.append(FusedObject(box=(d.x_min, d.y_min, d.x_max, d.y_max), category=int(d.category), label=d.label,
-                               score=float(d.score), light_state=int(d.light_state), sign_type=int(d.sign_type),
-                               distance_m=float(o.distance_m), distance_status=int(o.distance_status),
-                               track_id=int(o.track_id), smoothed_distance_m=float(o.smoothed_distance_m),
-                               range_rate_mps=float(o.range_rate_mps), ttc_s=float(o.ttc_s),
-                               in_ego_lane=bool(o.in_ego_lane)))
-    return out
-
-
 def _points(points) -> np.ndarray:
     return np.array([[p.x, p.y] for p in points], np.float32).reshape(-1, 2)
 
@@ -81,14 +69,6 @@ def lanes_from_msg(msg: LaneArray) -> HudLanes:
 def segmentation_from_msg(msg: DepthSegmentation) -> HudSegmentation:
     ids = image_to_numpy(msg.class_ids) if msg.class_ids.width and msg.class_ids.height else None
     return HudSegmentation(class_ids=ids, sidewalk_polygons=[_points(p.points) for p in msg.sidewalk_polygons])
-
-
-def scene_from_msg(msg: Scene) -> SceneSummary:
-    return SceneSummary(light_state=int(msg.light_state), light_confidence=float(msg.light_confidence),
-                        signs_ahead=[int(s) for s in msg.signs_ahead], vehicle_ahead=bool(msg.vehicle_ahead),
-                        nearest_track_id=int(msg.nearest_track_id), nearest_distance_m=float(msg.nearest_distance_m),
-                        nearest_ttc_s=float(msg.nearest_ttc_s), warnings=int(msg.warnings),
-                        warning_texts=list(msg.warning_texts))
 
 
 def off_ego(ego: EgoMask, objects: list[FusedObject] | None, lanes: HudLanes | None, width: int, height: int
