@@ -143,6 +143,72 @@ def test_a_bad_weights_file_fails_configure_and_the_node_stays_unconfigured(
         assert launcher.wait_for_state(name, EXITED, timeout=20), launcher.status()[name]
 
 
+class AnswerLost:
+    """A stand-in managed node whose change_state carries out the transition but never answers, as when
+    Fast DDS drops the response ("failed to send response (timeout)"); get_state answers."""
+
+    def __init__(self, domain_id: int) -> None:
+        import threading
+
+        import rclpy
+        from lifecycle_msgs.srv import ChangeState, GetState
+        from rclpy.callback_groups import ReentrantCallbackGroup
+        from rclpy.context import Context
+        from rclpy.executors import MultiThreadedExecutor
+
+        self.state, self.released = "unconfigured", threading.Event()
+        self.answers, self.answered = 0, threading.Condition()
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("lost", context=self.context)
+        group = ReentrantCallbackGroup()
+        self.node.create_service(ChangeState, "/lost/change_state", self._change, callback_group=group)
+        self.node.create_service(GetState, "/lost/get_state", self._get, callback_group=group)
+        self.executor = MultiThreadedExecutor(num_threads=6, context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def _change(self, request, response):
+        self.state = {"configure": "inactive", "activate": "active"}.get(request.transition.label, self.state)
+        with self.answered:
+            self.answers += 1
+        self.released.wait(60.0)  # the answer comes only after the client has given up on it
+        response.success = True
+        with self.answered:
+            self.answers -= 1
+            self.answered.notify_all()
+        return response
+
+    def _get(self, request, response):
+        response.current_state.label = self.state
+        return response
+
+    def close(self) -> None:
+        self.released.set()
+        with self.answered:  # each held answer goes out before the service goes
+            self.answered.wait_for(lambda: self.answers == 0, timeout=10.0)
+        self.executor.shutdown(timeout_sec=5.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def test_a_transition_whose_answer_is_lost_counts_once_the_node_is_in_its_goal_state(
+        lifecycle, ros_domain_id: int) -> None:
+    from perception_nodes.nodes.lifecycle_client import CONFIRM_S
+
+    server = AnswerLost(ros_domain_id)
+    try:
+        assert lifecycle.wait_ready("/lost", timeout=30)
+        for transition, goal in (("configure", "inactive"), ("activate", "active")):
+            started = time.monotonic()
+            assert lifecycle.change_state("/lost", transition, timeout=30) is True, (transition, server.state)
+            assert server.state == goal and time.monotonic() - started < 30  # not the timeout's None
+        assert lifecycle.change_state("/lost", "deactivate", timeout=3 * CONFIRM_S) is None  # never in 'inactive'
+    finally:
+        server.close()
+
+
 def test_the_launcher_starts_only_the_managed_nodes_unconfigured() -> None:
     graph = {"nodes": [node("camera_node", "camera"), node("recorder", "recorder"),
                        node("gui_node", "gui", lifecycle=False)]}

@@ -16,10 +16,46 @@ def _compute_for(seconds: float) -> None:
         sum(range(1000))
 
 
+def managed_stand_in(mode: str) -> int:
+    """activating: a managed node whose autostart's activate computes until a signal comes; stuck_teardown:
+    one whose destroy_node hangs (a DDS endpoint announcement that does not get through)."""
+    from perception_nodes.nodes.common import ManagedNode, run_node
+    from perception_nodes.params import distance_node
+
+    class Managed(ManagedNode):
+        NAME, SCHEMA = "distance_node", distance_node  # any node's parameters will do
+
+        def configure(self, p: dict) -> None:
+            self.frames = 0
+            print("configured", flush=True)
+
+        def activate(self, p: dict) -> None:
+            print("activating", flush=True)
+            if mode == "activating":
+                _compute_for(3600.0)
+
+        def release(self) -> None:
+            print(f"released: {self.frames} frames", flush=True)
+
+        def start(self) -> None:
+            super().start()
+            print("started", flush=True)
+
+        def destroy_node(self) -> None:
+            if mode == "stuck_teardown":
+                time.sleep(3600.0)
+            super().destroy_node()
+
+    return run_node(Managed)
+
+
 def stand_in_main(mode: str) -> int:
     from rclpy.node import Node
 
     from perception_nodes.nodes.common import deferred_stop, run_node
+
+    if mode in ("activating", "stuck_teardown"):
+        return managed_stand_in(mode)
 
     class Worker(Node):
         def __init__(self) -> None:
@@ -174,6 +210,20 @@ def test_a_busy_callback_is_cut_short_but_a_deferred_block_is_not(ros_graph, mod
     assert logs[-1] == "closed", logs
     if mode == "shielded":  # the block the signal came in was finished, and no other began
         assert logs[-2] == "block done", logs
+
+
+@pytest.mark.parametrize("mode, ready", [("activating", "activating"), ("stuck_teardown", "started")])
+def test_a_managed_node_stopped_mid_start_or_with_a_stuck_teardown_still_closes_in_time(
+        ros_graph, mode: str, ready: str) -> None:
+    launcher = ros_graph({"nodes": [node(PY, "managed", args=[str(Path(__file__).resolve()), mode],
+                                         restart="never")]})
+    assert launcher.wait_for_log("managed", ready, timeout=60), launcher.logs("managed")
+    took = stop_and_time(launcher, "managed", signal.SIGTERM)
+    logs = launcher.logs("managed")
+    assert took < STOP_WITHIN_S and launcher.status()["managed"].exit_codes == (0,), (took, logs)
+    assert "released: 0 frames" in logs, logs  # its summary, though the stop came before the start was done
+    stuck = [line for line in logs if "ROS teardown still busy" in line]
+    assert bool(stuck) == (mode == "stuck_teardown"), logs
 
 
 # --- no orphans ------------------------------------------------------------------------------

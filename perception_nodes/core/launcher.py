@@ -620,11 +620,17 @@ class Launcher:
                 return False
             self._reached.add(spec.fqn)
         mark, started = sup.line_count, time.monotonic()
-        done = self._client.change_state(spec.fqn, transition, timeout, alive)
+
+        def waiting() -> bool:  # a failure it logged ends the wait: its answer may have been lost
+            return alive() and not self._logged_failure(sup, mark, transition)
+
+        done = self._client.change_state(spec.fqn, transition, timeout, waiting)
         took = time.monotonic() - started
         exited = sup.status().exit_codes
         if done is None and transition == "shutdown" and not alive() and exited and exited[-1] == 0:
             done = True  # it finalized and exited before its answer reached us
+        if done is None and alive() and self._logged_failure(sup, mark, transition):
+            done = False
         if done:
             self.emit("launch", f"lifecycle: {name} {transition} -> {GOALS[transition]} ({took:.1f} s)")
             return True
@@ -649,18 +655,22 @@ class Launcher:
         return f"the node {exit_text}" + (f" ({last.strip()})" if last else "")
 
     @staticmethod
-    def _reason(sup: _Supervisor, mark: int, transition: str) -> str:
-        """The `<transition> failed: <reason>` the node logged (nodes/common.ManagedNode) since line `mark`."""
-        key = f"{transition} failed: "
+    def _failure_lines(sup: _Supervisor, mark: int, transition: str) -> list[str]:
+        """The `<transition> failed: <reason>` lines the node logged (nodes/common.ManagedNode) since line `mark`
+        (call with sup._lock held)."""
+        fresh = list(sup.lines)[-(sup.line_count - mark):] if sup.line_count > mark else []
+        return [line for line in fresh if f"{transition} failed: " in line]
 
-        def found(s: _Supervisor) -> list[str]:
-            fresh = list(s.lines)[-(s.line_count - mark):] if s.line_count > mark else []
-            return [line for line in fresh if key in line]
-
-        sup.wait_for(lambda s: bool(found(s)), REASON_WAIT_S)
+    def _logged_failure(self, sup: _Supervisor, mark: int, transition: str) -> bool:
         with sup._lock:
-            lines = found(sup)
-        return lines[-1].split(key, 1)[1].strip() if lines else "the node gave no reason"
+            return bool(self._failure_lines(sup, mark, transition))
+
+    def _reason(self, sup: _Supervisor, mark: int, transition: str) -> str:
+        """The reason of the node's last `<transition> failed: <reason>` line since `mark`."""
+        sup.wait_for(lambda s: bool(self._failure_lines(s, mark, transition)), REASON_WAIT_S)
+        with sup._lock:
+            lines = self._failure_lines(sup, mark, transition)
+        return lines[-1].split(f"{transition} failed: ", 1)[1].strip() if lines else "the node gave no reason"
 
     def wait(self, timeout: float | None = None) -> int | None:
         """Block until every node has ended; 0 when none FAILED, else 1; None on timeout."""

@@ -242,6 +242,7 @@ def remapped_node_name(argv: Sequence[str], default: str) -> str:
 # --- main(): spin until a stop signal, then close() with the context still valid ----------------
 SPIN_WAKE_S = 0.1  # the wait returns this often, so a signal's Python handler runs within it
 PARENT_POLL_S = 0.2  # how often a node under the launcher checks that the launcher lives
+TEARDOWN_S = 1.0  # longest wait for destroy_node + shutdown at a stop (_finish)
 
 
 class NodeStop(BaseException):
@@ -328,9 +329,19 @@ def _spin(node: Node) -> None:
         executor.spin_once(timeout_sec=SPIN_WAKE_S)
 
 
+def _tear_down(node: Node | None) -> None:
+    if node is not None:
+        node.destroy_node()
+    rclpy.try_shutdown()
+
+
 def _finish(node: Node | None, label: str) -> bool:
     """close() (files are finished there), then destroy the node, then shut down: in this order the
-    node's logger is valid throughout. False when close() failed."""
+    node's logger is valid throughout. False when close() failed.
+
+    The ROS teardown gets TEARDOWN_S: each endpoint destroyed is announced over DDS discovery, which under
+    load was seen to block for 1-2 s per endpoint (a stop must take under 2 s). Past that the process ends
+    without it; peers then drop its endpoints when its lease runs out."""
     _StopState.stopping = True
     ok = True
     if node is not None:
@@ -341,8 +352,12 @@ def _finish(node: Node | None, label: str) -> bool:
         except Exception as error:  # still destroy and shut down; the exit code says it
             print(f"[{label}] close failed: {type(error).__name__}: {error}", file=sys.stderr, flush=True)
             ok = False
-        node.destroy_node()
-    rclpy.try_shutdown()
+    teardown = threading.Thread(target=_tear_down, args=(node,), name="ros-teardown", daemon=True)
+    teardown.start()
+    teardown.join(TEARDOWN_S)
+    if teardown.is_alive():
+        print(f"[{label}] ROS teardown still busy after {TEARDOWN_S:g} s: exiting without it",
+              file=sys.stderr, flush=True)
     return ok
 
 
@@ -374,6 +389,9 @@ def run_node(node_factory: Callable[[], Node], args: Sequence[str] | None = None
         _watch_parent()
         node = node_factory()
         label = node.get_name()
+        start = getattr(node, "start", None)  # ManagedNode: autostart's configure / activate
+        if callable(start):
+            start()
         _spin(node)
     except (NodeStop, KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -407,6 +425,7 @@ class _Built:
         self.entities: list[tuple[str, Any]] = []  # (destroy method, entity), in creation order
         self.on_set: list[Callable] = []
         self.attributes: set[str] = set()
+        self.complete = False  # the step returned (a stop signal may cut it short)
 
 
 class ManagedNode(LifecycleNode):
@@ -428,7 +447,8 @@ class ManagedNode(LifecycleNode):
     them); shutdown does what the state it comes from needs, then the process ends (exit 0).
     A failed configure (a bad weights file) logs `configure failed: <reason>`, records it on /diagnostics
     and leaves the node alive in 'unconfigured'. With `autostart` (the default) the node configures and
-    activates itself at construction and a failure raises the error, so run_node exits 1 naming it.
+    activates itself in start(), which run_node calls once the node is built; a failure raises the error, so
+    run_node exits 1 naming it.
     """
 
     NAME = "node"
@@ -443,11 +463,18 @@ class ManagedNode(LifecycleNode):
         self.p = declare_parameters(self, self.NAME, self.SCHEMA.PARAMS, live=getattr(self.SCHEMA, "LIVE", False))
         attach_health(self, self.p)
         self._base_info = dict(self.health.info)
-        if self.p["autostart"]:
-            self._raise_failures = True
+
+    def start(self) -> None:
+        """run_node calls this once the node exists (so a stop that comes in the middle still closes it):
+        with autostart, configure and activate now; a failure raises its error."""
+        if not self.p["autostart"]:
+            return
+        self._raise_failures = True
+        try:
             for trigger in (self.trigger_configure, self.trigger_activate):
                 if trigger() != TransitionCallbackReturn.SUCCESS:
                     raise self.failure or RuntimeError("lifecycle transition failed")
+        finally:
             self._raise_failures = False
 
     # --- what a node says ---------------------------------------------------------------------
@@ -483,6 +510,7 @@ class ManagedNode(LifecycleNode):
         self._recording = phase
         try:
             step(dict(self.p))
+            built.complete = True
         finally:
             self._recording = None
             built.entities += [(destroy, entity) for kind, destroy in _ENTITY_KINDS
@@ -508,10 +536,11 @@ class ManagedNode(LifecycleNode):
         self._release("activate")
 
     def _cleanup_now(self, run_release: bool = True) -> None:
-        if "configure" not in self._built:
+        built = self._built.get("configure")
+        if built is None:
             return
         try:
-            if run_release:
+            if run_release and built.complete:  # release() may read whatever configure sets
                 self.release()
         finally:
             self._release("configure")
@@ -528,6 +557,8 @@ class ManagedNode(LifecycleNode):
         try:
             self._build("configure", self.configure)
         except Exception as error:  # the node stays alive, unconfigured, the reason logged
+            if _StopState.stopping:  # a stop signal, turned into a RuntimeError by a C++ call on its way
+                raise NodeStop() from error
             self._deactivate_now()
             self._cleanup_now(run_release=False)
             return self._failed("configure", error)
@@ -538,6 +569,8 @@ class ManagedNode(LifecycleNode):
         try:
             self._build("activate", self.activate)
         except Exception as error:  # back to inactive
+            if _StopState.stopping:
+                raise NodeStop() from error
             self._deactivate_now()
             return self._failed("activate", error)
         return super().on_activate(state)
@@ -557,6 +590,8 @@ class ManagedNode(LifecycleNode):
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
             self.close()
+            self._deactivate_now()  # no callback runs in the moment before the process ends
+            self._cleanup_now()
         except Exception as error:  # finalized all the same; the log says what did not close
             self.get_logger().error(f"shutdown: release failed: {type(error).__name__}: {error}")
         stop = threading.Timer(FINALIZED_EXIT_S, request_stop)  # nothing left to do: run_node ends
@@ -565,6 +600,9 @@ class ManagedNode(LifecycleNode):
         return super().on_shutdown(state)
 
     def close(self) -> None:
-        """run_node's stop (and shutdown): release what the current state holds; idempotent."""
-        self._deactivate_now()
-        self._cleanup_now()
+        """run_node's stop: release() (the summary line, files), once. The ROS entities go with the node
+        (run_node's bounded teardown): destroying them one by one here could hold the stop up."""
+        built = self._built.get("configure")
+        if built is not None and built.complete:
+            built.complete = False  # released: a later cleanup does not run release() again
+            self.release()

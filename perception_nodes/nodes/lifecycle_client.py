@@ -5,6 +5,11 @@ duck-typed, so the core imports no rclpy); the tests walk nodes through their tr
 Its own Context on the given domain, no background thread: each call spins until its answer comes, the
 timeout passes or `alive()` says the node's process is gone.
 
+A change_state answer can be lost: Fast DDS drops a service's response when the node has not yet matched the
+client's reply reader ("failed to send response (timeout): client will not receive response", seen under
+load at start-up). So while no answer has come, the node's state is asked every CONFIRM_S; the goal state
+reached counts as done.
+
     client = LifecycleClient(domain_id=7)
     client.wait_ready("/sgdepth_node", timeout=60)
     client.change_state("/sgdepth_node", "configure", timeout=120)   # True, False (refused / failed), None
@@ -30,6 +35,7 @@ from perception_nodes.core.launcher import GOALS
 # GOALS: the primary state each leads to.
 TRANSITIONS = tuple(GOALS)
 POLL_S = 0.05
+CONFIRM_S = 1.0  # without an answer, how often change_state asks the node's state
 
 
 class LifecycleClient:
@@ -59,18 +65,30 @@ class LifecycleClient:
             self._executor.spin_once(timeout_sec=POLL_S)
         return True
 
-    def _call(self, client, request, timeout: float, alive: Callable[[], bool] | None):
+    def _call(self, client, request, timeout: float, alive: Callable[[], bool] | None,
+              settled: "_StateWatch | None" = None):
+        """The service's response; None on timeout or death. `settled()`, asked between spins, may end the
+        wait early with a value of its own (not None)."""
         if not client.service_is_ready() and not client.wait_for_service(timeout_sec=min(timeout, 5.0)):
             return None
         future = client.call_async(request)
         deadline = time.monotonic() + timeout
-        while not future.done():
-            if time.monotonic() >= deadline or (alive is not None and not alive()):
-                future.cancel()
-                client.remove_pending_request(future)
-                return None
-            self._executor.spin_once(timeout_sec=POLL_S)
-        return future.result()
+        try:
+            while not future.done():
+                if time.monotonic() >= deadline or (alive is not None and not alive()):
+                    return None
+                outcome = settled() if settled is not None else None
+                if outcome is not None:
+                    return outcome
+                self._executor.spin_once(timeout_sec=POLL_S)
+            return future.result()
+        finally:
+            _drop(client, future)
+            if settled is not None:
+                settled.close()
+
+    def _state_watch(self, fqn: str, goal: str) -> "_StateWatch":
+        return _StateWatch(self._client(fqn, GetState, "get_state"), goal)
 
     def get_state(self, fqn: str, timeout: float = 5.0, alive: Callable[[], bool] | None = None) -> str | None:
         """The node's state label ('unconfigured', 'inactive', 'active', 'finalized'); None without answer."""
@@ -83,10 +101,45 @@ class LifecycleClient:
         if transition not in TRANSITIONS:
             raise ValueError(f"unknown transition '{transition}' (one of {', '.join(TRANSITIONS)})")
         request = ChangeState.Request(transition=Transition(label=transition))
-        response = self._call(self._client(fqn, ChangeState, "change_state"), request, timeout, alive)
+        response = self._call(self._client(fqn, ChangeState, "change_state"), request, timeout, alive,
+                              self._state_watch(fqn, GOALS[transition]))
         return None if response is None else bool(response.success)
 
     def close(self) -> None:
         self._executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         self.context.try_shutdown()
+
+
+def _drop(client, future) -> None:
+    """Forget a request whose answer is no longer waited for."""
+    if not future.done():
+        future.cancel()
+        client.remove_pending_request(future)
+
+
+class _StateWatch:
+    """change_state's `settled`: asks get_state every CONFIRM_S (one request out at a time, one unanswered
+    for 2 CONFIRM_S replaced) and gives a ChangeState response with success once the node is in `goal`."""
+
+    def __init__(self, client, goal: str) -> None:
+        self.client, self.goal = client, goal
+        self.started = time.monotonic()
+        self.future, self.sent_at = None, 0.0
+
+    def __call__(self) -> object:
+        now = time.monotonic()
+        if self.future is not None and self.future.done():
+            answer, self.future = self.future.result(), None
+            if answer is not None and answer.current_state.label == self.goal:
+                return ChangeState.Response(success=True)
+        if self.future is not None and now - self.sent_at > 2 * CONFIRM_S:  # its answer was lost too
+            self.close()
+        if self.future is None and now - self.started >= CONFIRM_S:
+            self.future, self.sent_at = self.client.call_async(GetState.Request()), now
+        return None
+
+    def close(self) -> None:
+        if self.future is not None:
+            _drop(self.client, self.future)
+            self.future = None
