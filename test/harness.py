@@ -94,6 +94,21 @@ class Collector:
                 raise AssertionError(f"{self.topic}: got {self.count} of {n} message(s) within {timeout} s")
             return list(self.items)
 
+    def wait_until(self, predicate: Callable[[Any], bool], timeout: float = 10.0) -> Any:
+        """Block until an item for which predicate(item) holds arrives (or has); that item. AssertionError
+        on timeout, with the last items."""
+        with self._cond:
+            found: list[Any] = []
+
+            def seen() -> bool:
+                found[:] = [item for item in self.items if predicate(item)][:1]
+                return bool(found)
+
+            if not self._cond.wait_for(seen, timeout):
+                raise AssertionError(f"{self.topic}: no message as expected within {timeout} s; "
+                                     f"last: {self.items[-3:]}")
+            return found[0]
+
     def wait_quiet(self, quiet_s: float, timeout: float = 30.0) -> list[Any]:
         """Block until no message has arrived for `quiet_s` (e.g. a finite source is done)."""
         deadline = time.monotonic() + timeout

@@ -88,6 +88,7 @@ from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
 import yaml  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from perception_msgs.msg import Scene  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 
@@ -152,6 +153,14 @@ def stop_and_time(launcher: Launcher, name: str, sig: signal.Signals, timeout: f
     return time.monotonic() - started
 
 
+def written_by_recorder(msg: DiagnosticArray) -> int:
+    """The messages the recorder has written, from its /diagnostics status (-1 in another node's)."""
+    for status in msg.status:
+        if status.name == "/recorder":
+            return int(next((v.value for v in status.values if v.key == "frames processed"), "0"))
+    return -1
+
+
 def check_stopped_cleanly(launcher: Launcher, times: dict[str, float]) -> None:
     print("seconds from the signal to the exit: " + ", ".join(f"{n} {t:.2f}" for n, t in times.items()))
     slow = {name: round(t, 2) for name, t in times.items() if t >= STOP_WITHIN_S}
@@ -176,12 +185,12 @@ def test_nodes_under_input_stop_within_2_s_and_finish_their_files(probe, ros_gra
                                                                   tiny_weights: dict) -> None:
     scenes = probe.subscribe("/perception/scene", Scene, transform=lambda m: m.header.stamp.sec)
     replayed = probe.subscribe("/replay/image", Image, transform=lambda m: m.header.stamp.sec)
+    recorded = probe.subscribe("/diagnostics", DiagnosticArray, transform=written_by_recorder)
     launcher = ros_graph(every_node_kind(tmp_path, tiny_weights, busy=True))
     wait_until_up(launcher, list(READY))
     scenes.wait_for(3, timeout=180)  # camera -> the three networks -> distance: the graph is flowing
-    # the recorder subscribes once it has discovered the topic's type: scenes after that reach its file
-    assert launcher.wait_for_log("recorder", "recording /perception/scene (", 60), launcher.logs("recorder")[-5:]
-    scenes.wait_for(8, timeout=180)
+    # its subscription matched and scenes written (its /diagnostics count them): not only subscribed
+    recorded.wait_until(lambda written: written >= 2, timeout=180)
     replayed.wait_for(2, timeout=30)
     # downstream first, so each node still has its input when it is stopped
     order = ["recorder", "gui", "distance", "lane", "sgdepth", "detection", "player", "camera"]
