@@ -145,7 +145,7 @@ def test_a_bad_weights_file_fails_configure_and_the_node_stays_unconfigured(
 
 class AnswerLost:
     """A stand-in managed node whose change_state carries out the transition but never answers, as when
-    Fast DDS drops the response ("failed to send response (timeout)"); get_state answers."""
+    Fast DDS drops the response ("failed to send response (timeout)"); get_state answers, but for the first."""
 
     def __init__(self, domain_id: int) -> None:
         import threading
@@ -157,7 +157,7 @@ class AnswerLost:
         from rclpy.executors import MultiThreadedExecutor
 
         self.state, self.released = "unconfigured", threading.Event()
-        self.answers, self.answered = 0, threading.Condition()
+        self.answers, self.answered, self.get_requests = 0, threading.Condition(), 0
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node("lost", context=self.context)
@@ -171,18 +171,25 @@ class AnswerLost:
 
     def _change(self, request, response):
         self.state = {"configure": "inactive", "activate": "active"}.get(request.transition.label, self.state)
-        with self.answered:
-            self.answers += 1
-        self.released.wait(60.0)  # the answer comes only after the client has given up on it
+        self._hold()
         response.success = True
-        with self.answered:
-            self.answers -= 1
-            self.answered.notify_all()
         return response
 
     def _get(self, request, response):
+        self.get_requests += 1
+        if self.get_requests == 1:  # the first get_state's answer is lost too
+            self._hold()
         response.current_state.label = self.state
         return response
+
+    def _hold(self) -> None:
+        """The answer comes only after the client has given up on it."""
+        with self.answered:
+            self.answers += 1
+        self.released.wait(60.0)
+        with self.answered:
+            self.answers -= 1
+            self.answered.notify_all()
 
     def close(self) -> None:
         self.released.set()
@@ -193,13 +200,14 @@ class AnswerLost:
         self.context.try_shutdown()
 
 
-def test_a_transition_whose_answer_is_lost_counts_once_the_node_is_in_its_goal_state(
+def test_lost_answers_a_transition_counts_once_the_node_is_in_its_goal_state_get_state_asks_again(
         lifecycle, ros_domain_id: int) -> None:
     from perception_nodes.nodes.lifecycle_client import CONFIRM_S
 
     server = AnswerLost(ros_domain_id)
     try:
         assert lifecycle.wait_ready("/lost", timeout=30)
+        assert lifecycle.get_state("/lost", timeout=30) == "unconfigured" and server.get_requests >= 2  # asked again
         for transition, goal in (("configure", "inactive"), ("activate", "active")):
             started = time.monotonic()
             assert lifecycle.change_state("/lost", transition, timeout=30) is True, (transition, server.state)

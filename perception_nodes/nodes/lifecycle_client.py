@@ -8,7 +8,7 @@ timeout passes or `alive()` says the node's process is gone.
 A change_state answer can be lost: Fast DDS drops a service's response when the node has not yet matched the
 client's reply reader ("failed to send response (timeout): client will not receive response", seen under
 load at start-up). So while no answer has come, the node's state is asked every CONFIRM_S; the goal state
-reached counts as done.
+reached counts as done. get_state, which may be repeated, is asked again when unanswered for 2 CONFIRM_S.
 
     client = LifecycleClient(domain_id=7)
     client.wait_ready("/sgdepth_node", timeout=60)
@@ -66,20 +66,25 @@ class LifecycleClient:
         return True
 
     def _call(self, client, request, timeout: float, alive: Callable[[], bool] | None,
-              settled: "_StateWatch | None" = None):
+              settled: "_StateWatch | None" = None, resend_s: float | None = None):
         """The service's response; None on timeout or death. `settled()`, asked between spins, may end the
-        wait early with a value of its own (not None)."""
+        wait early with a value of its own (not None). `resend_s` (a request that may be repeated): sent
+        again when unanswered for that long."""
         if not client.service_is_ready() and not client.wait_for_service(timeout_sec=min(timeout, 5.0)):
             return None
-        future = client.call_async(request)
-        deadline = time.monotonic() + timeout
+        future, sent_at = client.call_async(request), time.monotonic()
+        deadline = sent_at + timeout
         try:
             while not future.done():
-                if time.monotonic() >= deadline or (alive is not None and not alive()):
+                now = time.monotonic()
+                if now >= deadline or (alive is not None and not alive()):
                     return None
                 outcome = settled() if settled is not None else None
                 if outcome is not None:
                     return outcome
+                if resend_s is not None and now - sent_at >= resend_s:  # its answer was lost
+                    _drop(client, future)
+                    future, sent_at = client.call_async(request), now
                 self._executor.spin_once(timeout_sec=POLL_S)
             return future.result()
         finally:
@@ -92,7 +97,8 @@ class LifecycleClient:
 
     def get_state(self, fqn: str, timeout: float = 5.0, alive: Callable[[], bool] | None = None) -> str | None:
         """The node's state label ('unconfigured', 'inactive', 'active', 'finalized'); None without answer."""
-        response = self._call(self._client(fqn, GetState, "get_state"), GetState.Request(), timeout, alive)
+        response = self._call(self._client(fqn, GetState, "get_state"), GetState.Request(), timeout, alive,
+                              resend_s=2 * CONFIRM_S)
         return None if response is None else response.current_state.label
 
     def change_state(self, fqn: str, transition: str, timeout: float = 30.0,
