@@ -187,9 +187,16 @@ class Probe:
             _poll(client.service_is_ready, timeout, lambda: f"/{node_name}/set_parameters: no service")
             request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
                                                         for k, v in values.items()])
-            future = client.call_async(request)
-            _poll(future.done, timeout, lambda: f"/{node_name}/set_parameters: no answer")
-            return list(future.result().results)
+            deadline = time.monotonic() + timeout
+            while True:  # setting the same values again is harmless; an answer Fast DDS lost under load is not
+                future = client.call_async(request)
+                try:
+                    _poll(future.done, min(RESEND_S, max(0.0, deadline - time.monotonic())), lambda: "")
+                    return list(future.result().results)
+                except AssertionError:
+                    client.remove_pending_request(future)
+                    if time.monotonic() >= deadline:
+                        raise AssertionError(f"/{node_name}/set_parameters: no answer within {timeout} s") from None
         finally:
             with self._lock:
                 self.node.destroy_client(client)
@@ -200,6 +207,9 @@ class Probe:
         self._executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         self.context.try_shutdown()
+
+
+RESEND_S = 2.0  # a service request that may be repeated is sent again when unanswered for this long
 
 
 def _poll(condition: Callable[[], bool], timeout: float, describe: Callable[[], str],
