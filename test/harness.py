@@ -188,15 +188,15 @@ class Probe:
             request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
                                                         for k, v in values.items()])
             deadline = time.monotonic() + timeout
-            while True:  # setting the same values again is harmless; an answer Fast DDS lost under load is not
+            while time.monotonic() < deadline:  # the same values again are harmless; an answer lost under load is not
                 future = client.call_async(request)
-                try:
-                    _poll(future.done, min(RESEND_S, max(0.0, deadline - time.monotonic())), lambda: "")
+                resend_at = min(time.monotonic() + RESEND_S, deadline)
+                while not future.done() and time.monotonic() < resend_at:
+                    time.sleep(0.05)
+                if future.done():
                     return list(future.result().results)
-                except AssertionError:
-                    client.remove_pending_request(future)
-                    if time.monotonic() >= deadline:
-                        raise AssertionError(f"/{node_name}/set_parameters: no answer within {timeout} s") from None
+                client.remove_pending_request(future)
+            raise AssertionError(f"/{node_name}/set_parameters: no answer within {timeout} s")
         finally:
             with self._lock:
                 self.node.destroy_client(client)

@@ -425,7 +425,7 @@ class _Built:
         self.entities: list[tuple[str, Any]] = []  # (destroy method, entity), in creation order
         self.on_set: list[Callable] = []
         self.attributes: set[str] = set()
-        self.complete = False  # the step returned (a stop signal may cut it short)
+        self.release_due = False  # configure returned (a stop signal may cut it short), release() not yet run
 
 
 class ManagedNode(LifecycleNode):
@@ -510,7 +510,7 @@ class ManagedNode(LifecycleNode):
         self._recording = phase
         try:
             step(dict(self.p))
-            built.complete = True
+            built.release_due = phase == "configure"
         finally:
             self._recording = None
             built.entities += [(destroy, entity) for kind, destroy in _ENTITY_KINDS
@@ -540,7 +540,7 @@ class ManagedNode(LifecycleNode):
         if built is None:
             return
         try:
-            if run_release and built.complete:  # release() may read whatever configure sets
+            if run_release and built.release_due:  # release() may read whatever configure sets
                 self.release()
         finally:
             self._release("configure")
@@ -603,6 +603,6 @@ class ManagedNode(LifecycleNode):
         """run_node's stop: release() (the summary line, files), once. The ROS entities go with the node
         (run_node's bounded teardown): destroying them one by one here could hold the stop up."""
         built = self._built.get("configure")
-        if built is not None and built.complete:
-            built.complete = False  # released: a later cleanup does not run release() again
+        if built is not None and built.release_due:
+            built.release_due = False  # a later cleanup does not run it again
             self.release()

@@ -92,9 +92,6 @@ class LifecycleClient:
             if settled is not None:
                 settled.close()
 
-    def _state_watch(self, fqn: str, goal: str) -> "_StateWatch":
-        return _StateWatch(self._client(fqn, GetState, "get_state"), goal)
-
     def get_state(self, fqn: str, timeout: float = 5.0, alive: Callable[[], bool] | None = None) -> str | None:
         """The node's state label ('unconfigured', 'inactive', 'active', 'finalized'); None without answer."""
         response = self._call(self._client(fqn, GetState, "get_state"), GetState.Request(), timeout, alive,
@@ -108,7 +105,7 @@ class LifecycleClient:
             raise ValueError(f"unknown transition '{transition}' (one of {', '.join(TRANSITIONS)})")
         request = ChangeState.Request(transition=Transition(label=transition))
         response = self._call(self._client(fqn, ChangeState, "change_state"), request, timeout, alive,
-                              self._state_watch(fqn, GOALS[transition]))
+                              _StateWatch(self._client(fqn, GetState, "get_state"), GOALS[transition]))
         return None if response is None else bool(response.success)
 
     def close(self) -> None:
